@@ -1,1 +1,16 @@
-//! placeholder
+//! kitpick's simulator (seed of the warehouse simulator): a world of oriented
+//! boxes (shelf boards, shelf fronts, containers, straps), a ray-casting depth
+//! camera with a time-of-flight noise model, and a generator of seeded shelf
+//! scenes with exact ground truth.
+//!
+//! World frame `W` of a shelf scene: x to the right along the shelf, y into
+//! the shelf (away from the robot), z up; the top of the shelf board is z = 0
+//! and its front edge is y = 0.
+
+mod camera;
+mod scene;
+mod shelf;
+
+pub use camera::{DepthCamera, DepthFrame, TofNoise};
+pub use scene::{ObjectKind, OrientedBox, Scene};
+pub use shelf::{ShelfScene, ShelfSceneConfig};

@@ -1,0 +1,190 @@
+//! A ray-casting depth camera with a time-of-flight noise model.
+
+use crate::scene::Scene;
+use kitpick_cloud::{DepthImage, PointCloud};
+use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Noise of a time-of-flight depth camera (the study's hand camera).
+#[derive(Debug, Clone, Copy)]
+pub struct TofNoise {
+    /// Range noise σ at 0.4 m; σ grows with the square of the distance.
+    pub sigma_at_0_4: f64,
+    /// Probability that a pixel returns nothing.
+    pub dropout: f64,
+    /// Probability that a pixel on a depth edge mixes the two depths (flying pixel).
+    pub flying: f64,
+    /// Depth difference to a neighbour that makes a pixel an edge pixel, metres.
+    pub edge_jump: f64,
+    /// Below this |cos(incidence)| the return is lost (grazing surfaces).
+    pub grazing_cos: f64,
+    /// Surfaces darker than this albedo drop out half the time.
+    pub dark_albedo: f64,
+    /// Closest measurable range, metres.
+    pub min_range: f64,
+    /// Farthest measurable range, metres.
+    pub max_range: f64,
+}
+
+impl Default for TofNoise {
+    fn default() -> Self {
+        Self {
+            sigma_at_0_4: 0.002,
+            dropout: 0.05,
+            flying: 0.5,
+            edge_jump: 0.02,
+            grazing_cos: 0.1,
+            dark_albedo: 0.12,
+            min_range: 0.1,
+            max_range: 4.0,
+        }
+    }
+}
+
+impl TofNoise {
+    /// No noise at all: ideal ray-cast depth (for tests of exactness).
+    pub fn none() -> Self {
+        Self { sigma_at_0_4: 0.0, dropout: 0.0, flying: 0.0, grazing_cos: 0.0, dark_albedo: 0.0, ..Self::default() }
+    }
+}
+
+/// A depth camera placed in the world.
+#[derive(Debug, Clone)]
+pub struct DepthCamera {
+    /// Intrinsics (optical frame: x right, y down, z forward).
+    pub intrinsics: PinholeIntrinsics,
+    /// Pose of the optical frame in the world.
+    pub t_world_camera: Pose,
+    /// Sensor noise.
+    pub noise: TofNoise,
+}
+
+/// One rendered depth frame with its ground truth.
+#[derive(Debug, Clone)]
+pub struct DepthFrame {
+    /// Organized cloud in the camera optical frame (NaN = no return).
+    pub cloud: PointCloud,
+    /// Index of the object each pixel's ray hit (before noise), `u16::MAX` for none.
+    pub labels: Vec<u16>,
+    /// The camera's intrinsics.
+    pub intrinsics: PinholeIntrinsics,
+}
+
+impl DepthFrame {
+    /// The frame as a 16-bit depth image (millimetres along the optical axis).
+    pub fn to_depth_image(&self) -> DepthImage {
+        let data = self
+            .cloud
+            .points
+            .iter()
+            .map(|p| if p[2].is_finite() && p[2] > 0.0 { (p[2] as f64 * 1000.0).round().clamp(1.0, 65535.0) as u16 } else { 0 })
+            .collect();
+        DepthImage { width: self.intrinsics.width, height: self.intrinsics.height, data }
+    }
+}
+
+impl DepthCamera {
+    /// The hand ToF camera of a Spot-like arm: 224 × 171 pixels, about 56° × 44°.
+    pub fn hand_tof(t_world_camera: Pose) -> Self {
+        Self {
+            intrinsics: PinholeIntrinsics::from_fov(224, 171, 56f64.to_radians(), 44f64.to_radians()),
+            t_world_camera,
+            noise: TofNoise::default(),
+        }
+    }
+
+    /// A 640 × 480 depth camera with the same field of view (a stereo-class resolution).
+    pub fn vga(t_world_camera: Pose) -> Self {
+        Self {
+            intrinsics: PinholeIntrinsics::from_fov(640, 480, 56f64.to_radians(), 44f64.to_radians()),
+            t_world_camera,
+            noise: TofNoise { sigma_at_0_4: 0.0015, ..TofNoise::default() },
+        }
+    }
+
+    /// Ray-casts the scene and applies the noise model; `seed` fixes the noise.
+    pub fn render(&self, scene: &Scene, seed: u64) -> DepthFrame {
+        let k = &self.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let rot = self.t_world_camera.rotation;
+        let origin = self.t_world_camera.translation.vector;
+        let prep = scene.prepare(&origin);
+        // Ideal depth z (along the optical axis), |cos incidence|, label.
+        let mut z = vec![f64::NAN; w * h];
+        let mut cos_inc = vec![0.0f64; w * h];
+        let mut labels = vec![u16::MAX; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let ray = k.ray(u as f64, v as f64);
+                let dir = rot * ray;
+                if let Some((t, n, idx)) = scene.cast_prepared(&prep, &dir) {
+                    let i = v * w + u;
+                    z[i] = t; // ray has z = 1 in the camera frame, so t is the depth
+                    cos_inc[i] = (n.dot(&dir) / dir.norm()).abs();
+                    labels[i] = idx.min(u16::MAX as usize - 1) as u16;
+                }
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let nz = self.noise;
+        // Flying pixels: a ToF pixel straddling a depth edge averages the two returns.
+        let mut z_mixed = z.clone();
+        if nz.flying > 0.0 {
+            for v in 0..h {
+                for u in 0..w {
+                    let i = v * w + u;
+                    if !z[i].is_finite() {
+                        continue;
+                    }
+                    let mut far: Option<f64> = None;
+                    let nbs = [(u > 0).then(|| i - 1), (u + 1 < w).then(|| i + 1), (v > 0).then(|| i - w), (v + 1 < h).then(|| i + w)];
+                    for j in nbs.into_iter().flatten() {
+                        let zj = z[j];
+                        if zj.is_finite() && (zj - z[i]).abs() > nz.edge_jump && far.is_none_or(|f| (zj - z[i]).abs() > (f - z[i]).abs()) {
+                            far = Some(zj);
+                        }
+                    }
+                    if let Some(zf) = far {
+                        if rng.gen::<f64>() < nz.flying {
+                            let a: f64 = rng.gen();
+                            z_mixed[i] = a * z[i] + (1.0 - a) * zf;
+                        }
+                    }
+                }
+            }
+        }
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let mut pts = vec![[f32::NAN; 3]; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let zi = z_mixed[i];
+                if !zi.is_finite() {
+                    continue;
+                }
+                let label = labels[i] as usize;
+                let albedo = scene.objects.get(label).map(|o| o.albedo).unwrap_or(1.0);
+                let drop = rng.gen::<f64>() < nz.dropout
+                    || cos_inc[i] < nz.grazing_cos
+                    || (albedo < nz.dark_albedo && rng.gen::<f64>() < 0.5);
+                let eps = unit.sample(&mut rng);
+                if drop {
+                    continue;
+                }
+                let ray: Vec3 = k.ray(u as f64, v as f64);
+                let range = zi * ray.norm();
+                let sigma = nz.sigma_at_0_4 * (zi / 0.4).powi(2);
+                let r_noisy = range + sigma * eps;
+                if r_noisy < nz.min_range || r_noisy > nz.max_range {
+                    continue;
+                }
+                // ToF noise is along the ray: scale the ideal point radially.
+                let p = ray * (zi * r_noisy / range);
+                pts[i] = [p.x as f32, p.y as f32, p.z as f32];
+            }
+        }
+        DepthFrame { cloud: PointCloud { points: pts, width: w, height: h }, labels, intrinsics: *k }
+    }
+}
