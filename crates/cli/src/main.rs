@@ -1,1 +1,37 @@
-fn main() {}
+//! `kitpick`: the command-line front end of the kitting system.
+
+mod locate_cmd;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// kitpick — container kitting for a mobile manipulator (simulated by default).
+///
+/// Finds shelf containers in depth-camera point clouds, computes grasp poses,
+/// and (in later releases) runs whole kitting missions against the built-in
+/// warehouse simulator. All coordinates are metres in the camera optical
+/// frame (x right, y down, z forward) unless stated otherwise.
+#[derive(Parser)]
+#[command(name = "kitpick", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Localize the container in front of the hand camera and print its grasp pose.
+    ///
+    /// Reads a point cloud (PCD ascii/binary/binary_compressed, PLY ascii or
+    /// binary little-endian) or a 16-bit depth PNG with intrinsics, or makes
+    /// a simulated shelf scene with --demo. Exit codes: 0 container found,
+    /// 3 no container found, 2 bad input.
+    Locate(locate_cmd::LocateArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Locate(args) => locate_cmd::run(args),
+    }
+}

@@ -275,3 +275,86 @@ impl PinholeIntrinsics {
         Ok(())
     }
 }
+
+/// Least-squares plane constrained to contain the direction `up` (a vertical
+/// plane for gravity-up): a 2-D line fit of the points projected along `up`.
+/// Returns the plane and RMS residual, `None` for a degenerate set.
+pub fn fit_vertical_plane<I>(points: I, up: &Vec3) -> Option<(Plane, f64)>
+where
+    I: IntoIterator<Item = Vec3> + Clone,
+{
+    let up = up.try_normalize(1e-12)?;
+    let e1 = if up.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+    let e1 = (e1 - up * up.dot(&e1)).normalize();
+    let e2 = up.cross(&e1);
+    let (mut n, mut sa, mut sb) = (0usize, 0.0, 0.0);
+    for p in points.clone() {
+        sa += p.dot(&e1);
+        sb += p.dot(&e2);
+        n += 1;
+    }
+    if n < 2 {
+        return None;
+    }
+    let (ma, mb) = (sa / n as f64, sb / n as f64);
+    let (mut caa, mut cab, mut cbb) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (a, b) = (p.dot(&e1) - ma, p.dot(&e2) - mb);
+        caa += a * a;
+        cab += a * b;
+        cbb += b * b;
+    }
+    // Smallest eigenvector of [[caa, cab], [cab, cbb]].
+    let tr = caa + cbb;
+    let disc = ((caa - cbb).powi(2) + 4.0 * cab * cab).sqrt();
+    let lmin = (tr - disc) / 2.0;
+    let lmax = (tr + disc) / 2.0;
+    if lmax <= 1e-12 {
+        return None;
+    }
+    let (va, vb) = if cab.abs() > 1e-15 { (lmin - cbb, cab) } else if caa < cbb { (1.0, 0.0) } else { (0.0, 1.0) };
+    let normal = e1 * va + e2 * vb;
+    let mean = e1 * ma + e2 * mb;
+    let plane = Plane::from_point_normal(&mean, &normal)?;
+    Some((plane, (lmin.max(0.0) / n as f64).sqrt()))
+}
+
+/// Least-squares plane constrained to the normal `up` (a horizontal plane).
+pub fn fit_horizontal_plane<I>(points: I, up: &Vec3) -> Option<(Plane, f64)>
+where
+    I: IntoIterator<Item = Vec3> + Clone,
+{
+    let up = up.try_normalize(1e-12)?;
+    let (mut n, mut s, mut ss) = (0usize, 0.0, 0.0);
+    for p in points {
+        let h = p.dot(&up);
+        s += h;
+        ss += h * h;
+        n += 1;
+    }
+    if n < 1 {
+        return None;
+    }
+    let m = s / n as f64;
+    Some((Plane { normal: up, d: -m }, ((ss / n as f64 - m * m).max(0.0)).sqrt()))
+}
+
+#[cfg(test)]
+mod constrained_tests {
+    use super::*;
+
+    #[test]
+    fn vertical_fit_contains_up() {
+        let up = Vec3::new(0.0, -0.98, 0.2).normalize();
+        let n_true = Vec3::new(0.3, 0.0, -1.0);
+        let n_true = (n_true - up * up.dot(&n_true)).normalize();
+        let e = n_true.cross(&up);
+        let pts: Vec<Vec3> = (0..50).map(|i| n_true * -0.5 + e * (i % 10) as f64 * 0.02 + up * (i / 10) as f64 * 0.03).collect();
+        let (pl, rms) = fit_vertical_plane(pts.iter().copied(), &up).unwrap();
+        assert!(rms < 1e-9);
+        assert!(pl.normal.dot(&up).abs() < 1e-9);
+        assert!(angle_between(&pl.normal, &n_true).min(angle_between(&-pl.normal, &n_true)) < 1e-9);
+        let (h, _) = fit_horizontal_plane(pts.iter().copied(), &up).unwrap();
+        assert!((h.normal - up).norm() < 1e-12);
+    }
+}

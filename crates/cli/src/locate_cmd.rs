@@ -1,0 +1,192 @@
+//! `kitpick locate`.
+
+use clap::Args;
+use kitpick_cloud::{depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud};
+use kitpick_geometry::{orientation_error, translation_error, PinholeIntrinsics, Pose, Vec3};
+use kitpick_perception::{debug, locate, LocateConfig, Localization};
+use kitpick_sim::{ShelfScene, ShelfSceneConfig};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `kitpick locate`.
+#[derive(Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["cloud", "depth", "demo"])))]
+pub struct LocateArgs {
+    /// Point cloud file (.pcd or .ply) in the camera optical frame, metres.
+    #[arg(long, value_name = "FILE")]
+    cloud: Option<PathBuf>,
+    /// 16-bit depth PNG (value × depth-scale = metres along the optical axis, 0 = missing); needs --intrinsics.
+    #[arg(long, value_name = "FILE.png", requires = "intrinsics")]
+    depth: Option<PathBuf>,
+    /// Pinhole intrinsics of the depth image, pixels.
+    #[arg(long, value_name = "FX,FY,CX,CY")]
+    intrinsics: Option<String>,
+    /// Metres per depth-PNG unit.
+    #[arg(long, value_name = "S", default_value_t = 0.001)]
+    depth_scale: f64,
+    /// Simulate a shelf scene as the hand ToF camera sees it after marker alignment, and report the error against ground truth.
+    #[arg(long)]
+    demo: bool,
+    /// Seed of the --demo scene.
+    #[arg(long, default_value_t = 1, requires = "demo")]
+    seed: u64,
+    /// With --demo: a 640×480 camera instead of the 224×171 hand ToF.
+    #[arg(long, requires = "demo")]
+    vga: bool,
+    /// With --demo: also write the simulated cloud to this PCD file (binary_compressed).
+    #[arg(long, value_name = "FILE.pcd", requires = "demo")]
+    save_cloud: Option<PathBuf>,
+    /// Gravity-up direction in the camera frame [default: 0,-1,0; with --demo the scene's true up].
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+    up: Option<String>,
+    /// Print one JSON object on stdout instead of a summary.
+    #[arg(long)]
+    json: bool,
+    /// Write the segmentation and the container front's 2-D fit to this PNG.
+    #[arg(long, value_name = "OUT.png")]
+    debug_image: Option<PathBuf>,
+}
+
+fn parse_floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>, String> {
+    let v: Result<Vec<f64>, _> = s.split(',').map(|t| t.trim().parse::<f64>()).collect();
+    match v {
+        Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
+        _ => Err(format!("{what} must be {n} comma-separated finite numbers, got '{s}'")),
+    }
+}
+
+fn fail(msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("kitpick locate: {msg}");
+    ExitCode::from(2)
+}
+
+/// Runs the command.
+pub fn run(a: LocateArgs) -> ExitCode {
+    let mut truth: Option<Pose> = None;
+    let mut up_default = Vec3::new(0.0, -1.0, 0.0);
+    let cloud: PointCloud = if let Some(p) = &a.cloud {
+        match read_cloud(p) {
+            Ok(c) => c,
+            Err(e) => return fail(e),
+        }
+    } else if let Some(p) = &a.depth {
+        let Some(ks) = a.intrinsics.as_deref() else { return fail("--depth needs --intrinsics FX,FY,CX,CY") };
+        let k = match parse_floats(ks, 4, "--intrinsics") {
+            Ok(v) => v,
+            Err(e) => return fail(e),
+        };
+        if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+            return fail(format!("--depth-scale must be a positive number, got {}", a.depth_scale));
+        }
+        let img = match read_depth_png(p) {
+            Ok(i) => i,
+            Err(e) => return fail(e),
+        };
+        let k = PinholeIntrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: img.width, height: img.height };
+        if let Err(e) = k.validate() {
+            return fail(format!("--intrinsics: {e}"));
+        }
+        depth_to_cloud(&img, &k, a.depth_scale)
+    } else {
+        let cfg = ShelfSceneConfig { vga: a.vga, ..ShelfSceneConfig::default() };
+        let scene = ShelfScene::generate(a.seed, &cfg);
+        let frame = scene.render();
+        truth = Some(scene.t_camera_grasp());
+        up_default = scene.up_in_camera();
+        if let Some(p) = &a.save_cloud {
+            if let Err(e) = write_pcd_file(p, &frame.cloud, PcdEncoding::BinaryCompressed) {
+                return fail(e);
+            }
+        }
+        frame.cloud
+    };
+    let up = match a.up.as_deref() {
+        Some(s) => match parse_floats(s, 3, "--up") {
+            Ok(v) => Vec3::new(v[0], v[1], v[2]),
+            Err(e) => return fail(e),
+        },
+        None => up_default,
+    };
+    let loc = match locate(&cloud, up, &LocateConfig::default()) {
+        Ok(l) => l,
+        Err(e) => {
+            let name = a.cloud.as_ref().or(a.depth.as_ref()).map(|p| p.display().to_string()).unwrap_or_else(|| "demo scene".into());
+            return fail(format!("{name}: {e}"));
+        }
+    };
+    if let Some(p) = &a.debug_image {
+        if let Err(e) = debug::render(&loc).save(p) {
+            return fail(format!("{}: cannot write debug image: {e}", p.display()));
+        }
+    }
+    if a.json {
+        println!("{}", to_json(&loc, truth.as_ref()));
+    } else {
+        print_summary(&loc, truth.as_ref(), cloud.len());
+    }
+    if loc.container.is_some() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    }
+}
+
+fn v3(v: &Vec3) -> Value {
+    json!([v.x, v.y, v.z])
+}
+
+fn errors(loc: &Localization, truth: Option<&Pose>) -> Option<(f64, f64)> {
+    let (c, t) = (loc.container.as_ref()?, truth?);
+    Some((translation_error(t, &c.t_camera_grasp), orientation_error(t, &c.t_camera_grasp)))
+}
+
+fn to_json(loc: &Localization, truth: Option<&Pose>) -> Value {
+    let planes: Vec<Value> = loc.planes.iter().map(|p| json!({"normal": v3(&p.normal), "d": p.d, "inliers": p.inliers, "role": p.role})).collect();
+    let timing: serde_json::Map<String, Value> = loc.timing_ms.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
+    let mut out = match &loc.container {
+        Some(c) => {
+            let q = c.t_camera_grasp.rotation;
+            json!({
+                "container": {
+                    "grasp": {"position": v3(&c.t_camera_grasp.translation.vector), "orientation_xyzw": [q.i, q.j, q.k, q.w]},
+                    "corners": c.corners.iter().map(v3).collect::<Vec<_>>(),
+                    "normal": v3(&c.normal),
+                    "width": c.width,
+                    "height": c.height,
+                    "inliers": c.inliers,
+                    "confidence": c.confidence,
+                    "bottom_occluded": c.bottom_occluded,
+                },
+                "planes": planes,
+                "timing_ms": timing,
+            })
+        }
+        None => json!({"container": null, "reason": loc.reason, "planes": planes, "timing_ms": timing}),
+    };
+    if let Some((te, re)) = errors(loc, truth) {
+        out["ground_truth_error"] = json!({"translation_mm": te * 1e3, "orientation_deg": re.to_degrees()});
+    }
+    out
+}
+
+fn print_summary(loc: &Localization, truth: Option<&Pose>, n: usize) {
+    let total = loc.timing_ms.last().map(|t| t.1).unwrap_or(0.0);
+    match &loc.container {
+        Some(c) => {
+            let p = c.t_camera_grasp.translation.vector;
+            println!("container front found ({} points of {n}, confidence {:.2})", c.inliers, c.confidence);
+            println!("  grasp point   x {:+.1} mm  y {:+.1} mm  z {:+.1} mm (camera frame)", p.x * 1e3, p.y * 1e3, p.z * 1e3);
+            let (r, pch, y) = c.t_camera_grasp.rotation.euler_angles();
+            println!("  grasp frame   roll {:+.2}°  pitch {:+.2}°  yaw {:+.2}°", r.to_degrees(), pch.to_degrees(), y.to_degrees());
+            println!("  front         {:.0} mm wide, {:.0} mm high{}", c.width * 1e3, c.height * 1e3, if c.bottom_occluded { " (bottom hidden)" } else { "" });
+        }
+        None => println!("no container found: {}", loc.reason.as_deref().unwrap_or("unknown")),
+    }
+    let roles: Vec<String> = loc.planes.iter().map(|p| format!("{:?}({})", p.role, p.inliers)).collect();
+    println!("  surfaces      {}", roles.join(" "));
+    if let Some((te, re)) = errors(loc, truth) {
+        println!("  vs. truth     {:.2} mm, {:.3}°", te * 1e3, re.to_degrees());
+    }
+    println!("  time          {total:.2} ms");
+}

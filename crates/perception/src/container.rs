@@ -1,0 +1,364 @@
+//! Roles of the surfaces, and the container front's corners and grasp pose.
+
+use crate::grid::Grid;
+use crate::hull::{convex_hull, nearest_hull_corners};
+use crate::ransac::Threshold;
+use crate::regions::{plane_axes, Role, Surface};
+use kitpick_geometry::{pose_from_axes, Pose, Vec3};
+
+/// Settings of role assignment and corner fitting.
+#[derive(Debug, Clone)]
+pub struct ContainerConfig {
+    /// A shelf front is a band at most this tall, metres.
+    pub max_shelf_front_height: f64,
+    /// Surfaces within this distance of the shelf-front plane (and parallel)
+    /// are shelf front too, metres.
+    pub shelf_front_tolerance: f64,
+    /// Smallest container front side, metres.
+    pub min_container_side: f64,
+    /// Angular scale of the centrality preference, radians.
+    pub centrality_scale: f64,
+    /// Largest angle between a container front's normal and the view ray, radians.
+    pub max_front_angle: f64,
+}
+
+impl Default for ContainerConfig {
+    fn default() -> Self {
+        Self {
+            max_shelf_front_height: 0.09,
+            shelf_front_tolerance: 0.02,
+            min_container_side: 0.06,
+            centrality_scale: 0.2,
+            max_front_angle: 60f64.to_radians(),
+        }
+    }
+}
+
+/// Points and fitted geometry of the container front in its plane's 2-D frame,
+/// kept for the debug picture.
+#[derive(Debug, Clone, Default)]
+pub struct Front2d {
+    /// The front's points (a = right, b = up), metres.
+    pub points: Vec<[f64; 2]>,
+    /// Convex hull, counter-clockwise.
+    pub hull: Vec<[f64; 2]>,
+    /// Gravity-aligned bounding box: min and max corners.
+    pub bbox: [[f64; 2]; 2],
+    /// The study's corners: hull points nearest the box corners (TL, TR, BR, BL).
+    pub hull_corners: [[f64; 2]; 4],
+    /// Our corners from fitted edge lines (TL, TR, BR, BL).
+    pub corners: [[f64; 2]; 4],
+    /// Edge samples used for the line fits, per side (top, right, bottom, left).
+    pub edge_samples: [Vec<[f64; 2]>; 4],
+    /// The grasp point.
+    pub grasp: [f64; 2],
+}
+
+/// The container front found in the cloud.
+#[derive(Debug, Clone)]
+pub struct ContainerEstimate {
+    /// Grasp pose `T_camera_grasp`: origin at the middle of the top edge,
+    /// z into the container, x along the top edge to the right, y = z × x.
+    pub t_camera_grasp: Pose,
+    /// Corners, camera frame: top-left, top-right, bottom-right, bottom-left as seen from the camera.
+    pub corners: [Vec3; 4],
+    /// Front normal, pointing towards the camera.
+    pub normal: Vec3,
+    /// Width of the front, metres.
+    pub width: f64,
+    /// Visible height of the front, metres.
+    pub height: f64,
+    /// Points on the front.
+    pub inliers: usize,
+    /// Confidence in [0, 1].
+    pub confidence: f64,
+    /// Whether the bottom edge was hidden (e.g. behind the shelf front) and taken from the lowest points.
+    pub bottom_occluded: bool,
+    /// The 2-D picture of the front.
+    pub front2d: Front2d,
+}
+
+/// Assigns roles and returns the index of the container front, or why there is none.
+pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) -> Result<usize, String> {
+    let faces_camera = |s: &Surface| {
+        let view = -s.centroid.normalize();
+        s.plane.normal.dot(&view) > cfg.max_front_angle.cos()
+    };
+    let is_band = |s: &Surface| s.height <= cfg.max_shelf_front_height && s.width >= 2.5 * s.height;
+    // The nearest front-facing band is the shelf front; every band in its plane is too
+    // (after the split it breaks into pieces: this board's front and the one above).
+    let shelf = surfaces
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.vertical && faces_camera(s) && is_band(s))
+        .min_by(|a, b| a.1.plane.d.total_cmp(&b.1.plane.d))
+        .map(|(i, _)| surfaces[i].plane);
+    if let Some(sf) = shelf {
+        for s in surfaces.iter_mut() {
+            let parallel = s.plane.normal.dot(&sf.normal) > 3f64.to_radians().cos();
+            if s.vertical && parallel && is_band(s) && (s.plane.d - sf.d).abs() < cfg.shelf_front_tolerance {
+                s.role = Role::ShelfFront;
+            }
+        }
+    }
+    let _ = up;
+    let mut best: Option<(usize, f64)> = None;
+    let d_min = surfaces
+        .iter()
+        .filter(|s| s.vertical && s.role == Role::Other && faces_camera(s))
+        .map(|s| s.plane.d)
+        .fold(f64::MAX, f64::min);
+    for (i, s) in surfaces.iter().enumerate() {
+        if !s.vertical || s.role != Role::Other || !faces_camera(s) {
+            continue;
+        }
+        if s.width < cfg.min_container_side || s.height < cfg.min_container_side {
+            continue;
+        }
+        if let Some(sf) = shelf {
+            // A container stands behind the shelf front, never in front of it.
+            if s.plane.d < sf.d - 0.01 {
+                continue;
+            }
+        }
+        // Prefer the front centred in front of the camera (alignment put it
+        // there); among those the largest, then the nearest (the study's rule).
+        let theta = s.centroid.normalize().dot(&Vec3::z()).clamp(-1.0, 1.0).acos();
+        let centrality = (-(theta / cfg.centrality_scale).powi(2)).exp();
+        let proximity = (-(s.plane.d - d_min) / 0.5).exp();
+        let score = s.area * centrality * proximity;
+        if best.is_none_or(|b| score > b.1) {
+            best = Some((i, score));
+        }
+    }
+    match best {
+        Some((i, _)) => {
+            surfaces[i].role = Role::ContainerFront;
+            Ok(i)
+        }
+        None => Err(if surfaces.iter().any(|s| s.vertical) {
+            "no front-facing vertical surface large enough for a container front".into()
+        } else {
+            "no vertical plane found".into()
+        }),
+    }
+}
+
+/// A line `y = m·x + c` in a 2-D frame where x runs along the edge.
+#[derive(Debug, Clone, Copy)]
+struct Line {
+    m: f64,
+    c: f64,
+    rms: f64,
+    n: usize,
+}
+
+/// Least squares with two rounds of outlier trimming (dropouts and flying
+/// pixels give a few samples one pixel off).
+fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
+    let mut use_: Vec<(f64, f64)> = samples.to_vec();
+    let mut line = None;
+    for round in 0..3 {
+        if use_.len() < 3 {
+            return line;
+        }
+        let n = use_.len() as f64;
+        let (sx, sy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+        let (mx, my) = (sx / n, sy / n);
+        let (sxx, sxy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + (p.0 - mx).powi(2), a.1 + (p.0 - mx) * (p.1 - my)));
+        let m = if sxx > 1e-12 { sxy / sxx } else { 0.0 };
+        let c = my - m * mx;
+        let res: Vec<f64> = use_.iter().map(|p| p.1 - (m * p.0 + c)).collect();
+        let rms = (res.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+        line = Some(Line { m, c, rms, n: use_.len() });
+        if round == 2 {
+            break;
+        }
+        let mut abs: Vec<f64> = res.iter().map(|r| r.abs()).collect();
+        abs.sort_by(f64::total_cmp);
+        let mad = abs[abs.len() / 2] * 1.4826;
+        let keep = 3.0 * mad + floor;
+        use_ = use_.iter().zip(&res).filter(|(_, r)| r.abs() <= keep).map(|(p, _)| *p).collect();
+    }
+    line
+}
+
+/// Fits the container front's edges and the grasp pose.
+pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Result<ContainerEstimate, String> {
+    let pl = s.plane;
+    let n = pl.normal;
+    let (hx, vx) = plane_axes(&n, up);
+    let origin = -n * pl.d; // foot of the perpendicular from the camera
+    let to2d = |q: &Vec3| [(q - origin).dot(&hx), (q - origin).dot(&vx)];
+    // Ray projection: ToF noise lies along the ray, so the ray's intersection
+    // with the fitted plane removes it from the in-plane coordinates.
+    let proj = |i: usize| -> Option<[f64; 2]> {
+        let p = grid.point(i)?;
+        pl.intersect_ray_from_origin(&p).map(|q| to2d(&q))
+    };
+    let proj_ray = |i: usize| -> Option<[f64; 2]> { pl.intersect_ray_from_origin(&grid.ray(i)).map(|q| to2d(&q)) };
+    let mut in_surface = vec![false; grid.pts.len()];
+    for &c in &s.cells {
+        in_surface[c as usize] = true;
+    }
+    let points: Vec<[f64; 2]> = s.cells.iter().filter_map(|&c| proj(c as usize)).collect();
+    if points.len() < 20 {
+        return Err("container front has too few points".into());
+    }
+    // Which grid step points "up" / "right" on the plane.
+    let c3 = origin + hx * mean(points.iter().map(|p| p[0])) + vx * mean(points.iter().map(|p| p[1]));
+    let img_dir = |d: &Vec3| -> (i32, i32) {
+        let (u0, v0) = grid.k.project(&c3).unwrap_or((0.0, 0.0));
+        let (u1, v1) = grid.k.project(&(c3 + d * 0.01)).unwrap_or((0.0, 0.0));
+        let (du, dv) = (u1 - u0, v1 - v0);
+        if du.abs() > dv.abs() {
+            (du.signum() as i32, 0)
+        } else {
+            (0, dv.signum() as i32)
+        }
+    };
+    let up_step = img_dir(&vx);
+    let right_step = img_dir(&hx);
+    let steps = [up_step, right_step, (-up_step.0, -up_step.1), (-right_step.0, -right_step.1)];
+    // Edge samples: a boundary point and its outward neighbour's ray bracket
+    // the true edge; their midpoint is an unbiased estimate of it. Skip
+    // neighbours that are missing, outside the image, or in front of the
+    // plane (the edge is hidden there, e.g. by a strap or the shelf front).
+    let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
+    let mut occluded = [0usize; 4];
+    for &c in &s.cells {
+        let i = c as usize;
+        for (side, &(du, dv)) in steps.iter().enumerate() {
+            let Some(j) = grid.step(i, du, dv) else { continue };
+            if in_surface[j] {
+                continue;
+            }
+            let Some(q) = grid.point(j) else { continue };
+            let sd = pl.signed_distance(&q);
+            if sd > -thr.at(q.z) {
+                // In front of the plane or on it but not part of the surface (eroded pixel).
+                if sd > thr.at(q.z) {
+                    occluded[side] += 1;
+                }
+                continue;
+            }
+            if let (Some(a), Some(b)) = (proj(i), proj_ray(j)) {
+                samples[side].push([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
+            }
+        }
+    }
+    // Keep only the outermost sample per slice along each edge: samples from
+    // holes inside the front or from a sliver beside it are not the edge.
+    for (side, sm) in samples.iter_mut().enumerate() {
+        let (along, across, sign) = match side {
+            0 => (0, 1, 1.0),
+            1 => (1, 0, 1.0),
+            2 => (0, 1, -1.0),
+            _ => (1, 0, -1.0),
+        };
+        let slice = 1.5 * grid.point(s.cells[0] as usize).map(|p| p.z).unwrap_or(0.5) / grid.k.fx;
+        let mut best: std::collections::HashMap<i64, [f64; 2]> = std::collections::HashMap::new();
+        for p in sm.iter() {
+            let key = (p[along] / slice).floor() as i64;
+            let e = best.entry(key).or_insert(*p);
+            if sign * p[across] > sign * e[across] {
+                *e = *p;
+            }
+        }
+        let mut v: Vec<[f64; 2]> = best.into_values().collect();
+        v.sort_by(|a, b| a[along].total_cmp(&b[along]));
+        *sm = v;
+    }
+    let pitch = {
+        let z = grid.point(s.cells[s.cells.len() / 2] as usize).map(|p| p.z).unwrap_or(0.5);
+        z / grid.k.fx
+    };
+    // Bounding box and hull (the study's method; ours refines it).
+    let (mut a0, mut a1, mut b0, mut b1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in &points {
+        a0 = a0.min(p[0]);
+        a1 = a1.max(p[0]);
+        b0 = b0.min(p[1]);
+        b1 = b1.max(p[1]);
+    }
+    let hull = convex_hull(&points);
+    let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
+    // Lines: top/bottom as b(a), left/right as a(b).
+    let fit_side = |side: usize| -> Option<Line> {
+        let sm: Vec<(f64, f64)> = samples[side].iter().map(|p| if side % 2 == 0 { (p[0], p[1]) } else { (p[1], p[0]) }).collect();
+        let min_needed = 4;
+        if sm.len() < min_needed {
+            return None;
+        }
+        robust_line(&sm, 0.75 * pitch)
+    };
+    let top = fit_side(0).ok_or("container top edge not visible")?;
+    let right = fit_side(1);
+    let left = fit_side(3);
+    let bottom = fit_side(2);
+    // Hidden sides fall back to the extreme points (with the top's slope for the bottom).
+    let right = right.unwrap_or(Line { m: 0.0, c: a1 + pitch / 2.0, rms: pitch, n: 0 });
+    let left = left.unwrap_or(Line { m: 0.0, c: a0 - pitch / 2.0, rms: pitch, n: 0 });
+    let bottom_occluded = bottom.is_none_or(|b| b.n < 4 || occluded[2] > b.n);
+    let bottom = match bottom {
+        Some(b) if !bottom_occluded => b,
+        _ => Line { m: top.m, c: b0 - top.m * (a0 + a1) / 2.0, rms: pitch, n: 0 },
+    };
+    // Corners: intersections of a horizontal-ish line b = m a + c with a vertical-ish line a = m' b + c'.
+    let meet = |hl: &Line, vl: &Line| -> [f64; 2] {
+        let den = 1.0 - vl.m * hl.m;
+        let a = if den.abs() > 1e-9 { (vl.m * hl.c + vl.c) / den } else { vl.c };
+        [a, hl.m * a + hl.c]
+    };
+    let corners2 = [meet(&top, &left), meet(&top, &right), meet(&bottom, &right), meet(&bottom, &left)];
+    let to3d = |p: &[f64; 2]| origin + hx * p[0] + vx * p[1];
+    let corners = corners2.map(|p| to3d(&p));
+    let grasp2 = [(corners2[0][0] + corners2[1][0]) / 2.0, (corners2[0][1] + corners2[1][1]) / 2.0];
+    let grasp = to3d(&grasp2);
+    let width = (corners[1] - corners[0]).norm();
+    let height = ((corners[0] - corners[3]).norm() + (corners[1] - corners[2]).norm()) / 2.0;
+    if !(width > 0.0 && height > 0.0) || !grasp.iter().all(|v| v.is_finite()) {
+        return Err("container front edges are inconsistent".into());
+    }
+    // Orientation: z into the container, y down along the plane (gravity),
+    // x = y × z along the top edge. Gravity is far more precise than a
+    // 20 cm edge sampled every 2–3 mm; use the fitted edge only when the
+    // container is visibly tilted.
+    let z_g = -n;
+    let edge_dir = (corners[1] - corners[0]).normalize();
+    let y_g = if edge_dir.dot(&hx).acos() < 5f64.to_radians() { -vx } else { z_g.cross(&edge_dir) };
+    let x_g = y_g.cross(&z_g);
+    let t_camera_grasp = pose_from_axes(x_g, y_g, z_g, grasp);
+    // Confidence: enough points, a flat surface, a well-sampled straight top
+    // edge, and a front that fills its rectangle.
+    let expected_top = (width / pitch).max(1.0);
+    let c_support = (s.cells.len() as f64 / 400.0).min(1.0);
+    let noise = thr.at(grasp.z) / 2.5;
+    let c_flat = (-(s.rms / (2.0 * noise)).powi(2)).exp();
+    let c_top = (top.n as f64 / (0.4 * expected_top)).min(1.0);
+    let c_edge = (-(top.rms / (2.0 * pitch)).powi(2)).exp();
+    let fill = s.area / (width * height).max(1e-6);
+    let c_fill = (fill / 0.7).min(1.0);
+    let c_sides = if left.n >= 4 && right.n >= 4 { 1.0 } else { 0.6 };
+    let confidence = (c_support * c_flat * c_top * c_edge * c_fill * c_sides).clamp(0.0, 1.0);
+    Ok(ContainerEstimate {
+        t_camera_grasp,
+        corners,
+        normal: n,
+        width,
+        height,
+        inliers: s.cells.len(),
+        confidence,
+        bottom_occluded,
+        front2d: Front2d { points, hull, bbox: [[a0, b0], [a1, b1]], hull_corners, corners: corners2, edge_samples: samples, grasp: grasp2 },
+    })
+}
+
+fn mean(it: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = it.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 {
+        0.0
+    } else {
+        s / n as f64
+    }
+}

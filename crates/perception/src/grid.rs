@@ -1,0 +1,166 @@
+//! An image-like grid over the cloud. Every later step works on pixel
+//! neighbourhoods: they are the k nearest neighbours of a depth camera for free
+//! (no k-d tree), they tell "behind", "in front" and "missing" apart along a
+//! viewing ray, and connected components on them cost O(N).
+
+use crate::LocateError;
+use kitpick_cloud::{is_finite, PointCloud};
+use kitpick_geometry::{PinholeIntrinsics, Vec3};
+
+/// Closest depth kept; anything nearer is sensor garbage for a hand camera.
+const MIN_Z: f32 = 0.02;
+
+/// The cloud laid out as an image, with a pinhole model of its rays.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Points (camera frame), NaN where there is none.
+    pub pts: Vec<[f32; 3]>,
+    /// Indices of the cells holding a point.
+    pub valid: Vec<u32>,
+    /// Pinhole model of the grid's rays: the sensor's intrinsics for an
+    /// organized cloud (fitted to the points), or the virtual camera that
+    /// laid out an unorganized one.
+    pub k: PinholeIntrinsics,
+}
+
+impl Grid {
+    /// Builds the grid. Organized clouds keep their layout; unorganized ones
+    /// are projected into a virtual pinhole image with about two points per
+    /// cell (the nearest one kept), capped at `max_cells`.
+    pub fn from_cloud(cloud: &PointCloud, max_cells: usize) -> Result<Grid, LocateError> {
+        let finite = cloud.points.iter().filter(|p| is_finite(p)).count();
+        if finite == 0 {
+            return Err(LocateError::NoFinitePoints { total: cloud.points.len() });
+        }
+        let usable = |p: &[f32; 3]| is_finite(p) && p[2] > MIN_Z;
+        if cloud.is_organized() {
+            let pts: Vec<[f32; 3]> = cloud.points.iter().map(|p| if usable(p) { *p } else { [f32::NAN; 3] }).collect();
+            let valid: Vec<u32> = (0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()).collect();
+            let k = fit_intrinsics(&pts, cloud.width, cloud.height, &valid);
+            return Ok(Grid { width: cloud.width, height: cloud.height, pts, valid, k });
+        }
+        // Unorganized: normalised image coordinates X = x/z, Y = y/z.
+        let mut xy: Vec<(f64, f64, usize)> = Vec::new();
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for (i, p) in cloud.points.iter().enumerate() {
+            if !usable(p) {
+                continue;
+            }
+            let (x, y) = (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64);
+            // Rays beyond ~80° off axis are not a depth camera's view.
+            if x.abs() > 6.0 || y.abs() > 6.0 {
+                continue;
+            }
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+            xy.push((x, y, i));
+        }
+        if xy.is_empty() {
+            return Err(LocateError::NoFinitePoints { total: cloud.points.len() });
+        }
+        let n = xy.len() as f64;
+        let (span_x, span_y) = ((x1 - x0).max(1e-6), (y1 - y0).max(1e-6));
+        // Spacing: start from area / N, then shrink by the occupied fraction
+        // (holes in the scan would otherwise make cells too coarse).
+        let mut s = (span_x * span_y / n).sqrt().max(1e-6);
+        for _ in 0..2 {
+            let (w, h) = (((span_x / s) as usize + 1).min(1 << 14), ((span_y / s) as usize + 1).min(1 << 14));
+            let mut occ = vec![false; w * h];
+            let mut m = 0usize;
+            for &(x, y, _) in &xy {
+                let c = (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
+                if !occ[c] {
+                    occ[c] = true;
+                    m += 1;
+                }
+            }
+            s *= (m as f64 / n).sqrt().clamp(0.05, 1.0);
+        }
+        // About two points per cell, so scattered samples still leave few holes.
+        s *= 2f64.sqrt();
+        let mut w = (span_x / s) as usize + 1;
+        let mut h = (span_y / s) as usize + 1;
+        if w * h > max_cells {
+            let f = ((w * h) as f64 / max_cells as f64).sqrt();
+            s *= f;
+            w = (span_x / s) as usize + 1;
+            h = (span_y / s) as usize + 1;
+        }
+        let mut pts = vec![[f32::NAN; 3]; w * h];
+        for &(x, y, i) in &xy {
+            let c = (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
+            let p = cloud.points[i];
+            if !(pts[c][2] <= p[2]) {
+                pts[c] = p;
+            }
+        }
+        let valid: Vec<u32> = (0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()).collect();
+        let k = PinholeIntrinsics { fx: 1.0 / s, fy: 1.0 / s, cx: -x0 / s - 0.5, cy: -y0 / s - 0.5, width: w as u32, height: h as u32 };
+        Ok(Grid { width: w, height: h, pts, valid, k })
+    }
+
+    /// The point in cell `i`, if any.
+    #[inline]
+    pub fn point(&self, i: usize) -> Option<Vec3> {
+        let p = self.pts[i];
+        p[2].is_finite().then(|| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+    }
+
+    /// The viewing ray of cell `i` (z = 1).
+    #[inline]
+    pub fn ray(&self, i: usize) -> Vec3 {
+        self.k.ray((i % self.width) as f64, (i / self.width) as f64)
+    }
+
+    /// The 4-neighbour of cell `i` one step along (du, dv), if inside the grid.
+    #[inline]
+    pub fn step(&self, i: usize, du: i32, dv: i32) -> Option<usize> {
+        let (u, v) = ((i % self.width) as i64 + du as i64, (i / self.width) as i64 + dv as i64);
+        (u >= 0 && v >= 0 && (u as usize) < self.width && (v as usize) < self.height).then(|| v as usize * self.width + u as usize)
+    }
+}
+
+/// Fits u = fx·x/z + cx and v = fy·y/z + cy to the points of an organized
+/// cloud, recovering the sensor's pinhole model (exact for pinhole data).
+fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> PinholeIntrinsics {
+    let stride = (valid.len() / 20000).max(1);
+    let (mut sx, mut su, mut sxx, mut sxu) = (0.0, 0.0, 0.0, 0.0);
+    let (mut sy, mut sv, mut syy, mut syv) = (0.0, 0.0, 0.0, 0.0);
+    let mut n = 0.0;
+    for &i in valid.iter().step_by(stride) {
+        let i = i as usize;
+        let p = pts[i];
+        let (x, y) = (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64);
+        let (u, v) = ((i % w) as f64, (i / w) as f64);
+        sx += x;
+        su += u;
+        sxx += x * x;
+        sxu += x * u;
+        sy += y;
+        sv += v;
+        syy += y * y;
+        syv += y * v;
+        n += 1.0;
+    }
+    let fit = |s_a: f64, s_b: f64, s_aa: f64, s_ab: f64, size: usize| {
+        let var = s_aa - s_a * s_a / n;
+        if n < 3.0 || var <= 1e-12 {
+            // Degenerate (a single column, a handful of points): a nominal 60° camera.
+            let f = size as f64 / (2.0 * 30f64.to_radians().tan());
+            return (f, (size as f64 - 1.0) / 2.0);
+        }
+        let f = (s_ab - s_a * s_b / n) / var;
+        let c = (s_b - f * s_a) / n;
+        (f, c)
+    };
+    let (fx, cx) = fit(sx, su, sxx, sxu, w);
+    let (fy, cy) = fit(sy, sv, syy, syv, h);
+    let (fx, fy) = if fx.is_finite() && fx > 0.0 && fy.is_finite() && fy > 0.0 { (fx, fy) } else { (w as f64, w as f64) };
+    PinholeIntrinsics { fx, fy, cx, cy, width: w as u32, height: h as u32 }
+}

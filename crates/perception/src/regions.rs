@@ -1,0 +1,379 @@
+//! From planes to surfaces: label every pixel with its best plane, split each
+//! vertical plane into connected surfaces, and give each surface a role.
+//!
+//! Why each step is here:
+//! - **Labelling every pixel** (not only RANSAC's sub-grid) with the plane it
+//!   fits best puts points near plane intersections with the closer plane.
+//! - **Core filter** (the study's k-NN filter, on the 4 grid neighbours): a
+//!   point is kept only when at least 3 neighbours lie on its plane or in front
+//!   of it. This drops points at plane intersections, isolated flying pixels
+//!   and one-pixel bridges across gaps, but keeps points beside a strap.
+//! - **Connected components**: coplanar neighbours with 5–20 mm gaps fall in
+//!   one RANSAC band; the band is split where no surface connects them.
+//! - **Occluder filling**: a strap or cable in front of a container is a short
+//!   run of closer pixels between two pieces of the same surface; filling such
+//!   runs keeps the front in one piece.
+//! - **Neck split**: a few flying pixels can still bridge a gap; a column
+//!   profile across the surface with a near-empty column marks two surfaces.
+
+use crate::grid::Grid;
+use crate::ransac::{fit_kind, FoundPlane, PlaneKind, Threshold};
+use kitpick_geometry::{Plane, Vec3};
+use serde::Serialize;
+
+/// What a plane or surface is in the shelf scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// The front face of the container to grasp.
+    ContainerFront,
+    /// The front of a shelf board (carries the shelf-location marker).
+    ShelfFront,
+    /// A horizontal plane (shelf board, board above).
+    Horizontal,
+    /// Anything else (neighbours' sides, back panel, other containers).
+    Other,
+}
+
+/// A connected planar surface.
+#[derive(Debug, Clone)]
+pub struct Surface {
+    /// Index of the RANSAC plane it came from.
+    pub plane_index: usize,
+    /// Least-squares plane of its own points, normal towards the camera.
+    pub plane: Plane,
+    /// Grid cells of its points.
+    pub cells: Vec<u32>,
+    /// Cells of occluders filled in (a strap in front), not points of the surface.
+    pub filled: Vec<u32>,
+    /// Whether the plane is vertical (w.r.t. gravity).
+    pub vertical: bool,
+    /// Role, once assigned.
+    pub role: Role,
+    /// Centroid, camera frame.
+    pub centroid: Vec3,
+    /// Extent along the gravity-horizontal in-plane axis, metres.
+    pub width: f64,
+    /// Extent along the in-plane up axis, metres.
+    pub height: f64,
+    /// Approximate area, m².
+    pub area: f64,
+    /// RMS distance of its points to its plane, metres.
+    pub rms: f64,
+}
+
+/// Gravity-aligned in-plane axes: `h` to the right as seen from the camera, `v` up.
+pub fn plane_axes(n: &Vec3, up: &Vec3) -> (Vec3, Vec3) {
+    let v = (up - n * n.dot(up)).try_normalize(1e-9).unwrap_or_else(|| {
+        // Plane is horizontal: any in-plane axis will do.
+        let a = if n.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+        (a - n * n.dot(&a)).normalize()
+    });
+    let mut h = v.cross(n);
+    if h.x < 0.0 && n.z.abs() > 0.3 {
+        // Keep "right" as the camera sees it for a front-facing plane.
+        h = -h;
+    }
+    (h, v)
+}
+
+/// Assigns cells to planes by region growing: each plane, largest first,
+/// grows from its RANSAC seeds over 4-connected cells within its band.
+/// Unlike "nearest plane wins", a plane cannot claim a patch of another
+/// surface that merely lies in its band (e.g. where two fronts' planes cross),
+/// so surfaces are not speckled with foreign labels. Returns `u8::MAX` for
+/// unassigned cells.
+pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold) -> Vec<u8> {
+    let mut labels = vec![u8::MAX; grid.pts.len()];
+    let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
+    order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
+    let mut stack: Vec<usize> = Vec::new();
+    for k in order {
+        let pl = planes[k].plane;
+        let within = |i: usize| grid.point(i).is_some_and(|p| pl.signed_distance(&p).abs() < thr.at(p.z));
+        for &s in &planes[k].seeds {
+            let s = s as usize;
+            if labels[s] == u8::MAX && within(s) {
+                labels[s] = k as u8;
+                stack.push(s);
+            }
+        }
+        while let Some(i) = stack.pop() {
+            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
+                if let Some(j) = grid.step(i, du, dv) {
+                    if labels[j] == u8::MAX && within(j) {
+                        labels[j] = k as u8;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+    }
+    labels
+}
+
+/// Settings for surface extraction.
+#[derive(Debug, Clone)]
+pub struct SurfaceConfig {
+    /// Angle from gravity within which a normal counts as horizontal/vertical, radians.
+    pub axis_tolerance: f64,
+    /// Widest strap or cable that is filled in, metres.
+    pub max_fill: f64,
+    /// Fewest points of a surface.
+    pub min_points: usize,
+}
+
+impl Default for SurfaceConfig {
+    fn default() -> Self {
+        Self { axis_tolerance: 25f64.to_radians(), max_fill: 0.045, min_points: 40 }
+    }
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Splits the planes into surfaces.
+pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: &Threshold, up: &Vec3, cfg: &SurfaceConfig) -> Vec<Surface> {
+    let mut out = Vec::new();
+    let (w, h) = (grid.width, grid.height);
+    let n_cells = w * h;
+    // 0 = nothing, 1 = on plane, 2 = occluder (in front, close)
+    let mut state = vec![0u8; n_cells];
+    let mut mask = vec![false; n_cells];
+    let mut comp = vec![NONE; n_cells];
+    for (k, fp) in planes.iter().enumerate() {
+        let pl = fp.plane;
+        let cos_up = pl.normal.dot(up).abs();
+        let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
+        let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
+        let members: Vec<u32> = grid.valid.iter().copied().filter(|&i| labels[i as usize] == k as u8).collect();
+        if members.len() < cfg.min_points {
+            continue;
+        }
+        if !vertical {
+            // Horizontal and oblique planes are not split: their role does not depend on it.
+            if let Some(s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
+                let mut s = s;
+                s.role = if horizontal { Role::Horizontal } else { Role::Other };
+                out.push(s);
+            }
+            continue;
+        }
+        // Per-cell state relative to this plane.
+        for &i in &grid.valid {
+            let i = i as usize;
+            state[i] = if labels[i] == k as u8 {
+                1
+            } else {
+                let p = grid.point(i).unwrap();
+                let s = pl.signed_distance(&p);
+                if s > thr.at(p.z) && s < 0.3 {
+                    2
+                } else {
+                    0
+                }
+            };
+        }
+        // Core filter.
+        let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
+        for &i in &members {
+            let i = i as usize;
+            let c = [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().filter(|&&(du, dv)| support(grid.step(i, du, dv), &state)).count();
+            mask[i] = c >= 3;
+        }
+        // Occluder filling: short runs of occluders between core cells, along rows and columns.
+        let z_med = {
+            let mut zs: Vec<f32> = members.iter().step_by((members.len() / 200).max(1)).map(|&i| grid.pts[i as usize][2]).collect();
+            zs.sort_by(f32::total_cmp);
+            zs[zs.len() / 2] as f64
+        };
+        let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
+        let mut filled: Vec<u32> = Vec::new();
+        let fill_runs = |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
+            let mut last_core: Option<usize> = None;
+            let mut run_ok = true;
+            for t in 0..len {
+                let i = start + t * stride;
+                if mask[i] && state[i] == 1 {
+                    if let Some(lc) = last_core {
+                        if run_ok && t - lc > 1 && t - lc - 1 <= max_run {
+                            for q in lc + 1..t {
+                                let j = start + q * stride;
+                                if !mask[j] {
+                                    mask[j] = true;
+                                    filled.push(j as u32);
+                                }
+                            }
+                        }
+                    }
+                    last_core = Some(t);
+                    run_ok = true;
+                } else if state[i] != 2 {
+                    run_ok = false;
+                }
+            }
+        };
+        for v in 0..h {
+            fill_runs(w, 1, v * w, &mut mask, &mut filled);
+        }
+        for u in 0..w {
+            fill_runs(h, w, u, &mut mask, &mut filled);
+        }
+        // Connected components (4-connected) over core + filled cells.
+        let mut stack: Vec<usize> = Vec::new();
+        let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
+        for &seed in &members {
+            let seed = seed as usize;
+            if !mask[seed] || comp[seed] != NONE || state[seed] != 1 {
+                continue;
+            }
+            let id = comps.len() as u32;
+            let mut cells = Vec::new();
+            let mut fill = Vec::new();
+            comp[seed] = id;
+            stack.push(seed);
+            while let Some(i) = stack.pop() {
+                if state[i] == 1 {
+                    cells.push(i as u32);
+                } else {
+                    fill.push(i as u32);
+                }
+                for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
+                    if let Some(j) = grid.step(i, du, dv) {
+                        if mask[j] && comp[j] == NONE {
+                            comp[j] = id;
+                            stack.push(j);
+                        }
+                    }
+                }
+            }
+            comps.push((cells, fill));
+        }
+        for (cells, fill) in comps {
+            if cells.len() < cfg.min_points {
+                continue;
+            }
+            for part in neck_split(grid, &pl, up, cells, &fill) {
+                if part.len() >= cfg.min_points {
+                    if let Some(s) = make_surface(grid, k, part, fill.clone(), true, fp.kind, up) {
+                        out.push(s);
+                    }
+                }
+            }
+        }
+        // Reset the scratch buffers touched by this plane.
+        for &i in &grid.valid {
+            let i = i as usize;
+            mask[i] = false;
+            comp[i] = NONE;
+            state[i] = 0;
+        }
+        for &i in &filled {
+            mask[i as usize] = false;
+            comp[i as usize] = NONE;
+        }
+    }
+    out
+}
+
+/// Splits a component where its column profile (points per slice along the
+/// gravity-horizontal axis) drops to almost nothing between full columns.
+fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
+    let (hx, _) = plane_axes(&pl.normal, up);
+    let coord = |i: u32| -> Option<f64> {
+        let r = grid.ray(i as usize);
+        pl.intersect_ray_from_origin(&r).map(|q| q.dot(&hx))
+    };
+    let a: Vec<f64> = cells.iter().map(|&i| coord(i).unwrap_or(f64::NAN)).collect();
+    let (lo, hi) = a.iter().filter(|v| v.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+    if !(hi - lo > 0.12) {
+        return vec![cells];
+    }
+    // Slices about 1.5 pixels wide at this distance.
+    let z = -pl.d / pl.normal.z.abs().max(0.2);
+    let bin = (1.5 * z.abs() / grid.k.fx).max(1e-4);
+    let nb = (((hi - lo) / bin) as usize + 1).min(4096);
+    let mut count = vec![0usize; nb];
+    let to_bin = |v: f64| (((v - lo) / bin) as usize).min(nb - 1);
+    for &v in a.iter().filter(|v| v.is_finite()) {
+        count[to_bin(v)] += 1;
+    }
+    for &i in filled {
+        if let Some(v) = coord(i) {
+            if v >= lo && v <= hi {
+                count[to_bin(v)] += 1;
+            }
+        }
+    }
+    let mut sorted: Vec<usize> = count.iter().copied().filter(|&c| c > 0).collect();
+    sorted.sort_unstable();
+    let med = sorted[sorted.len() / 2] as f64;
+    let neck: Vec<bool> = count.iter().map(|&c| (c as f64) < 0.12 * med).collect();
+    // Cut positions: neck runs with at least 3 cm of full columns on one side
+    // and a few full columns on the other (slivers of a neighbour are cut off too).
+    let min_side = (0.03 / bin) as usize;
+    let min_sliver = 2usize;
+    let mut cuts: Vec<f64> = Vec::new();
+    let mut b = 0;
+    let mut last_cut_end = 0usize;
+    while b < nb {
+        if neck[b] {
+            let start = b;
+            while b < nb && neck[b] {
+                b += 1;
+            }
+            let left_full = (last_cut_end..start).filter(|&q| !neck[q]).count();
+            let right_full = (b..nb).filter(|&q| !neck[q]).count();
+            let ok = (left_full >= min_side && right_full >= min_sliver) || (left_full >= min_sliver && right_full >= min_side);
+            if ok {
+                cuts.push(lo + (start + b) as f64 / 2.0 * bin);
+                last_cut_end = b;
+            }
+        } else {
+            b += 1;
+        }
+    }
+    if cuts.is_empty() {
+        return vec![cells];
+    }
+    let mut parts = vec![Vec::new(); cuts.len() + 1];
+    for (&c, &v) in cells.iter().zip(&a) {
+        let p = cuts.iter().filter(|&&x| v > x).count();
+        parts[p].push(c);
+    }
+    parts
+}
+
+fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u32>, vertical: bool, kind: PlaneKind, up: &Vec3) -> Option<Surface> {
+    let n = cells.len();
+    let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
+    let mean = pts.clone().fold(Vec3::zeros(), |a, p| a + p) / n as f64;
+    let (plane, rms) = fit_kind(pts, kind, Some(up))?;
+    let plane = plane.facing_origin();
+    let (hx, vx) = plane_axes(&plane.normal, up);
+    let (mut a0, mut a1, mut b0, mut b1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut area = 0.0;
+    let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
+    for &i in &cells {
+        let p = grid.point(i as usize)?;
+        let (a, b) = (p.dot(&hx), p.dot(&vx));
+        a0 = a0.min(a);
+        a1 = a1.max(a);
+        b0 = b0.min(b);
+        b1 = b1.max(b);
+        let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
+        area += p.z * p.z * inv_f / cos;
+    }
+    Some(Surface {
+        plane_index,
+        plane,
+        cells,
+        filled,
+        vertical,
+        role: Role::Other,
+        centroid: mean,
+        width: a1 - a0,
+        height: b1 - b0,
+        area,
+        rms,
+    })
+}

@@ -1,0 +1,66 @@
+//! Accuracy over a fixed set of seeded simulator scenes (the targets:
+//! mean grasp error ≤ 3 mm and ≤ 0.5°, none beyond 10 mm or 3°).
+
+use kitpick_geometry::{orientation_error, translation_error};
+use kitpick_perception::{locate, LocateConfig};
+use kitpick_sim::{ShelfScene, ShelfSceneConfig};
+
+struct Stats {
+    t: Vec<f64>,
+    r: Vec<f64>,
+    misses: Vec<u64>,
+}
+
+fn run(seeds: std::ops::Range<u64>, cfg: &ShelfSceneConfig) -> Stats {
+    let lcfg = LocateConfig::default();
+    let mut st = Stats { t: vec![], r: vec![], misses: vec![] };
+    for seed in seeds {
+        let scene = ShelfScene::generate(seed, cfg);
+        let frame = scene.render();
+        let loc = locate(&frame.cloud, scene.up_in_camera(), &lcfg).unwrap();
+        match loc.container {
+            Some(c) => {
+                let truth = scene.t_camera_grasp();
+                let (te, re) = (translation_error(&truth, &c.t_camera_grasp), orientation_error(&truth, &c.t_camera_grasp));
+                if te > 0.006 || re > 1f64.to_radians() {
+                    let d = c.t_camera_grasp.translation.vector - truth.translation.vector;
+                    eprintln!("seed {seed}: {:.1} mm {:.2}° d=({:.1},{:.1},{:.1}) mm strap={} conf={:.2} w={:.3}/{:.3}", te * 1e3, re.to_degrees(), d.x*1e3, d.y*1e3, d.z*1e3, scene.has_strap, c.confidence, c.width, scene.target_size.0);
+                }
+                st.t.push(te);
+                st.r.push(re);
+            }
+            None => {
+                eprintln!("seed {seed}: no container: {:?}", loc.reason);
+                st.misses.push(seed)
+            }
+        }
+    }
+    st
+}
+
+fn summary(name: &str, s: &Stats) -> (f64, f64, f64, f64) {
+    let n = s.t.len().max(1) as f64;
+    let mt = s.t.iter().sum::<f64>() / n;
+    let mr = s.r.iter().sum::<f64>() / n;
+    let xt = s.t.iter().cloned().fold(0.0, f64::max);
+    let xr = s.r.iter().cloned().fold(0.0, f64::max);
+    println!(
+        "{name}: {} scenes, {} found, mean {:.2} mm / {:.3}°, max {:.2} mm / {:.3}°",
+        s.t.len() + s.misses.len(),
+        s.t.len(),
+        mt * 1e3,
+        mr.to_degrees(),
+        xt * 1e3,
+        xr.to_degrees()
+    );
+    (mt, mr, xt, xr)
+}
+
+#[test]
+fn hand_tof_scenes_meet_the_targets() {
+    let s = run(0..200, &ShelfSceneConfig::default());
+    let (mt, mr, xt, xr) = summary("hand ToF σ=2mm", &s);
+    assert!(s.misses.is_empty(), "missed seeds {:?}", s.misses);
+    assert!(mt <= 0.003 && mr <= 0.5f64.to_radians(), "mean error too large");
+    assert!(xt <= 0.010 && xr <= 3f64.to_radians(), "an answer is off by more than 10 mm or 3°");
+}
