@@ -34,6 +34,9 @@ pub struct LocateArgs {
     /// With --demo: a 640×480 camera instead of the 224×171 hand ToF.
     #[arg(long, requires = "demo")]
     vga: bool,
+    /// With --demo: an ideal sensor (no noise, dropouts or flying pixels), to check for biases.
+    #[arg(long, requires = "demo")]
+    ideal: bool,
     /// With --demo: also write the simulated cloud to this PCD file (binary_compressed).
     #[arg(long, value_name = "FILE.pcd", requires = "demo")]
     save_cloud: Option<PathBuf>,
@@ -89,7 +92,7 @@ pub fn run(a: LocateArgs) -> ExitCode {
         }
         depth_to_cloud(&img, &k, a.depth_scale)
     } else {
-        let cfg = ShelfSceneConfig { vga: a.vga, ..ShelfSceneConfig::default() };
+        let cfg = ShelfSceneConfig { vga: a.vga, ideal: a.ideal, ..ShelfSceneConfig::default() };
         let scene = ShelfScene::generate(a.seed, &cfg);
         let frame = scene.render();
         truth = Some(scene.t_camera_grasp());

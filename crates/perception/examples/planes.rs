@@ -9,7 +9,7 @@ fn main() {
     println!("k fitted {:?} true {:?}", g.k, f.intrinsics);
     let cfg = ransac::RansacConfig::default();
     let planes = ransac::find_planes(&g, &cfg, Some(s.up_in_camera()));
-    let labels = regions::label_cells(&g, &planes, &cfg.threshold);
+    let labels = regions::label_cells(&g, &planes, &cfg.threshold, 0.045);
     for (k, p) in planes.iter().enumerate() {
         let mut hist = std::collections::BTreeMap::new();
         for (i, &l) in labels.iter().enumerate() {

@@ -153,12 +153,26 @@ struct Line {
     n: usize,
 }
 
-/// Least squares with two rounds of outlier trimming (dropouts and flying
-/// pixels give a few samples one pixel off).
+/// Robust straight-edge fit. Starts from the median (edges of an upright
+/// container are axis-aligned in the gravity frame, so slope 0 is the right
+/// prior and a median is immune to a minority of stray samples, e.g. from a
+/// neighbour's sliver), then least squares with outlier trimming (dropouts
+/// and flying pixels give a few samples a pixel off).
 fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
-    let mut use_: Vec<(f64, f64)> = samples.to_vec();
+    if samples.len() < 3 {
+        return None;
+    }
+    let mut ys: Vec<f64> = samples.iter().map(|p| p.1).collect();
+    ys.sort_by(f64::total_cmp);
+    let (mut m, mut c) = (0.0, ys[ys.len() / 2]);
     let mut line = None;
-    for round in 0..3 {
+    for _ in 0..4 {
+        let res: Vec<f64> = samples.iter().map(|p| p.1 - (m * p.0 + c)).collect();
+        let mut abs: Vec<f64> = res.iter().map(|r| r.abs()).collect();
+        abs.sort_by(f64::total_cmp);
+        let mad = abs[abs.len() / 2] * 1.4826;
+        let keep = (3.0 * mad).min(4.0 * floor) + floor;
+        let use_: Vec<(f64, f64)> = samples.iter().zip(&res).filter(|(_, r)| r.abs() <= keep).map(|(p, _)| *p).collect();
         if use_.len() < 3 {
             return line;
         }
@@ -166,25 +180,18 @@ fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
         let (sx, sy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
         let (mx, my) = (sx / n, sy / n);
         let (sxx, sxy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + (p.0 - mx).powi(2), a.1 + (p.0 - mx) * (p.1 - my)));
-        let m = if sxx > 1e-12 { sxy / sxx } else { 0.0 };
-        let c = my - m * mx;
-        let res: Vec<f64> = use_.iter().map(|p| p.1 - (m * p.0 + c)).collect();
-        let rms = (res.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+        m = if sxx > 1e-12 { sxy / sxx } else { 0.0 };
+        c = my - m * mx;
+        let rms = (use_.iter().map(|p| (p.1 - (m * p.0 + c)).powi(2)).sum::<f64>() / n).sqrt();
         line = Some(Line { m, c, rms, n: use_.len() });
-        if round == 2 {
-            break;
-        }
-        let mut abs: Vec<f64> = res.iter().map(|r| r.abs()).collect();
-        abs.sort_by(f64::total_cmp);
-        let mad = abs[abs.len() / 2] * 1.4826;
-        let keep = 3.0 * mad + floor;
-        use_ = use_.iter().zip(&res).filter(|(_, r)| r.abs() <= keep).map(|(p, _)| *p).collect();
     }
     line
 }
 
 /// Fits the container front's edges and the grasp pose.
 pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Result<ContainerEstimate, String> {
+    // An exactly vertical front (snapped to gravity) stands upright.
+    let vertical = s.plane.normal.dot(up).abs() < 1e-6;
     let pl = s.plane;
     let n = pl.normal;
     let (hx, vx) = plane_axes(&n, up);
@@ -326,7 +333,7 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
     // container is visibly tilted.
     let z_g = -n;
     let edge_dir = (corners[1] - corners[0]).normalize();
-    let y_g = if edge_dir.dot(&hx).acos() < 5f64.to_radians() { -vx } else { z_g.cross(&edge_dir) };
+    let y_g = if vertical || edge_dir.dot(&hx).acos() < 5f64.to_radians() { -vx } else { z_g.cross(&edge_dir) };
     let x_g = y_g.cross(&z_g);
     let t_camera_grasp = pose_from_axes(x_g, y_g, z_g, grasp);
     // Confidence: enough points, a flat surface, a well-sampled straight top

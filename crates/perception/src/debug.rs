@@ -37,7 +37,12 @@ pub fn render(loc: &Localization) -> RgbImage {
             let i = v * gw + u;
             let p = loc.grid_points[i];
             let c = match loc.cell_surface[i] {
-                s if (s as usize) < loc.planes.len() => role_colour(loc.planes[s as usize].role),
+                s if (s as usize) < loc.planes.len() => {
+                    // Same hue per role, a different shade per surface.
+                    let base = role_colour(loc.planes[s as usize].role);
+                    let f = 0.55 + 0.45 * (((s as usize * 7) % 11) as f64 / 10.0);
+                    Rgb(base.0.map(|c| (c as f64 * f) as u8))
+                }
                 _ if p[2].is_finite() => {
                     let t = ((p[2] - zmin) / (zmax - zmin).max(1e-6)).clamp(0.0, 1.0);
                     let g = (200.0 - 150.0 * t) as u8;

@@ -65,6 +65,10 @@ pub struct PlaneReport {
     pub inliers: usize,
     /// Its role.
     pub role: Role,
+    /// Extent along the gravity-horizontal in-plane axis, metres.
+    pub width: f64,
+    /// Extent along the in-plane up axis, metres.
+    pub height: f64,
 }
 
 /// The result of [`locate`].
@@ -121,7 +125,7 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     }
     let planes = ransac::find_planes(&grid, &cfg.ransac, Some(up));
     lap("ransac", &mut timing);
-    let labels = regions::label_cells(&grid, &planes, &cfg.ransac.threshold);
+    let labels = regions::label_cells(&grid, &planes, &cfg.ransac.threshold, cfg.surfaces.max_fill);
     lap("label", &mut timing);
     let mut surfaces = regions::extract_surfaces(&grid, &planes, &labels, &cfg.ransac.threshold, &up, &cfg.surfaces);
     surfaces.sort_by(|a, b| b.cells.len().cmp(&a.cells.len()));
@@ -143,7 +147,7 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     }
     let planes = surfaces
         .iter()
-        .map(|s| PlaneReport { normal: s.plane.normal, d: s.plane.d, inliers: s.cells.len(), role: s.role })
+        .map(|s| PlaneReport { normal: s.plane.normal, d: s.plane.d, inliers: s.cells.len(), role: s.role, width: s.width, height: s.height })
         .collect();
     timing.push(("total", t0.elapsed().as_secs_f64() * 1e3));
     Ok(Localization {

@@ -83,14 +83,38 @@ pub fn plane_axes(n: &Vec3, up: &Vec3) -> (Vec3, Vec3) {
 /// surface that merely lies in its band (e.g. where two fronts' planes cross),
 /// so surfaces are not speckled with foreign labels. Returns `u8::MAX` for
 /// unassigned cells.
-pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold) -> Vec<u8> {
+pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill: f64) -> Vec<u8> {
     let mut labels = vec![u8::MAX; grid.pts.len()];
     let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut stack: Vec<usize> = Vec::new();
     for k in order {
         let pl = planes[k].plane;
-        let within = |i: usize| grid.point(i).is_some_and(|p| pl.signed_distance(&p).abs() < thr.at(p.z));
+        // A cell joins when it is in the band and at least 3 of its 4
+        // neighbours are in the band or in front of it (outside the image
+        // counts as support). A one-pixel bridge of flying pixels across a gap
+        // has only 2 such neighbours, so growth does not leak into the
+        // coplanar neighbour; a strap in front does not stop it.
+        let band = |i: usize| -> i8 {
+            match grid.point(i) {
+                Some(p) => {
+                    let sd = pl.signed_distance(&p);
+                    let t = thr.at(p.z);
+                    if sd.abs() < t {
+                        1
+                    } else if sd > 0.0 {
+                        2
+                    } else {
+                        0
+                    }
+                }
+                None => 0,
+            }
+        };
+        let within = |i: usize| {
+            band(i) == 1
+                && [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().filter(|&&(du, dv)| grid.step(i, du, dv).is_none_or(|j| band(j) != 0)).count() >= 3
+        };
         for &s in &planes[k].seeds {
             let s = s as usize;
             if labels[s] == u8::MAX && within(s) {
@@ -100,11 +124,24 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold) -> Vec<u
         }
         while let Some(i) = stack.pop() {
             for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                if let Some(j) = grid.step(i, du, dv) {
-                    if labels[j] == u8::MAX && within(j) {
-                        labels[j] = k as u8;
-                        stack.push(j);
+                let Some(mut j) = grid.step(i, du, dv) else { continue };
+                // Jump over a short run of occluders (a strap or cable in
+                // front): the surface goes on behind it.
+                if band(j) == 2 {
+                    let z = grid.pts[i][2] as f64;
+                    let max_run = (max_fill * grid.k.fx / z.max(0.05)).ceil() as usize;
+                    let mut steps = 1;
+                    while steps <= max_run && band(j) == 2 {
+                        match grid.step(j, du, dv) {
+                            Some(n) => j = n,
+                            None => break,
+                        }
+                        steps += 1;
                     }
+                }
+                if labels[j] == u8::MAX && within(j) {
+                    labels[j] = k as u8;
+                    stack.push(j);
                 }
             }
         }
@@ -252,7 +289,7 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             if cells.len() < cfg.min_points {
                 continue;
             }
-            for part in neck_split(grid, &pl, up, cells, &fill) {
+            for part in neck_split(grid, &pl, up, thr, cells, &fill) {
                 if part.len() >= cfg.min_points {
                     if let Some(s) = make_surface(grid, k, part, fill.clone(), true, fp.kind, up) {
                         out.push(s);
@@ -275,27 +312,46 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
     out
 }
 
-/// Splits a component where its column profile (points per slice along the
-/// gravity-horizontal axis) drops to almost nothing between full columns.
-fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
-    let (hx, _) = plane_axes(&pl.normal, up);
+/// Splits a component first across its columns (slices along the
+/// gravity-horizontal axis: gaps between containers), then across its rows
+/// (two shelf fronts joined by something standing between them).
+fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
+    let (hx, vx) = plane_axes(&pl.normal, up);
+    let mut out = Vec::new();
+    for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled) {
+        out.extend(neck_split_axis(grid, pl, &vx, None, part, filled));
+    }
+    out
+}
+
+/// Splits where the profile of points per slice along `axis` has a valley
+/// far below the fullest slices on both sides (or, with `groove`, a slice
+/// whose points lie behind the plane on average).
+fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Threshold>, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
     let coord = |i: u32| -> Option<f64> {
         let r = grid.ray(i as usize);
-        pl.intersect_ray_from_origin(&r).map(|q| q.dot(&hx))
+        pl.intersect_ray_from_origin(&r).map(|q| q.dot(axis))
     };
     let a: Vec<f64> = cells.iter().map(|&i| coord(i).unwrap_or(f64::NAN)).collect();
     let (lo, hi) = a.iter().filter(|v| v.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
-    if !(hi - lo > 0.12) {
+    if !(hi - lo > 0.06) {
         return vec![cells];
     }
-    // Slices about 1.5 pixels wide at this distance.
+    // Slices one pixel wide at this distance.
     let z = -pl.d / pl.normal.z.abs().max(0.2);
-    let bin = (1.5 * z.abs() / grid.k.fx).max(1e-4);
+    let bin = (z.abs() / grid.k.fx).max(1e-4);
     let nb = (((hi - lo) / bin) as usize + 1).min(4096);
     let mut count = vec![0usize; nb];
+    let mut res_sum = vec![0.0f64; nb];
     let to_bin = |v: f64| (((v - lo) / bin) as usize).min(nb - 1);
-    for &v in a.iter().filter(|v| v.is_finite()) {
-        count[to_bin(v)] += 1;
+    for (&v, &c) in a.iter().zip(&cells) {
+        if v.is_finite() {
+            let b = to_bin(v);
+            count[b] += 1;
+            if let Some(p) = grid.point(c as usize) {
+                res_sum[b] += pl.signed_distance(&p);
+            }
+        }
     }
     for &i in filled {
         if let Some(v) = coord(i) {
@@ -304,10 +360,28 @@ fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, cells: Vec<u32>, filled: &[u32
             }
         }
     }
-    let mut sorted: Vec<usize> = count.iter().copied().filter(|&c| c > 0).collect();
-    sorted.sort_unstable();
-    let med = sorted[sorted.len() / 2] as f64;
-    let neck: Vec<bool> = count.iter().map(|&c| (c as f64) < 0.12 * med).collect();
+    // Valley test against the fullest slice on each side.
+    let mut pre = vec![0usize; nb];
+    let mut suf = vec![0usize; nb];
+    for b in 0..nb {
+        pre[b] = count[b].max(if b > 0 { pre[b - 1] } else { 0 });
+    }
+    for b in (0..nb).rev() {
+        suf[b] = count[b].max(if b + 1 < nb { suf[b + 1] } else { 0 });
+    }
+    // A groove: through a gap of a few mm between two coplanar fronts the
+    // camera sees a side face just behind them, inside the band; one point of
+    // it is noise, a whole column of it lies behind the plane on average.
+    let groove_depth = groove.map(|t| 0.3 * t.at(z.abs()));
+    let neck: Vec<bool> = (0..nb)
+        .map(|b| {
+            let c = count[b] as f64;
+            let side = pre[b].min(suf[b]) as f64;
+            let valley = c < 0.15 * side;
+            let grooved = groove_depth.is_some_and(|g| c >= 0.3 * side && res_sum[b] / c < -g);
+            valley || grooved
+        })
+        .collect();
     // Cut positions: neck runs with at least 3 cm of full columns on one side
     // and a few full columns on the other (slivers of a neighbour are cut off too).
     let min_side = (0.03 / bin) as usize;
@@ -350,19 +424,25 @@ fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u3
     let (plane, rms) = fit_kind(pts, kind, Some(up))?;
     let plane = plane.facing_origin();
     let (hx, vx) = plane_axes(&plane.normal, up);
-    let (mut a0, mut a1, mut b0, mut b1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    // Extents from the 1st to the 99th percentile: a few stray points must
+    // not turn a shelf-front band into a tall surface.
+    let mut av: Vec<f64> = Vec::with_capacity(n);
+    let mut bv: Vec<f64> = Vec::with_capacity(n);
     let mut area = 0.0;
     let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
     for &i in &cells {
         let p = grid.point(i as usize)?;
-        let (a, b) = (p.dot(&hx), p.dot(&vx));
-        a0 = a0.min(a);
-        a1 = a1.max(a);
-        b0 = b0.min(b);
-        b1 = b1.max(b);
+        av.push(p.dot(&hx));
+        bv.push(p.dot(&vx));
         let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
         area += p.z * p.z * inv_f / cos;
     }
+    let spread = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let k = v.len() / 100;
+        v[v.len() - 1 - k] - v[k]
+    };
+    let (a_ext, b_ext) = (spread(&mut av), spread(&mut bv));
     Some(Surface {
         plane_index,
         plane,
@@ -371,8 +451,8 @@ fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u3
         vertical,
         role: Role::Other,
         centroid: mean,
-        width: a1 - a0,
-        height: b1 - b0,
+        width: a_ext,
+        height: b_ext,
         area,
         rms,
     })

@@ -64,3 +64,11 @@ fn hand_tof_scenes_meet_the_targets() {
     assert!(mt <= 0.003 && mr <= 0.5f64.to_radians(), "mean error too large");
     assert!(xt <= 0.010 && xr <= 3f64.to_radians(), "an answer is off by more than 10 mm or 3°");
 }
+
+#[test]
+fn ideal_sensor_has_no_bias() {
+    let s = run(0..100, &ShelfSceneConfig { ideal: true, strap_probability: 0.0, ..ShelfSceneConfig::default() });
+    let (mt, mr, _, _) = summary("ideal sensor", &s);
+    assert!(s.misses.is_empty());
+    assert!(mt <= 0.0015 && mr <= 0.1f64.to_radians());
+}

@@ -33,6 +33,8 @@ pub struct ShelfSceneConfig {
     pub vga: bool,
     /// Range noise σ at 0.4 m, metres (None: the camera's default).
     pub sigma_at_0_4: Option<f64>,
+    /// An ideal sensor: no noise, dropouts or flying pixels (for bias checks).
+    pub ideal: bool,
 }
 
 impl Default for ShelfSceneConfig {
@@ -48,6 +50,7 @@ impl Default for ShelfSceneConfig {
             strap_probability: 0.25,
             vga: false,
             sigma_at_0_4: None,
+            ideal: false,
         }
     }
 }
@@ -166,7 +169,9 @@ impl ShelfScene {
         let down = fwd.cross(&right);
         let t_world_camera = pose_from_axes(right, down, fwd, cam_pos);
         let mut camera = if cfg.vga { DepthCamera::vga(t_world_camera) } else { DepthCamera::hand_tof(t_world_camera) };
-        if let Some(s) = cfg.sigma_at_0_4 {
+        if cfg.ideal {
+            camera.noise = TofNoise::none();
+        } else if let Some(s) = cfg.sigma_at_0_4 {
             camera.noise = TofNoise { sigma_at_0_4: s, ..camera.noise };
         }
         ShelfScene { scene, camera, target, t_world_grasp, target_size: (w, h), has_strap, seed }
