@@ -21,5 +21,9 @@ fn main() {
         }
         None => println!("none: {:?}", loc.reason),
     }
-    for p in &loc.planes { println!("{:?} {} n=({:.3},{:.3},{:.3}) d={:.3} w={:.3} h={:.3}", p.role, p.inliers, p.normal.x, p.normal.y, p.normal.z, p.d, p.width, p.height); }
+    for (k, p) in loc.planes.iter().enumerate() {
+        let mut h = std::collections::BTreeMap::new();
+        for (i, &cs) in loc.cell_surface.iter().enumerate() { if cs == k as u32 { *h.entry(f.labels[i]).or_insert(0) += 1; } }
+        print!("{h:?} "); println!("{:?} {} n=({:.3},{:.3},{:.3}) d={:.3} w={:.3} h={:.3}", p.role, p.inliers, p.normal.x, p.normal.y, p.normal.z, p.d, p.width, p.height); }
 }
+

@@ -127,7 +127,8 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     lap("ransac", &mut timing);
     let labels = regions::label_cells(&grid, &planes, &cfg.ransac.threshold, cfg.surfaces.max_fill);
     lap("label", &mut timing);
-    let mut surfaces = regions::extract_surfaces(&grid, &planes, &labels, &cfg.ransac.threshold, &up, &cfg.surfaces);
+    let surfaces = regions::extract_surfaces(&grid, &planes, &labels, &cfg.ransac.threshold, &up, &cfg.surfaces);
+    let mut surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
     surfaces.sort_by(|a, b| b.cells.len().cmp(&a.cells.len()));
     lap("surfaces", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &up, &cfg.container);

@@ -255,6 +255,35 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
         for u in 0..w {
             fill_runs(h, w, u, &mut mask, &mut filled);
         }
+        // Morphological opening (3×3 cross): removes strips one or two
+        // pixels thick, e.g. where the band crosses the shelf board right in
+        // front of the container, while a rectangle keeps its straight edges.
+        let in_mask = |j: Option<usize>, m: &[bool]| j.is_none_or(|j| m[j]);
+        let eroded: Vec<u32> = members
+            .iter()
+            .chain(filled.iter())
+            .copied()
+            .filter(|&i| {
+                let i = i as usize;
+                mask[i] && [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().all(|&(du, dv)| in_mask(grid.step(i, du, dv), &mask))
+            })
+            .collect();
+        let mut keep = vec![false; 0];
+        keep.resize(n_cells, false);
+        for &i in &eroded {
+            let i = i as usize;
+            keep[i] = true;
+            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
+                if let Some(j) = grid.step(i, du, dv) {
+                    if mask[j] {
+                        keep[j] = true;
+                    }
+                }
+            }
+        }
+        for &i in members.iter().chain(filled.iter()) {
+            mask[i as usize] = keep[i as usize];
+        }
         // Connected components (4-connected) over core + filled cells.
         let mut stack: Vec<usize> = Vec::new();
         let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
@@ -319,9 +348,94 @@ fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u3
     let (hx, vx) = plane_axes(&pl.normal, up);
     let mut out = Vec::new();
     for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled) {
-        out.extend(neck_split_axis(grid, pl, &vx, None, part, filled));
+        for p2 in kink_split(grid, pl, &hx, part, 3) {
+            out.extend(neck_split_axis(grid, pl, &vx, None, p2, filled));
+        }
     }
     out
+}
+
+/// Splits a vertical surface in two where two planes fit far better than
+/// one. Seen from above a vertical surface is a line; a RANSAC band that
+/// straddles a container and a neighbour standing a little deeper (or turned
+/// a few degrees) is two line pieces. Moments per slice make every split
+/// position O(1) to test.
+fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize) -> Vec<Vec<u32>> {
+    let n_h = pl.normal;
+    let pts: Vec<(f64, f64)> = cells.iter().map(|&c| grid.point(c as usize).map(|p| (p.dot(hx), p.dot(&n_h))).unwrap_or((f64::NAN, f64::NAN))).collect();
+    let (lo, hi) = pts.iter().filter(|p| p.0.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
+    if depth == 0 || !(hi - lo > 0.08) || cells.len() < 100 {
+        return vec![cells];
+    }
+    let bin = 0.005;
+    let nb = (((hi - lo) / bin) as usize + 1).min(2048);
+    // Per-slice moments: n, Σu, Σw, Σuu, Σuw, Σww.
+    let mut m = vec![[0.0f64; 6]; nb];
+    for &(u, w) in &pts {
+        if !u.is_finite() {
+            continue;
+        }
+        let b = (((u - lo) / bin) as usize).min(nb - 1);
+        let e = &mut m[b];
+        e[0] += 1.0;
+        e[1] += u;
+        e[2] += w;
+        e[3] += u * u;
+        e[4] += u * w;
+        e[5] += w * w;
+    }
+    let sse = |e: &[f64; 6]| -> f64 {
+        let n = e[0];
+        if n < 3.0 {
+            return 0.0;
+        }
+        let (mu, mw) = (e[1] / n, e[2] / n);
+        let (cuu, cuw, cww) = (e[3] / n - mu * mu, e[4] / n - mu * mw, e[5] / n - mw * mw);
+        let tr = cuu + cww;
+        let disc = ((cuu - cww).powi(2) + 4.0 * cuw * cuw).sqrt();
+        (n * (tr - disc) / 2.0).max(0.0)
+    };
+    let add = |a: &[f64; 6], b: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| a[k] + b[k]) };
+    let sub = |a: &[f64; 6], b: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| a[k] - b[k]) };
+    let total = m.iter().fold([0.0; 6], |a, e| add(&a, e));
+    let sse1 = sse(&total);
+    let min_bins = (0.03 / bin) as usize;
+    let mut left = [0.0; 6];
+    let mut best: Option<(f64, usize)> = None;
+    for b in 0..nb {
+        left = add(&left, &m[b]);
+        if b + 1 < min_bins || nb - (b + 1) < min_bins {
+            continue;
+        }
+        let right = sub(&total, &left);
+        if left[0] < 30.0 || right[0] < 30.0 {
+            continue;
+        }
+        let s2 = sse(&left) + sse(&right);
+        if best.is_none_or(|(bs, _)| s2 < bs) {
+            best = Some((s2, b));
+        }
+    }
+    // Two planes must explain the points far better than one, beyond a
+    // 0.5 mm noise floor (an ideal sensor has no noise to compare against).
+    let floor = total[0] * 0.25e-6;
+    match best {
+        Some((s2, b)) if sse1 > 2.0 * (s2 + floor) => {
+            let cut = lo + (b + 1) as f64 * bin;
+            let (mut l, mut r) = (Vec::new(), Vec::new());
+            for (&c, p) in cells.iter().zip(&pts) {
+                if p.0 < cut {
+                    l.push(c);
+                } else {
+                    r.push(c);
+                }
+            }
+            let mut out = kink_split(grid, pl, hx, l, depth - 1);
+            out.extend(kink_split(grid, pl, hx, r, depth - 1));
+            out
+        }
+        _ => vec![cells],
+    }
 }
 
 /// Splits where the profile of points per slice along `axis` has a valley
@@ -406,6 +520,23 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
             b += 1;
         }
     }
+    if cuts.is_empty() && groove.is_none() {
+        // Across rows, a step in width is two objects: a shelf front (the
+        // full view wide) under a narrower front that stands in its plane.
+        let k = ((0.02 / bin) as usize).max(2);
+        let mean = |r: std::ops::Range<usize>| r.clone().map(|b| count[b] as f64).sum::<f64>() / r.len().max(1) as f64;
+        let mut best: Option<(f64, usize)> = None;
+        for b in k..nb.saturating_sub(k) {
+            let (l, r) = (mean(b - k..b), mean(b..b + k));
+            let ratio = l.max(r) / l.min(r).max(1.0);
+            if ratio > 3.0 && best.is_none_or(|(q, _)| ratio > q) {
+                best = Some((ratio, b));
+            }
+        }
+        if let Some((_, b)) = best {
+            cuts.push(lo + b as f64 * bin);
+        }
+    }
     if cuts.is_empty() {
         return vec![cells];
     }
@@ -456,4 +587,109 @@ fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u3
         area,
         rms,
     })
+}
+
+/// Merges touching vertical surfaces that lie in one plane. Two RANSAC
+/// planes a degree apart can both pass through one container front (one of
+/// them a compromise with a neighbour); region growing then gives each part
+/// of the front to a different plane. Merged surfaces are split again at
+/// necks and grooves, so a neighbour that came along is cut off again.
+pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: &Vec3) -> Vec<Surface> {
+    let n = surfaces.len();
+    if n < 2 {
+        return surfaces;
+    }
+    let mut owner = vec![u32::MAX; grid.pts.len()];
+    for (k, s) in surfaces.iter().enumerate() {
+        for &c in &s.cells {
+            owner[c as usize] = k as u32;
+        }
+    }
+    let mut touch: std::collections::HashMap<(u32, u32), usize> = std::collections::HashMap::new();
+    for (k, s) in surfaces.iter().enumerate() {
+        if !s.vertical {
+            continue;
+        }
+        for &c in &s.cells {
+            for (du, dv) in [(1, 0), (0, 1)] {
+                if let Some(j) = grid.step(c as usize, du, dv) {
+                    let o = owner[j];
+                    if o != u32::MAX && o != k as u32 && surfaces[o as usize].vertical {
+                        *touch.entry((o.min(k as u32), o.max(k as u32))).or_insert(0) += 1;
+                    }
+                }
+            }
+        }
+    }
+    let mean_dist = |from: &Surface, to: &Surface| -> f64 {
+        let step = (from.cells.len() / 300).max(1);
+        let (mut s, mut m) = (0.0, 0usize);
+        for &c in from.cells.iter().step_by(step) {
+            if let Some(p) = grid.point(c as usize) {
+                s += to.plane.signed_distance(&p).abs() / thr.at(p.z);
+                m += 1;
+            }
+        }
+        if m == 0 {
+            f64::MAX
+        } else {
+            s / m as f64
+        }
+    };
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(p: &mut [usize], i: usize) -> usize {
+        let mut r = i;
+        while p[r] != r {
+            r = p[r];
+        }
+        let mut i = i;
+        while p[i] != r {
+            let nx = p[i];
+            p[i] = r;
+            i = nx;
+        }
+        r
+    }
+    let mut pairs: Vec<((u32, u32), usize)> = touch.into_iter().filter(|(_, c)| *c >= 8).collect();
+    pairs.sort();
+    let mut merged_any = false;
+    for ((a, b), _) in pairs {
+        let (sa, sb) = (&surfaces[a as usize], &surfaces[b as usize]);
+        let parallel = sa.plane.normal.dot(&sb.plane.normal) > 2.5f64.to_radians().cos();
+        if parallel && mean_dist(sb, sa) < 0.35 && mean_dist(sa, sb) < 0.35 {
+            let (ra, rb) = (find(&mut parent, a as usize), find(&mut parent, b as usize));
+            if ra != rb {
+                parent[rb] = ra;
+                merged_any = true;
+            }
+        }
+    }
+    if !merged_any {
+        return surfaces;
+    }
+    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = std::collections::BTreeMap::new();
+    for k in 0..n {
+        let r = find(&mut parent, k);
+        groups.entry(r).or_default().push(k);
+    }
+    let mut slots: Vec<Option<Surface>> = surfaces.into_iter().map(Some).collect();
+    let mut out = Vec::new();
+    for (_, members) in groups {
+        if members.len() == 1 {
+            out.push(slots[members[0]].take().unwrap());
+            continue;
+        }
+        let parts: Vec<Surface> = members.iter().map(|&k| slots[k].take().unwrap()).collect();
+        let plane_index = parts.iter().max_by_key(|s| s.cells.len()).map(|s| s.plane_index).unwrap_or(0);
+        let cells: Vec<u32> = parts.iter().flat_map(|s| s.cells.iter().copied()).collect();
+        let filled: Vec<u32> = parts.iter().flat_map(|s| s.filled.iter().copied()).collect();
+        let Some(union) = make_surface(grid, plane_index, cells, filled.clone(), true, PlaneKind::Vertical, up) else { continue };
+        let pl = union.plane;
+        for part in neck_split(grid, &pl, up, thr, union.cells, &filled) {
+            if let Some(s) = make_surface(grid, plane_index, part, filled.clone(), true, PlaneKind::Vertical, up) {
+                out.push(s);
+            }
+        }
+    }
+    out
 }
