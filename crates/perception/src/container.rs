@@ -249,9 +249,25 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
                 }
                 continue;
             }
-            if let (Some(a), Some(b)) = (proj(i), proj_ray(j)) {
-                samples[side].push([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
+            let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else { continue };
+            let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            // A mixed (flying) pixel lies between the front and what is
+            // behind it, in proportion to how much of its footprint the front
+            // covers: that fraction places the edge inside the pixel.
+            let mut edge = inner;
+            if let Some(j2) = grid.step(j, du, dv) {
+                if let (Some(q2), Some(c)) = (grid.point(j2), proj_ray(j2)) {
+                    let ray = grid.ray(j);
+                    let z_front = pl.intersect_ray_from_origin(&ray).map(|p| p.z).unwrap_or(f64::NAN);
+                    let (z_q, z_bg) = (q.z, q2.z);
+                    if z_bg - z_front > 3.0 * thr.at(z_bg) && z_q < z_bg - thr.at(z_bg) {
+                        let alpha = ((z_bg - z_q) / (z_bg - z_front)).clamp(0.0, 1.0);
+                        let outer = [(b[0] + c[0]) / 2.0, (b[1] + c[1]) / 2.0];
+                        edge = [inner[0] + alpha * (outer[0] - inner[0]), inner[1] + alpha * (outer[1] - inner[1])];
+                    }
+                }
             }
+            samples[side].push(edge);
         }
     }
     // Keep only the outermost sample per slice along each edge: samples from

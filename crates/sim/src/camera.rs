@@ -129,7 +129,9 @@ impl DepthCamera {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let nz = self.noise;
-        // Flying pixels: a ToF pixel straddling a depth edge averages the two returns.
+        // Flying pixels: a ToF pixel whose footprint straddles a depth edge
+        // returns a mix of the depths it covers (weighted by coverage, found
+        // by 4 × 4 sub-rays), so its depth lies between the two surfaces.
         let mut z_mixed = z.clone();
         if nz.flying > 0.0 {
             for v in 0..h {
@@ -138,19 +140,25 @@ impl DepthCamera {
                     if !z[i].is_finite() {
                         continue;
                     }
-                    let mut far: Option<f64> = None;
                     let nbs = [(u > 0).then(|| i - 1), (u + 1 < w).then(|| i + 1), (v > 0).then(|| i - w), (v + 1 < h).then(|| i + w)];
-                    for j in nbs.into_iter().flatten() {
-                        let zj = z[j];
-                        if zj.is_finite() && (zj - z[i]).abs() > nz.edge_jump && far.is_none_or(|f| (zj - z[i]).abs() > (f - z[i]).abs()) {
-                            far = Some(zj);
+                    let edge = nbs.into_iter().flatten().any(|j| !z[j].is_finite() || (z[j] - z[i]).abs() > nz.edge_jump);
+                    if !edge || rng.gen::<f64>() >= nz.flying {
+                        continue;
+                    }
+                    let (mut sum, mut cnt) = (0.0, 0usize);
+                    for sy in 0..4 {
+                        for sx in 0..4 {
+                            let (fu, fv) = (u as f64 - 0.375 + 0.25 * sx as f64, v as f64 - 0.375 + 0.25 * sy as f64);
+                            let dir = rot * k.ray(fu, fv);
+                            if let Some((t, _, _)) = scene.cast_prepared(&prep, &dir) {
+                                sum += t;
+                                cnt += 1;
+                            }
                         }
                     }
-                    if let Some(zf) = far {
-                        if rng.gen::<f64>() < nz.flying {
-                            let a: f64 = rng.gen();
-                            z_mixed[i] = a * z[i] + (1.0 - a) * zf;
-                        }
+                    // Sub-rays that miss everything return no light: they do not pull the mix.
+                    if cnt > 0 {
+                        z_mixed[i] = sum / cnt as f64;
                     }
                 }
             }
