@@ -87,10 +87,13 @@ pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) 
     let is_band = |s: &Surface| s.height <= cfg.max_shelf_front_height && s.width >= 2.5 * s.height;
     // The nearest front-facing band is the shelf front; every band in its plane is too
     // (after the split it breaks into pieces: this board's front and the one above).
+    // The shelf front is near: the nearest of the front-facing surfaces or
+    // just behind it, never the back panel seen between the containers.
+    let d_near = surfaces.iter().filter(|s| s.vertical && faces_camera(s) && s.cells.len() >= 100).map(|s| s.plane.d).fold(f64::MAX, f64::min);
     let shelf = surfaces
         .iter()
         .enumerate()
-        .filter(|(_, s)| s.vertical && faces_camera(s) && is_band(s))
+        .filter(|(_, s)| s.vertical && faces_camera(s) && is_band(s) && s.plane.d <= d_near + 0.12)
         .min_by(|a, b| a.1.plane.d.total_cmp(&b.1.plane.d))
         .map(|(i, _)| surfaces[i].plane);
     if let Some(sf) = shelf {
@@ -242,15 +245,23 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
             }
             let Some(q) = grid.point(j) else { continue };
             let sd = pl.signed_distance(&q);
-            if sd > -thr.at(q.z) {
-                // In front of the plane or on it but not part of the surface (eroded pixel).
-                if sd > thr.at(q.z) {
-                    occluded[side] += 1;
-                }
+            if sd > thr.at(q.z) {
+                // In front of the plane: the edge is hidden here (strap, shelf front).
+                occluded[side] += 1;
                 continue;
             }
             let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else { continue };
             let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            if sd > -thr.at(q.z) {
+                if side != 0 {
+                    continue;
+                }
+                // In the band but not part of the front, above it: most often the crease
+                // where the top face (seen from above) meets the front, so the
+                // edge lies between the two pixels.
+                samples[side].push(inner);
+                continue;
+            }
             // A mixed (flying) pixel lies between the front and what is
             // behind it, in proportion to how much of its footprint the front
             // covers: that fraction places the edge inside the pixel.

@@ -347,9 +347,9 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
 fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
     let (hx, vx) = plane_axes(&pl.normal, up);
     let mut out = Vec::new();
-    for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled) {
+    for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled, 2) {
         for p2 in kink_split(grid, pl, &hx, part, 3) {
-            out.extend(neck_split_axis(grid, pl, &vx, None, p2, filled));
+            out.extend(neck_split_axis(grid, pl, &vx, None, p2, filled, 2));
         }
     }
     out
@@ -441,7 +441,7 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize)
 /// Splits where the profile of points per slice along `axis` has a valley
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
-fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Threshold>, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
+fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Threshold>, cells: Vec<u32>, filled: &[u32], depth: usize) -> Vec<Vec<u32>> {
     let coord = |i: u32| -> Option<f64> {
         let r = grid.ray(i as usize);
         pl.intersect_ray_from_origin(&r).map(|q| q.dot(axis))
@@ -523,10 +523,13 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
     if cuts.is_empty() && groove.is_none() {
         // Across rows, a step in width is two objects: a shelf front (the
         // full view wide) under a narrower front that stands in its plane.
+        // Both parts must be substantial (a shelf front is 5 cm tall): a
+        // strip of a container's top rows joined to a neighbour is no step.
         let k = ((0.02 / bin) as usize).max(2);
+        let min_part = ((0.035 / bin) as usize).max(k);
         let mean = |r: std::ops::Range<usize>| r.clone().map(|b| count[b] as f64).sum::<f64>() / r.len().max(1) as f64;
         let mut best: Option<(f64, usize)> = None;
-        for b in k..nb.saturating_sub(k) {
+        for b in min_part..nb.saturating_sub(min_part) {
             let (l, r) = (mean(b - k..b), mean(b..b + k));
             let ratio = l.max(r) / l.min(r).max(1.0);
             if ratio > 3.0 && best.is_none_or(|(q, _)| ratio > q) {
@@ -545,7 +548,11 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
         let p = cuts.iter().filter(|&&x| v > x).count();
         parts[p].push(c);
     }
-    parts
+    if depth == 0 {
+        return parts;
+    }
+    // The pieces may hold further necks or steps of their own.
+    parts.into_iter().filter(|p| !p.is_empty()).flat_map(|p| neck_split_axis(grid, pl, axis, groove, p, filled, depth - 1)).collect()
 }
 
 fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u32>, vertical: bool, kind: PlaneKind, up: &Vec3) -> Option<Surface> {
