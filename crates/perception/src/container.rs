@@ -192,7 +192,8 @@ fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
 }
 
 /// Fits the container front's edges and the grasp pose.
-pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Result<ContainerEstimate, String> {
+/// `owner` maps grid cells to surface indices (`u32::MAX` for none); `own` is this surface's index.
+pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Threshold, up: &Vec3) -> Result<ContainerEstimate, String> {
     // An exactly vertical front (snapped to gravity) stands upright.
     let vertical = s.plane.normal.dot(up).abs() < 1e-6;
     let pl = s.plane;
@@ -253,7 +254,10 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
             let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else { continue };
             let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
             if sd > -thr.at(q.z) {
-                if side != 0 {
+                // A coplanar neighbour split off as a surface of its own
+                // borders the front: the edge is between the two pixels.
+                let other_surface = owner.get(j).is_some_and(|&o| o != u32::MAX && o != own);
+                if side != 0 && !other_surface {
                     continue;
                 }
                 // In the band but not part of the front, above it: most often the crease
@@ -279,6 +283,22 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
                 }
             }
             samples[side].push(edge);
+        }
+    }
+    // An edge sample must lie near the front's extent on its side (2nd/98th
+    // percentile, ±3 cm): a sliver of a neighbour on the left has "right
+    // edges" too, far from the front's right edge.
+    let pct = |k: usize, q: f64| -> f64 {
+        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
+    for (side, sm) in samples.iter_mut().enumerate() {
+        let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
+        let near: Vec<[f64; 2]> = sm.iter().copied().filter(|p| sign * (p[k] - extent[side]) > -0.03).collect();
+        if near.len() >= 4 {
+            *sm = near;
         }
     }
     // Keep only the outermost sample per slice along each edge: samples from
@@ -331,8 +351,8 @@ pub fn fit_container(grid: &Grid, s: &Surface, thr: &Threshold, up: &Vec3) -> Re
     let left = fit_side(3);
     let bottom = fit_side(2);
     // Hidden sides fall back to the extreme points (with the top's slope for the bottom).
-    let right = right.unwrap_or(Line { m: 0.0, c: a1 + pitch / 2.0, rms: pitch, n: 0 });
-    let left = left.unwrap_or(Line { m: 0.0, c: a0 - pitch / 2.0, rms: pitch, n: 0 });
+    let right = right.unwrap_or(Line { m: 0.0, c: extent[1] + pitch / 2.0, rms: pitch, n: 0 });
+    let left = left.unwrap_or(Line { m: 0.0, c: extent[3] - pitch / 2.0, rms: pitch, n: 0 });
     let bottom_occluded = bottom.is_none_or(|b| b.n < 4 || occluded[2] > b.n);
     let bottom = match bottom {
         Some(b) if !bottom_occluded => b,

@@ -132,20 +132,20 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     surfaces.sort_by(|a, b| b.cells.len().cmp(&a.cells.len()));
     lap("surfaces", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &up, &cfg.container);
-    let (container, reason) = match chosen {
-        Ok(i) => match container::fit_container(&grid, &surfaces[i], &cfg.ransac.threshold, &up) {
-            Ok(c) => (Some(c), None),
-            Err(e) => (None, Some(e)),
-        },
-        Err(e) => (None, Some(e)),
-    };
-    lap("container", &mut timing);
     let mut cell_surface = vec![u32::MAX; grid.pts.len()];
     for (k, s) in surfaces.iter().enumerate() {
         for &c in &s.cells {
             cell_surface[c as usize] = k as u32;
         }
     }
+    let (container, reason) = match chosen {
+        Ok(i) => match container::fit_container(&grid, &surfaces[i], &cell_surface, i as u32, &cfg.ransac.threshold, &up) {
+            Ok(c) => (Some(c), None),
+            Err(e) => (None, Some(e)),
+        },
+        Err(e) => (None, Some(e)),
+    };
+    lap("container", &mut timing);
     let planes = surfaces
         .iter()
         .map(|s| PlaneReport { normal: s.plane.normal, d: s.plane.d, inliers: s.cells.len(), role: s.role, width: s.width, height: s.height })

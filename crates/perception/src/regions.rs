@@ -451,9 +451,16 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
     if !(hi - lo > 0.06) {
         return vec![cells];
     }
-    // Slices one pixel wide at this distance.
+    // Slices as wide as the widest pixel footprint on the surface (its far,
+    // oblique end), so no slice falls between two pixel columns and looks empty.
     let z = -pl.d / pl.normal.z.abs().max(0.2);
-    let bin = (z.abs() / grid.k.fx).max(1e-4);
+    let footprint = cells
+        .iter()
+        .step_by((cells.len() / 200).max(1))
+        .filter_map(|&c| grid.point(c as usize))
+        .map(|p| (p.z / grid.k.fx) / (pl.normal.dot(&p) / p.norm()).abs().max(0.3))
+        .fold(0.0f64, f64::max);
+    let bin = (1.1 * footprint).max(z.abs() / grid.k.fx).max(1e-4);
     let nb = (((hi - lo) / bin) as usize + 1).min(4096);
     let mut count = vec![0usize; nb];
     let mut res_sum = vec![0.0f64; nb];
