@@ -348,8 +348,12 @@ fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u3
     let (hx, vx) = plane_axes(&pl.normal, up);
     let mut out = Vec::new();
     for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled, 2) {
-        for p2 in kink_split(grid, pl, &hx, part, 3) {
-            out.extend(neck_split_axis(grid, pl, &vx, None, p2, filled, 2));
+        for p2 in kink_split(grid, pl, &hx, &hx, part, 3) {
+            for p3 in neck_split_axis(grid, pl, &vx, None, p2, filled, 2) {
+                // Rows too: a shelf front crossing a turned container's band
+                // joins it from below, as a second plane.
+                out.extend(kink_split(grid, pl, &hx, &vx, p3, 2));
+            }
         }
     }
     out
@@ -360,9 +364,10 @@ fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u3
 /// straddles a container and a neighbour standing a little deeper (or turned
 /// a few degrees) is two line pieces. Moments per slice make every split
 /// position O(1) to test.
-fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize) -> Vec<Vec<u32>> {
+fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>, depth: usize) -> Vec<Vec<u32>> {
     let n_h = pl.normal;
-    let pts: Vec<(f64, f64)> = cells.iter().map(|&c| grid.point(c as usize).map(|p| (p.dot(hx), p.dot(&n_h))).unwrap_or((f64::NAN, f64::NAN))).collect();
+    // (position along the split axis, top-view u, top-view w)
+    let pts: Vec<(f64, f64, f64)> = cells.iter().map(|&c| grid.point(c as usize).map(|p| (p.dot(along), p.dot(hx), p.dot(&n_h))).unwrap_or((f64::NAN, f64::NAN, f64::NAN))).collect();
     let (lo, hi) = pts.iter().filter(|p| p.0.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
     if depth == 0 || !(hi - lo > 0.08) || cells.len() < 100 {
         return vec![cells];
@@ -371,11 +376,11 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize)
     let nb = (((hi - lo) / bin) as usize + 1).min(2048);
     // Per-slice moments: n, Σu, Σw, Σuu, Σuw, Σww.
     let mut m = vec![[0.0f64; 6]; nb];
-    for &(u, w) in &pts {
-        if !u.is_finite() {
+    for &(t, u, w) in &pts {
+        if !t.is_finite() {
             continue;
         }
-        let b = (((u - lo) / bin) as usize).min(nb - 1);
+        let b = (((t - lo) / bin) as usize).min(nb - 1);
         let e = &mut m[b];
         e[0] += 1.0;
         e[1] += u;
@@ -398,8 +403,26 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize)
     let add = |a: &[f64; 6], b: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| a[k] + b[k]) };
     let sub = |a: &[f64; 6], b: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| a[k] - b[k]) };
     let total = m.iter().fold([0.0; 6], |a, e| add(&a, e));
-    let sse1 = sse(&total);
+    // The one-plane (top-view line) fit of all points, as unit normal (nu, nw) and offset c.
+    let line_of = |e: &[f64; 6]| -> (f64, f64, f64) {
+        let n = e[0].max(1.0);
+        let (mu, mw) = (e[1] / n, e[2] / n);
+        let (cuu, cuw, cww) = (e[3] / n - mu * mu, e[4] / n - mu * mw, e[5] / n - mw * mw);
+        let lmin = ((cuu + cww) - ((cuu - cww).powi(2) + 4.0 * cuw * cuw).sqrt()) / 2.0;
+        let (mut nu, mut nw) = if cuw.abs() > 1e-15 { (cuw, lmin - cuu) } else if cuu < cww { (1.0, 0.0) } else { (0.0, 1.0) };
+        let norm = (nu * nu + nw * nw).sqrt().max(1e-15);
+        nu /= norm;
+        nw /= norm;
+        (nu, nw, -(nu * mu + nw * mw))
+    };
+    let (nu, nw, c0) = line_of(&total);
+    // Squared residuals of a part's points against the one-plane fit.
+    let sse_under_union = |e: &[f64; 6]| -> f64 {
+        (nu * nu * e[3] + nw * nw * e[5] + 2.0 * nu * nw * e[4] + 2.0 * c0 * (nu * e[1] + nw * e[2]) + e[0] * c0 * c0).max(0.0)
+    };
     let min_bins = (0.03 / bin) as usize;
+    // 0.5 mm noise floor per point (an ideal sensor has no noise to compare against).
+    let floor = |e: &[f64; 6]| e[0] * 0.25e-6;
     let mut left = [0.0; 6];
     let mut best: Option<(f64, usize)> = None;
     for b in 0..nb {
@@ -411,16 +434,17 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize)
         if left[0] < 30.0 || right[0] < 30.0 {
             continue;
         }
-        let s2 = sse(&left) + sse(&right);
-        if best.is_none_or(|(bs, _)| s2 < bs) {
-            best = Some((s2, b));
+        // How much better a part fits its own plane than the common one; the
+        // worse-served part decides, so a small foreign piece (a shelf front
+        // crossing a turned container's band) is found too.
+        let gain = |e: &[f64; 6]| (sse_under_union(e) + floor(e)) / (sse(e) + floor(e));
+        let g = gain(&left).max(gain(&right));
+        if best.is_none_or(|(bg, _)| g > bg) {
+            best = Some((g, b));
         }
     }
-    // Two planes must explain the points far better than one, beyond a
-    // 0.5 mm noise floor (an ideal sensor has no noise to compare against).
-    let floor = total[0] * 0.25e-6;
     match best {
-        Some((s2, b)) if sse1 > 2.0 * (s2 + floor) => {
+        Some((g, b)) if g > 3.0 => {
             let cut = lo + (b + 1) as f64 * bin;
             let (mut l, mut r) = (Vec::new(), Vec::new());
             for (&c, p) in cells.iter().zip(&pts) {
@@ -430,8 +454,8 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, cells: Vec<u32>, depth: usize)
                     r.push(c);
                 }
             }
-            let mut out = kink_split(grid, pl, hx, l, depth - 1);
-            out.extend(kink_split(grid, pl, hx, r, depth - 1));
+            let mut out = kink_split(grid, pl, hx, along, l, depth - 1);
+            out.extend(kink_split(grid, pl, hx, along, r, depth - 1));
             out
         }
         _ => vec![cells],
