@@ -693,8 +693,13 @@ pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: 
     let mut merged_any = false;
     for ((a, b), _) in pairs {
         let (sa, sb) = (&surfaces[a as usize], &surfaces[b as usize]);
-        let parallel = sa.plane.normal.dot(&sb.plane.normal) > 2.5f64.to_radians().cos();
-        if parallel && mean_dist(sb, sa) < 0.35 && mean_dist(sa, sb) < 0.35 {
+        // A narrow strip's own normal is mostly noise: then only its points'
+        // distance to the wide surface's plane decides.
+        let narrow = sa.width.min(sb.width) < 0.08;
+        let parallel = narrow || sa.plane.normal.dot(&sb.plane.normal) > 2.5f64.to_radians().cos();
+        let (wide, thin) = if sa.width >= sb.width { (sa, sb) } else { (sb, sa) };
+        let close = mean_dist(thin, wide) < 0.35 && (narrow || mean_dist(wide, thin) < 0.35);
+        if parallel && close {
             let (ra, rb) = (find(&mut parent, a as usize), find(&mut parent, b as usize));
             if ra != rb {
                 parent[rb] = ra;
