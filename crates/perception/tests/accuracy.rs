@@ -72,3 +72,34 @@ fn ideal_sensor_has_no_bias() {
     assert!(s.misses.is_empty());
     assert!(mt <= 0.0015 && mr <= 0.1f64.to_radians());
 }
+
+fn within_10mm_3deg(s: &Stats) -> f64 {
+    let ok = s.t.iter().zip(&s.r).filter(|(t, r)| **t <= 0.010 && **r <= 3f64.to_radians()).count();
+    ok as f64 / (s.t.len() + s.misses.len()) as f64
+}
+
+/// σ = 3 mm at 0.4 m (the noisy end of the range): the mean target
+/// holds only loosely and a few scenes (neighbour merged into the front,
+/// strap splitting it) are off by more than 10 mm; this guards what we
+/// reach so a change cannot make it worse unnoticed.
+#[test]
+fn noisier_tof_sigma_3mm() {
+    let s = run(1000..1150, &ShelfSceneConfig { sigma_at_0_4: Some(0.003), ..ShelfSceneConfig::default() });
+    let (mt, mr, _, _) = summary("hand ToF σ=3mm", &s);
+    let frac = within_10mm_3deg(&s);
+    println!("σ=3mm: {:.1} % within 10 mm / 3°", frac * 100.0);
+    assert!(s.misses.is_empty(), "missed seeds {:?}", s.misses);
+    assert!(mt <= 0.0035 && mr <= 0.5f64.to_radians());
+    assert!(frac >= 0.96);
+}
+
+#[test]
+fn vga_camera() {
+    let s = run(2000..2040, &ShelfSceneConfig { vga: true, ..ShelfSceneConfig::default() });
+    let (mt, mr, _, _) = summary("640x480 σ=1.5mm", &s);
+    let frac = within_10mm_3deg(&s);
+    println!("640x480: {:.1} % within 10 mm / 3°", frac * 100.0);
+    assert!(s.misses.is_empty(), "missed seeds {:?}", s.misses);
+    assert!(mt <= 0.003 && mr <= 0.5f64.to_radians());
+    assert!(frac >= 0.95);
+}
