@@ -290,8 +290,8 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     // edges" too, far from the front's right edge.
     let pct = |k: usize, q: f64| -> f64 {
         let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
-        v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * q) as usize]
+        let i = ((v.len() - 1) as f64 * q) as usize;
+        *v.select_nth_unstable_by(i, f64::total_cmp).1
     };
     let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
     for (side, sm) in samples.iter_mut().enumerate() {

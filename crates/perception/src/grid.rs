@@ -10,6 +10,9 @@ use kitpick_geometry::{PinholeIntrinsics, Vec3};
 /// Closest depth kept; anything nearer is sensor garbage for a hand camera.
 const MIN_Z: f32 = 0.02;
 
+/// Organized clouds with more finite points than this are decimated.
+const MAX_ORGANIZED: usize = 80_000;
+
 /// The cloud laid out as an image, with a pinhole model of its rays.
 #[derive(Debug, Clone)]
 pub struct Grid {
@@ -38,10 +41,20 @@ impl Grid {
         }
         let usable = |p: &[f32; 3]| is_finite(p) && p[2] > MIN_Z;
         if cloud.is_organized() {
-            let pts: Vec<[f32; 3]> = cloud.points.iter().map(|p| if usable(p) { *p } else { [f32::NAN; 3] }).collect();
+            // Large organized clouds are decimated to about MAX_ORGANIZED
+            // points by keeping every s-th row and column: 320 × 240 of a
+            // 640 × 480 camera still samples a container front every 2–3 mm,
+            // finer than the hand ToF, at a quarter of the cost.
+            let s = ((finite as f64 / MAX_ORGANIZED as f64).sqrt().ceil() as usize).max(1);
+            let (w, h) = (cloud.width.div_ceil(s), cloud.height.div_ceil(s));
+            let mut pts = Vec::with_capacity(w * h);
+            for v in (0..cloud.height).step_by(s) {
+                let row = &cloud.points[v * cloud.width..(v + 1) * cloud.width];
+                pts.extend(row.iter().step_by(s).map(|p| if usable(p) { *p } else { [f32::NAN; 3] }));
+            }
             let valid: Vec<u32> = (0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()).collect();
-            let k = fit_intrinsics(&pts, cloud.width, cloud.height, &valid);
-            return Ok(Grid { width: cloud.width, height: cloud.height, pts, valid, k });
+            let k = fit_intrinsics(&pts, w, h, &valid);
+            return Ok(Grid { width: w, height: h, pts, valid, k });
         }
         // Unorganized: normalised image coordinates X = x/z, Y = y/z.
         let mut xy: Vec<(f64, f64, usize)> = Vec::new();

@@ -145,6 +145,13 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         }
         let mut best: Option<(Plane, usize, f64, PlaneKind)> = None;
         let mut iters = cfg.max_iterations;
+        let packed: Vec<[f32; 4]> = alive
+            .iter()
+            .map(|&i| {
+                let (p, t) = sub.cells[i].unwrap();
+                [p.x as f32, p.y as f32, p.z as f32, (1.0 / t) as f32]
+            })
+            .collect();
         let mut it = 0;
         while it < iters {
             it += 1;
@@ -152,16 +159,18 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
             let (pl, kind) = snap_plane(pl, &centre, snap);
             // MSAC score: inliers weighted by how well they fit, so a plane
             // tilted to straddle two nearby surfaces loses to the surface itself.
+            // The hot loop: a packed f32 copy of the alive points with 1/t.
+            let (nx, ny, nz, d) = (pl.normal.x as f32, pl.normal.y as f32, pl.normal.z as f32, pl.d as f32);
             let mut count = 0usize;
-            let mut score = 0.0;
-            for &i in &alive {
-                let (p, t) = sub.cells[i].unwrap();
-                let r = pl.signed_distance(&p) / t;
+            let mut score = 0.0f32;
+            for q in &packed {
+                let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
                 if r.abs() < 1.0 {
                     count += 1;
                     score += 1.0 - r * r;
                 }
             }
+            let score = score as f64;
             if best.is_none_or(|b| score > b.2) {
                 best = Some((pl, count, score, kind));
                 // Adaptive stop for 99.9 % confidence, with the local sampling's higher hit rate.

@@ -88,6 +88,8 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
     let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut stack: Vec<usize> = Vec::new();
+    let memo_plane: Vec<std::cell::Cell<u16>> = vec![std::cell::Cell::new(u16::MAX); grid.pts.len()];
+    let memo_state: Vec<std::cell::Cell<i8>> = vec![std::cell::Cell::new(0); grid.pts.len()];
     for k in order {
         let pl = planes[k].plane;
         // A cell joins when it is in the band and at least 3 of its 4
@@ -95,7 +97,7 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
         // counts as support). A one-pixel bridge of flying pixels across a gap
         // has only 2 such neighbours, so growth does not leak into the
         // coplanar neighbour; a strap in front does not stop it.
-        let band = |i: usize| -> i8 {
+        let band_raw = |i: usize| -> i8 {
             match grid.point(i) {
                 Some(p) => {
                     let sd = pl.signed_distance(&p);
@@ -109,6 +111,17 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                     }
                 }
                 None => 0,
+            }
+        };
+        // Each cell's band state is needed up to five times: compute it once per plane.
+        let band = |i: usize| -> i8 {
+            if memo_plane[i].get() == k as u16 {
+                memo_state[i].get()
+            } else {
+                let b = band_raw(i);
+                memo_plane[i].set(k as u16);
+                memo_state[i].set(b);
+                b
             }
         };
         let within = |i: usize| {
@@ -177,12 +190,20 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
     let mut state = vec![0u8; n_cells];
     let mut mask = vec![false; n_cells];
     let mut comp = vec![NONE; n_cells];
+    let mut keep = vec![false; n_cells];
+    let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
+    for &i in &grid.valid {
+        let l = labels[i as usize] as usize;
+        if l < planes.len() {
+            by_plane[l].push(i);
+        }
+    }
     for (k, fp) in planes.iter().enumerate() {
         let pl = fp.plane;
         let cos_up = pl.normal.dot(up).abs();
         let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
         let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
-        let members: Vec<u32> = grid.valid.iter().copied().filter(|&i| labels[i as usize] == k as u8).collect();
+        let members: Vec<u32> = std::mem::take(&mut by_plane[k]);
         if members.len() < cfg.min_points {
             continue;
         }
@@ -195,9 +216,30 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             }
             continue;
         }
+        // Work inside the members' bounding box, widened by the longest fill
+        // run: everything this plane can touch lies there.
+        let z_med = {
+            let mut zs: Vec<f32> = members.iter().step_by((members.len() / 200).max(1)).map(|&i| grid.pts[i as usize][2]).collect();
+            zs.sort_by(f32::total_cmp);
+            zs[zs.len() / 2] as f64
+        };
+        let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
+        let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0usize, usize::MAX, 0usize);
+        for &i in &members {
+            let (u, v) = (i as usize % w, i as usize / w);
+            u0 = u0.min(u);
+            u1 = u1.max(u);
+            v0 = v0.min(v);
+            v1 = v1.max(v);
+        }
+        let (u0, u1) = (u0.saturating_sub(max_run + 2), (u1 + max_run + 2).min(w - 1));
+        let (v0, v1) = (v0.saturating_sub(max_run + 2), (v1 + max_run + 2).min(h - 1));
+        let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
         // Per-cell state relative to this plane.
-        for &i in &grid.valid {
-            let i = i as usize;
+        for i in bbox() {
+            if !grid.pts[i][2].is_finite() {
+                continue;
+            }
             state[i] = if labels[i] == k as u8 {
                 1
             } else {
@@ -218,12 +260,6 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             mask[i] = c >= 3;
         }
         // Occluder filling: short runs of occluders between core cells, along rows and columns.
-        let z_med = {
-            let mut zs: Vec<f32> = members.iter().step_by((members.len() / 200).max(1)).map(|&i| grid.pts[i as usize][2]).collect();
-            zs.sort_by(f32::total_cmp);
-            zs[zs.len() / 2] as f64
-        };
-        let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
         let mut filled: Vec<u32> = Vec::new();
         let fill_runs = |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
             let mut last_core: Option<usize> = None;
@@ -249,11 +285,11 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
                 }
             }
         };
-        for v in 0..h {
-            fill_runs(w, 1, v * w, &mut mask, &mut filled);
+        for v in v0..=v1 {
+            fill_runs(u1 - u0 + 1, 1, v * w + u0, &mut mask, &mut filled);
         }
-        for u in 0..w {
-            fill_runs(h, w, u, &mut mask, &mut filled);
+        for u in u0..=u1 {
+            fill_runs(v1 - v0 + 1, w, v0 * w + u, &mut mask, &mut filled);
         }
         // Morphological opening (3×3 cross): removes strips one or two
         // pixels thick, e.g. where the band crosses the shelf board right in
@@ -268,8 +304,6 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
                 mask[i] && [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().all(|&(du, dv)| in_mask(grid.step(i, du, dv), &mask))
             })
             .collect();
-        let mut keep = vec![false; 0];
-        keep.resize(n_cells, false);
         for &i in &eroded {
             let i = i as usize;
             keep[i] = true;
@@ -283,6 +317,9 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
         }
         for &i in members.iter().chain(filled.iter()) {
             mask[i as usize] = keep[i as usize];
+        }
+        for i in bbox() {
+            keep[i] = false;
         }
         // Connected components (4-connected) over core + filled cells.
         let mut stack: Vec<usize> = Vec::new();
@@ -327,15 +364,10 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             }
         }
         // Reset the scratch buffers touched by this plane.
-        for &i in &grid.valid {
-            let i = i as usize;
+        for i in bbox() {
             mask[i] = false;
             comp[i] = NONE;
             state[i] = 0;
-        }
-        for &i in &filled {
-            mask[i as usize] = false;
-            comp[i as usize] = NONE;
         }
     }
     out
@@ -466,6 +498,8 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>,
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
 fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Threshold>, cells: Vec<u32>, filled: &[u32], depth: usize) -> Vec<Vec<u32>> {
+    // Ray intersection with the plane: removes the range noise from the
+    // slice position (a noisy point can land a slice or two off).
     let coord = |i: u32| -> Option<f64> {
         let r = grid.ray(i as usize);
         pl.intersect_ray_from_origin(&r).map(|q| q.dot(axis))
@@ -606,10 +640,13 @@ fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u3
         let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
         area += p.z * p.z * inv_f / cos;
     }
+    // Selection, not sorting: O(n) (this runs for every surface).
     let spread = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
         let k = v.len() / 100;
-        v[v.len() - 1 - k] - v[k]
+        let n = v.len();
+        let lo = *v.select_nth_unstable_by(k, f64::total_cmp).1;
+        let hi = *v.select_nth_unstable_by(n - 1 - k, f64::total_cmp).1;
+        hi - lo
     };
     let (a_ext, b_ext) = (spread(&mut av), spread(&mut bv));
     Some(Surface {
