@@ -20,7 +20,7 @@ pub struct LocateArgs {
     #[arg(long, value_name = "FILE.png", requires = "intrinsics")]
     depth: Option<PathBuf>,
     /// Pinhole intrinsics of the depth image, pixels.
-    #[arg(long, value_name = "FX,FY,CX,CY")]
+    #[arg(long, value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
     intrinsics: Option<String>,
     /// Metres per depth-PNG unit.
     #[arg(long, value_name = "S", default_value_t = 0.001)]
