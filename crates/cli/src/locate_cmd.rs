@@ -1,9 +1,11 @@
 //! `kitpick locate`.
 
 use clap::Args;
-use kitpick_cloud::{depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud};
+use kitpick_cloud::{
+    depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud,
+};
 use kitpick_geometry::{orientation_error, translation_error, PinholeIntrinsics, Pose, Vec3};
-use kitpick_perception::{debug, locate, LocateConfig, Localization};
+use kitpick_perception::{debug, locate, Localization, LocateConfig};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 use serde_json::{json, Value};
 use std::path::PathBuf;
@@ -55,7 +57,9 @@ fn parse_floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>, String> {
     let v: Result<Vec<f64>, _> = s.split(',').map(|t| t.trim().parse::<f64>()).collect();
     match v {
         Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
-        _ => Err(format!("{what} must be {n} comma-separated finite numbers, got '{s}'")),
+        _ => Err(format!(
+            "{what} must be {n} comma-separated finite numbers, got '{s}'"
+        )),
     }
 }
 
@@ -74,25 +78,41 @@ pub fn run(a: LocateArgs) -> ExitCode {
             Err(e) => return fail(e),
         }
     } else if let Some(p) = &a.depth {
-        let Some(ks) = a.intrinsics.as_deref() else { return fail("--depth needs --intrinsics FX,FY,CX,CY") };
+        let Some(ks) = a.intrinsics.as_deref() else {
+            return fail("--depth needs --intrinsics FX,FY,CX,CY");
+        };
         let k = match parse_floats(ks, 4, "--intrinsics") {
             Ok(v) => v,
             Err(e) => return fail(e),
         };
         if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
-            return fail(format!("--depth-scale must be a positive number, got {}", a.depth_scale));
+            return fail(format!(
+                "--depth-scale must be a positive number, got {}",
+                a.depth_scale
+            ));
         }
         let img = match read_depth_png(p) {
             Ok(i) => i,
             Err(e) => return fail(e),
         };
-        let k = PinholeIntrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: img.width, height: img.height };
+        let k = PinholeIntrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            width: img.width,
+            height: img.height,
+        };
         if let Err(e) = k.validate() {
             return fail(format!("--intrinsics: {e}"));
         }
         depth_to_cloud(&img, &k, a.depth_scale)
     } else {
-        let cfg = ShelfSceneConfig { vga: a.vga, ideal: a.ideal, ..ShelfSceneConfig::default() };
+        let cfg = ShelfSceneConfig {
+            vga: a.vga,
+            ideal: a.ideal,
+            ..ShelfSceneConfig::default()
+        };
         let scene = ShelfScene::generate(a.seed, &cfg);
         let frame = scene.render();
         truth = Some(scene.t_camera_grasp());
@@ -114,7 +134,12 @@ pub fn run(a: LocateArgs) -> ExitCode {
     let loc = match locate(&cloud, up, &LocateConfig::default()) {
         Ok(l) => l,
         Err(e) => {
-            let name = a.cloud.as_ref().or(a.depth.as_ref()).map(|p| p.display().to_string()).unwrap_or_else(|| "demo scene".into());
+            let name = a
+                .cloud
+                .as_ref()
+                .or(a.depth.as_ref())
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "demo scene".into());
             return fail(format!("{name}: {e}"));
         }
     };
@@ -141,12 +166,23 @@ fn v3(v: &Vec3) -> Value {
 
 fn errors(loc: &Localization, truth: Option<&Pose>) -> Option<(f64, f64)> {
     let (c, t) = (loc.container.as_ref()?, truth?);
-    Some((translation_error(t, &c.t_camera_grasp), orientation_error(t, &c.t_camera_grasp)))
+    Some((
+        translation_error(t, &c.t_camera_grasp),
+        orientation_error(t, &c.t_camera_grasp),
+    ))
 }
 
 fn to_json(loc: &Localization, truth: Option<&Pose>) -> Value {
-    let planes: Vec<Value> = loc.planes.iter().map(|p| json!({"normal": v3(&p.normal), "d": p.d, "inliers": p.inliers, "role": p.role})).collect();
-    let timing: serde_json::Map<String, Value> = loc.timing_ms.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
+    let planes: Vec<Value> = loc
+        .planes
+        .iter()
+        .map(|p| json!({"normal": v3(&p.normal), "d": p.d, "inliers": p.inliers, "role": p.role}))
+        .collect();
+    let timing: serde_json::Map<String, Value> = loc
+        .timing_ms
+        .iter()
+        .map(|(k, v)| (k.to_string(), json!(v)))
+        .collect();
     let mut out = match &loc.container {
         Some(c) => {
             let q = c.t_camera_grasp.rotation;
@@ -165,10 +201,13 @@ fn to_json(loc: &Localization, truth: Option<&Pose>) -> Value {
                 "timing_ms": timing,
             })
         }
-        None => json!({"container": null, "reason": loc.reason, "planes": planes, "timing_ms": timing}),
+        None => {
+            json!({"container": null, "reason": loc.reason, "planes": planes, "timing_ms": timing})
+        }
     };
     if let Some((te, re)) = errors(loc, truth) {
-        out["ground_truth_error"] = json!({"translation_mm": te * 1e3, "orientation_deg": re.to_degrees()});
+        out["ground_truth_error"] =
+            json!({"translation_mm": te * 1e3, "orientation_deg": re.to_degrees()});
     }
     out
 }
@@ -178,18 +217,51 @@ fn print_summary(loc: &Localization, truth: Option<&Pose>, n: usize) {
     match &loc.container {
         Some(c) => {
             let p = c.t_camera_grasp.translation.vector;
-            println!("container front found ({} points of {n}, confidence {:.2})", c.inliers, c.confidence);
-            println!("  grasp point   x {:+.1} mm  y {:+.1} mm  z {:+.1} mm (camera frame)", p.x * 1e3, p.y * 1e3, p.z * 1e3);
+            println!(
+                "container front found ({} points of {n}, confidence {:.2})",
+                c.inliers, c.confidence
+            );
+            println!(
+                "  grasp point   x {:+.1} mm  y {:+.1} mm  z {:+.1} mm (camera frame)",
+                p.x * 1e3,
+                p.y * 1e3,
+                p.z * 1e3
+            );
             let (r, pch, y) = c.t_camera_grasp.rotation.euler_angles();
-            println!("  grasp frame   roll {:+.2}°  pitch {:+.2}°  yaw {:+.2}°", r.to_degrees(), pch.to_degrees(), y.to_degrees());
-            println!("  front         {:.0} mm wide, {:.0} mm high{}", c.width * 1e3, c.height * 1e3, if c.bottom_occluded { " (bottom hidden)" } else { "" });
+            println!(
+                "  grasp frame   roll {:+.2}°  pitch {:+.2}°  yaw {:+.2}°",
+                r.to_degrees(),
+                pch.to_degrees(),
+                y.to_degrees()
+            );
+            println!(
+                "  front         {:.0} mm wide, {:.0} mm high{}",
+                c.width * 1e3,
+                c.height * 1e3,
+                if c.bottom_occluded {
+                    " (bottom hidden)"
+                } else {
+                    ""
+                }
+            );
         }
-        None => println!("no container found: {}", loc.reason.as_deref().unwrap_or("unknown")),
+        None => println!(
+            "no container found: {}",
+            loc.reason.as_deref().unwrap_or("unknown")
+        ),
     }
-    let roles: Vec<String> = loc.planes.iter().map(|p| format!("{:?}({})", p.role, p.inliers)).collect();
+    let roles: Vec<String> = loc
+        .planes
+        .iter()
+        .map(|p| format!("{:?}({})", p.role, p.inliers))
+        .collect();
     println!("  surfaces      {}", roles.join(" "));
     if let Some((te, re)) = errors(loc, truth) {
-        println!("  vs. truth     {:.2} mm, {:.3}°", te * 1e3, re.to_degrees());
+        println!(
+            "  vs. truth     {:.2} mm, {:.3}°",
+            te * 1e3,
+            re.to_degrees()
+        );
     }
     println!("  time          {total:.2} ms");
 }

@@ -20,25 +20,41 @@ pub struct DepthImage {
 /// because an 8-bit or colour image would silently give wrong depths.
 pub fn read_depth_png(path: &Path) -> Result<DepthImage, CloudError> {
     let reader = image::ImageReader::open(path).map_err(|e| CloudError::io(path, e))?;
-    let reader = reader.with_guessed_format().map_err(|e| CloudError::io(path, e))?;
-    let img = reader.decode().map_err(|e| CloudError::format(path, format!("not a readable image: {e}")))?;
+    let reader = reader
+        .with_guessed_format()
+        .map_err(|e| CloudError::io(path, e))?;
+    let img = reader
+        .decode()
+        .map_err(|e| CloudError::format(path, format!("not a readable image: {e}")))?;
     match img {
         image::DynamicImage::ImageLuma16(buf) => {
             let (width, height) = buf.dimensions();
-            Ok(DepthImage { width, height, data: buf.into_raw() })
+            Ok(DepthImage {
+                width,
+                height,
+                data: buf.into_raw(),
+            })
         }
         other => Err(CloudError::format(
             path,
-            format!("a depth image must be a 16-bit single-channel PNG, this one is {:?}", other.color()),
+            format!(
+                "a depth image must be a 16-bit single-channel PNG, this one is {:?}",
+                other.color()
+            ),
         )),
     }
 }
 
 /// Writes a depth image as a 16-bit greyscale PNG.
 pub fn write_depth_png(path: &Path, depth: &DepthImage) -> Result<(), CloudError> {
-    let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(depth.width, depth.height, depth.data.clone())
-        .ok_or_else(|| CloudError::format(path, "depth buffer size does not match width × height"))?;
-    buf.save(path).map_err(|e| CloudError::format(path, format!("cannot write PNG: {e}")))
+    let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+        depth.width,
+        depth.height,
+        depth.data.clone(),
+    )
+    .ok_or_else(|| CloudError::format(path, "depth buffer size does not match width × height"))?;
+    buf.save(path)
+        .map_err(|e| CloudError::format(path, format!("cannot write PNG: {e}")))
 }
 
 /// Unprojects a depth image (value × `scale` metres along the optical axis)
@@ -59,7 +75,11 @@ pub fn depth_to_cloud(depth: &DepthImage, k: &PinholeIntrinsics, scale: f64) -> 
             pts.push([(rx * z) as f32, (ry * z) as f32, z as f32]);
         }
     }
-    PointCloud { points: pts, width: w, height: h }
+    PointCloud {
+        points: pts,
+        width: w,
+        height: h,
+    }
 }
 
 #[cfg(test)]
@@ -68,8 +88,19 @@ mod tests {
 
     #[test]
     fn unprojects_the_principal_point_on_axis() {
-        let d = DepthImage { width: 3, height: 3, data: vec![0, 0, 0, 0, 500, 0, 0, 0, 1000] };
-        let k = PinholeIntrinsics { fx: 100.0, fy: 100.0, cx: 1.0, cy: 1.0, width: 3, height: 3 };
+        let d = DepthImage {
+            width: 3,
+            height: 3,
+            data: vec![0, 0, 0, 0, 500, 0, 0, 0, 1000],
+        };
+        let k = PinholeIntrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 1.0,
+            cy: 1.0,
+            width: 3,
+            height: 3,
+        };
         let c = depth_to_cloud(&d, &k, 0.001);
         assert_eq!(c.points[4], [0.0, 0.0, 0.5]);
         assert!(c.points[0][2].is_nan());
@@ -80,7 +111,11 @@ mod tests {
     fn png_roundtrip_and_wrong_depth_type() {
         let dir = std::env::temp_dir().join(format!("kitpick-depth-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let d = DepthImage { width: 4, height: 2, data: (0..8).map(|i| i * 1000).collect() };
+        let d = DepthImage {
+            width: 4,
+            height: 2,
+            data: (0..8).map(|i| i * 1000).collect(),
+        };
         let p = dir.join("d.png");
         write_depth_png(&p, &d).unwrap();
         assert_eq!(read_depth_png(&p).unwrap(), d);

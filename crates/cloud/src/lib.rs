@@ -39,12 +39,20 @@ impl PointCloud {
     /// An unorganized cloud.
     pub fn unorganized(points: Vec<[f32; 3]>) -> Self {
         let width = points.len();
-        Self { points, width, height: 1 }
+        Self {
+            points,
+            width,
+            height: 1,
+        }
     }
 
     /// An organized cloud; `points.len()` must equal `width * height`.
     pub fn organized(points: Vec<[f32; 3]>, width: usize, height: usize) -> Option<Self> {
-        (points.len() == width * height).then_some(Self { points, width, height })
+        (points.len() == width * height).then_some(Self {
+            points,
+            width,
+            height,
+        })
     }
 
     /// True when the cloud keeps an image layout with more than one row.
@@ -104,10 +112,16 @@ pub enum CloudError {
 
 impl CloudError {
     fn format(path: &Path, message: impl Into<String>) -> Self {
-        CloudError::Format { path: path.to_path_buf(), message: message.into() }
+        CloudError::Format {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
     }
     fn io(path: &Path, source: std::io::Error) -> Self {
-        CloudError::Io { path: path.to_path_buf(), source }
+        CloudError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -129,13 +143,25 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud, CloudError> {
     }
     let format = if bytes.starts_with(b"ply") {
         CloudFormat::Ply
-    } else if bytes.starts_with(b"#") || bytes.starts_with(b"VERSION") || bytes.starts_with(b"FIELDS") {
+    } else if bytes.starts_with(b"#")
+        || bytes.starts_with(b"VERSION")
+        || bytes.starts_with(b"FIELDS")
+    {
         CloudFormat::Pcd
     } else {
-        match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()) {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+        {
             Some(e) if e == "ply" => CloudFormat::Ply,
             Some(e) if e == "pcd" => CloudFormat::Pcd,
-            _ => return Err(CloudError::format(path, "not a PCD or PLY file (unrecognised header)")),
+            _ => {
+                return Err(CloudError::format(
+                    path,
+                    "not a PCD or PLY file (unrecognised header)",
+                ))
+            }
         }
     };
     let parsed = match format {
@@ -146,6 +172,10 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud, CloudError> {
 }
 
 /// Writes `cloud` as a PCD file with fields x y z (float32).
-pub fn write_pcd_file(path: &Path, cloud: &PointCloud, encoding: PcdEncoding) -> Result<(), CloudError> {
+pub fn write_pcd_file(
+    path: &Path,
+    cloud: &PointCloud,
+    encoding: PcdEncoding,
+) -> Result<(), CloudError> {
     std::fs::write(path, write_pcd(cloud, encoding)).map_err(|e| CloudError::io(path, e))
 }

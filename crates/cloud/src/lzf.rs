@@ -12,10 +12,15 @@ pub fn lzf_decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, Stri
         if ctrl < 32 {
             let len = ctrl + 1;
             if ip + len > input.len() {
-                return Err(format!("compressed data is truncated (literal run at byte {} needs {len} bytes)", ip - 1));
+                return Err(format!(
+                    "compressed data is truncated (literal run at byte {} needs {len} bytes)",
+                    ip - 1
+                ));
             }
             if out.len() + len > expected_len {
-                return Err(format!("compressed data expands past the declared {expected_len} bytes"));
+                return Err(format!(
+                    "compressed data expands past the declared {expected_len} bytes"
+                ));
             }
             out.extend_from_slice(&input[ip..ip + len]);
             ip += len;
@@ -35,10 +40,14 @@ pub fn lzf_decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, Stri
             let back = ((ctrl & 0x1f) << 8) + low as usize + 1;
             len += 2;
             if back > out.len() {
-                return Err(format!("compressed data is corrupt (back-reference {back} bytes before the start)"));
+                return Err(format!(
+                    "compressed data is corrupt (back-reference {back} bytes before the start)"
+                ));
             }
             if out.len() + len > expected_len {
-                return Err(format!("compressed data expands past the declared {expected_len} bytes"));
+                return Err(format!(
+                    "compressed data expands past the declared {expected_len} bytes"
+                ));
             }
             let start = out.len() - back;
             // Overlapping copies are legal in LZF (run-length style), so copy byte by byte.
@@ -49,7 +58,10 @@ pub fn lzf_decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, Stri
         }
     }
     if out.len() != expected_len {
-        return Err(format!("compressed data holds {} bytes, the header declares {expected_len}", out.len()));
+        return Err(format!(
+            "compressed data holds {} bytes, the header declares {expected_len}",
+            out.len()
+        ));
     }
     Ok(out)
 }
@@ -73,10 +85,11 @@ pub fn lzf_compress(input: &[u8]) -> Vec<u8> {
         }
     };
     while ip + 2 < input.len() {
-        let h = ((input[ip] as usize) << 16 | (input[ip + 1] as usize) << 8 | input[ip + 2] as usize)
-            .wrapping_mul(2654435761)
-            >> (32 - HLOG)
-            & ((1 << HLOG) - 1);
+        let h =
+            ((input[ip] as usize) << 16 | (input[ip + 1] as usize) << 8 | input[ip + 2] as usize)
+                .wrapping_mul(2654435761)
+                >> (32 - HLOG)
+                & ((1 << HLOG) - 1);
         let r = table[h];
         table[h] = ip;
         if r != usize::MAX && ip - r - 1 < MAX_OFF && input[r..r + 3] == input[ip..ip + 3] {

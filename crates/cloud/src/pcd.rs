@@ -48,11 +48,16 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
     let mut data: Option<PcdEncoding> = None;
     let mut line_no = 0usize;
     while pos < bytes.len() {
-        let end = bytes[pos..].iter().position(|&b| b == b'\n').map(|i| pos + i).unwrap_or(bytes.len());
+        let end = bytes[pos..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map(|i| pos + i)
+            .unwrap_or(bytes.len());
         let raw = &bytes[pos..end];
         pos = (end + 1).min(bytes.len());
         line_no += 1;
-        let line = std::str::from_utf8(raw).map_err(|_| format!("header line {line_no} is not text"))?;
+        let line =
+            std::str::from_utf8(raw).map_err(|_| format!("header line {line_no} is not text"))?;
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
             continue;
@@ -68,7 +73,9 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
         let one = |what: &str| -> Result<usize, String> {
             let v = parse_usizes(what)?;
             if v.len() != 1 {
-                return Err(format!("header line {line_no}: {what} needs exactly one value"));
+                return Err(format!(
+                    "header line {line_no}: {what} needs exactly one value"
+                ));
             }
             Ok(v[0])
         };
@@ -83,7 +90,9 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
                         "F" => Ok(b'F'),
                         "I" => Ok(b'I'),
                         "U" => Ok(b'U'),
-                        other => Err(format!("header line {line_no}: TYPE '{other}' is not F, I or U")),
+                        other => Err(format!(
+                            "header line {line_no}: TYPE '{other}' is not F, I or U"
+                        )),
                     })
                     .collect::<Result<_, _>>()?
             }
@@ -102,7 +111,11 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
                 });
                 break;
             }
-            other => return Err(format!("header line {line_no}: unknown PCD header keyword '{other}'")),
+            other => {
+                return Err(format!(
+                    "header line {line_no}: unknown PCD header keyword '{other}'"
+                ))
+            }
         }
     }
     let encoding = data.ok_or("PCD header has no DATA line (file truncated or not a PCD)")?;
@@ -120,11 +133,19 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
         ));
     }
     let defs: Vec<Field> = (0..fields.len())
-        .map(|i| Field { name: fields[i].clone(), size: sizes[i], kind: types[i], count: counts[i] })
+        .map(|i| Field {
+            name: fields[i].clone(),
+            size: sizes[i],
+            kind: types[i],
+            count: counts[i],
+        })
         .collect();
     for f in &defs {
         if ![1, 2, 4, 8].contains(&f.size) {
-            return Err(format!("field '{}' has SIZE {}, which is not 1, 2, 4 or 8", f.name, f.size));
+            return Err(format!(
+                "field '{}' has SIZE {}, which is not 1, 2, 4 or 8",
+                f.name, f.size
+            ));
         }
         if f.count == 0 {
             return Err(format!("field '{}' has COUNT 0", f.name));
@@ -132,13 +153,19 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
     }
     let width = width.ok_or("PCD header has no WIDTH")?;
     let height = height.unwrap_or(1);
-    let wh = width.checked_mul(height).ok_or("PCD header WIDTH × HEIGHT overflows")?;
+    let wh = width
+        .checked_mul(height)
+        .ok_or("PCD header WIDTH × HEIGHT overflows")?;
     let n = points.unwrap_or(wh);
     if n != wh {
-        return Err(format!("PCD header says POINTS {n} but WIDTH × HEIGHT = {width} × {height} = {wh}"));
+        return Err(format!(
+            "PCD header says POINTS {n} but WIDTH × HEIGHT = {width} × {height} = {wh}"
+        ));
     }
     if n > MAX_POINTS {
-        return Err(format!("PCD header declares {n} points, more than the {MAX_POINTS} kitpick accepts"));
+        return Err(format!(
+            "PCD header declares {n} points, more than the {MAX_POINTS} kitpick accepts"
+        ));
     }
     let mut coords = [None::<Coord>; 3];
     let (mut offset, mut token) = (0usize, 0usize);
@@ -153,7 +180,12 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
             if f.kind != b'F' || !(f.size == 4 || f.size == 8) || f.count != 1 {
                 return Err(format!("field '{}' must be float32 or float64 with COUNT 1 (found TYPE {} SIZE {} COUNT {})", f.name, f.kind as char, f.size, f.count));
             }
-            coords[a] = Some(Coord { offset, token, size: f.size, field: fi });
+            coords[a] = Some(Coord {
+                offset,
+                token,
+                size: f.size,
+                field: fi,
+            });
         }
         offset += f.size * f.count;
         token += f.count;
@@ -161,7 +193,10 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
     let point_size = offset;
     let tokens_per_point = token;
     let [Some(cx), Some(cy), Some(cz)] = coords else {
-        return Err(format!("PCD has no x, y and z fields (FIELDS {})", fields.join(" ")));
+        return Err(format!(
+            "PCD has no x, y and z fields (FIELDS {})",
+            fields.join(" ")
+        ));
     };
     let coords = [cx, cy, cz];
     let body = &bytes[pos..];
@@ -197,7 +232,11 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
             if body.len() < 8 + csize {
                 return Err(format!("binary_compressed data is truncated: {csize} compressed bytes declared, {} present", body.len() - 8));
             }
-            let raw = if n == 0 { Vec::new() } else { lzf_decompress(&body[8..8 + csize], need)? };
+            let raw = if n == 0 {
+                Vec::new()
+            } else {
+                lzf_decompress(&body[8..8 + csize], need)?
+            };
             // Column-major by field: field k's block starts at n × (sum of the sizes before it).
             let mut starts = Vec::with_capacity(defs.len());
             let mut acc = 0usize;
@@ -215,7 +254,11 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
             out
         }
     };
-    Ok(PointCloud { points: pts, width, height })
+    Ok(PointCloud {
+        points: pts,
+        width,
+        height,
+    })
 }
 
 #[inline]
@@ -227,7 +270,12 @@ fn read_float(b: &[u8]) -> f32 {
     }
 }
 
-fn parse_ascii(body: &[u8], n: usize, tokens_per_point: usize, coords: &[Coord; 3]) -> Result<Vec<[f32; 3]>, String> {
+fn parse_ascii(
+    body: &[u8],
+    n: usize,
+    tokens_per_point: usize,
+    coords: &[Coord; 3],
+) -> Result<Vec<[f32; 3]>, String> {
     let text = std::str::from_utf8(body).map_err(|_| "ascii data is not text")?;
     // Do not trust the header with the allocation: a line holds at least 2 bytes per token.
     let mut out = Vec::with_capacity(n.min(body.len() / (2 * tokens_per_point).max(1) + 1));
@@ -237,7 +285,9 @@ fn parse_ascii(body: &[u8], n: usize, tokens_per_point: usize, coords: &[Coord; 
             continue;
         }
         if out.len() == n {
-            return Err(format!("ascii data has more than the {n} points the header declares"));
+            return Err(format!(
+                "ascii data has more than the {n} points the header declares"
+            ));
         }
         let mut p = [f32::NAN; 3];
         let mut count = 0usize;
@@ -245,17 +295,29 @@ fn parse_ascii(body: &[u8], n: usize, tokens_per_point: usize, coords: &[Coord; 
             count += 1;
             for (a, c) in coords.iter().enumerate() {
                 if c.token == ti {
-                    p[a] = tok.parse::<f64>().map_err(|_| format!("ascii data point {} (data line {}): '{tok}' is not a number", out.len(), li + 1))? as f32;
+                    p[a] = tok.parse::<f64>().map_err(|_| {
+                        format!(
+                            "ascii data point {} (data line {}): '{tok}' is not a number",
+                            out.len(),
+                            li + 1
+                        )
+                    })? as f32;
                 }
             }
         }
         if count != tokens_per_point {
-            return Err(format!("ascii data point {} has {count} values, the header declares {tokens_per_point}", out.len()));
+            return Err(format!(
+                "ascii data point {} has {count} values, the header declares {tokens_per_point}",
+                out.len()
+            ));
         }
         out.push(p);
     }
     if out.len() != n {
-        return Err(format!("ascii data holds {} points, the header declares {n}", out.len()));
+        return Err(format!(
+            "ascii data holds {} points, the header declares {n}",
+            out.len()
+        ));
     }
     Ok(out)
 }
@@ -263,7 +325,11 @@ fn parse_ascii(body: &[u8], n: usize, tokens_per_point: usize, coords: &[Coord; 
 /// Serialises `cloud` as PCD v0.7 with fields x y z (float32).
 pub fn write_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
     let n = cloud.points.len();
-    let (w, h) = if cloud.width * cloud.height == n { (cloud.width, cloud.height) } else { (n, 1) };
+    let (w, h) = if cloud.width * cloud.height == n {
+        (cloud.width, cloud.height)
+    } else {
+        (n, 1)
+    };
     let enc = match encoding {
         PcdEncoding::Ascii => "ascii",
         PcdEncoding::Binary => "binary",
@@ -311,20 +377,35 @@ mod tests {
     use super::*;
 
     fn sample() -> PointCloud {
-        let pts = (0..12).map(|i| if i == 5 { [f32::NAN; 3] } else { [i as f32 * 0.1, -(i as f32) * 0.01, 0.5 + i as f32 * 0.001] }).collect();
+        let pts = (0..12)
+            .map(|i| {
+                if i == 5 {
+                    [f32::NAN; 3]
+                } else {
+                    [i as f32 * 0.1, -(i as f32) * 0.01, 0.5 + i as f32 * 0.001]
+                }
+            })
+            .collect();
         PointCloud::organized(pts, 4, 3).unwrap()
     }
 
     fn same(a: &PointCloud, b: &PointCloud) -> bool {
         a.width == b.width
             && a.height == b.height
-            && a.points.iter().zip(&b.points).all(|(p, q)| (0..3).all(|k| (p[k].is_nan() && q[k].is_nan()) || p[k] == q[k]))
+            && a.points
+                .iter()
+                .zip(&b.points)
+                .all(|(p, q)| (0..3).all(|k| (p[k].is_nan() && q[k].is_nan()) || p[k] == q[k]))
     }
 
     #[test]
     fn roundtrip_all_encodings() {
         let c = sample();
-        for enc in [PcdEncoding::Ascii, PcdEncoding::Binary, PcdEncoding::BinaryCompressed] {
+        for enc in [
+            PcdEncoding::Ascii,
+            PcdEncoding::Binary,
+            PcdEncoding::BinaryCompressed,
+        ] {
             let back = parse_pcd(&write_pcd(&c, enc)).unwrap();
             assert!(same(&c, &back), "{enc:?}");
         }
@@ -354,16 +435,34 @@ mod tests {
         let good = write_pcd(&c, PcdEncoding::Binary);
         let e = parse_pcd(&good[..good.len() - 5]).unwrap_err();
         assert!(e.contains("truncated"), "{e}");
-        let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii)).replace("POINTS 12", "POINTS 13");
+        let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii))
+            .replace("POINTS 12", "POINTS 13");
         assert!(parse_pcd(s.as_bytes()).unwrap_err().contains("POINTS 13"));
-        let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii)).replace("WIDTH 4\nHEIGHT 3\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 12", "WIDTH 4000000000\nHEIGHT 3000\nPOINTS 12000000000000");
+        let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii)).replace(
+            "WIDTH 4\nHEIGHT 3\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 12",
+            "WIDTH 4000000000\nHEIGHT 3000\nPOINTS 12000000000000",
+        );
         assert!(parse_pcd(s.as_bytes()).is_err());
         let comp = write_pcd(&c, PcdEncoding::BinaryCompressed);
         assert!(parse_pcd(&comp[..comp.len() - 3]).is_err());
         assert!(parse_pcd(b"").is_err());
-        assert!(parse_pcd(b"FIELDS a b\nSIZE 4 4\nTYPE F F\nWIDTH 1\nDATA ascii\n1 2\n").unwrap_err().contains("no x, y and z"));
-        assert!(parse_pcd(b"FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 2 3\n").unwrap_err().contains("inconsistent"));
-        assert!(parse_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 2\n").is_err());
-        assert!(parse_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 zz 3\n").unwrap_err().contains("'zz'"));
+        assert!(
+            parse_pcd(b"FIELDS a b\nSIZE 4 4\nTYPE F F\nWIDTH 1\nDATA ascii\n1 2\n")
+                .unwrap_err()
+                .contains("no x, y and z")
+        );
+        assert!(
+            parse_pcd(b"FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 2 3\n")
+                .unwrap_err()
+                .contains("inconsistent")
+        );
+        assert!(
+            parse_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 2\n").is_err()
+        );
+        assert!(
+            parse_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 zz 3\n")
+                .unwrap_err()
+                .contains("'zz'")
+        );
     }
 }

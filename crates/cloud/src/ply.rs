@@ -74,7 +74,9 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
         let Some(off) = bytes[pos..].iter().position(|&b| b == b'\n') else {
             return Err("PLY header has no end_header line (file truncated?)".into());
         };
-        let line = std::str::from_utf8(&bytes[pos..pos + off]).map_err(|_| format!("PLY header line {} is not text", line_no + 1))?.trim();
+        let line = std::str::from_utf8(&bytes[pos..pos + off])
+            .map_err(|_| format!("PLY header line {} is not text", line_no + 1))?
+            .trim();
         pos += off + 1;
         line_no += 1;
         let toks: Vec<&str> = line.split_whitespace().collect();
@@ -119,16 +121,26 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
         }
     }
     let binary = format.ok_or("PLY header has no format line")?;
-    let vi = elements.iter().position(|e| e.name == "vertex").ok_or("PLY file has no vertex element")?;
+    let vi = elements
+        .iter()
+        .position(|e| e.name == "vertex")
+        .ok_or("PLY file has no vertex element")?;
     let vertex = &elements[vi];
-    let idx = |n: &str| vertex.props.iter().position(|p| matches!(p, Property::Scalar(name, _) if name == n));
+    let idx = |n: &str| {
+        vertex
+            .props
+            .iter()
+            .position(|p| matches!(p, Property::Scalar(name, _) if name == n))
+    };
     let (Some(ix), Some(iy), Some(iz)) = (idx("x"), idx("y"), idx("z")) else {
         return Err("PLY vertex element has no x, y and z properties".into());
     };
     for &i in &[ix, iy, iz] {
         if let Property::Scalar(name, t) = &vertex.props[i] {
             if !matches!(t, Scalar::F32 | Scalar::F64) {
-                return Err(format!("PLY vertex property '{name}' must be float or double"));
+                return Err(format!(
+                    "PLY vertex property '{name}' must be float or double"
+                ));
             }
         }
     }
@@ -137,21 +149,46 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
     if binary {
         let mut p = 0usize;
         for (ei, el) in elements.iter().enumerate() {
-            let fixed: Option<usize> = el.props.iter().map(|pr| if let Property::Scalar(_, t) = pr { Some(t.size()) } else { None }).sum();
+            let fixed: Option<usize> = el
+                .props
+                .iter()
+                .map(|pr| {
+                    if let Property::Scalar(_, t) = pr {
+                        Some(t.size())
+                    } else {
+                        None
+                    }
+                })
+                .sum();
             if ei == vi {
-                let rec = fixed.ok_or("PLY vertex element with list properties is not supported")?;
+                let rec =
+                    fixed.ok_or("PLY vertex element with list properties is not supported")?;
                 let need = el.count.checked_mul(rec).ok_or("PLY size overflows")?;
                 if body.len() < p + need {
                     return Err(format!("PLY binary data is truncated: {} vertices × {rec} bytes need {need} bytes, {} present", el.count, body.len().saturating_sub(p)));
                 }
-                let offs: Vec<usize> = el.props.iter().scan(0, |acc, pr| {
-                    let o = *acc;
-                    if let Property::Scalar(_, t) = pr {
-                        *acc += t.size();
-                    }
-                    Some(o)
-                }).collect();
-                let types: Vec<Scalar> = el.props.iter().map(|pr| if let Property::Scalar(_, t) = pr { *t } else { Scalar::U8 }).collect();
+                let offs: Vec<usize> = el
+                    .props
+                    .iter()
+                    .scan(0, |acc, pr| {
+                        let o = *acc;
+                        if let Property::Scalar(_, t) = pr {
+                            *acc += t.size();
+                        }
+                        Some(o)
+                    })
+                    .collect();
+                let types: Vec<Scalar> = el
+                    .props
+                    .iter()
+                    .map(|pr| {
+                        if let Property::Scalar(_, t) = pr {
+                            *t
+                        } else {
+                            Scalar::U8
+                        }
+                    })
+                    .collect();
                 out.reserve(el.count);
                 for k in 0..el.count {
                     let r = &body[p + k * rec..];
@@ -166,14 +203,20 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
                         Property::Scalar(_, t) => p += t.size(),
                         Property::List(c, i) => {
                             if body.len() < p + c.size() {
-                                return Err(format!("PLY binary data is truncated in element '{}'", el.name));
+                                return Err(format!(
+                                    "PLY binary data is truncated in element '{}'",
+                                    el.name
+                                ));
                             }
                             let n = c.read(&body[p..]) as usize;
                             p += c.size() + n * i.size();
                         }
                     }
                     if p > body.len() {
-                        return Err(format!("PLY binary data is truncated in element '{}'", el.name));
+                        return Err(format!(
+                            "PLY binary data is truncated in element '{}'",
+                            el.name
+                        ));
                     }
                 }
             }
@@ -183,16 +226,29 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
         let mut lines = text.lines().filter(|l| !l.trim().is_empty());
         for (ei, el) in elements.iter().enumerate() {
             for k in 0..el.count {
-                let line = lines.next().ok_or_else(|| format!("PLY ascii data ends early: element '{}' declares {} rows, found {k}", el.name, el.count))?;
+                let line = lines.next().ok_or_else(|| {
+                    format!(
+                        "PLY ascii data ends early: element '{}' declares {} rows, found {k}",
+                        el.name, el.count
+                    )
+                })?;
                 if ei == vi {
                     let toks: Vec<&str> = line.split_whitespace().collect();
                     if toks.len() != el.props.len() {
-                        return Err(format!("PLY vertex {k} has {} values, the header declares {}", toks.len(), el.props.len()));
+                        return Err(format!(
+                            "PLY vertex {k} has {} values, the header declares {}",
+                            toks.len(),
+                            el.props.len()
+                        ));
                     }
                     let v = [ix, iy, iz].map(|i| toks[i].parse::<f64>().map(|x| x as f32));
                     match v {
                         [Ok(x), Ok(y), Ok(z)] => out.push([x, y, z]),
-                        _ => return Err(format!("PLY vertex {k}: coordinates are not numbers ('{line}')")),
+                        _ => {
+                            return Err(format!(
+                                "PLY vertex {k}: coordinates are not numbers ('{line}')"
+                            ))
+                        }
                     }
                 }
             }
@@ -207,7 +263,11 @@ pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
 /// Serialises the finite points of `cloud` as an ascii PLY.
 pub fn write_ply_ascii(cloud: &PointCloud) -> Vec<u8> {
     use std::fmt::Write;
-    let pts: Vec<&[f32; 3]> = cloud.points.iter().filter(|p| crate::is_finite(p)).collect();
+    let pts: Vec<&[f32; 3]> = cloud
+        .points
+        .iter()
+        .filter(|p| crate::is_finite(p))
+        .collect();
     let mut s = format!("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n", pts.len());
     for p in pts {
         let _ = writeln!(s, "{} {} {}", p[0], p[1], p[2]);
@@ -217,7 +277,11 @@ pub fn write_ply_ascii(cloud: &PointCloud) -> Vec<u8> {
 
 /// Serialises the finite points of `cloud` as a binary little-endian PLY with double coordinates.
 pub fn write_ply_binary(cloud: &PointCloud) -> Vec<u8> {
-    let pts: Vec<&[f32; 3]> = cloud.points.iter().filter(|p| crate::is_finite(p)).collect();
+    let pts: Vec<&[f32; 3]> = cloud
+        .points
+        .iter()
+        .filter(|p| crate::is_finite(p))
+        .collect();
     let mut out = format!("ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty double x\nproperty double y\nproperty double z\nend_header\n", pts.len()).into_bytes();
     for p in pts {
         for v in p {
@@ -254,11 +318,17 @@ mod tests {
 
     #[test]
     fn malformed_files_are_errors() {
-        assert!(parse_ply(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n").unwrap_err().contains("end_header"));
+        assert!(
+            parse_ply(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
+                .unwrap_err()
+                .contains("end_header")
+        );
         assert!(parse_ply(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap_err().contains("ends early"));
         let c = PointCloud::unorganized(vec![[0.1, 0.2, 0.3]; 4]);
         let b = write_ply_binary(&c);
-        assert!(parse_ply(&b[..b.len() - 1]).unwrap_err().contains("truncated"));
+        assert!(parse_ply(&b[..b.len() - 1])
+            .unwrap_err()
+            .contains("truncated"));
         assert!(parse_ply(b"ply\nformat binary_big_endian 1.0\nend_header\n").is_err());
     }
 }

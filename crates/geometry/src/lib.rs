@@ -23,7 +23,10 @@ pub type Vec3 = Vector3<f64>;
 pub fn pose_from_axes(x: Vec3, y: Vec3, z: Vec3, origin: Vec3) -> Pose {
     let m = Matrix3::from_columns(&[x, y, z]);
     let rot = nalgebra::Rotation3::from_matrix_eps(&m, 1e-12, 100, nalgebra::Rotation3::identity());
-    Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
+    Isometry3::from_parts(
+        Translation3::from(origin),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
 }
 
 /// Translation error between two poses: the Euclidean distance of their origins (metres).
@@ -52,7 +55,10 @@ impl Plane {
     /// Returns `None` for a zero normal.
     pub fn from_point_normal(point: &Vec3, normal: &Vec3) -> Option<Self> {
         let n = normal.try_normalize(1e-12)?;
-        Some(Self { normal: n, d: -n.dot(point) })
+        Some(Self {
+            normal: n,
+            d: -n.dot(point),
+        })
     }
 
     /// Plane through three points, `None` when they are (nearly) collinear.
@@ -68,7 +74,10 @@ impl Plane {
 
     /// The same plane with the normal flipped.
     pub fn flipped(&self) -> Self {
-        Self { normal: -self.normal, d: -self.d }
+        Self {
+            normal: -self.normal,
+            d: -self.d,
+        }
     }
 
     /// Oriented so that the frame origin (the camera centre, for clouds in the
@@ -248,7 +257,14 @@ impl PinholeIntrinsics {
     pub fn from_fov(width: u32, height: u32, hfov: f64, vfov: f64) -> Self {
         let fx = 0.5 * width as f64 / (0.5 * hfov).tan();
         let fy = 0.5 * height as f64 / (0.5 * vfov).tan();
-        Self { fx, fy, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0, width, height }
+        Self {
+            fx,
+            fy,
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+            width,
+            height,
+        }
     }
 
     /// Direction (not normalised, z = 1) of the ray through pixel (u, v).
@@ -270,7 +286,10 @@ impl PinholeIntrinsics {
             return Err("intrinsics must be finite numbers".into());
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(format!("focal lengths must be positive (fx={}, fy={})", self.fx, self.fy));
+            return Err(format!(
+                "focal lengths must be positive (fx={}, fy={})",
+                self.fx, self.fy
+            ));
         }
         Ok(())
     }
@@ -284,7 +303,11 @@ where
     I: IntoIterator<Item = Vec3> + Clone,
 {
     let up = up.try_normalize(1e-12)?;
-    let e1 = if up.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+    let e1 = if up.x.abs() < 0.9 {
+        Vec3::x()
+    } else {
+        Vec3::y()
+    };
     let e1 = (e1 - up * up.dot(&e1)).normalize();
     let e2 = up.cross(&e1);
     let (mut n, mut sa, mut sb) = (0usize, 0.0, 0.0);
@@ -312,7 +335,13 @@ where
     if lmax <= 1e-12 {
         return None;
     }
-    let (va, vb) = if cab.abs() > 1e-15 { (lmin - cbb, cab) } else if caa < cbb { (1.0, 0.0) } else { (0.0, 1.0) };
+    let (va, vb) = if cab.abs() > 1e-15 {
+        (lmin - cbb, cab)
+    } else if caa < cbb {
+        (1.0, 0.0)
+    } else {
+        (0.0, 1.0)
+    };
     let normal = e1 * va + e2 * vb;
     let mean = e1 * ma + e2 * mb;
     let plane = Plane::from_point_normal(&mean, &normal)?;
@@ -336,7 +365,10 @@ where
         return None;
     }
     let m = s / n as f64;
-    Some((Plane { normal: up, d: -m }, ((ss / n as f64 - m * m).max(0.0)).sqrt()))
+    Some((
+        Plane { normal: up, d: -m },
+        ((ss / n as f64 - m * m).max(0.0)).sqrt(),
+    ))
 }
 
 #[cfg(test)]
@@ -349,7 +381,9 @@ mod constrained_tests {
         let n_true = Vec3::new(0.3, 0.0, -1.0);
         let n_true = (n_true - up * up.dot(&n_true)).normalize();
         let e = n_true.cross(&up);
-        let pts: Vec<Vec3> = (0..50).map(|i| n_true * -0.5 + e * (i % 10) as f64 * 0.02 + up * (i / 10) as f64 * 0.03).collect();
+        let pts: Vec<Vec3> = (0..50)
+            .map(|i| n_true * -0.5 + e * (i % 10) as f64 * 0.02 + up * (i / 10) as f64 * 0.03)
+            .collect();
         let (pl, rms) = fit_vertical_plane(pts.iter().copied(), &up).unwrap();
         assert!(rms < 1e-9);
         assert!(pl.normal.dot(&up).abs() < 1e-9);

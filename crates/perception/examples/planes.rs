@@ -2,7 +2,10 @@
 use kitpick_perception::{grid::Grid, ransac, regions};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 fn main() {
-    let seed: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let seed: u64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
     let s = ShelfScene::generate(seed, &ShelfSceneConfig::default());
     let f = s.render();
     let g = Grid::from_cloud(&f.cloud, 1 << 20).unwrap();
@@ -17,7 +20,10 @@ fn main() {
                 *hist.entry(f.labels[i]).or_insert(0) += 1;
             }
         }
-        println!("plane {k}: n=({:.3},{:.3},{:.3}) d={:.3} sample_inl={} objects {:?}", p.plane.normal.x, p.plane.normal.y, p.plane.normal.z, p.plane.d, p.sample_inliers, hist);
+        println!(
+            "plane {k}: n=({:.3},{:.3},{:.3}) d={:.3} sample_inl={} objects {:?}",
+            p.plane.normal.x, p.plane.normal.y, p.plane.normal.z, p.plane.d, p.sample_inliers, hist
+        );
     }
     println!("target object {}", s.target);
 }

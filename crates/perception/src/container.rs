@@ -79,7 +79,11 @@ pub struct ContainerEstimate {
 }
 
 /// Assigns roles and returns the index of the container front, or why there is none.
-pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) -> Result<usize, String> {
+pub fn assign_roles(
+    surfaces: &mut [Surface],
+    up: &Vec3,
+    cfg: &ContainerConfig,
+) -> Result<usize, String> {
     let faces_camera = |s: &Surface| {
         let view = -s.centroid.normalize();
         s.plane.normal.dot(&view) > cfg.max_front_angle.cos()
@@ -89,7 +93,11 @@ pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) 
     // (after the split it breaks into pieces: this board's front and the one above).
     // The shelf front is near: the nearest of the front-facing surfaces or
     // just behind it, never the back panel seen between the containers.
-    let d_near = surfaces.iter().filter(|s| s.vertical && faces_camera(s) && s.cells.len() >= 100).map(|s| s.plane.d).fold(f64::MAX, f64::min);
+    let d_near = surfaces
+        .iter()
+        .filter(|s| s.vertical && faces_camera(s) && s.cells.len() >= 100)
+        .map(|s| s.plane.d)
+        .fold(f64::MAX, f64::min);
     let shelf = surfaces
         .iter()
         .enumerate()
@@ -99,7 +107,11 @@ pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) 
     if let Some(sf) = shelf {
         for s in surfaces.iter_mut() {
             let parallel = s.plane.normal.dot(&sf.normal) > 3f64.to_radians().cos();
-            if s.vertical && parallel && is_band(s) && (s.plane.d - sf.d).abs() < cfg.shelf_front_tolerance {
+            if s.vertical
+                && parallel
+                && is_band(s)
+                && (s.plane.d - sf.d).abs() < cfg.shelf_front_tolerance
+            {
                 s.role = Role::ShelfFront;
             }
         }
@@ -126,7 +138,12 @@ pub fn assign_roles(surfaces: &mut [Surface], up: &Vec3, cfg: &ContainerConfig) 
         }
         // Prefer the front centred in front of the camera (alignment put it
         // there); among those the largest, then the nearest (the study's rule).
-        let theta = s.centroid.normalize().dot(&Vec3::z()).clamp(-1.0, 1.0).acos();
+        let theta = s
+            .centroid
+            .normalize()
+            .dot(&Vec3::z())
+            .clamp(-1.0, 1.0)
+            .acos();
         let centrality = (-(theta / cfg.centrality_scale).powi(2)).exp();
         let proximity = (-(s.plane.d - d_min) / 0.5).exp();
         let score = s.area * centrality * proximity;
@@ -175,25 +192,49 @@ fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
         abs.sort_by(f64::total_cmp);
         let mad = abs[abs.len() / 2] * 1.4826;
         let keep = (3.0 * mad).min(4.0 * floor) + floor;
-        let use_: Vec<(f64, f64)> = samples.iter().zip(&res).filter(|(_, r)| r.abs() <= keep).map(|(p, _)| *p).collect();
+        let use_: Vec<(f64, f64)> = samples
+            .iter()
+            .zip(&res)
+            .filter(|(_, r)| r.abs() <= keep)
+            .map(|(p, _)| *p)
+            .collect();
         if use_.len() < 3 {
             return line;
         }
         let n = use_.len() as f64;
         let (sx, sy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
         let (mx, my) = (sx / n, sy / n);
-        let (sxx, sxy) = use_.iter().fold((0.0, 0.0), |a, p| (a.0 + (p.0 - mx).powi(2), a.1 + (p.0 - mx) * (p.1 - my)));
+        let (sxx, sxy) = use_.iter().fold((0.0, 0.0), |a, p| {
+            (a.0 + (p.0 - mx).powi(2), a.1 + (p.0 - mx) * (p.1 - my))
+        });
         m = if sxx > 1e-12 { sxy / sxx } else { 0.0 };
         c = my - m * mx;
-        let rms = (use_.iter().map(|p| (p.1 - (m * p.0 + c)).powi(2)).sum::<f64>() / n).sqrt();
-        line = Some(Line { m, c, rms, n: use_.len() });
+        let rms = (use_
+            .iter()
+            .map(|p| (p.1 - (m * p.0 + c)).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        line = Some(Line {
+            m,
+            c,
+            rms,
+            n: use_.len(),
+        });
     }
     line
 }
 
 /// Fits the container front's edges and the grasp pose.
 /// `owner` maps grid cells to surface indices (`u32::MAX` for none); `own` is this surface's index.
-pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Threshold, up: &Vec3) -> Result<ContainerEstimate, String> {
+pub fn fit_container(
+    grid: &Grid,
+    s: &Surface,
+    owner: &[u32],
+    own: u32,
+    thr: &Threshold,
+    up: &Vec3,
+) -> Result<ContainerEstimate, String> {
     // An exactly vertical front (snapped to gravity) stands upright.
     let vertical = s.plane.normal.dot(up).abs() < 1e-6;
     let pl = s.plane;
@@ -207,7 +248,9 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
         let p = grid.point(i)?;
         pl.intersect_ray_from_origin(&p).map(|q| to2d(&q))
     };
-    let proj_ray = |i: usize| -> Option<[f64; 2]> { pl.intersect_ray_from_origin(&grid.ray(i)).map(|q| to2d(&q)) };
+    let proj_ray = |i: usize| -> Option<[f64; 2]> {
+        pl.intersect_ray_from_origin(&grid.ray(i)).map(|q| to2d(&q))
+    };
     let mut in_surface = vec![false; grid.pts.len()];
     for &c in &s.cells {
         in_surface[c as usize] = true;
@@ -217,7 +260,8 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
         return Err("container front has too few points".into());
     }
     // Which grid step points "up" / "right" on the plane.
-    let c3 = origin + hx * mean(points.iter().map(|p| p[0])) + vx * mean(points.iter().map(|p| p[1]));
+    let c3 =
+        origin + hx * mean(points.iter().map(|p| p[0])) + vx * mean(points.iter().map(|p| p[1]));
     let img_dir = |d: &Vec3| -> (i32, i32) {
         let (u0, v0) = grid.k.project(&c3).unwrap_or((0.0, 0.0));
         let (u1, v1) = grid.k.project(&(c3 + d * 0.01)).unwrap_or((0.0, 0.0));
@@ -230,7 +274,12 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     };
     let up_step = img_dir(&vx);
     let right_step = img_dir(&hx);
-    let steps = [up_step, right_step, (-up_step.0, -up_step.1), (-right_step.0, -right_step.1)];
+    let steps = [
+        up_step,
+        right_step,
+        (-up_step.0, -up_step.1),
+        (-right_step.0, -right_step.1),
+    ];
     // Edge samples: a boundary point and its outward neighbour's ray bracket
     // the true edge; their midpoint is an unbiased estimate of it. Skip
     // neighbours that are missing, outside the image, or in front of the
@@ -240,7 +289,9 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     for &c in &s.cells {
         let i = c as usize;
         for (side, &(du, dv)) in steps.iter().enumerate() {
-            let Some(j) = grid.step(i, du, dv) else { continue };
+            let Some(j) = grid.step(i, du, dv) else {
+                continue;
+            };
             if in_surface[j] {
                 continue;
             }
@@ -251,7 +302,9 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
                 occluded[side] += 1;
                 continue;
             }
-            let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else { continue };
+            let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else {
+                continue;
+            };
             let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
             if sd > -thr.at(q.z) {
                 // A coplanar neighbour split off as a surface of its own
@@ -273,12 +326,18 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
             if let Some(j2) = grid.step(j, du, dv) {
                 if let (Some(q2), Some(c)) = (grid.point(j2), proj_ray(j2)) {
                     let ray = grid.ray(j);
-                    let z_front = pl.intersect_ray_from_origin(&ray).map(|p| p.z).unwrap_or(f64::NAN);
+                    let z_front = pl
+                        .intersect_ray_from_origin(&ray)
+                        .map(|p| p.z)
+                        .unwrap_or(f64::NAN);
                     let (z_q, z_bg) = (q.z, q2.z);
                     if z_bg - z_front > 3.0 * thr.at(z_bg) && z_q < z_bg - thr.at(z_bg) {
                         let alpha = ((z_bg - z_q) / (z_bg - z_front)).clamp(0.0, 1.0);
                         let outer = [(b[0] + c[0]) / 2.0, (b[1] + c[1]) / 2.0];
-                        edge = [inner[0] + alpha * (outer[0] - inner[0]), inner[1] + alpha * (outer[1] - inner[1])];
+                        edge = [
+                            inner[0] + alpha * (outer[0] - inner[0]),
+                            inner[1] + alpha * (outer[1] - inner[1]),
+                        ];
                     }
                 }
             }
@@ -296,7 +355,11 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
     for (side, sm) in samples.iter_mut().enumerate() {
         let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
-        let near: Vec<[f64; 2]> = sm.iter().copied().filter(|p| sign * (p[k] - extent[side]) > -0.03).collect();
+        let near: Vec<[f64; 2]> = sm
+            .iter()
+            .copied()
+            .filter(|p| sign * (p[k] - extent[side]) > -0.03)
+            .collect();
         if near.len() >= 4 {
             *sm = near;
         }
@@ -324,7 +387,10 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
         *sm = v;
     }
     let pitch = {
-        let z = grid.point(s.cells[s.cells.len() / 2] as usize).map(|p| p.z).unwrap_or(0.5);
+        let z = grid
+            .point(s.cells[s.cells.len() / 2] as usize)
+            .map(|p| p.z)
+            .unwrap_or(0.5);
         z / grid.k.fx
     };
     // Bounding box and hull (the study's method; ours refines it).
@@ -339,7 +405,16 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
     // Lines: top/bottom as b(a), left/right as a(b).
     let fit_side = |side: usize| -> Option<Line> {
-        let sm: Vec<(f64, f64)> = samples[side].iter().map(|p| if side % 2 == 0 { (p[0], p[1]) } else { (p[1], p[0]) }).collect();
+        let sm: Vec<(f64, f64)> = samples[side]
+            .iter()
+            .map(|p| {
+                if side.is_multiple_of(2) {
+                    (p[0], p[1])
+                } else {
+                    (p[1], p[0])
+                }
+            })
+            .collect();
         let min_needed = 4;
         if sm.len() < min_needed {
             return None;
@@ -351,27 +426,54 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     let left = fit_side(3);
     let bottom = fit_side(2);
     // Hidden sides fall back to the extreme points (with the top's slope for the bottom).
-    let right = right.unwrap_or(Line { m: 0.0, c: extent[1] + pitch / 2.0, rms: pitch, n: 0 });
-    let left = left.unwrap_or(Line { m: 0.0, c: extent[3] - pitch / 2.0, rms: pitch, n: 0 });
+    let right = right.unwrap_or(Line {
+        m: 0.0,
+        c: extent[1] + pitch / 2.0,
+        rms: pitch,
+        n: 0,
+    });
+    let left = left.unwrap_or(Line {
+        m: 0.0,
+        c: extent[3] - pitch / 2.0,
+        rms: pitch,
+        n: 0,
+    });
     let bottom_occluded = bottom.is_none_or(|b| b.n < 4 || occluded[2] > b.n);
     let bottom = match bottom {
         Some(b) if !bottom_occluded => b,
-        _ => Line { m: top.m, c: b0 - top.m * (a0 + a1) / 2.0, rms: pitch, n: 0 },
+        _ => Line {
+            m: top.m,
+            c: b0 - top.m * (a0 + a1) / 2.0,
+            rms: pitch,
+            n: 0,
+        },
     };
     // Corners: intersections of a horizontal-ish line b = m a + c with a vertical-ish line a = m' b + c'.
     let meet = |hl: &Line, vl: &Line| -> [f64; 2] {
         let den = 1.0 - vl.m * hl.m;
-        let a = if den.abs() > 1e-9 { (vl.m * hl.c + vl.c) / den } else { vl.c };
+        let a = if den.abs() > 1e-9 {
+            (vl.m * hl.c + vl.c) / den
+        } else {
+            vl.c
+        };
         [a, hl.m * a + hl.c]
     };
-    let corners2 = [meet(&top, &left), meet(&top, &right), meet(&bottom, &right), meet(&bottom, &left)];
+    let corners2 = [
+        meet(&top, &left),
+        meet(&top, &right),
+        meet(&bottom, &right),
+        meet(&bottom, &left),
+    ];
     let to3d = |p: &[f64; 2]| origin + hx * p[0] + vx * p[1];
     let corners = corners2.map(|p| to3d(&p));
-    let grasp2 = [(corners2[0][0] + corners2[1][0]) / 2.0, (corners2[0][1] + corners2[1][1]) / 2.0];
+    let grasp2 = [
+        (corners2[0][0] + corners2[1][0]) / 2.0,
+        (corners2[0][1] + corners2[1][1]) / 2.0,
+    ];
     let grasp = to3d(&grasp2);
     let width = (corners[1] - corners[0]).norm();
     let height = ((corners[0] - corners[3]).norm() + (corners[1] - corners[2]).norm()) / 2.0;
-    if !(width > 0.0 && height > 0.0) || !grasp.iter().all(|v| v.is_finite()) {
+    if !(width > 0.0 && height > 0.0 && grasp.iter().all(|v| v.is_finite())) {
         return Err("container front edges are inconsistent".into());
     }
     // Orientation: z into the container, y down along the plane (gravity),
@@ -380,7 +482,11 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     // container is visibly tilted.
     let z_g = -n;
     let edge_dir = (corners[1] - corners[0]).normalize();
-    let y_g = if vertical || edge_dir.dot(&hx).acos() < 5f64.to_radians() { -vx } else { z_g.cross(&edge_dir) };
+    let y_g = if vertical || edge_dir.dot(&hx).acos() < 5f64.to_radians() {
+        -vx
+    } else {
+        z_g.cross(&edge_dir)
+    };
     let x_g = y_g.cross(&z_g);
     let t_camera_grasp = pose_from_axes(x_g, y_g, z_g, grasp);
     // Confidence: enough points, a flat surface, a well-sampled straight top
@@ -393,7 +499,11 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
     let c_edge = (-(top.rms / (2.0 * pitch)).powi(2)).exp();
     let fill = s.area / (width * height).max(1e-6);
     let c_fill = (fill / 0.7).min(1.0);
-    let c_sides = if left.n >= 4 && right.n >= 4 { 1.0 } else { 0.6 };
+    let c_sides = if left.n >= 4 && right.n >= 4 {
+        1.0
+    } else {
+        0.6
+    };
     let confidence = (c_support * c_flat * c_top * c_edge * c_fill * c_sides).clamp(0.0, 1.0);
     Ok(ContainerEstimate {
         t_camera_grasp,
@@ -404,7 +514,15 @@ pub fn fit_container(grid: &Grid, s: &Surface, owner: &[u32], own: u32, thr: &Th
         inliers: s.cells.len(),
         confidence,
         bottom_occluded,
-        front2d: Front2d { points, hull, bbox: [[a0, b0], [a1, b1]], hull_corners, corners: corners2, edge_samples: samples, grasp: grasp2 },
+        front2d: Front2d {
+            points,
+            hull,
+            bbox: [[a0, b0], [a1, b1]],
+            hull_corners,
+            corners: corners2,
+            edge_samples: samples,
+            grasp: grasp2,
+        },
     })
 }
 

@@ -37,7 +37,9 @@ impl Grid {
     pub fn from_cloud(cloud: &PointCloud, max_cells: usize) -> Result<Grid, LocateError> {
         let finite = cloud.points.iter().filter(|p| is_finite(p)).count();
         if finite == 0 {
-            return Err(LocateError::NoFinitePoints { total: cloud.points.len() });
+            return Err(LocateError::NoFinitePoints {
+                total: cloud.points.len(),
+            });
         }
         let usable = |p: &[f32; 3]| is_finite(p) && p[2] > MIN_Z;
         if cloud.is_organized() {
@@ -50,11 +52,23 @@ impl Grid {
             let mut pts = Vec::with_capacity(w * h);
             for v in (0..cloud.height).step_by(s) {
                 let row = &cloud.points[v * cloud.width..(v + 1) * cloud.width];
-                pts.extend(row.iter().step_by(s).map(|p| if usable(p) { *p } else { [f32::NAN; 3] }));
+                pts.extend(
+                    row.iter()
+                        .step_by(s)
+                        .map(|p| if usable(p) { *p } else { [f32::NAN; 3] }),
+                );
             }
-            let valid: Vec<u32> = (0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()).collect();
+            let valid: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| pts[i as usize][2].is_finite())
+                .collect();
             let k = fit_intrinsics(&pts, w, h, &valid);
-            return Ok(Grid { width: w, height: h, pts, valid, k });
+            return Ok(Grid {
+                width: w,
+                height: h,
+                pts,
+                valid,
+                k,
+            });
         }
         // Unorganized: normalised image coordinates X = x/z, Y = y/z.
         let mut xy: Vec<(f64, f64, usize)> = Vec::new();
@@ -75,7 +89,9 @@ impl Grid {
             xy.push((x, y, i));
         }
         if xy.is_empty() {
-            return Err(LocateError::NoFinitePoints { total: cloud.points.len() });
+            return Err(LocateError::NoFinitePoints {
+                total: cloud.points.len(),
+            });
         }
         let n = xy.len() as f64;
         let (span_x, span_y) = ((x1 - x0).max(1e-6), (y1 - y0).max(1e-6));
@@ -83,11 +99,15 @@ impl Grid {
         // (holes in the scan would otherwise make cells too coarse).
         let mut s = (span_x * span_y / n).sqrt().max(1e-6);
         for _ in 0..2 {
-            let (w, h) = (((span_x / s) as usize + 1).min(1 << 14), ((span_y / s) as usize + 1).min(1 << 14));
+            let (w, h) = (
+                ((span_x / s) as usize + 1).min(1 << 14),
+                ((span_y / s) as usize + 1).min(1 << 14),
+            );
             let mut occ = vec![false; w * h];
             let mut m = 0usize;
             for &(x, y, _) in &xy {
-                let c = (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
+                let c =
+                    (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
                 if !occ[c] {
                     occ[c] = true;
                     m += 1;
@@ -109,20 +129,37 @@ impl Grid {
         for &(x, y, i) in &xy {
             let c = (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
             let p = cloud.points[i];
-            if !(pts[c][2] <= p[2]) {
+            // Keep the nearest point of the cell (NaN = empty cell).
+            if pts[c][2].is_nan() || p[2] < pts[c][2] {
                 pts[c] = p;
             }
         }
-        let valid: Vec<u32> = (0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()).collect();
-        let k = PinholeIntrinsics { fx: 1.0 / s, fy: 1.0 / s, cx: -x0 / s - 0.5, cy: -y0 / s - 0.5, width: w as u32, height: h as u32 };
-        Ok(Grid { width: w, height: h, pts, valid, k })
+        let valid: Vec<u32> = (0..pts.len() as u32)
+            .filter(|&i| pts[i as usize][2].is_finite())
+            .collect();
+        let k = PinholeIntrinsics {
+            fx: 1.0 / s,
+            fy: 1.0 / s,
+            cx: -x0 / s - 0.5,
+            cy: -y0 / s - 0.5,
+            width: w as u32,
+            height: h as u32,
+        };
+        Ok(Grid {
+            width: w,
+            height: h,
+            pts,
+            valid,
+            k,
+        })
     }
 
     /// The point in cell `i`, if any.
     #[inline]
     pub fn point(&self, i: usize) -> Option<Vec3> {
         let p = self.pts[i];
-        p[2].is_finite().then(|| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        p[2].is_finite()
+            .then(|| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
     }
 
     /// The viewing ray of cell `i` (z = 1).
@@ -134,8 +171,12 @@ impl Grid {
     /// The 4-neighbour of cell `i` one step along (du, dv), if inside the grid.
     #[inline]
     pub fn step(&self, i: usize, du: i32, dv: i32) -> Option<usize> {
-        let (u, v) = ((i % self.width) as i64 + du as i64, (i / self.width) as i64 + dv as i64);
-        (u >= 0 && v >= 0 && (u as usize) < self.width && (v as usize) < self.height).then(|| v as usize * self.width + u as usize)
+        let (u, v) = (
+            (i % self.width) as i64 + du as i64,
+            (i / self.width) as i64 + dv as i64,
+        );
+        (u >= 0 && v >= 0 && (u as usize) < self.width && (v as usize) < self.height)
+            .then(|| v as usize * self.width + u as usize)
     }
 }
 
@@ -174,6 +215,17 @@ fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> Pinhol
     };
     let (fx, cx) = fit(sx, su, sxx, sxu, w);
     let (fy, cy) = fit(sy, sv, syy, syv, h);
-    let (fx, fy) = if fx.is_finite() && fx > 0.0 && fy.is_finite() && fy > 0.0 { (fx, fy) } else { (w as f64, w as f64) };
-    PinholeIntrinsics { fx, fy, cx, cy, width: w as u32, height: h as u32 }
+    let (fx, fy) = if fx.is_finite() && fx > 0.0 && fy.is_finite() && fy > 0.0 {
+        (fx, fy)
+    } else {
+        (w as f64, w as f64)
+    };
+    PinholeIntrinsics {
+        fx,
+        fy,
+        cx,
+        cy,
+        width: w as u32,
+        height: h as u32,
+    }
 }

@@ -95,9 +95,16 @@ const MAX_GRID_CELLS: usize = 1_500_000;
 
 /// Finds the container front and its grasp pose in `cloud`.
 /// `up` is gravity-up in the cloud's frame.
-pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Localization, LocateError> {
+pub fn locate(
+    cloud: &PointCloud,
+    up: Vec3,
+    cfg: &LocateConfig,
+) -> Result<Localization, LocateError> {
     let t0 = Instant::now();
-    let up = up.try_normalize(1e-9).filter(|u| u.iter().all(|v| v.is_finite())).ok_or(LocateError::BadUp)?;
+    let up = up
+        .try_normalize(1e-9)
+        .filter(|u| u.iter().all(|v| v.is_finite()))
+        .ok_or(LocateError::BadUp)?;
     let mut timing = Vec::new();
     let mut lap = {
         let mut last = t0;
@@ -109,27 +116,42 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     };
     let grid = grid::Grid::from_cloud(cloud, MAX_GRID_CELLS)?;
     lap("grid", &mut timing);
-    let empty = |reason: String, grid: &grid::Grid, timing: Vec<(&'static str, f64)>| Localization {
-        container: None,
-        reason: Some(reason),
-        planes: Vec::new(),
-        timing_ms: timing,
-        cell_surface: vec![u32::MAX; grid.pts.len()],
-        grid_size: (grid.width, grid.height),
-        grid_points: grid.pts.clone(),
-    };
+    let empty =
+        |reason: String, grid: &grid::Grid, timing: Vec<(&'static str, f64)>| Localization {
+            container: None,
+            reason: Some(reason),
+            planes: Vec::new(),
+            timing_ms: timing,
+            cell_surface: vec![u32::MAX; grid.pts.len()],
+            grid_size: (grid.width, grid.height),
+            grid_points: grid.pts.clone(),
+        };
     if grid.valid.len() < 100 {
         let mut timing = timing;
         timing.push(("total", t0.elapsed().as_secs_f64() * 1e3));
-        return Ok(empty(format!("only {} usable points (at least 100 needed)", grid.valid.len()), &grid, timing));
+        return Ok(empty(
+            format!(
+                "only {} usable points (at least 100 needed)",
+                grid.valid.len()
+            ),
+            &grid,
+            timing,
+        ));
     }
     let planes = ransac::find_planes(&grid, &cfg.ransac, Some(up));
     lap("ransac", &mut timing);
     let labels = regions::label_cells(&grid, &planes, &cfg.ransac.threshold, cfg.surfaces.max_fill);
     lap("label", &mut timing);
-    let surfaces = regions::extract_surfaces(&grid, &planes, &labels, &cfg.ransac.threshold, &up, &cfg.surfaces);
+    let surfaces = regions::extract_surfaces(
+        &grid,
+        &planes,
+        &labels,
+        &cfg.ransac.threshold,
+        &up,
+        &cfg.surfaces,
+    );
     let mut surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
-    surfaces.sort_by(|a, b| b.cells.len().cmp(&a.cells.len()));
+    surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("surfaces", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &up, &cfg.container);
     let mut cell_surface = vec![u32::MAX; grid.pts.len()];
@@ -139,7 +161,14 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
         }
     }
     let (container, reason) = match chosen {
-        Ok(i) => match container::fit_container(&grid, &surfaces[i], &cell_surface, i as u32, &cfg.ransac.threshold, &up) {
+        Ok(i) => match container::fit_container(
+            &grid,
+            &surfaces[i],
+            &cell_surface,
+            i as u32,
+            &cfg.ransac.threshold,
+            &up,
+        ) {
             Ok(c) => (Some(c), None),
             Err(e) => (None, Some(e)),
         },
@@ -148,7 +177,14 @@ pub fn locate(cloud: &PointCloud, up: Vec3, cfg: &LocateConfig) -> Result<Locali
     lap("container", &mut timing);
     let planes = surfaces
         .iter()
-        .map(|s| PlaneReport { normal: s.plane.normal, d: s.plane.d, inliers: s.cells.len(), role: s.role, width: s.width, height: s.height })
+        .map(|s| PlaneReport {
+            normal: s.plane.normal,
+            d: s.plane.d,
+            inliers: s.cells.len(),
+            role: s.role,
+            width: s.width,
+            height: s.height,
+        })
         .collect();
     timing.push(("total", t0.elapsed().as_secs_f64() * 1e3));
     Ok(Localization {

@@ -65,12 +65,16 @@ pub struct RansacConfig {
 impl Default for RansacConfig {
     fn default() -> Self {
         Self {
-            threshold: Threshold::DepthScaled { base: 0.004, k: 0.03, max: 0.05 },
+            threshold: Threshold::DepthScaled {
+                base: 0.004,
+                k: 0.03,
+                max: 0.05,
+            },
             max_planes: 10,
             max_iterations: 80,
             min_fraction: 0.012,
             sample_points: 3000,
-            seed: 0x6b69_7470_6963_6b,
+            seed: 0x006b_6974_7069_636b,
             gravity_snap: Some(20f64.to_radians()),
         }
     }
@@ -112,14 +116,20 @@ struct Sub {
 /// Finds up to `max_planes` planes in the grid.
 pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<FoundPlane> {
     let snap = up.zip(cfg.gravity_snap);
-    let step = ((grid.valid.len() as f64 / cfg.sample_points.max(10) as f64).sqrt().floor() as usize).max(1);
+    let step = ((grid.valid.len() as f64 / cfg.sample_points.max(10) as f64)
+        .sqrt()
+        .floor() as usize)
+        .max(1);
     let (w, h) = (grid.width.div_ceil(step), grid.height.div_ceil(step));
     let mut cells = vec![None; w * h];
     let mut full = vec![0u32; w * h];
     for sv in 0..h {
         for su in 0..w {
             // Centre of the block, so the sub-grid is not biased to one border.
-            let (u, v) = ((su * step + step / 2).min(grid.width - 1), (sv * step + step / 2).min(grid.height - 1));
+            let (u, v) = (
+                (su * step + step / 2).min(grid.width - 1),
+                (sv * step + step / 2).min(grid.height - 1),
+            );
             let gi = v * grid.width + u;
             full[sv * w + su] = gi as u32;
             if let Some(p) = grid.point(gi) {
@@ -128,7 +138,9 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         }
     }
     let sub = Sub { w, h, cells, full };
-    let mut alive: Vec<usize> = (0..sub.cells.len()).filter(|&i| sub.cells[i].is_some()).collect();
+    let mut alive: Vec<usize> = (0..sub.cells.len())
+        .filter(|&i| sub.cells[i].is_some())
+        .collect();
     let total = alive.len();
     let min_inliers = ((total as f64 * cfg.min_fraction) as usize).max(12);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -155,12 +167,19 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         let mut it = 0;
         while it < iters {
             it += 1;
-            let Some((pl, centre)) = sample_plane(&sub, &alive, &is_alive, radius, &mut rng) else { continue };
+            let Some((pl, centre)) = sample_plane(&sub, &alive, &is_alive, radius, &mut rng) else {
+                continue;
+            };
             let (pl, kind) = snap_plane(pl, &centre, snap);
             // MSAC score: inliers weighted by how well they fit, so a plane
             // tilted to straddle two nearby surfaces loses to the surface itself.
             // The hot loop: a packed f32 copy of the alive points with 1/t.
-            let (nx, ny, nz, d) = (pl.normal.x as f32, pl.normal.y as f32, pl.normal.z as f32, pl.d as f32);
+            let (nx, ny, nz, d) = (
+                pl.normal.x as f32,
+                pl.normal.y as f32,
+                pl.normal.z as f32,
+                pl.d as f32,
+            );
             let mut count = 0usize;
             let mut score = 0.0f32;
             for q in &packed {
@@ -179,17 +198,23 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
                 iters = iters.min((need as usize).max(12));
             }
         }
-        let Some((mut pl, _, _, kind)) = best else { break };
+        let Some((mut pl, _, _, kind)) = best else {
+            break;
+        };
         // Least-squares refinement on the largest connected piece of the band:
         // a plane describes one surface, not every coplanar patch in the
         // scene, so neighbours a few cm away get planes of their own. Later
         // rounds use a tighter band, which pulls the plane onto the surface
         // instead of a compromise with the one beside or in front of it.
         let band_of = |pl: &Plane, band: f64| -> Vec<usize> {
-            alive.iter().copied().filter(|&i| {
-                let (p, t) = sub.cells[i].unwrap();
-                pl.signed_distance(&p).abs() < band * t
-            }).collect()
+            alive
+                .iter()
+                .copied()
+                .filter(|&i| {
+                    let (p, t) = sub.cells[i].unwrap();
+                    pl.signed_distance(&p).abs() < band * t
+                })
+                .collect()
         };
         for band in [1.0, 0.6, 0.6] {
             let piece = largest_component(&sub, &band_of(&pl, band), &mut scratch);
@@ -212,21 +237,40 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         }
         alive.retain(|&i| is_alive[i]);
         let seeds = piece.iter().map(|&i| sub.full[i]).collect();
-        planes.push(FoundPlane { plane: pl.facing_origin(), kind, sample_inliers: piece.len(), seeds });
+        planes.push(FoundPlane {
+            plane: pl.facing_origin(),
+            kind,
+            sample_inliers: piece.len(),
+            seeds,
+        });
     }
     planes
 }
 
 /// Snaps a hypothesis to vertical/horizontal when it is close to it.
 pub fn snap_plane(pl: Plane, through: &Vec3, snap: Option<(Vec3, f64)>) -> (Plane, PlaneKind) {
-    let Some((up, tol)) = snap else { return (pl, PlaneKind::Free) };
+    let Some((up, tol)) = snap else {
+        return (pl, PlaneKind::Free);
+    };
     let c = pl.normal.dot(&up);
     if c.abs() < tol.sin() {
         let n = (pl.normal - up * c).normalize();
-        (Plane { normal: n, d: -n.dot(through) }, PlaneKind::Vertical)
+        (
+            Plane {
+                normal: n,
+                d: -n.dot(through),
+            },
+            PlaneKind::Vertical,
+        )
     } else if c.abs() > tol.cos() {
         let n = up * c.signum();
-        (Plane { normal: n, d: -n.dot(through) }, PlaneKind::Horizontal)
+        (
+            Plane {
+                normal: n,
+                d: -n.dot(through),
+            },
+            PlaneKind::Horizontal,
+        )
     } else {
         (pl, PlaneKind::Free)
     }
@@ -244,12 +288,21 @@ where
     }
 }
 
-fn sample_plane(sub: &Sub, alive: &[usize], is_alive: &[bool], radius: i64, rng: &mut ChaCha8Rng) -> Option<(Plane, Vec3)> {
+fn sample_plane(
+    sub: &Sub,
+    alive: &[usize],
+    is_alive: &[bool],
+    radius: i64,
+    rng: &mut ChaCha8Rng,
+) -> Option<(Plane, Vec3)> {
     let i0 = alive[rng.gen_range(0..alive.len())];
     let (u0, v0) = ((i0 % sub.w) as i64, (i0 / sub.w) as i64);
     let pick = |rng: &mut ChaCha8Rng| -> Option<usize> {
         for _ in 0..12 {
-            let (u, v) = (u0 + rng.gen_range(-radius..=radius), v0 + rng.gen_range(-radius..=radius));
+            let (u, v) = (
+                u0 + rng.gen_range(-radius..=radius),
+                v0 + rng.gen_range(-radius..=radius),
+            );
             if u < 0 || v < 0 || u >= sub.w as i64 || v >= sub.h as i64 {
                 continue;
             }
@@ -290,7 +343,12 @@ fn largest_component(sub: &Sub, members: &[usize], comp: &mut [u32]) -> Vec<usiz
         while let Some(i) = stack.pop() {
             cur.push(i);
             let (u, v) = (i % sub.w, i / sub.w);
-            let nbs = [(u > 0).then(|| i - 1), (u + 1 < sub.w).then(|| i + 1), (v > 0).then(|| i - sub.w), (v + 1 < sub.h).then(|| i + sub.w)];
+            let nbs = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < sub.w).then(|| i + 1),
+                (v > 0).then(|| i - sub.w),
+                (v + 1 < sub.h).then(|| i + sub.w),
+            ];
             for j in nbs.into_iter().flatten() {
                 if comp[j] == IN {
                     comp[j] = id;

@@ -66,7 +66,11 @@ pub struct Surface {
 pub fn plane_axes(n: &Vec3, up: &Vec3) -> (Vec3, Vec3) {
     let v = (up - n * n.dot(up)).try_normalize(1e-9).unwrap_or_else(|| {
         // Plane is horizontal: any in-plane axis will do.
-        let a = if n.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+        let a = if n.x.abs() < 0.9 {
+            Vec3::x()
+        } else {
+            Vec3::y()
+        };
         (a - n * n.dot(&a)).normalize()
     });
     let mut h = v.cross(n);
@@ -88,7 +92,8 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
     let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut stack: Vec<usize> = Vec::new();
-    let memo_plane: Vec<std::cell::Cell<u16>> = vec![std::cell::Cell::new(u16::MAX); grid.pts.len()];
+    let memo_plane: Vec<std::cell::Cell<u16>> =
+        vec![std::cell::Cell::new(u16::MAX); grid.pts.len()];
     let memo_state: Vec<std::cell::Cell<i8>> = vec![std::cell::Cell::new(0); grid.pts.len()];
     for k in order {
         let pl = planes[k].plane;
@@ -126,7 +131,11 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
         };
         let within = |i: usize| {
             band(i) == 1
-                && [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().filter(|&&(du, dv)| grid.step(i, du, dv).is_none_or(|j| band(j) != 0)).count() >= 3
+                && [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                    .iter()
+                    .filter(|&&(du, dv)| grid.step(i, du, dv).is_none_or(|j| band(j) != 0))
+                    .count()
+                    >= 3
         };
         for &s in &planes[k].seeds {
             let s = s as usize;
@@ -137,7 +146,9 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
         }
         while let Some(i) = stack.pop() {
             for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                let Some(mut j) = grid.step(i, du, dv) else { continue };
+                let Some(mut j) = grid.step(i, du, dv) else {
+                    continue;
+                };
                 // Jump over a short run of occluders (a strap or cable in
                 // front): the surface goes on behind it.
                 if band(j) == 2 {
@@ -175,14 +186,25 @@ pub struct SurfaceConfig {
 
 impl Default for SurfaceConfig {
     fn default() -> Self {
-        Self { axis_tolerance: 25f64.to_radians(), max_fill: 0.045, min_points: 40 }
+        Self {
+            axis_tolerance: 25f64.to_radians(),
+            max_fill: 0.045,
+            min_points: 40,
+        }
     }
 }
 
 const NONE: u32 = u32::MAX;
 
 /// Splits the planes into surfaces.
-pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: &Threshold, up: &Vec3, cfg: &SurfaceConfig) -> Vec<Surface> {
+pub fn extract_surfaces(
+    grid: &Grid,
+    planes: &[FoundPlane],
+    labels: &[u8],
+    thr: &Threshold,
+    up: &Vec3,
+    cfg: &SurfaceConfig,
+) -> Vec<Surface> {
     let mut out = Vec::new();
     let (w, h) = (grid.width, grid.height);
     let n_cells = w * h;
@@ -211,7 +233,11 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             // Horizontal and oblique planes are not split: their role does not depend on it.
             if let Some(s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
                 let mut s = s;
-                s.role = if horizontal { Role::Horizontal } else { Role::Other };
+                s.role = if horizontal {
+                    Role::Horizontal
+                } else {
+                    Role::Other
+                };
                 out.push(s);
             }
             continue;
@@ -219,7 +245,11 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
         // Work inside the members' bounding box, widened by the longest fill
         // run: everything this plane can touch lies there.
         let z_med = {
-            let mut zs: Vec<f32> = members.iter().step_by((members.len() / 200).max(1)).map(|&i| grid.pts[i as usize][2]).collect();
+            let mut zs: Vec<f32> = members
+                .iter()
+                .step_by((members.len() / 200).max(1))
+                .map(|&i| grid.pts[i as usize][2])
+                .collect();
             zs.sort_by(f32::total_cmp);
             zs[zs.len() / 2] as f64
         };
@@ -232,8 +262,14 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             v0 = v0.min(v);
             v1 = v1.max(v);
         }
-        let (u0, u1) = (u0.saturating_sub(max_run + 2), (u1 + max_run + 2).min(w - 1));
-        let (v0, v1) = (v0.saturating_sub(max_run + 2), (v1 + max_run + 2).min(h - 1));
+        let (u0, u1) = (
+            u0.saturating_sub(max_run + 2),
+            (u1 + max_run + 2).min(w - 1),
+        );
+        let (v0, v1) = (
+            v0.saturating_sub(max_run + 2),
+            (v1 + max_run + 2).min(h - 1),
+        );
         let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
         // Per-cell state relative to this plane.
         for i in bbox() {
@@ -256,35 +292,39 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
         let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
         for &i in &members {
             let i = i as usize;
-            let c = [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().filter(|&&(du, dv)| support(grid.step(i, du, dv), &state)).count();
+            let c = [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                .iter()
+                .filter(|&&(du, dv)| support(grid.step(i, du, dv), &state))
+                .count();
             mask[i] = c >= 3;
         }
         // Occluder filling: short runs of occluders between core cells, along rows and columns.
         let mut filled: Vec<u32> = Vec::new();
-        let fill_runs = |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
-            let mut last_core: Option<usize> = None;
-            let mut run_ok = true;
-            for t in 0..len {
-                let i = start + t * stride;
-                if mask[i] && state[i] == 1 {
-                    if let Some(lc) = last_core {
-                        if run_ok && t - lc > 1 && t - lc - 1 <= max_run {
-                            for q in lc + 1..t {
-                                let j = start + q * stride;
-                                if !mask[j] {
-                                    mask[j] = true;
-                                    filled.push(j as u32);
+        let fill_runs =
+            |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
+                let mut last_core: Option<usize> = None;
+                let mut run_ok = true;
+                for t in 0..len {
+                    let i = start + t * stride;
+                    if mask[i] && state[i] == 1 {
+                        if let Some(lc) = last_core {
+                            if run_ok && t - lc > 1 && t - lc - 1 <= max_run {
+                                for q in lc + 1..t {
+                                    let j = start + q * stride;
+                                    if !mask[j] {
+                                        mask[j] = true;
+                                        filled.push(j as u32);
+                                    }
                                 }
                             }
                         }
+                        last_core = Some(t);
+                        run_ok = true;
+                    } else if state[i] != 2 {
+                        run_ok = false;
                     }
-                    last_core = Some(t);
-                    run_ok = true;
-                } else if state[i] != 2 {
-                    run_ok = false;
                 }
-            }
-        };
+            };
         for v in v0..=v1 {
             fill_runs(u1 - u0 + 1, 1, v * w + u0, &mut mask, &mut filled);
         }
@@ -301,7 +341,10 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
             .copied()
             .filter(|&i| {
                 let i = i as usize;
-                mask[i] && [(0, -1), (1, 0), (0, 1), (-1, 0)].iter().all(|&(du, dv)| in_mask(grid.step(i, du, dv), &mask))
+                mask[i]
+                    && [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                        .iter()
+                        .all(|&(du, dv)| in_mask(grid.step(i, du, dv), &mask))
             })
             .collect();
         for &i in &eroded {
@@ -376,7 +419,14 @@ pub fn extract_surfaces(grid: &Grid, planes: &[FoundPlane], labels: &[u8], thr: 
 /// Splits a component first across its columns (slices along the
 /// gravity-horizontal axis: gaps between containers), then across its rows
 /// (two shelf fronts joined by something standing between them).
-fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u32>, filled: &[u32]) -> Vec<Vec<u32>> {
+fn neck_split(
+    grid: &Grid,
+    pl: &Plane,
+    up: &Vec3,
+    thr: &Threshold,
+    cells: Vec<u32>,
+    filled: &[u32],
+) -> Vec<Vec<u32>> {
     let (hx, vx) = plane_axes(&pl.normal, up);
     let mut out = Vec::new();
     for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled, 2) {
@@ -396,12 +446,29 @@ fn neck_split(grid: &Grid, pl: &Plane, up: &Vec3, thr: &Threshold, cells: Vec<u3
 /// straddles a container and a neighbour standing a little deeper (or turned
 /// a few degrees) is two line pieces. Moments per slice make every split
 /// position O(1) to test.
-fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>, depth: usize) -> Vec<Vec<u32>> {
+fn kink_split(
+    grid: &Grid,
+    pl: &Plane,
+    hx: &Vec3,
+    along: &Vec3,
+    cells: Vec<u32>,
+    depth: usize,
+) -> Vec<Vec<u32>> {
     let n_h = pl.normal;
     // (position along the split axis, top-view u, top-view w)
-    let pts: Vec<(f64, f64, f64)> = cells.iter().map(|&c| grid.point(c as usize).map(|p| (p.dot(along), p.dot(hx), p.dot(&n_h))).unwrap_or((f64::NAN, f64::NAN, f64::NAN))).collect();
-    let (lo, hi) = pts.iter().filter(|p| p.0.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
-    if depth == 0 || !(hi - lo > 0.08) || cells.len() < 100 {
+    let pts: Vec<(f64, f64, f64)> = cells
+        .iter()
+        .map(|&c| {
+            grid.point(c as usize)
+                .map(|p| (p.dot(along), p.dot(hx), p.dot(&n_h)))
+                .unwrap_or((f64::NAN, f64::NAN, f64::NAN))
+        })
+        .collect();
+    let (lo, hi) = pts
+        .iter()
+        .filter(|p| p.0.is_finite())
+        .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
+    if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
         return vec![cells];
     }
     let bin = 0.005;
@@ -441,7 +508,13 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>,
         let (mu, mw) = (e[1] / n, e[2] / n);
         let (cuu, cuw, cww) = (e[3] / n - mu * mu, e[4] / n - mu * mw, e[5] / n - mw * mw);
         let lmin = ((cuu + cww) - ((cuu - cww).powi(2) + 4.0 * cuw * cuw).sqrt()) / 2.0;
-        let (mut nu, mut nw) = if cuw.abs() > 1e-15 { (cuw, lmin - cuu) } else if cuu < cww { (1.0, 0.0) } else { (0.0, 1.0) };
+        let (mut nu, mut nw) = if cuw.abs() > 1e-15 {
+            (cuw, lmin - cuu)
+        } else if cuu < cww {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
         let norm = (nu * nu + nw * nw).sqrt().max(1e-15);
         nu /= norm;
         nw /= norm;
@@ -450,15 +523,20 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>,
     let (nu, nw, c0) = line_of(&total);
     // Squared residuals of a part's points against the one-plane fit.
     let sse_under_union = |e: &[f64; 6]| -> f64 {
-        (nu * nu * e[3] + nw * nw * e[5] + 2.0 * nu * nw * e[4] + 2.0 * c0 * (nu * e[1] + nw * e[2]) + e[0] * c0 * c0).max(0.0)
+        (nu * nu * e[3]
+            + nw * nw * e[5]
+            + 2.0 * nu * nw * e[4]
+            + 2.0 * c0 * (nu * e[1] + nw * e[2])
+            + e[0] * c0 * c0)
+            .max(0.0)
     };
     let min_bins = (0.03 / bin) as usize;
     // 0.5 mm noise floor per point (an ideal sensor has no noise to compare against).
     let floor = |e: &[f64; 6]| e[0] * 0.25e-6;
     let mut left = [0.0; 6];
     let mut best: Option<(f64, usize)> = None;
-    for b in 0..nb {
-        left = add(&left, &m[b]);
+    for (b, mb) in m.iter().enumerate() {
+        left = add(&left, mb);
         if b + 1 < min_bins || nb - (b + 1) < min_bins {
             continue;
         }
@@ -497,16 +575,30 @@ fn kink_split(grid: &Grid, pl: &Plane, hx: &Vec3, along: &Vec3, cells: Vec<u32>,
 /// Splits where the profile of points per slice along `axis` has a valley
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
-fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Threshold>, cells: Vec<u32>, filled: &[u32], depth: usize) -> Vec<Vec<u32>> {
+fn neck_split_axis(
+    grid: &Grid,
+    pl: &Plane,
+    axis: &Vec3,
+    groove: Option<&Threshold>,
+    cells: Vec<u32>,
+    filled: &[u32],
+    depth: usize,
+) -> Vec<Vec<u32>> {
     // Ray intersection with the plane: removes the range noise from the
     // slice position (a noisy point can land a slice or two off).
     let coord = |i: u32| -> Option<f64> {
         let r = grid.ray(i as usize);
         pl.intersect_ray_from_origin(&r).map(|q| q.dot(axis))
     };
-    let a: Vec<f64> = cells.iter().map(|&i| coord(i).unwrap_or(f64::NAN)).collect();
-    let (lo, hi) = a.iter().filter(|v| v.is_finite()).fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
-    if !(hi - lo > 0.06) {
+    let a: Vec<f64> = cells
+        .iter()
+        .map(|&i| coord(i).unwrap_or(f64::NAN))
+        .collect();
+    let (lo, hi) = a
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+    if hi < lo || hi - lo <= 0.06 {
         return vec![cells];
     }
     // Slices as wide as the widest pixel footprint on the surface (its far,
@@ -576,7 +668,8 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
             }
             let left_full = (last_cut_end..start).filter(|&q| !neck[q]).count();
             let right_full = (b..nb).filter(|&q| !neck[q]).count();
-            let ok = (left_full >= min_side && right_full >= min_sliver) || (left_full >= min_sliver && right_full >= min_side);
+            let ok = (left_full >= min_side && right_full >= min_sliver)
+                || (left_full >= min_sliver && right_full >= min_side);
             if ok {
                 cuts.push(lo + (start + b) as f64 / 2.0 * bin);
                 last_cut_end = b;
@@ -592,7 +685,9 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
         // strip of a container's top rows joined to a neighbour is no step.
         let k = ((0.02 / bin) as usize).max(2);
         let min_part = ((0.035 / bin) as usize).max(k);
-        let mean = |r: std::ops::Range<usize>| r.clone().map(|b| count[b] as f64).sum::<f64>() / r.len().max(1) as f64;
+        let mean = |r: std::ops::Range<usize>| {
+            r.clone().map(|b| count[b] as f64).sum::<f64>() / r.len().max(1) as f64
+        };
         let mut best: Option<(f64, usize)> = None;
         for b in min_part..nb.saturating_sub(min_part) {
             let (l, r) = (mean(b - k..b), mean(b..b + k));
@@ -617,10 +712,22 @@ fn neck_split_axis(grid: &Grid, pl: &Plane, axis: &Vec3, groove: Option<&Thresho
         return parts;
     }
     // The pieces may hold further necks or steps of their own.
-    parts.into_iter().filter(|p| !p.is_empty()).flat_map(|p| neck_split_axis(grid, pl, axis, groove, p, filled, depth - 1)).collect()
+    parts
+        .into_iter()
+        .filter(|p| !p.is_empty())
+        .flat_map(|p| neck_split_axis(grid, pl, axis, groove, p, filled, depth - 1))
+        .collect()
 }
 
-fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u32>, vertical: bool, kind: PlaneKind, up: &Vec3) -> Option<Surface> {
+fn make_surface(
+    grid: &Grid,
+    plane_index: usize,
+    cells: Vec<u32>,
+    filled: Vec<u32>,
+    vertical: bool,
+    kind: PlaneKind,
+    up: &Vec3,
+) -> Option<Surface> {
     let n = cells.len();
     let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
     let mean = pts.clone().fold(Vec3::zeros(), |a, p| a + p) / n as f64;
@@ -669,7 +776,12 @@ fn make_surface(grid: &Grid, plane_index: usize, cells: Vec<u32>, filled: Vec<u3
 /// them a compromise with a neighbour); region growing then gives each part
 /// of the front to a different plane. Merged surfaces are split again at
 /// necks and grooves, so a neighbour that came along is cut off again.
-pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: &Vec3) -> Vec<Surface> {
+pub fn merge_coplanar(
+    grid: &Grid,
+    surfaces: Vec<Surface>,
+    thr: &Threshold,
+    up: &Vec3,
+) -> Vec<Surface> {
     let n = surfaces.len();
     if n < 2 {
         return surfaces;
@@ -734,7 +846,11 @@ pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: 
         // distance to the wide surface's plane decides.
         let narrow = sa.width.min(sb.width) < 0.08;
         let parallel = narrow || sa.plane.normal.dot(&sb.plane.normal) > 2.5f64.to_radians().cos();
-        let (wide, thin) = if sa.width >= sb.width { (sa, sb) } else { (sb, sa) };
+        let (wide, thin) = if sa.width >= sb.width {
+            (sa, sb)
+        } else {
+            (sb, sa)
+        };
         let close = mean_dist(thin, wide) < 0.35 && (narrow || mean_dist(wide, thin) < 0.35);
         if parallel && close {
             let (ra, rb) = (find(&mut parent, a as usize), find(&mut parent, b as usize));
@@ -747,7 +863,8 @@ pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: 
     if !merged_any {
         return surfaces;
     }
-    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = std::collections::BTreeMap::new();
+    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> =
+        std::collections::BTreeMap::new();
     for k in 0..n {
         let r = find(&mut parent, k);
         groups.entry(r).or_default().push(k);
@@ -760,13 +877,38 @@ pub fn merge_coplanar(grid: &Grid, surfaces: Vec<Surface>, thr: &Threshold, up: 
             continue;
         }
         let parts: Vec<Surface> = members.iter().map(|&k| slots[k].take().unwrap()).collect();
-        let plane_index = parts.iter().max_by_key(|s| s.cells.len()).map(|s| s.plane_index).unwrap_or(0);
+        let plane_index = parts
+            .iter()
+            .max_by_key(|s| s.cells.len())
+            .map(|s| s.plane_index)
+            .unwrap_or(0);
         let cells: Vec<u32> = parts.iter().flat_map(|s| s.cells.iter().copied()).collect();
-        let filled: Vec<u32> = parts.iter().flat_map(|s| s.filled.iter().copied()).collect();
-        let Some(union) = make_surface(grid, plane_index, cells, filled.clone(), true, PlaneKind::Vertical, up) else { continue };
+        let filled: Vec<u32> = parts
+            .iter()
+            .flat_map(|s| s.filled.iter().copied())
+            .collect();
+        let Some(union) = make_surface(
+            grid,
+            plane_index,
+            cells,
+            filled.clone(),
+            true,
+            PlaneKind::Vertical,
+            up,
+        ) else {
+            continue;
+        };
         let pl = union.plane;
         for part in neck_split(grid, &pl, up, thr, union.cells, &filled) {
-            if let Some(s) = make_surface(grid, plane_index, part, filled.clone(), true, PlaneKind::Vertical, up) {
+            if let Some(s) = make_surface(
+                grid,
+                plane_index,
+                part,
+                filled.clone(),
+                true,
+                PlaneKind::Vertical,
+                up,
+            ) {
                 out.push(s);
             }
         }

@@ -13,7 +13,11 @@ struct Stats {
 
 fn run(seeds: std::ops::Range<u64>, cfg: &ShelfSceneConfig) -> Stats {
     let lcfg = LocateConfig::default();
-    let mut st = Stats { t: vec![], r: vec![], misses: vec![] };
+    let mut st = Stats {
+        t: vec![],
+        r: vec![],
+        misses: vec![],
+    };
     for seed in seeds {
         let scene = ShelfScene::generate(seed, cfg);
         let frame = scene.render();
@@ -21,7 +25,10 @@ fn run(seeds: std::ops::Range<u64>, cfg: &ShelfSceneConfig) -> Stats {
         match loc.container {
             Some(c) => {
                 let truth = scene.t_camera_grasp();
-                let (te, re) = (translation_error(&truth, &c.t_camera_grasp), orientation_error(&truth, &c.t_camera_grasp));
+                let (te, re) = (
+                    translation_error(&truth, &c.t_camera_grasp),
+                    orientation_error(&truth, &c.t_camera_grasp),
+                );
                 if te > 0.006 || re > 1f64.to_radians() {
                     let d = c.t_camera_grasp.translation.vector - truth.translation.vector;
                     eprintln!("seed {seed}: {:.1} mm {:.2}° d=({:.1},{:.1},{:.1}) mm strap={} conf={:.2} w={:.3}/{:.3}", te * 1e3, re.to_degrees(), d.x*1e3, d.y*1e3, d.z*1e3, scene.has_strap, c.confidence, c.width, scene.target_size.0);
@@ -61,20 +68,37 @@ fn hand_tof_scenes_meet_the_targets() {
     let s = run(0..200, &ShelfSceneConfig::default());
     let (mt, mr, xt, xr) = summary("hand ToF σ=2mm", &s);
     assert!(s.misses.is_empty(), "missed seeds {:?}", s.misses);
-    assert!(mt <= 0.003 && mr <= 0.5f64.to_radians(), "mean error too large");
-    assert!(xt <= 0.010 && xr <= 3f64.to_radians(), "an answer is off by more than 10 mm or 3°");
+    assert!(
+        mt <= 0.003 && mr <= 0.5f64.to_radians(),
+        "mean error too large"
+    );
+    assert!(
+        xt <= 0.010 && xr <= 3f64.to_radians(),
+        "an answer is off by more than 10 mm or 3°"
+    );
 }
 
 #[test]
 fn ideal_sensor_has_no_bias() {
-    let s = run(0..100, &ShelfSceneConfig { ideal: true, strap_probability: 0.0, ..ShelfSceneConfig::default() });
+    let s = run(
+        0..100,
+        &ShelfSceneConfig {
+            ideal: true,
+            strap_probability: 0.0,
+            ..ShelfSceneConfig::default()
+        },
+    );
     let (mt, mr, _, _) = summary("ideal sensor", &s);
     assert!(s.misses.is_empty());
     assert!(mt <= 0.0015 && mr <= 0.1f64.to_radians());
 }
 
 fn within_10mm_3deg(s: &Stats) -> f64 {
-    let ok = s.t.iter().zip(&s.r).filter(|(t, r)| **t <= 0.010 && **r <= 3f64.to_radians()).count();
+    let ok =
+        s.t.iter()
+            .zip(&s.r)
+            .filter(|(t, r)| **t <= 0.010 && **r <= 3f64.to_radians())
+            .count();
     ok as f64 / (s.t.len() + s.misses.len()) as f64
 }
 
@@ -84,7 +108,13 @@ fn within_10mm_3deg(s: &Stats) -> f64 {
 /// reach so a change cannot make it worse unnoticed.
 #[test]
 fn noisier_tof_sigma_3mm() {
-    let s = run(1000..1150, &ShelfSceneConfig { sigma_at_0_4: Some(0.003), ..ShelfSceneConfig::default() });
+    let s = run(
+        1000..1150,
+        &ShelfSceneConfig {
+            sigma_at_0_4: Some(0.003),
+            ..ShelfSceneConfig::default()
+        },
+    );
     let (mt, mr, _, _) = summary("hand ToF σ=3mm", &s);
     let frac = within_10mm_3deg(&s);
     println!("σ=3mm: {:.1} % within 10 mm / 3°", frac * 100.0);
@@ -95,7 +125,13 @@ fn noisier_tof_sigma_3mm() {
 
 #[test]
 fn vga_camera() {
-    let s = run(2000..2040, &ShelfSceneConfig { vga: true, ..ShelfSceneConfig::default() });
+    let s = run(
+        2000..2040,
+        &ShelfSceneConfig {
+            vga: true,
+            ..ShelfSceneConfig::default()
+        },
+    );
     let (mt, mr, _, _) = summary("640x480 σ=1.5mm", &s);
     let frac = within_10mm_3deg(&s);
     println!("640x480: {:.1} % within 10 mm / 3°", frac * 100.0);

@@ -1,7 +1,10 @@
 //! Writes the ground-truth label image of a shelf scene (development aid).
 use kitpick_sim::{ObjectKind, ShelfScene, ShelfSceneConfig};
 fn main() {
-    let seed: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let seed: u64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
     let out = std::env::args().nth(2).unwrap_or("labels.png".into());
     let s = ShelfScene::generate(seed, &ShelfSceneConfig::default());
     let f = s.render();
@@ -19,8 +22,15 @@ fn main() {
             },
             None => [0, 0, 0],
         };
-        let c = if f.cloud.points[i][2].is_nan() { [0, 0, 0] } else { c };
+        let c = if f.cloud.points[i][2].is_nan() {
+            [0, 0, 0]
+        } else {
+            c
+        };
         buf.extend_from_slice(&c);
     }
-    image::RgbImage::from_raw(w, h, buf).unwrap().save(out).unwrap();
+    image::RgbImage::from_raw(w, h, buf)
+        .unwrap()
+        .save(out)
+        .unwrap();
 }

@@ -46,7 +46,14 @@ impl Default for TofNoise {
 impl TofNoise {
     /// No noise at all: ideal ray-cast depth (for tests of exactness).
     pub fn none() -> Self {
-        Self { sigma_at_0_4: 0.0, dropout: 0.0, flying: 0.0, grazing_cos: 0.0, dark_albedo: 0.0, ..Self::default() }
+        Self {
+            sigma_at_0_4: 0.0,
+            dropout: 0.0,
+            flying: 0.0,
+            grazing_cos: 0.0,
+            dark_albedo: 0.0,
+            ..Self::default()
+        }
     }
 }
 
@@ -79,9 +86,19 @@ impl DepthFrame {
             .cloud
             .points
             .iter()
-            .map(|p| if p[2].is_finite() && p[2] > 0.0 { (p[2] as f64 * 1000.0).round().clamp(1.0, 65535.0) as u16 } else { 0 })
+            .map(|p| {
+                if p[2].is_finite() && p[2] > 0.0 {
+                    (p[2] as f64 * 1000.0).round().clamp(1.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
             .collect();
-        DepthImage { width: self.intrinsics.width, height: self.intrinsics.height, data }
+        DepthImage {
+            width: self.intrinsics.width,
+            height: self.intrinsics.height,
+            data,
+        }
     }
 }
 
@@ -89,7 +106,12 @@ impl DepthCamera {
     /// The hand ToF camera of a Spot-like arm: 224 × 171 pixels, about 56° × 44°.
     pub fn hand_tof(t_world_camera: Pose) -> Self {
         Self {
-            intrinsics: PinholeIntrinsics::from_fov(224, 171, 56f64.to_radians(), 44f64.to_radians()),
+            intrinsics: PinholeIntrinsics::from_fov(
+                224,
+                171,
+                56f64.to_radians(),
+                44f64.to_radians(),
+            ),
             t_world_camera,
             noise: TofNoise::default(),
         }
@@ -98,9 +120,17 @@ impl DepthCamera {
     /// A 640 × 480 depth camera with the same field of view (a stereo-class resolution).
     pub fn vga(t_world_camera: Pose) -> Self {
         Self {
-            intrinsics: PinholeIntrinsics::from_fov(640, 480, 56f64.to_radians(), 44f64.to_radians()),
+            intrinsics: PinholeIntrinsics::from_fov(
+                640,
+                480,
+                56f64.to_radians(),
+                44f64.to_radians(),
+            ),
             t_world_camera,
-            noise: TofNoise { sigma_at_0_4: 0.0015, ..TofNoise::default() },
+            noise: TofNoise {
+                sigma_at_0_4: 0.0015,
+                ..TofNoise::default()
+            },
         }
     }
 
@@ -140,15 +170,26 @@ impl DepthCamera {
                     if !z[i].is_finite() {
                         continue;
                     }
-                    let nbs = [(u > 0).then(|| i - 1), (u + 1 < w).then(|| i + 1), (v > 0).then(|| i - w), (v + 1 < h).then(|| i + w)];
-                    let edge = nbs.into_iter().flatten().any(|j| !z[j].is_finite() || (z[j] - z[i]).abs() > nz.edge_jump);
+                    let nbs = [
+                        (u > 0).then(|| i - 1),
+                        (u + 1 < w).then(|| i + 1),
+                        (v > 0).then(|| i - w),
+                        (v + 1 < h).then(|| i + w),
+                    ];
+                    let edge = nbs
+                        .into_iter()
+                        .flatten()
+                        .any(|j| !z[j].is_finite() || (z[j] - z[i]).abs() > nz.edge_jump);
                     if !edge || rng.gen::<f64>() >= nz.flying {
                         continue;
                     }
                     let (mut sum, mut cnt) = (0.0, 0usize);
                     for sy in 0..4 {
                         for sx in 0..4 {
-                            let (fu, fv) = (u as f64 - 0.375 + 0.25 * sx as f64, v as f64 - 0.375 + 0.25 * sy as f64);
+                            let (fu, fv) = (
+                                u as f64 - 0.375 + 0.25 * sx as f64,
+                                v as f64 - 0.375 + 0.25 * sy as f64,
+                            );
                             let dir = rot * k.ray(fu, fv);
                             if let Some((t, _, _)) = scene.cast_prepared(&prep, &dir) {
                                 sum += t;
@@ -193,6 +234,14 @@ impl DepthCamera {
                 pts[i] = [p.x as f32, p.y as f32, p.z as f32];
             }
         }
-        DepthFrame { cloud: PointCloud { points: pts, width: w, height: h }, labels, intrinsics: *k }
+        DepthFrame {
+            cloud: PointCloud {
+                points: pts,
+                width: w,
+                height: h,
+            },
+            labels,
+            intrinsics: *k,
+        }
     }
 }

@@ -35,7 +35,10 @@ impl OrientedBox {
     /// A box with the given centre, yaw about world z, and full size.
     pub fn new(center: Vec3, yaw: f64, size: Vec3, kind: ObjectKind) -> Self {
         Self {
-            t_world_box: Pose::from_parts(Translation3::from(center), UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw)),
+            t_world_box: Pose::from_parts(
+                Translation3::from(center),
+                UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+            ),
             half: size / 2.0,
             kind,
             albedo: 0.6,
@@ -60,7 +63,11 @@ impl OrientedBox {
             }
             let inv = 1.0 / d[a];
             let (t0, t1) = ((-h - o[a]) * inv, (h - o[a]) * inv);
-            let (lo, hi, s) = if t0 < t1 { (t0, t1, -1.0) } else { (t1, t0, 1.0) };
+            let (lo, hi, s) = if t0 < t1 {
+                (t0, t1, -1.0)
+            } else {
+                (t1, t0, 1.0)
+            };
             if lo > t_near {
                 t_near = lo;
                 axis = a;
@@ -105,14 +112,21 @@ impl Scene {
             .iter()
             .map(|b| {
                 let inv_rot = b.t_world_box.rotation.inverse();
-                PreparedBox { inv_rot, origin_local: inv_rot * (origin - b.t_world_box.translation.vector) }
+                PreparedBox {
+                    inv_rot,
+                    origin_local: inv_rot * (origin - b.t_world_box.translation.vector),
+                }
             })
             .collect()
     }
 
     /// Nearest hit of the ray `origin + t·dir` (world frame): distance t,
     /// world normal and object index.
-    pub(crate) fn cast_prepared(&self, prep: &[PreparedBox], dir: &Vec3) -> Option<(f64, Vec3, usize)> {
+    pub(crate) fn cast_prepared(
+        &self,
+        prep: &[PreparedBox],
+        dir: &Vec3,
+    ) -> Option<(f64, Vec3, usize)> {
         let mut best: Option<(f64, Vec3, usize)> = None;
         for (i, (b, p)) in self.objects.iter().zip(prep).enumerate() {
             let d_local = p.inv_rot * dir;
@@ -139,7 +153,12 @@ mod tests {
     #[test]
     fn ray_hits_front_face() {
         let mut s = Scene::default();
-        s.add(OrientedBox::new(Vec3::new(0.0, 1.0, 0.0), 0.0, Vec3::new(0.2, 0.2, 0.2), ObjectKind::Container));
+        s.add(OrientedBox::new(
+            Vec3::new(0.0, 1.0, 0.0),
+            0.0,
+            Vec3::new(0.2, 0.2, 0.2),
+            ObjectKind::Container,
+        ));
         let (t, n, i) = s.cast(&Vec3::zeros(), &Vec3::new(0.0, 1.0, 0.0)).unwrap();
         assert!((t - 0.9).abs() < 1e-12);
         assert_eq!(i, 0);

@@ -95,11 +95,36 @@ impl ShelfScene {
         // Shelf board, its front strip (protruding above the board), the board
         // above with its strip, and a back panel.
         let span = 2.5;
-        scene.add(OrientedBox::new(Vec3::new(0.0, SHELF_DEPTH / 2.0, -BOARD / 2.0), 0.0, Vec3::new(span, SHELF_DEPTH, BOARD), ObjectKind::ShelfBoard));
-        scene.add(OrientedBox::new(Vec3::new(0.0, -0.006, -0.01), 0.0, Vec3::new(span, 0.012, 0.055), ObjectKind::ShelfFront));
-        scene.add(OrientedBox::new(Vec3::new(0.0, SHELF_DEPTH / 2.0, clearance + BOARD / 2.0), 0.0, Vec3::new(span, SHELF_DEPTH, BOARD), ObjectKind::ShelfBoard));
-        scene.add(OrientedBox::new(Vec3::new(0.0, -0.006, clearance + 0.01), 0.0, Vec3::new(span, 0.012, 0.055), ObjectKind::ShelfFront));
-        let mut back = OrientedBox::new(Vec3::new(0.0, SHELF_DEPTH + 0.01, 0.5), 0.0, Vec3::new(span, 0.02, 2.0), ObjectKind::Structure);
+        scene.add(OrientedBox::new(
+            Vec3::new(0.0, SHELF_DEPTH / 2.0, -BOARD / 2.0),
+            0.0,
+            Vec3::new(span, SHELF_DEPTH, BOARD),
+            ObjectKind::ShelfBoard,
+        ));
+        scene.add(OrientedBox::new(
+            Vec3::new(0.0, -0.006, -0.01),
+            0.0,
+            Vec3::new(span, 0.012, 0.055),
+            ObjectKind::ShelfFront,
+        ));
+        scene.add(OrientedBox::new(
+            Vec3::new(0.0, SHELF_DEPTH / 2.0, clearance + BOARD / 2.0),
+            0.0,
+            Vec3::new(span, SHELF_DEPTH, BOARD),
+            ObjectKind::ShelfBoard,
+        ));
+        scene.add(OrientedBox::new(
+            Vec3::new(0.0, -0.006, clearance + 0.01),
+            0.0,
+            Vec3::new(span, 0.012, 0.055),
+            ObjectKind::ShelfFront,
+        ));
+        let mut back = OrientedBox::new(
+            Vec3::new(0.0, SHELF_DEPTH + 0.01, 0.5),
+            0.0,
+            Vec3::new(span, 0.02, 2.0),
+            ObjectKind::Structure,
+        );
         back.albedo = 0.3;
         scene.add(back);
 
@@ -107,7 +132,12 @@ impl ShelfScene {
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let front_center = Vec3::new(x_off, y_front, h / 2.0);
         let center = front_center + rot * Vec3::new(0.0, CONTAINER_DEPTH / 2.0, 0.0);
-        let mut target_box = OrientedBox::new(center, yaw, Vec3::new(w, CONTAINER_DEPTH, h), ObjectKind::Container);
+        let mut target_box = OrientedBox::new(
+            center,
+            yaw,
+            Vec3::new(w, CONTAINER_DEPTH, h),
+            ObjectKind::Container,
+        );
         target_box.albedo = u(0.3, 0.9);
         let target = scene.add(target_box);
 
@@ -125,7 +155,12 @@ impl ShelfScene {
                 let fy = (y_front + dy).max(0.015);
                 let nfront = Vec3::new(fx, fy, nh / 2.0);
                 let ncenter = nfront + nrot * Vec3::new(0.0, CONTAINER_DEPTH / 2.0, 0.0);
-                let mut b = OrientedBox::new(ncenter, nyaw, Vec3::new(nw, CONTAINER_DEPTH, nh), ObjectKind::Container);
+                let mut b = OrientedBox::new(
+                    ncenter,
+                    nyaw,
+                    Vec3::new(nw, CONTAINER_DEPTH, nh),
+                    ObjectKind::Container,
+                );
                 b.albedo = u(0.2, 0.9);
                 scene.add(b);
                 edge = nfront + nrot * Vec3::new(side * nw / 2.0, 0.0, 0.0);
@@ -139,7 +174,12 @@ impl ShelfScene {
             let sw = u(0.008, 0.02);
             let sy = y_front - u(0.01, 0.03);
             let bottom = u(0.01, 0.5 * h);
-            let mut strap = OrientedBox::new(Vec3::new(sx, sy, (bottom + clearance) / 2.0), 0.0, Vec3::new(sw, 0.004, clearance - bottom), ObjectKind::Strap);
+            let mut strap = OrientedBox::new(
+                Vec3::new(sx, sy, (bottom + clearance) / 2.0),
+                0.0,
+                Vec3::new(sw, 0.004, clearance - bottom),
+                ObjectKind::Strap,
+            );
             strap.albedo = 0.5;
             scene.add(strap);
         }
@@ -160,21 +200,37 @@ impl ShelfScene {
         let cam_pos = Vec3::new(u(-0.005, 0.005), y_front - dist, cam_z);
         // Look at the front centre, plus pointing error.
         let look = front_center - cam_pos;
-        let yaw_c = look.x.atan2(look.y) * -1.0 + u(-cfg.pointing_error, cfg.pointing_error);
-        let pitch = (look.z / (look.x.hypot(look.y))).atan() + u(-cfg.pointing_error, cfg.pointing_error);
+        let yaw_c = -look.x.atan2(look.y) + u(-cfg.pointing_error, cfg.pointing_error);
+        let pitch =
+            (look.z / (look.x.hypot(look.y))).atan() + u(-cfg.pointing_error, cfg.pointing_error);
         let r_yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_c);
         // Base optical axes when looking along +y: x = world x, y = -world z, z = world y.
         let fwd = r_yaw * Vec3::new(0.0, pitch.cos(), pitch.sin());
         let right = r_yaw * Vec3::x();
         let down = fwd.cross(&right);
         let t_world_camera = pose_from_axes(right, down, fwd, cam_pos);
-        let mut camera = if cfg.vga { DepthCamera::vga(t_world_camera) } else { DepthCamera::hand_tof(t_world_camera) };
+        let mut camera = if cfg.vga {
+            DepthCamera::vga(t_world_camera)
+        } else {
+            DepthCamera::hand_tof(t_world_camera)
+        };
         if cfg.ideal {
             camera.noise = TofNoise::none();
         } else if let Some(s) = cfg.sigma_at_0_4 {
-            camera.noise = TofNoise { sigma_at_0_4: s, ..camera.noise };
+            camera.noise = TofNoise {
+                sigma_at_0_4: s,
+                ..camera.noise
+            };
         }
-        ShelfScene { scene, camera, target, t_world_grasp, target_size: (w, h), has_strap, seed }
+        ShelfScene {
+            scene,
+            camera,
+            target,
+            t_world_grasp,
+            target_size: (w, h),
+            has_strap,
+            seed,
+        }
     }
 
     /// True grasp pose in the camera optical frame.
@@ -189,7 +245,12 @@ impl ShelfScene {
 
     /// Renders the hand depth frame; the noise seed derives from the scene seed.
     pub fn render(&self) -> crate::DepthFrame {
-        self.camera.render(&self.scene, self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1))
+        self.camera.render(
+            &self.scene,
+            self.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(1),
+        )
     }
 }
 
@@ -203,7 +264,13 @@ mod tests {
         let a = ShelfScene::generate(7, &cfg).render();
         let b = ShelfScene::generate(7, &cfg).render();
         let c = ShelfScene::generate(8, &cfg).render();
-        let bits = |f: &crate::DepthFrame| f.cloud.points.iter().flat_map(|p| p.map(f32::to_bits)).collect::<Vec<_>>();
+        let bits = |f: &crate::DepthFrame| {
+            f.cloud
+                .points
+                .iter()
+                .flat_map(|p| p.map(f32::to_bits))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(bits(&a), bits(&b));
         assert_ne!(bits(&a), bits(&c));
     }
@@ -217,14 +284,21 @@ mod tests {
             assert!(z_axis.z > 0.8, "grasp z should point away from the camera");
             let f = s.render();
             let target_px = f.labels.iter().filter(|&&l| l as usize == s.target).count();
-            assert!(target_px > 2000, "seed {seed}: target covers {target_px} px");
+            assert!(
+                target_px > 2000,
+                "seed {seed}: target covers {target_px} px"
+            );
             // The whole front must be in view: its top corners project inside the image.
             let k = f.intrinsics;
             for sx in [-0.5, 0.5] {
-                let corner = s.t_world_grasp * nalgebra::Point3::new(sx * s.target_size.0, 0.0, 0.0);
+                let corner =
+                    s.t_world_grasp * nalgebra::Point3::new(sx * s.target_size.0, 0.0, 0.0);
                 let pc = s.camera.t_world_camera.inverse() * corner;
                 let (u, v) = k.project(&pc.coords).unwrap();
-                assert!(u > 0.0 && u < k.width as f64 && v > 0.0 && v < k.height as f64, "seed {seed}: corner at {u},{v}");
+                assert!(
+                    u > 0.0 && u < k.width as f64 && v > 0.0 && v < k.height as f64,
+                    "seed {seed}: corner at {u},{v}"
+                );
             }
         }
     }

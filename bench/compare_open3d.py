@@ -1,0 +1,98 @@
+#!/usr/bin/env python3
+"""Time Open3D's iterative plane segmentation and kitpick's whole `locate`
+pipeline on the same PCD files, in the same run, and print the ratio.
+
+    python3 bench/compare_open3d.py            # makes its own venv with open3d
+    python3 bench/compare_open3d.py FILE.pcd   # other clouds
+
+Without arguments it writes two simulated shelf clouds with kitpick itself
+(224x171 hand ToF, 640x480) and also uses the real PCL scans from
+../shared/data/pointclouds/pcl when present. Open3D runs `segment_plane`
+iteratively (6 planes, distance 1 cm, 3 points, 100 iterations each,
+removing inliers), single-threaded; kitpick's figure is its own
+`timing_ms.total` (file already parsed), the median of 20 runs.
+
+Open3D's wheel needs libusb and libgomp: on Debian `apt-get install libusb-1.0-0 libgomp1`.
+"""
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import venv
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+VENV = os.path.join(ROOT, "target", "bench-venv")
+
+
+def ensure_open3d():
+    py = os.path.join(VENV, "bin", "python")
+    if not os.path.exists(py):
+        venv.create(VENV, with_pip=True)
+    if subprocess.run([py, "-c", "import open3d"], capture_output=True).returncode != 0:
+        subprocess.run([py, "-m", "pip", "install", "-q", "open3d"], check=True)
+    check = subprocess.run([py, "-c", "import open3d"], capture_output=True, text=True)
+    if check.returncode != 0:
+        last = check.stderr.strip().splitlines()[-1] if check.stderr.strip() else "unknown error"
+        raise SystemExit(f"open3d does not import ({last}); on Debian: apt-get install libusb-1.0-0 libgomp1")
+    return py
+
+
+O3D = r"""
+import sys, time, json, os
+os.environ["OMP_NUM_THREADS"] = "1"
+import open3d as o3d
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+pcd = o3d.io.read_point_cloud(sys.argv[1], remove_nan_points=True, remove_infinite_points=True)
+times = []
+for _ in range(5):
+    p = pcd
+    t = time.perf_counter()
+    for _ in range(6):
+        if len(p.points) < 3:
+            break
+        _, idx = p.segment_plane(distance_threshold=0.01, ransac_n=3, num_iterations=100)
+        p = p.select_by_index(idx, invert=True)
+    times.append((time.perf_counter() - t) * 1e3)
+times.sort()
+print(json.dumps({"points": len(pcd.points), "ms": times[len(times) // 2]}))
+"""
+
+
+def kitpick_ms(binary, path):
+    runs = []
+    for _ in range(20):
+        out = subprocess.run([binary, "locate", "--cloud", path, "--json"], capture_output=True, text=True)
+        if out.returncode not in (0, 3):
+            raise SystemExit(f"kitpick failed on {path}: {out.stderr.strip()}")
+        runs.append(json.loads(out.stdout)["timing_ms"]["total"])
+    return statistics.median(runs)
+
+
+def main():
+    subprocess.run(["cargo", "build", "--release", "-q"], cwd=ROOT, check=True)
+    binary = os.path.join(ROOT, "target", "release", "kitpick")
+    files = sys.argv[1:]
+    if not files:
+        tmp = tempfile.mkdtemp(prefix="kitpick-o3d-")
+        for name, extra in [("sim_tof_224x171.pcd", []), ("sim_640x480.pcd", ["--vga"])]:
+            path = os.path.join(tmp, name)
+            subprocess.run([binary, "locate", "--demo", "--seed", "1", *extra, "--save-cloud", path], check=True, capture_output=True)
+            files.append(path)
+        shared = os.environ.get("KITPICK_SHARED_DATA", os.path.join(ROOT, "..", "shared", "data"))
+        for name in ["table_scene_mug_stereo_textured.pcd", "milk_cartoon_all_small_clorox.pcd"]:
+            p = os.path.join(shared, "pointclouds", "pcl", name)
+            if os.path.exists(p):
+                files.append(p)
+    py = ensure_open3d()
+    print(f"{'cloud':40s} {'points':>8s} {'open3d ms':>10s} {'kitpick ms':>11s} {'ratio':>7s}")
+    for f in files:
+        o = json.loads(subprocess.run([py, "-c", O3D, f], capture_output=True, text=True, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout)
+        k = kitpick_ms(binary, f)
+        print(f"{os.path.basename(f):40s} {o['points']:8d} {o['ms']:10.1f} {k:11.2f} {o['ms'] / k:6.1f}x")
+
+
+if __name__ == "__main__":
+    main()
