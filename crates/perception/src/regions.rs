@@ -416,6 +416,17 @@ pub fn extract_surfaces(
     out
 }
 
+/// A surface point with its in-plane coordinates (a right, b up; from its
+/// ray's intersection with the plane, which removes the range noise) and its
+/// signed distance to the plane. Computed once per component: the splits
+/// below look at them many times.
+#[derive(Clone, Copy)]
+struct Pt {
+    c: u32,
+    ab: [f64; 2],
+    res: f64,
+}
+
 /// Splits a component first across its columns (slices along the
 /// gravity-horizontal axis: gaps between containers), then across its rows
 /// (two shelf fronts joined by something standing between them).
@@ -428,17 +439,51 @@ fn neck_split(
     filled: &[u32],
 ) -> Vec<Vec<u32>> {
     let (hx, vx) = plane_axes(&pl.normal, up);
+    let ab = |i: u32| -> Option<[f64; 2]> {
+        let r = grid.ray(i as usize);
+        pl.intersect_ray_from_origin(&r)
+            .map(|q| [q.dot(&hx), q.dot(&vx)])
+    };
+    let pts: Vec<Pt> = cells
+        .iter()
+        .filter_map(|&c| {
+            Some(Pt {
+                c,
+                ab: ab(c)?,
+                res: pl.signed_distance(&grid.point(c as usize)?),
+            })
+        })
+        .collect();
+    let filled_ab: Vec<[f64; 2]> = filled.iter().filter_map(|&c| ab(c)).collect();
+    let bin = slice_width(grid, pl, &cells);
     let mut out = Vec::new();
-    for part in neck_split_axis(grid, pl, &hx, Some(thr), cells, filled, 2) {
-        for p2 in kink_split(grid, pl, &hx, &hx, part, 3) {
-            for p3 in neck_split_axis(grid, pl, &vx, None, p2, filled, 2) {
+    for part in neck_split_axis(pl, 0, bin, Some(thr), pts, &filled_ab, 2) {
+        for p2 in kink_split(grid, pl, &hx, 0, part, 3) {
+            for p3 in neck_split_axis(pl, 1, bin, None, p2, &filled_ab, 2) {
                 // Rows too: a shelf front crossing a turned container's band
                 // joins it from below, as a second plane.
-                out.extend(kink_split(grid, pl, &hx, &vx, p3, 2));
+                out.extend(
+                    kink_split(grid, pl, &hx, 1, p3, 2)
+                        .into_iter()
+                        .map(|v| v.iter().map(|p| p.c).collect::<Vec<u32>>()),
+                );
             }
         }
     }
     out
+}
+
+/// Slices as wide as the widest pixel footprint on the surface (its far,
+/// oblique end), so no slice falls between two pixel columns and looks empty.
+fn slice_width(grid: &Grid, pl: &Plane, cells: &[u32]) -> f64 {
+    let z = -pl.d / pl.normal.z.abs().max(0.2);
+    let footprint = cells
+        .iter()
+        .step_by((cells.len() / 200).max(1))
+        .filter_map(|&c| grid.point(c as usize))
+        .map(|p| (p.z / grid.k.fx) / (pl.normal.dot(&p) / p.norm()).abs().max(0.3))
+        .fold(0.0f64, f64::max);
+    (1.1 * footprint).max(z.abs() / grid.k.fx).max(1e-4)
 }
 
 /// Splits a vertical surface in two where two planes fit far better than
@@ -450,17 +495,17 @@ fn kink_split(
     grid: &Grid,
     pl: &Plane,
     hx: &Vec3,
-    along: &Vec3,
-    cells: Vec<u32>,
+    along: usize,
+    cells: Vec<Pt>,
     depth: usize,
-) -> Vec<Vec<u32>> {
+) -> Vec<Vec<Pt>> {
     let n_h = pl.normal;
     // (position along the split axis, top-view u, top-view w)
     let pts: Vec<(f64, f64, f64)> = cells
         .iter()
-        .map(|&c| {
-            grid.point(c as usize)
-                .map(|p| (p.dot(along), p.dot(hx), p.dot(&n_h)))
+        .map(|q| {
+            grid.point(q.c as usize)
+                .map(|p| (q.ab[along], p.dot(hx), p.dot(&n_h)))
                 .unwrap_or((f64::NAN, f64::NAN, f64::NAN))
         })
         .collect();
@@ -557,11 +602,11 @@ fn kink_split(
         Some((g, b)) if g > 3.0 => {
             let cut = lo + (b + 1) as f64 * bin;
             let (mut l, mut r) = (Vec::new(), Vec::new());
-            for (&c, p) in cells.iter().zip(&pts) {
+            for (q, p) in cells.iter().zip(&pts) {
                 if p.0 < cut {
-                    l.push(c);
+                    l.push(*q);
                 } else {
-                    r.push(c);
+                    r.push(*q);
                 }
             }
             let mut out = kink_split(grid, pl, hx, along, l, depth - 1);
@@ -576,24 +621,15 @@ fn kink_split(
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
 fn neck_split_axis(
-    grid: &Grid,
     pl: &Plane,
-    axis: &Vec3,
+    axis: usize,
+    bin: f64,
     groove: Option<&Threshold>,
-    cells: Vec<u32>,
-    filled: &[u32],
+    cells: Vec<Pt>,
+    filled: &[[f64; 2]],
     depth: usize,
-) -> Vec<Vec<u32>> {
-    // Ray intersection with the plane: removes the range noise from the
-    // slice position (a noisy point can land a slice or two off).
-    let coord = |i: u32| -> Option<f64> {
-        let r = grid.ray(i as usize);
-        pl.intersect_ray_from_origin(&r).map(|q| q.dot(axis))
-    };
-    let a: Vec<f64> = cells
-        .iter()
-        .map(|&i| coord(i).unwrap_or(f64::NAN))
-        .collect();
+) -> Vec<Vec<Pt>> {
+    let a: Vec<f64> = cells.iter().map(|p| p.ab[axis]).collect();
     let (lo, hi) = a
         .iter()
         .filter(|v| v.is_finite())
@@ -601,34 +637,20 @@ fn neck_split_axis(
     if hi < lo || hi - lo <= 0.06 {
         return vec![cells];
     }
-    // Slices as wide as the widest pixel footprint on the surface (its far,
-    // oblique end), so no slice falls between two pixel columns and looks empty.
     let z = -pl.d / pl.normal.z.abs().max(0.2);
-    let footprint = cells
-        .iter()
-        .step_by((cells.len() / 200).max(1))
-        .filter_map(|&c| grid.point(c as usize))
-        .map(|p| (p.z / grid.k.fx) / (pl.normal.dot(&p) / p.norm()).abs().max(0.3))
-        .fold(0.0f64, f64::max);
-    let bin = (1.1 * footprint).max(z.abs() / grid.k.fx).max(1e-4);
     let nb = (((hi - lo) / bin) as usize + 1).min(4096);
     let mut count = vec![0usize; nb];
     let mut res_sum = vec![0.0f64; nb];
     let to_bin = |v: f64| (((v - lo) / bin) as usize).min(nb - 1);
-    for (&v, &c) in a.iter().zip(&cells) {
-        if v.is_finite() {
-            let b = to_bin(v);
-            count[b] += 1;
-            if let Some(p) = grid.point(c as usize) {
-                res_sum[b] += pl.signed_distance(&p);
-            }
-        }
+    for (&v, q) in a.iter().zip(&cells) {
+        let b = to_bin(v);
+        count[b] += 1;
+        res_sum[b] += q.res;
     }
-    for &i in filled {
-        if let Some(v) = coord(i) {
-            if v >= lo && v <= hi {
-                count[to_bin(v)] += 1;
-            }
+    for f in filled {
+        let v = f[axis];
+        if v >= lo && v <= hi {
+            count[to_bin(v)] += 1;
         }
     }
     // Valley test against the fullest slice on each side.
@@ -704,9 +726,9 @@ fn neck_split_axis(
         return vec![cells];
     }
     let mut parts = vec![Vec::new(); cuts.len() + 1];
-    for (&c, &v) in cells.iter().zip(&a) {
+    for (q, &v) in cells.iter().zip(&a) {
         let p = cuts.iter().filter(|&&x| v > x).count();
-        parts[p].push(c);
+        parts[p].push(*q);
     }
     if depth == 0 {
         return parts;
@@ -715,7 +737,7 @@ fn neck_split_axis(
     parts
         .into_iter()
         .filter(|p| !p.is_empty())
-        .flat_map(|p| neck_split_axis(grid, pl, axis, groove, p, filled, depth - 1))
+        .flat_map(|p| neck_split_axis(pl, axis, bin, groove, p, filled, depth - 1))
         .collect()
 }
 

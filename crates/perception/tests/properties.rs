@@ -18,7 +18,11 @@ fn plane_cloud(n: Vec3, d: f64, noise: f64) -> PointCloud {
             let t = -d / n.dot(&ray);
             let jitter = noise * (((u * 7919 + v * 104729) % 1000) as f64 / 500.0 - 1.0);
             let p = ray * (t + jitter);
-            pts.push(if t > 0.0 { [p.x as f32, p.y as f32, p.z as f32] } else { [f32::NAN; 3] });
+            pts.push(if t > 0.0 {
+                [p.x as f32, p.y as f32, p.z as f32]
+            } else {
+                [f32::NAN; 3]
+            });
         }
     }
     PointCloud::organized(pts, w, h).unwrap()
