@@ -49,6 +49,19 @@ fn up_arg(s: &ShelfScene) -> String {
     format!("{},{},{}", u.x, u.y, u.z)
 }
 
+/// Distance of the JSON grasp position from the scene's true grasp point, metres.
+fn grasp_error(o: &Output, s: &ShelfScene) -> f64 {
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let pos: Vec<f64> = v["container"]["grasp"]["position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let t = s.t_camera_grasp().translation.vector;
+    ((pos[0] - t.x).powi(2) + (pos[1] - t.y).powi(2) + (pos[2] - t.z).powi(2)).sqrt()
+}
+
 #[test]
 fn demo_json_has_the_documented_shape() {
     let png = tmp("debug.png");
@@ -109,19 +122,10 @@ fn every_cloud_format_gives_the_same_answer() {
             "--json",
         ]);
         assert_eq!(o.status.code(), Some(0), "{name}: {}", stderr(&o));
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        let pos: Vec<f64> = v["container"]["grasp"]["position"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect();
-        positions.push((name, pos));
+        positions.push((name, grasp_error(&o, &s)));
     }
-    let truth = s.t_camera_grasp().translation.vector;
-    for (name, p) in &positions {
-        let err =
-            ((p[0] - truth.x).powi(2) + (p[1] - truth.y).powi(2) + (p[2] - truth.z).powi(2)).sqrt();
+    for (name, err) in &positions {
+        let err = *err;
         // The PLY holds only the finite points, unorganized, so it goes through the virtual grid.
         let tol = if name.ends_with(".ply") { 0.02 } else { 0.01 };
         assert!(err < tol, "{name}: {:.1} mm off", err * 1e3);
@@ -147,15 +151,7 @@ fn depth_png_input() {
         "--json",
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let pos: Vec<f64> = v["container"]["grasp"]["position"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    let t = s.t_camera_grasp().translation.vector;
-    let err = ((pos[0] - t.x).powi(2) + (pos[1] - t.y).powi(2) + (pos[2] - t.z).powi(2)).sqrt();
+    let err = grasp_error(&o, &s);
     assert!(err < 0.01, "{:.1} mm (depth quantised to 1 mm)", err * 1e3);
 }
 

@@ -81,27 +81,21 @@ pub fn render(loc: &Localization) -> RgbImage {
                 (panel_h as f64 / 2.0 - (p[1] - cb) * s) as f32,
             )
         };
-        for p in &f.points {
+        let plot = |img: &mut RgbImage, p: &[f64; 2], c: Rgb<u8>| {
             let (x, y) = to_px(p);
             if x >= x_off as f32
                 && (x as u32) < img.width()
                 && y >= 0.0
                 && (y as u32) < img.height()
             {
-                img.put_pixel(x as u32, y as u32, Rgb([120, 160, 120]));
+                img.put_pixel(x as u32, y as u32, c);
             }
+        };
+        for p in &f.points {
+            plot(&mut img, p, Rgb([120, 160, 120]));
         }
-        for side in &f.edge_samples {
-            for p in side {
-                let (x, y) = to_px(p);
-                if x >= x_off as f32
-                    && (x as u32) < img.width()
-                    && y >= 0.0
-                    && (y as u32) < img.height()
-                {
-                    img.put_pixel(x as u32, y as u32, Rgb([255, 255, 255]));
-                }
-            }
+        for p in f.edge_samples.iter().flatten() {
+            plot(&mut img, p, Rgb([255, 255, 255]));
         }
         for k in 0..f.hull.len() {
             draw_line_segment_mut(
