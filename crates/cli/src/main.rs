@@ -1,6 +1,7 @@
 //! `kitpick`: the command-line front end of the kitting system.
 
 mod locate_cmd;
+mod markers_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,11 +28,20 @@ enum Command {
     /// a simulated shelf scene with --demo. Exit codes: 0 container found,
     /// 3 no container found, 2 bad input.
     Locate(locate_cmd::LocateArgs),
+    /// Detect ArUco / AprilTag markers in an image and estimate their poses.
+    ///
+    /// Dictionaries are OpenCV's predefined ones, bit for bit, so printed
+    /// markers decode to the same IDs. Corners are in OpenCV's order (the
+    /// printed marker's top-left, top-right, bottom-right, bottom-left) and
+    /// pixel convention (centre of the top-left pixel = 0,0). Exit codes:
+    /// 0 done (also when nothing was found), 2 bad input.
+    Markers(markers_cmd::MarkersArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Locate(args) => locate_cmd::run(args),
+        Command::Markers(args) => markers_cmd::run(args),
     }
 }

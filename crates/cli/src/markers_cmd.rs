@@ -1,0 +1,215 @@
+//! `kitpick markers`.
+
+use clap::Args;
+use image::{Rgb, RgbImage};
+use imageproc::drawing::{draw_filled_circle_mut, draw_line_segment_mut};
+use kitpick_geometry::PinholeIntrinsics;
+use kitpick_markers::{
+    detect_markers, estimate_pose, DetectorConfig, Dictionary, Distortion, Marker, MarkerPose,
+};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Arguments of `kitpick markers`.
+#[derive(Args)]
+pub struct MarkersArgs {
+    /// Image file (PNG, JPEG, PGM/PPM; colour is converted to grey).
+    #[arg(long, value_name = "FILE")]
+    image: PathBuf,
+    /// Marker dictionary.
+    #[arg(long, value_name = "NAME", long_help = dictionary_help())]
+    dictionary: String,
+    /// Marker side length (the black square), metres; with --intrinsics gives poses.
+    #[arg(long, value_name = "M", requires = "intrinsics")]
+    marker_size: Option<f64>,
+    /// Camera intrinsics, pixels.
+    #[arg(
+        long,
+        value_name = "FX,FY,CX,CY",
+        requires = "marker_size",
+        allow_hyphen_values = true
+    )]
+    intrinsics: Option<String>,
+    /// Brown–Conrady distortion coefficients (OpenCV order).
+    #[arg(
+        long,
+        value_name = "K1,K2,P1,P2,K3",
+        requires = "intrinsics",
+        allow_hyphen_values = true
+    )]
+    distortion: Option<String>,
+    /// Print one JSON object on stdout instead of a summary.
+    #[arg(long)]
+    json: bool,
+    /// Write the image with the detected markers drawn on it.
+    #[arg(long, value_name = "OUT.png")]
+    debug_image: Option<PathBuf>,
+}
+
+fn dictionary_help() -> String {
+    let names: Vec<&str> = Dictionary::names().collect();
+    format!("Marker dictionary, one of: {}", names.join(", "))
+}
+
+fn fail(msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("kitpick markers: {msg}");
+    ExitCode::from(2)
+}
+
+fn floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>, String> {
+    let v: Result<Vec<f64>, _> = s.split(',').map(|t| t.trim().parse::<f64>()).collect();
+    match v {
+        Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
+        _ => Err(format!(
+            "{what} must be {n} comma-separated finite numbers, got '{s}'"
+        )),
+    }
+}
+
+/// Runs the command.
+pub fn run(a: MarkersArgs) -> ExitCode {
+    let t0 = Instant::now();
+    let Some(dict) = Dictionary::by_name(&a.dictionary) else {
+        return fail(format!(
+            "unknown dictionary '{}' (see --help for the list)",
+            a.dictionary
+        ));
+    };
+    let camera = match (a.marker_size, a.intrinsics.as_deref()) {
+        (Some(side), Some(k)) => {
+            if !(side.is_finite() && side > 0.0) {
+                return fail(format!(
+                    "--marker-size must be a positive length in metres, got {side}"
+                ));
+            }
+            let k = match floats(k, 4, "--intrinsics") {
+                Ok(v) => v,
+                Err(e) => return fail(e),
+            };
+            let dist = match a
+                .distortion
+                .as_deref()
+                .map(|d| floats(d, 5, "--distortion"))
+            {
+                Some(Err(e)) => return fail(e),
+                Some(Ok(d)) => Some(Distortion {
+                    k1: d[0],
+                    k2: d[1],
+                    p1: d[2],
+                    p2: d[3],
+                    k3: d[4],
+                }),
+                None => None,
+            };
+            Some((side, k, dist))
+        }
+        _ => None,
+    };
+    let img = match image::ImageReader::open(&a.image).and_then(|r| r.with_guessed_format()) {
+        Ok(r) => match r.decode() {
+            Ok(i) => i.to_luma8(),
+            Err(e) => return fail(format!("{}: not a readable image: {e}", a.image.display())),
+        },
+        Err(e) => return fail(format!("{}: {e}", a.image.display())),
+    };
+    let intrinsics = camera.as_ref().map(|(_, k, _)| PinholeIntrinsics {
+        fx: k[0],
+        fy: k[1],
+        cx: k[2],
+        cy: k[3],
+        width: img.width(),
+        height: img.height(),
+    });
+    if let Some(Err(e)) = intrinsics.map(|k| k.validate()) {
+        return fail(format!("--intrinsics: {e}"));
+    }
+    let td = Instant::now();
+    let markers = detect_markers(&img, &dict, &DetectorConfig::default());
+    let detect_ms = td.elapsed().as_secs_f64() * 1e3;
+    let poses: Vec<Option<MarkerPose>> = markers
+        .iter()
+        .map(|m| match (&camera, &intrinsics) {
+            (Some((side, _, dist)), Some(k)) => estimate_pose(&m.corners, *side, k, dist.as_ref()),
+            _ => None,
+        })
+        .collect();
+    if let Some(p) = &a.debug_image {
+        if let Err(e) = draw(&img, &markers).save(p) {
+            return fail(format!("{}: cannot write debug image: {e}", p.display()));
+        }
+    }
+    let total_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if a.json {
+        let list: Vec<Value> = markers
+            .iter()
+            .zip(&poses)
+            .map(|(m, p)| {
+                let mut v = json!({"id": m.id, "corners": m.corners, "hamming": m.hamming});
+                if let Some(p) = p {
+                    let t = p.best.t_camera_marker;
+                    let q = t.rotation;
+                    v["pose"] = json!({
+                        "position": [t.translation.x, t.translation.y, t.translation.z],
+                        "orientation_xyzw": [q.i, q.j, q.k, q.w],
+                        "reprojection_error_px": p.best.reprojection_error_px,
+                        "ambiguity": p.ambiguity,
+                    });
+                }
+                v
+            })
+            .collect();
+        println!(
+            "{}",
+            json!({"markers": list, "timing_ms": {"detect": detect_ms, "total": total_ms}})
+        );
+    } else {
+        println!(
+            "{} marker(s) of {} in {}",
+            markers.len(),
+            dict.name,
+            a.image.display()
+        );
+        for (m, p) in markers.iter().zip(&poses) {
+            let c = m.corners[0];
+            print!("  id {:4}  top-left ({:.1}, {:.1})", m.id, c[0], c[1]);
+            if let Some(p) = p {
+                let t = p.best.t_camera_marker.translation;
+                print!(
+                    "  at ({:+.3}, {:+.3}, {:+.3}) m, reprojection {:.2} px, ambiguity {:.2}",
+                    t.x, t.y, t.z, p.best.reprojection_error_px, p.ambiguity
+                );
+            }
+            println!();
+        }
+        println!("  detection {detect_ms:.2} ms");
+    }
+    ExitCode::SUCCESS
+}
+
+fn draw(img: &image::GrayImage, markers: &[Marker]) -> RgbImage {
+    let mut out = RgbImage::from_fn(img.width(), img.height(), |x, y| {
+        let v = img.get_pixel(x, y).0[0];
+        Rgb([v, v, v])
+    });
+    for m in markers {
+        for k in 0..4 {
+            let (a, b) = (m.corners[k], m.corners[(k + 1) % 4]);
+            draw_line_segment_mut(
+                &mut out,
+                (a[0] as f32, a[1] as f32),
+                (b[0] as f32, b[1] as f32),
+                Rgb([40, 220, 60]),
+            );
+        }
+        let c = m.corners[0];
+        draw_filled_circle_mut(
+            &mut out,
+            (c[0].round() as i32, c[1].round() as i32),
+            3,
+            Rgb([255, 40, 40]),
+        );
+    }
+    out
+}

@@ -1,0 +1,739 @@
+//! The marker detector.
+
+use crate::{rotate_code, Dictionary};
+use image::GrayImage;
+use imageproc::geometry::{approximate_polygon_dp, arc_length};
+use imageproc::point::Point;
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// Detector settings (the defaults suit 640×480 to 1280×720 warehouse images).
+#[derive(Debug, Clone)]
+pub struct DetectorConfig {
+    /// Adaptive-threshold window sizes in pixels (odd). Small windows find
+    /// small markers, large ones keep large markers' borders whole.
+    pub windows: Vec<u32>,
+    /// A pixel is dark when it is this many grey levels below its window's mean.
+    pub threshold_offset: f32,
+    /// Smallest candidate perimeter, pixels (a 12 px marker has 48).
+    pub min_perimeter: f64,
+    /// Douglas–Peucker tolerance as a fraction of the contour length.
+    pub approx_rate: f64,
+    /// Shortest quadrilateral side as a fraction of the perimeter.
+    pub min_side_rate: f64,
+    /// Border cells allowed to read white, as a fraction of the border.
+    pub max_border_error_rate: f64,
+    /// Fraction of the dictionary's correction capacity used (OpenCV: 0.6).
+    pub error_correction_rate: f64,
+    /// Least grey-level spread between black and white cells.
+    pub min_contrast: f64,
+    /// Sub-pixel refinement of the sides and corners.
+    pub refine: bool,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            windows: vec![3, 9, 23],
+            threshold_offset: 7.0,
+            min_perimeter: 40.0,
+            approx_rate: 0.04,
+            min_side_rate: 0.1,
+            max_border_error_rate: 0.25,
+            error_correction_rate: 0.6,
+            min_contrast: 20.0,
+            refine: true,
+        }
+    }
+}
+
+/// A detected marker.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marker {
+    /// Marker ID in the dictionary.
+    pub id: u32,
+    /// Corners (printed top-left, top-right, bottom-right, bottom-left),
+    /// pixels, centre of the top-left pixel = (0, 0).
+    pub corners: [[f64; 2]; 4],
+    /// Bits that had to be corrected.
+    pub hamming: u32,
+}
+
+type Quad = [[f64; 2]; 4];
+
+/// Finds the markers of `dict` in a greyscale image.
+pub fn detect_markers(img: &GrayImage, dict: &Dictionary, cfg: &DetectorConfig) -> Vec<Marker> {
+    let (w, h) = img.dimensions();
+    if w < 8 || h < 8 {
+        return Vec::new();
+    }
+    let integral = Integral::new(img);
+    let mut quads: Vec<Quad> = Vec::new();
+    for &win in &cfg.windows {
+        let bin = threshold(img, &integral, win.max(3) | 1, cfg.threshold_offset);
+        let qs = quads_in(&bin, w as usize, h as usize, cfg);
+        // The same border found at several window sizes is decoded from each
+        // (one reading may fail where another succeeds) and merged below.
+        quads.extend(qs);
+    }
+    let max_err = (dict.max_correction as f64 * cfg.error_correction_rate).floor() as u32;
+    let mut found: Vec<Marker> = Vec::new();
+    for quad in quads {
+        // A contour's corners on a small, blurred marker are off by a pixel or
+        // two, a third of a cell: read again after refining unless the first
+        // reading shows no dark border at all (most clutter), which saves
+        // refining every speck.
+        let first = decode(img, &quad, dict, cfg, max_err);
+        let (quad, reading) = match first {
+            Reading::Border(frac) if frac > 0.5 => continue,
+            _ if cfg.refine => {
+                let refined = refine_corners(img, &quad, dict.bits + 2);
+                match decode(img, &refined, dict, cfg, max_err) {
+                    r @ Reading::Marker(..) => (refined, r),
+                    _ => (quad, first),
+                }
+            }
+            _ => (quad, first),
+        };
+        let Reading::Marker(id, rot, dist) = reading else {
+            continue;
+        };
+        // Rotate so that corner 0 is the printed marker's top-left.
+        let mut corners = quad;
+        corners.rotate_left(rot);
+        if !corners.iter().all(|c| c[0].is_finite() && c[1].is_finite()) {
+            continue;
+        }
+        let m = Marker {
+            id: id as u32,
+            corners,
+            hamming: dist,
+        };
+        // A marker read twice (nested contours): keep the cleaner reading.
+        if let Some(prev) = found
+            .iter_mut()
+            .find(|o| o.id == m.id && same_quad(&o.corners, &m.corners))
+        {
+            if m.hamming < prev.hamming {
+                *prev = m;
+            }
+        } else {
+            found.push(m);
+        }
+    }
+    found.sort_by_key(|m| m.id);
+    found
+}
+
+/// Summed-area table for O(1) window means.
+struct Integral {
+    w: usize,
+    h: usize,
+    sum: Vec<u32>,
+}
+
+impl Integral {
+    fn new(img: &GrayImage) -> Self {
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let mut sum = vec![0u32; (w + 1) * (h + 1)];
+        let raw = img.as_raw();
+        for y in 0..h {
+            let mut row = 0u32;
+            for x in 0..w {
+                row += raw[y * w + x] as u32;
+                sum[(y + 1) * (w + 1) + x + 1] = sum[y * (w + 1) + x + 1] + row;
+            }
+        }
+        Self { w, h, sum }
+    }
+}
+
+/// Dark pixels (below the window mean minus `offset`) become 1.
+fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32) -> Vec<u8> {
+    let (w, h) = (ii.w, ii.h);
+    let r = (win / 2) as usize;
+    let raw = img.as_raw();
+    let off = offset.max(0.0) as i64;
+    let mut out = vec![0u8; w * h];
+    let stride = w + 1;
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        let (row0, row1) = (y0 * stride, y1 * stride);
+        for x in 0..w {
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            // pixel < mean − off  ⇔  (pixel + off)·area < sum, in integers.
+            let sum = (ii.sum[row1 + x1] + ii.sum[row0 + x0]) as i64
+                - (ii.sum[row0 + x1] + ii.sum[row1 + x0]) as i64;
+            let area = ((x1 - x0) * (y1 - y0)) as i64;
+            out[y * w + x] = (((raw[y * w + x] as i64) + off) * area < sum) as u8;
+        }
+    }
+    out
+}
+
+/// Convex quadrilaterals among the outer borders of dark regions.
+///
+/// Own connected components and border tracing rather than a general
+/// contour finder: a cluttered warehouse image has thousands of dark specks,
+/// and only components whose bounding box could hold a marker are traced.
+fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
+    let max_perimeter = 4.0 * w.max(h) as f64;
+    let min_side = (cfg.min_perimeter / 4.0 * 0.6).max(4.0) as usize;
+    let (labels, comps) = components(bin, w, h);
+    let mut out = Vec::new();
+    for (id, c) in comps.iter().enumerate() {
+        let (bw, bh) = (c.x1 - c.x0 + 1, c.y1 - c.y0 + 1);
+        if bw < min_side || bh < min_side || 2.0 * (bw + bh) as f64 > 1.5 * max_perimeter {
+            continue;
+        }
+        // A marker's border ring holds at least a few pixels per unit of perimeter.
+        if (c.count as f64) < 0.5 * (bw + bh) as f64 {
+            continue;
+        }
+        let pts = trace(&labels, w, h, id as u32 + 1, c.start);
+        let len = arc_length(&pts, true);
+        if len < cfg.min_perimeter || len > max_perimeter {
+            continue;
+        }
+        let eps = (cfg.approx_rate * len).max(1.5);
+        let poly: Vec<Point<i32>> = approximate_polygon_dp(&pts, eps, true);
+        // Douglas–Peucker keeps a closed contour's start point, which usually
+        // lies mid-side: drop vertices that sit on the line of their neighbours.
+        let Some(mut q) =
+            drop_collinear(poly.iter().map(|p| [p.x as f64, p.y as f64]).collect(), eps)
+        else {
+            continue;
+        };
+        if !convex(&q) {
+            continue;
+        }
+        let shortest = (0..4)
+            .map(|k| dist(&q[k], &q[(k + 1) % 4]))
+            .fold(f64::MAX, f64::min);
+        if shortest < cfg.min_side_rate * len || shortest < 3.0 {
+            continue;
+        }
+        // Corners on the image border cannot be refined or trusted.
+        let (wf, hf) = (w as f64, h as f64);
+        if q.iter()
+            .any(|p| p[0] < 1.0 || p[1] < 1.0 || p[0] > wf - 2.0 || p[1] > hf - 2.0)
+        {
+            continue;
+        }
+        // Clockwise as seen in the image (y down).
+        if cross(&q[0], &q[1], &q[2]) < 0.0 {
+            q.swap(1, 3);
+        }
+        out.push(q);
+    }
+    out
+}
+
+/// Bounding box, size and first (top-left-most) pixel of a component.
+struct Comp {
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+    count: usize,
+    start: (usize, usize),
+}
+
+/// 8-connected components of the mask by runs and union–find; returns the
+/// label image (0 = background, k + 1 = component k) and the components.
+fn components(bin: &[u8], w: usize, h: usize) -> (Vec<u32>, Vec<Comp>) {
+    // Runs: (y, x_start, x_end_inclusive), and a union–find over run indices.
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+    let mut parent: Vec<u32> = Vec::new();
+    fn find(p: &mut [u32], mut i: u32) -> u32 {
+        while p[i as usize] != i {
+            p[i as usize] = p[p[i as usize] as usize];
+            i = p[i as usize];
+        }
+        i
+    }
+    let mut prev: std::ops::Range<usize> = 0..0;
+    for y in 0..h {
+        let row = &bin[y * w..(y + 1) * w];
+        let first = runs.len();
+        let mut x = 0;
+        while x < w {
+            if row[x] == 0 {
+                x += 1;
+                continue;
+            }
+            let s = x;
+            while x < w && row[x] != 0 {
+                x += 1;
+            }
+            runs.push((y, s, x - 1));
+            parent.push((runs.len() - 1) as u32);
+        }
+        // Join with overlapping runs of the row above (8-connected: one pixel of slack).
+        let mut j = prev.start;
+        for i in first..runs.len() {
+            let (_, s, e) = runs[i];
+            while j < prev.end && runs[j].2 + 1 < s {
+                j += 1;
+            }
+            let mut k = j;
+            while k < prev.end && runs[k].1 <= e + 1 {
+                let (a, b) = (find(&mut parent, i as u32), find(&mut parent, k as u32));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
+                k += 1;
+            }
+        }
+        prev = first..runs.len();
+    }
+    let mut comp_of = vec![u32::MAX; runs.len()];
+    let mut comps: Vec<Comp> = Vec::new();
+    let mut labels = vec![0u32; w * h];
+    for (i, &(y, s, e)) in runs.iter().enumerate() {
+        let root = find(&mut parent, i as u32) as usize;
+        if comp_of[root] == u32::MAX {
+            comp_of[root] = comps.len() as u32;
+            // Runs come in raster order: the root's first run starts the component.
+            comps.push(Comp {
+                x0: s,
+                x1: e,
+                y0: y,
+                y1: y,
+                count: 0,
+                start: (s, y),
+            });
+        }
+        let c = comp_of[root];
+        let cm = &mut comps[c as usize];
+        cm.x0 = cm.x0.min(s);
+        cm.x1 = cm.x1.max(e);
+        cm.y1 = y;
+        cm.count += e - s + 1;
+        labels[y * w + s..=y * w + e]
+            .iter_mut()
+            .for_each(|l| *l = c + 1);
+    }
+    (labels, comps)
+}
+
+/// Moore-neighbour tracing of a component's outer border, clockwise, from
+/// its top-left-most pixel (whose west neighbour is background).
+fn trace(labels: &[u32], w: usize, h: usize, label: u32, start: (usize, usize)) -> Vec<Point<i32>> {
+    const D: [(i32, i32); 8] = [
+        (1, 0),
+        (1, 1),
+        (0, 1),
+        (-1, 1),
+        (-1, 0),
+        (-1, -1),
+        (0, -1),
+        (1, -1),
+    ];
+    let inside = |x: i32, y: i32| {
+        x >= 0
+            && y >= 0
+            && (x as usize) < w
+            && (y as usize) < h
+            && labels[y as usize * w + x as usize] == label
+    };
+    let s = (start.0 as i32, start.1 as i32);
+    let mut pts = vec![Point::new(s.0, s.1)];
+    let (mut c, mut back) = (s, 4usize); // came from the west
+    let max_steps = 4 * (w + h) + 16;
+    let mut first: Option<usize> = None;
+    for _ in 0..max_steps {
+        let mut moved = None;
+        for k in 1..=8 {
+            let d = (back + k) % 8;
+            if inside(c.0 + D[d].0, c.1 + D[d].1) {
+                moved = Some(d);
+                break;
+            }
+        }
+        let Some(d) = moved else { break }; // a single pixel
+                                            // Jacob's stopping rule: back at the start, leaving the way we first left.
+        if c == s {
+            match first {
+                None => first = Some(d),
+                Some(f) if f == d => break,
+                _ => {}
+            }
+        }
+        c = (c.0 + D[d].0, c.1 + D[d].1);
+        // The last background neighbour examined, seen from the new pixel
+        // (for even d one step earlier, itself background: no harm).
+        back = (d + 5) % 8;
+        if c != s {
+            pts.push(Point::new(c.0, c.1));
+        }
+    }
+    pts
+}
+
+/// Removes the vertex nearest to the chord of its neighbours while that is
+/// closer than `eps`; a quadrilateral if four vertices remain.
+fn drop_collinear(mut v: Vec<[f64; 2]>, eps: f64) -> Option<Quad> {
+    while v.len() > 4 {
+        let n = v.len();
+        let (k, d) = (0..n)
+            .map(|k| {
+                let (a, p, b) = (v[(k + n - 1) % n], v[k], v[(k + 1) % n]);
+                let len = dist(&a, &b).max(1e-9);
+                (k, cross(&a, &b, &p).abs() / len)
+            })
+            .fold((0, f64::MAX), |acc, x| if x.1 < acc.1 { x } else { acc });
+        if d > eps {
+            return None;
+        }
+        v.remove(k);
+    }
+    (v.len() == 4).then(|| [v[0], v[1], v[2], v[3]])
+}
+
+fn dist(a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+fn cross(o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+}
+
+fn convex(q: &Quad) -> bool {
+    let s: Vec<f64> = (0..4)
+        .map(|k| cross(&q[k], &q[(k + 1) % 4], &q[(k + 2) % 4]))
+        .collect();
+    s.iter().all(|&v| v > 0.0) || s.iter().all(|&v| v < 0.0)
+}
+
+/// Two quadrilaterals with every corner of one near some corner of the other.
+fn same_quad(a: &Quad, b: &Quad) -> bool {
+    let side = (0..4).map(|k| dist(&a[k], &a[(k + 1) % 4])).sum::<f64>() / 4.0;
+    let tol = (0.15 * side).max(2.0);
+    a.iter().all(|p| b.iter().any(|q| dist(p, q) < tol))
+}
+
+/// Homography mapping the unit-cell square [0, n]² (x right, y down) onto the quad.
+fn square_to_quad(q: &Quad, n: f64) -> Option<Matrix3<f64>> {
+    let src = [[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]];
+    homography(&src, q)
+}
+
+/// DLT homography from 4 point pairs (h33 = 1).
+pub(crate) fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
+    let mut a = SMatrix::<f64, 8, 8>::zeros();
+    let mut b = SVector::<f64, 8>::zeros();
+    for k in 0..4 {
+        let ([x, y], [u, v]) = (src[k], dst[k]);
+        a.set_row(
+            2 * k,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
+                x,
+                y,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                -u * x,
+                -u * y,
+            ]),
+        );
+        a.set_row(
+            2 * k + 1,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
+                0.0,
+                0.0,
+                0.0,
+                x,
+                y,
+                1.0,
+                -v * x,
+                -v * y,
+            ]),
+        );
+        b[2 * k] = u;
+        b[2 * k + 1] = v;
+    }
+    let h = a.lu().solve(&b)?;
+    Some(Matrix3::new(
+        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
+    ))
+}
+
+#[inline]
+fn apply(hm: &Matrix3<f64>, x: f64, y: f64) -> [f64; 2] {
+    let w = hm[(2, 0)] * x + hm[(2, 1)] * y + hm[(2, 2)];
+    [
+        (hm[(0, 0)] * x + hm[(0, 1)] * y + hm[(0, 2)]) / w,
+        (hm[(1, 0)] * x + hm[(1, 1)] * y + hm[(1, 2)]) / w,
+    ]
+}
+
+/// Bilinear sample, pixel centres at integer coordinates, clamped at the border.
+#[inline]
+fn sample(img: &GrayImage, x: f64, y: f64) -> f64 {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (x, y) = (x.clamp(0.0, (w - 1) as f64), y.clamp(0.0, (h - 1) as f64));
+    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let raw = img.as_raw();
+    let p = |xx: i64, yy: i64| raw[(yy * w + xx) as usize] as f64;
+    (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
+        + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy
+}
+
+/// What the bit grid inside a quadrilateral reads as.
+enum Reading {
+    /// A marker: id, rotation of the corners, corrected bits.
+    Marker(usize, usize, u32),
+    /// Not a marker; the fraction of border cells that read white.
+    Border(f64),
+    /// Not a marker (no contrast, or too far from every code).
+    Nothing,
+}
+
+/// Reads the bit grid inside the quad and matches it against the dictionary.
+fn decode(
+    img: &GrayImage,
+    q: &Quad,
+    dict: &Dictionary,
+    cfg: &DetectorConfig,
+    max_err: u32,
+) -> Reading {
+    let n = dict.bits;
+    let cells = n + 2;
+    let Some(hm) = square_to_quad(q, cells as f64) else {
+        return Reading::Nothing;
+    };
+    // Mean of a 3×3 pattern in the middle 50 % of each cell.
+    let mut val = vec![0.0f64; cells * cells];
+    for r in 0..cells {
+        for c in 0..cells {
+            let mut s = 0.0;
+            for dy in [-0.25, 0.0, 0.25] {
+                for dx in [-0.25, 0.0, 0.25] {
+                    let p = apply(&hm, c as f64 + 0.5 + dx, r as f64 + 0.5 + dy);
+                    s += sample(img, p[0], p[1]);
+                }
+            }
+            val[r * cells + c] = s / 9.0;
+        }
+    }
+    let Some(thr) = otsu(&val) else {
+        return Reading::Nothing;
+    };
+    let (lo, hi) = val
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, &v| (a.0.min(v), a.1.max(v)));
+    if hi - lo < cfg.min_contrast {
+        return Reading::Nothing;
+    }
+    let mut border_white = 0usize;
+    let mut border_total = 0usize;
+    let mut code = 0u64;
+    for r in 0..cells {
+        for c in 0..cells {
+            let white = val[r * cells + c] > thr;
+            if r == 0 || c == 0 || r == cells - 1 || c == cells - 1 {
+                border_total += 1;
+                border_white += white as usize;
+            } else if white {
+                code |= 1 << ((r - 1) * n + (c - 1));
+            }
+        }
+    }
+    let frac = border_white as f64 / border_total as f64;
+    if frac > cfg.max_border_error_rate {
+        return Reading::Border(frac);
+    }
+    // The observed grid turned k quarter turns clockwise; the dictionary stores rotation 0.
+    let mut best: Option<(usize, usize, u32)> = None;
+    let mut obs = code;
+    for k in 0..4 {
+        for (id, &cand) in dict.codes.iter().enumerate() {
+            let d = (obs ^ cand).count_ones();
+            if best.is_none_or(|b| d < b.2) {
+                best = Some((id, k, d));
+            }
+        }
+        obs = rotate_code(obs, n);
+    }
+    let Some((id, k, d)) = best else {
+        return Reading::Nothing;
+    };
+    if d > max_err {
+        return Reading::Nothing;
+    }
+    // Turning the observed grid k times clockwise makes it upright, so the
+    // printed top-left corner sits k corners further along the quad.
+    Reading::Marker(id, (4 - k) % 4, d)
+}
+
+/// Otsu's threshold of a small set of values.
+fn otsu(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n < 2 {
+        return None;
+    }
+    let total: f64 = s.iter().sum();
+    let mut best = (f64::MIN, 0.0);
+    let mut left = 0.0;
+    for k in 1..n {
+        left += s[k - 1];
+        let (w0, w1) = (k as f64, (n - k) as f64);
+        let (m0, m1) = (left / w0, (total - left) / w1);
+        let between = w0 * w1 * (m0 - m1).powi(2);
+        if between > best.0 {
+            best = (between, (s[k - 1] + s[k]) / 2.0);
+        }
+    }
+    Some(best.1)
+}
+
+/// Refines each side as a straight line through the gradient maxima across
+/// it, and the corners as the lines' intersections (≈0.05 px on clean edges,
+/// unlike a corner detector whose window sees the neighbouring bits).
+fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
+    let mut q = *q;
+    for _ in 0..2 {
+        let mut lines: Vec<Option<([f64; 2], [f64; 2])>> = Vec::with_capacity(4);
+        for k in 0..4 {
+            let (a, b) = (q[k], q[(k + 1) % 4]);
+            let len = dist(&a, &b);
+            let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+            // Outward normal for a clockwise quad (y down).
+            let nrm = [dir[1], -dir[0]];
+            // Search no deeper than a third of the border cell: past it lie the bits.
+            let reach = (0.5 * len / cells as f64).clamp(1.5, 4.0);
+            let samples = (len as usize / 2).clamp(6, 24);
+            let mut pts: Vec<[f64; 2]> = Vec::new();
+            for s in 0..samples {
+                let t = 0.12 + 0.76 * (s as f64 + 0.5) / samples as f64;
+                let base = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                // Central-difference gradient along the normal (outside is white).
+                let step = 0.5;
+                let m = (reach / step) as i32;
+                let prof: Vec<f64> = (-m - 1..=m + 1)
+                    .map(|i| {
+                        sample(
+                            img,
+                            base[0] + nrm[0] * i as f64 * step,
+                            base[1] + nrm[1] * i as f64 * step,
+                        )
+                    })
+                    .collect();
+                let grad: Vec<f64> = (1..prof.len() - 1)
+                    .map(|i| prof[i + 1] - prof[i - 1])
+                    .collect();
+                let (im, gm) = grad.iter().enumerate().fold((0, f64::MIN), |acc, (i, &g)| {
+                    if g > acc.1 {
+                        (i, g)
+                    } else {
+                        acc
+                    }
+                });
+                if gm <= 4.0 || im == 0 || im + 1 >= grad.len() {
+                    continue;
+                }
+                let (g0, g1, g2) = (grad[im - 1], grad[im], grad[im + 1]);
+                let den = g0 - 2.0 * g1 + g2;
+                let off = if den.abs() > 1e-9 {
+                    0.5 * (g0 - g2) / den
+                } else {
+                    0.0
+                };
+                let s_edge = ((im as f64 + off) - m as f64) * step;
+                pts.push([base[0] + nrm[0] * s_edge, base[1] + nrm[1] * s_edge]);
+            }
+            lines.push(fit_line(&pts));
+        }
+        let mut next = q;
+        for k in 0..4 {
+            // Corner k is where side k-1 (into it) meets side k (out of it).
+            if let (Some(l0), Some(l1)) = (lines[(k + 3) % 4], lines[k]) {
+                if let Some(p) = intersect(l0, l1) {
+                    if dist(&p, &q[k]) < 4.0 {
+                        next[k] = p;
+                    }
+                }
+            }
+        }
+        q = next;
+    }
+    q
+}
+
+/// Total-least-squares line (point, unit direction) with one trimming round.
+fn fit_line(pts: &[[f64; 2]]) -> Option<([f64; 2], [f64; 2])> {
+    let fit = |p: &[[f64; 2]]| -> Option<([f64; 2], [f64; 2])> {
+        if p.len() < 3 {
+            return None;
+        }
+        let n = p.len() as f64;
+        let (mx, my) = (
+            p.iter().map(|v| v[0]).sum::<f64>() / n,
+            p.iter().map(|v| v[1]).sum::<f64>() / n,
+        );
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        for v in p {
+            let (dx, dy) = (v[0] - mx, v[1] - my);
+            sxx += dx * dx;
+            sxy += dx * dy;
+            syy += dy * dy;
+        }
+        let ang = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+        Some(([mx, my], [ang.cos(), ang.sin()]))
+    };
+    let (c, d) = fit(pts)?;
+    let res: Vec<f64> = pts
+        .iter()
+        .map(|p| ((p[0] - c[0]) * d[1] - (p[1] - c[1]) * d[0]).abs())
+        .collect();
+    let mut sorted = res.clone();
+    sorted.sort_by(f64::total_cmp);
+    let keep = (3.0 * sorted[sorted.len() / 2]).max(0.3);
+    let inl: Vec<[f64; 2]> = pts
+        .iter()
+        .zip(&res)
+        .filter(|(_, r)| **r <= keep)
+        .map(|(p, _)| *p)
+        .collect();
+    fit(&inl).or(Some((c, d)))
+}
+
+fn intersect(l0: ([f64; 2], [f64; 2]), l1: ([f64; 2], [f64; 2])) -> Option<[f64; 2]> {
+    let ((p, d), (q, e)) = (l0, l1);
+    let den = d[0] * e[1] - d[1] * e[0];
+    if den.abs() < 1e-9 {
+        return None;
+    }
+    let t = ((q[0] - p[0]) * e[1] - (q[1] - p[1]) * e[0]) / den;
+    Some([p[0] + t * d[0], p[1] + t * d[1]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn otsu_splits_two_groups() {
+        let v = [10.0, 12.0, 11.0, 200.0, 210.0, 205.0];
+        let t = otsu(&v).unwrap();
+        assert!(t > 12.0 && t < 200.0);
+    }
+
+    #[test]
+    fn homography_maps_corners() {
+        let q = [[10.0, 20.0], [110.0, 25.0], [105.0, 130.0], [5.0, 120.0]];
+        let h = square_to_quad(&q, 6.0).unwrap();
+        for (k, s) in [[0.0, 0.0], [6.0, 0.0], [6.0, 6.0], [0.0, 6.0]]
+            .iter()
+            .enumerate()
+        {
+            let p = apply(&h, s[0], s[1]);
+            assert!(dist(&p, &q[k]) < 1e-9);
+        }
+    }
+}
