@@ -597,7 +597,7 @@ fn otsu(v: &[f64]) -> Option<f64> {
 /// unlike a corner detector whose window sees the neighbouring bits).
 fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
     let mut q = *q;
-    for _ in 0..2 {
+    for pass in 0..3 {
         let mut lines: Vec<Option<([f64; 2], [f64; 2])>> = Vec::with_capacity(4);
         for k in 0..4 {
             let (a, b) = (q[k], q[(k + 1) % 4]);
@@ -605,8 +605,12 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
             let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
             // Outward normal for a clockwise quad (y down).
             let nrm = [dir[1], -dir[0]];
-            // Search no deeper than a third of the border cell: past it lie the bits.
-            let reach = (0.5 * len / cells as f64).clamp(1.5, 4.0);
+            // The first pass searches wide (a contour's corner can be cut by
+            // several pixels): up to a cell outwards, into the white quiet
+            // zone, and most of the black border cell inwards; past that lie
+            // the bits. Later passes stay close to the fitted line.
+            let cell = len / cells as f64;
+            let (reach_in, reach_out) = if pass == 0 { ((0.8 * cell).max(1.5), (1.0 * cell).max(1.5)) } else { ((0.4 * cell).clamp(1.5, 4.0), (0.4 * cell).clamp(1.5, 4.0)) };
             let samples = (len as usize / 2).clamp(6, 24);
             let mut pts: Vec<[f64; 2]> = Vec::new();
             for s in 0..samples {
@@ -614,8 +618,8 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
                 let base = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
                 // Central-difference gradient along the normal (outside is white).
                 let step = 0.5;
-                let m = (reach / step) as i32;
-                let prof: Vec<f64> = (-m - 1..=m + 1)
+                let (m_in, m_out) = ((reach_in / step) as i32, (reach_out / step) as i32);
+                let prof: Vec<f64> = (-m_in - 1..=m_out + 1)
                     .map(|i| {
                         sample(
                             img,
@@ -644,17 +648,20 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
                 } else {
                     0.0
                 };
-                let s_edge = ((im as f64 + off) - m as f64) * step;
+                let s_edge = ((im as f64 + off) - m_in as f64) * step;
                 pts.push([base[0] + nrm[0] * s_edge, base[1] + nrm[1] * s_edge]);
             }
             lines.push(fit_line(&pts));
         }
+        let side_len = (0..4).map(|k| dist(&q[k], &q[(k + 1) % 4])).sum::<f64>() / 4.0;
         let mut next = q;
         for k in 0..4 {
             // Corner k is where side k-1 (into it) meets side k (out of it).
             if let (Some(l0), Some(l1)) = (lines[(k + 3) % 4], lines[k]) {
                 if let Some(p) = intersect(l0, l1) {
-                    if dist(&p, &q[k]) < 4.0 {
+                    // A blurred contour can cut a corner by several pixels;
+                    // beyond a fifth of the side the lines are not to be trusted.
+                    if dist(&p, &q[k]) < (0.2 * side_len).max(2.0) {
                         next[k] = p;
                     }
                 }

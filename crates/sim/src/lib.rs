@@ -8,6 +8,7 @@
 //! and its front edge is y = 0.
 
 mod camera;
+pub mod marker_images;
 mod scene;
 mod shelf;
 
