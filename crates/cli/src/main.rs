@@ -2,6 +2,7 @@
 
 mod locate_cmd;
 mod markers_cmd;
+mod sim_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -36,6 +37,8 @@ enum Command {
     /// pixel convention (centre of the top-left pixel = 0,0). Exit codes:
     /// 0 done (also when nothing was found), 2 bad input.
     Markers(markers_cmd::MarkersArgs),
+    /// Write simulator outputs (synthetic marker images with ground truth).
+    Sim(sim_cmd::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -43,5 +46,6 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Locate(args) => locate_cmd::run(args),
         Command::Markers(args) => markers_cmd::run(args),
+        Command::Sim(args) => sim_cmd::run(args),
     }
 }

@@ -610,7 +610,11 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
             // zone, and most of the black border cell inwards; past that lie
             // the bits. Later passes stay close to the fitted line.
             let cell = len / cells as f64;
-            let (reach_in, reach_out) = if pass == 0 { ((0.8 * cell).max(1.5), (1.0 * cell).max(1.5)) } else { ((0.4 * cell).clamp(1.5, 4.0), (0.4 * cell).clamp(1.5, 4.0)) };
+            let (reach_in, reach_out) = if pass == 0 {
+                ((0.8 * cell).max(1.5), (1.0 * cell).max(1.5))
+            } else {
+                ((0.4 * cell).clamp(1.5, 4.0), (0.4 * cell).clamp(1.5, 4.0))
+            };
             let samples = (len as usize / 2).clamp(6, 24);
             let mut pts: Vec<[f64; 2]> = Vec::new();
             for s in 0..samples {

@@ -91,22 +91,45 @@ fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<[f64; 9]> {
 
 fn apply(h: &[f64; 9], x: f64, y: f64) -> [f64; 2] {
     let w = h[6] * x + h[7] * y + h[8];
-    [(h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w]
+    [
+        (h[0] * x + h[1] * y + h[2]) / w,
+        (h[3] * x + h[4] * y + h[5]) / w,
+    ]
 }
 
 fn invert(h: &[f64; 9]) -> Option<[f64; 9]> {
     let m = nalgebra::Matrix3::from_row_slice(h);
     let i = m.try_inverse()?;
-    Some([i[(0, 0)], i[(0, 1)], i[(0, 2)], i[(1, 0)], i[(1, 1)], i[(1, 2)], i[(2, 0)], i[(2, 1)], i[(2, 2)]])
+    Some([
+        i[(0, 0)],
+        i[(0, 1)],
+        i[(0, 2)],
+        i[(1, 0)],
+        i[(1, 1)],
+        i[(1, 2)],
+        i[(2, 0)],
+        i[(2, 1)],
+        i[(2, 2)],
+    ])
 }
 
 /// Corners of a square of side `side` px centred at `c`, tilted by `tilt`
 /// about an in-plane axis at angle `axis`, turned by `roll`, seen through a
 /// pinhole of focal length `f` from distance `f` (so `side` is the face-on size).
-fn perspective_square(c: [f64; 2], side: f64, tilt: f64, axis: f64, roll: f64, f: f64, margin: f64) -> [[f64; 2]; 4] {
+fn perspective_square(
+    c: [f64; 2],
+    side: f64,
+    tilt: f64,
+    axis: f64,
+    roll: f64,
+    f: f64,
+    margin: f64,
+) -> [[f64; 2]; 4] {
     let h = side / 2.0 + margin;
-    let rot = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(nalgebra::Vector3::new(axis.cos(), axis.sin(), 0.0)), tilt)
-        * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), roll);
+    let rot = nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Unit::new_normalize(nalgebra::Vector3::new(axis.cos(), axis.sin(), 0.0)),
+        tilt,
+    ) * nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), roll);
     // Printed TL, TR, BR, BL with image y down.
     [[-h, -h], [h, -h], [h, h], [-h, h]].map(|[x, y]| {
         let p = rot * nalgebra::Vector3::new(x, y, 0.0) + nalgebra::Vector3::new(0.0, 0.0, f);
@@ -122,7 +145,11 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
     let black = rng.gen_range(10.0..(250.0 - contrast).max(11.0));
     let white = black + contrast;
     // Background: a smooth gradient between mid greys.
-    let (g0, gx, gy) = (rng.gen_range(0.3..0.7), rng.gen_range(-0.3..0.3), rng.gen_range(-0.3..0.3));
+    let (g0, gx, gy) = (
+        rng.gen_range(0.3..0.7),
+        rng.gen_range(-0.3..0.3),
+        rng.gen_range(-0.3..0.3),
+    );
     let mut img: Vec<f64> = (0..w * h)
         .map(|i| {
             let (x, y) = ((i % w) as f64 / w as f64, (i / w) as f64 / h as f64);
@@ -130,11 +157,19 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
         })
         .collect();
     let mut occupied: Vec<[f64; 4]> = Vec::new();
-    let overlaps = |b: &[f64; 4], occ: &[[f64; 4]]| occ.iter().any(|o| b[0] < o[2] && b[2] > o[0] && b[1] < o[3] && b[3] > o[1]);
+    let overlaps = |b: &[f64; 4], occ: &[[f64; 4]]| {
+        occ.iter()
+            .any(|o| b[0] < o[2] && b[2] > o[0] && b[1] < o[3] && b[3] > o[1])
+    };
     let bbox = |q: &[[f64; 2]; 4]| {
         let xs = q.iter().map(|p| p[0]);
         let ys = q.iter().map(|p| p[1]);
-        [xs.clone().fold(f64::MAX, f64::min), ys.clone().fold(f64::MAX, f64::min), xs.fold(f64::MIN, f64::max), ys.fold(f64::MIN, f64::max)]
+        [
+            xs.clone().fold(f64::MAX, f64::min),
+            ys.clone().fold(f64::MAX, f64::min),
+            xs.fold(f64::MIN, f64::max),
+            ys.fold(f64::MIN, f64::max),
+        ]
     };
     let n = dict.bits + 2;
     let focal = 800.0;
@@ -146,43 +181,86 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
             break;
         }
         // Log-uniform size: small markers are as common as large ones.
-        let side = (rng.gen_range(cfg.side_px.0.ln()..max_side.max(cfg.side_px.0 + 1.0).ln())).exp();
+        let side =
+            (rng.gen_range(cfg.side_px.0.ln()..max_side.max(cfg.side_px.0 + 1.0).ln())).exp();
         let tilt = rng.gen_range(0.0..cfg.max_tilt);
-        let (axis, roll) = (rng.gen_range(0.0..std::f64::consts::TAU), rng.gen_range(0.0..std::f64::consts::TAU));
+        let (axis, roll) = (
+            rng.gen_range(0.0..std::f64::consts::TAU),
+            rng.gen_range(0.0..std::f64::consts::TAU),
+        );
         let c = [rng.gen_range(0.0..w as f64), rng.gen_range(0.0..h as f64)];
         let cell = side / n as f64;
         let quiet = perspective_square(c, side, tilt, axis, roll, focal, cell);
         let bb = bbox(&quiet);
-        if bb[0] < 2.0 || bb[1] < 2.0 || bb[2] > w as f64 - 3.0 || bb[3] > h as f64 - 3.0 || overlaps(&bb, &occupied) {
+        if bb[0] < 2.0
+            || bb[1] < 2.0
+            || bb[2] > w as f64 - 3.0
+            || bb[3] > h as f64 - 3.0
+            || overlaps(&bb, &occupied)
+        {
             continue;
         }
         let corners = perspective_square(c, side, tilt, axis, roll, focal, 0.0);
         // Skip views whose foreshortened side is below ~12 px: not a target.
-        let min_edge = (0..4).map(|k| ((corners[k][0] - corners[(k + 1) % 4][0]).powi(2) + (corners[k][1] - corners[(k + 1) % 4][1]).powi(2)).sqrt()).fold(f64::MAX, f64::min);
+        let min_edge = (0..4)
+            .map(|k| {
+                ((corners[k][0] - corners[(k + 1) % 4][0]).powi(2)
+                    + (corners[k][1] - corners[(k + 1) % 4][1]).powi(2))
+                .sqrt()
+            })
+            .fold(f64::MAX, f64::min);
         if min_edge < 12.0 {
             continue;
         }
         let id = rng.gen_range(0..dict.codes.len());
         let grid = dict.marker_grid(id).unwrap();
         // Marker plane coordinates: the quiet zone spans [-1, n + 1] cells.
-        let src = [[-1.0, -1.0], [n as f64 + 1.0, -1.0], [n as f64 + 1.0, n as f64 + 1.0], [-1.0, n as f64 + 1.0]];
-        let Some(hm) = homography(&src, &quiet).and_then(|m| invert(&m)) else { continue };
+        let src = [
+            [-1.0, -1.0],
+            [n as f64 + 1.0, -1.0],
+            [n as f64 + 1.0, n as f64 + 1.0],
+            [-1.0, n as f64 + 1.0],
+        ];
+        let Some(hm) = homography(&src, &quiet).and_then(|m| invert(&m)) else {
+            continue;
+        };
         // Uneven lighting across the marker.
-        let (l0, lx, ly) = (rng.gen_range(0.85..1.0), rng.gen_range(-0.15..0.15), rng.gen_range(-0.15..0.15));
+        let (l0, lx, ly) = (
+            rng.gen_range(0.85..1.0),
+            rng.gen_range(-0.15..0.15),
+            rng.gen_range(-0.15..0.15),
+        );
         for py in bb[1].floor() as usize..=(bb[3].ceil() as usize).min(h - 1) {
             for px in bb[0].floor() as usize..=(bb[2].ceil() as usize).min(w - 1) {
                 let (mut acc, mut hits) = (0.0, 0);
                 for sy in 0..4 {
                     for sx in 0..4 {
-                        let (x, y) = (px as f64 - 0.375 + 0.25 * sx as f64, py as f64 - 0.375 + 0.25 * sy as f64);
+                        let (x, y) = (
+                            px as f64 - 0.375 + 0.25 * sx as f64,
+                            py as f64 - 0.375 + 0.25 * sy as f64,
+                        );
                         let m = apply(&hm, x, y);
-                        if m[0] < -1.0 || m[1] < -1.0 || m[0] >= n as f64 + 1.0 || m[1] >= n as f64 + 1.0 {
+                        if m[0] < -1.0
+                            || m[1] < -1.0
+                            || m[0] >= n as f64 + 1.0
+                            || m[1] >= n as f64 + 1.0
+                        {
                             continue;
                         }
                         let (cx, cy) = (m[0].floor(), m[1].floor());
-                        let is_white = cx < 0.0 || cy < 0.0 || cx >= n as f64 || cy >= n as f64 || grid[cy as usize][cx as usize];
-                        let light = (l0 + lx * (m[0] / n as f64 - 0.5) + ly * (m[1] / n as f64 - 0.5)).clamp(0.5, 1.0);
-                        acc += if is_white { white * light } else { black + (white - black) * 0.03 };
+                        let is_white = cx < 0.0
+                            || cy < 0.0
+                            || cx >= n as f64
+                            || cy >= n as f64
+                            || grid[cy as usize][cx as usize];
+                        let light =
+                            (l0 + lx * (m[0] / n as f64 - 0.5) + ly * (m[1] / n as f64 - 0.5))
+                                .clamp(0.5, 1.0);
+                        acc += if is_white {
+                            white * light
+                        } else {
+                            black + (white - black) * 0.03
+                        };
                         hits += 1;
                     }
                 }
@@ -193,7 +271,10 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
             }
         }
         occupied.push([bb[0] - 4.0, bb[1] - 4.0, bb[2] + 4.0, bb[3] + 4.0]);
-        markers.push(TrueMarker { id: id as u32, corners });
+        markers.push(TrueMarker {
+            id: id as u32,
+            corners,
+        });
     }
     // Clutter: rectangles, bars and fake markers (dark squares with random
     // inner patterns), never over a marker.
@@ -221,8 +302,16 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
                     }
                     _ => {
                         // A dark frame with random cells: marker-like, but no valid code.
-                        let (ci, cj) = (((v * n as f64) as usize).min(n - 1), ((u * n as f64) as usize).min(n - 1));
-                        if ci == 0 || cj == 0 || ci == n - 1 || cj == n - 1 || !fake_bits[ci * n + cj] {
+                        let (ci, cj) = (
+                            ((v * n as f64) as usize).min(n - 1),
+                            ((u * n as f64) as usize).min(n - 1),
+                        );
+                        if ci == 0
+                            || cj == 0
+                            || ci == n - 1
+                            || cj == n - 1
+                            || !fake_bits[ci * n + cj]
+                        {
                             black
                         } else {
                             white
@@ -233,7 +322,12 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
             }
         }
     }
-    let mut grey = GrayImage::from_raw(cfg.width, cfg.height, img.iter().map(|v| v.clamp(0.0, 255.0) as u8).collect()).unwrap();
+    let mut grey = GrayImage::from_raw(
+        cfg.width,
+        cfg.height,
+        img.iter().map(|v| v.clamp(0.0, 255.0) as u8).collect(),
+    )
+    .unwrap();
     let sigma = rng.gen_range(cfg.blur.0..=cfg.blur.1);
     if sigma > 0.05 {
         grey = imageproc::filter::gaussian_blur_f32(&grey, sigma);
@@ -242,8 +336,13 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
     if noise > 0.0 {
         let dist = Normal::new(0.0, noise).unwrap();
         for p in grey.pixels_mut() {
-            p.0[0] = (p.0[0] as f64 + dist.sample(&mut rng)).round().clamp(0.0, 255.0) as u8;
+            p.0[0] = (p.0[0] as f64 + dist.sample(&mut rng))
+                .round()
+                .clamp(0.0, 255.0) as u8;
         }
     }
-    MarkerImage { image: grey, markers }
+    MarkerImage {
+        image: grey,
+        markers,
+    }
 }
