@@ -155,6 +155,8 @@ pub fn run(a: MarkersArgs) -> ExitCode {
                         "orientation_xyzw": [q.i, q.j, q.k, q.w],
                         "reprojection_error_px": p.best.reprojection_error_px,
                         "ambiguity": p.ambiguity,
+                        "orientation_std_deg": p.best.orientation_std.to_degrees(),
+                        "position_std_m": p.best.position_std,
                     });
                 }
                 v

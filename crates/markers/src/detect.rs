@@ -178,15 +178,31 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32) -> Vec<u8> {
 fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
     let max_perimeter = 4.0 * w.max(h) as f64;
     let min_side = (cfg.min_perimeter / 4.0 * 0.6).max(4.0) as usize;
-    let (labels, comps) = components(bin, w, h);
+    let (runs, run_comp, comps) = components(bin, w, h);
+    let keep: Vec<bool> = comps
+        .iter()
+        .map(|c| {
+            let (bw, bh) = (c.x1 - c.x0 + 1, c.y1 - c.y0 + 1);
+            // Big enough for a marker, and a border ring holds at least a
+            // few pixels per unit of perimeter.
+            bw >= min_side
+                && bh >= min_side
+                && 2.0 * ((bw + bh) as f64) <= 1.5 * max_perimeter
+                && c.count as f64 >= 0.5 * (bw + bh) as f64
+        })
+        .collect();
+    // Paint only the candidates' labels (the specks of a cluttered image are most of the runs).
+    let mut labels = vec![0u32; w * h];
+    for (&(y, s, e), &c) in runs.iter().zip(&run_comp) {
+        if keep[c as usize] {
+            labels[y * w + s..=y * w + e]
+                .iter_mut()
+                .for_each(|l| *l = c + 1);
+        }
+    }
     let mut out = Vec::new();
     for (id, c) in comps.iter().enumerate() {
-        let (bw, bh) = (c.x1 - c.x0 + 1, c.y1 - c.y0 + 1);
-        if bw < min_side || bh < min_side || 2.0 * (bw + bh) as f64 > 1.5 * max_perimeter {
-            continue;
-        }
-        // A marker's border ring holds at least a few pixels per unit of perimeter.
-        if (c.count as f64) < 0.5 * (bw + bh) as f64 {
+        if !keep[id] {
             continue;
         }
         let pts = trace(&labels, w, h, id as u32 + 1, c.start);
@@ -238,10 +254,10 @@ struct Comp {
     start: (usize, usize),
 }
 
-/// 8-connected components of the mask by runs and union–find; returns the
-/// label image (0 = background, k + 1 = component k) and the components.
-fn components(bin: &[u8], w: usize, h: usize) -> (Vec<u32>, Vec<Comp>) {
-    // Runs: (y, x_start, x_end_inclusive), and a union–find over run indices.
+/// 8-connected components of the mask by runs and union–find. Returns the
+/// runs `(y, x0, x1)` with their component index, and the components.
+/// Labels are not painted here: only candidates are, later.
+fn components(bin: &[u8], w: usize, h: usize) -> (Vec<(usize, usize, usize)>, Vec<u32>, Vec<Comp>) {
     let mut runs: Vec<(usize, usize, usize)> = Vec::new();
     let mut parent: Vec<u32> = Vec::new();
     fn find(p: &mut [u32], mut i: u32) -> u32 {
@@ -287,8 +303,8 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<u32>, Vec<Comp>) {
         prev = first..runs.len();
     }
     let mut comp_of = vec![u32::MAX; runs.len()];
+    let mut run_comp = vec![0u32; runs.len()];
     let mut comps: Vec<Comp> = Vec::new();
-    let mut labels = vec![0u32; w * h];
     for (i, &(y, s, e)) in runs.iter().enumerate() {
         let root = find(&mut parent, i as u32) as usize;
         if comp_of[root] == u32::MAX {
@@ -304,16 +320,14 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<u32>, Vec<Comp>) {
             });
         }
         let c = comp_of[root];
+        run_comp[i] = c;
         let cm = &mut comps[c as usize];
         cm.x0 = cm.x0.min(s);
         cm.x1 = cm.x1.max(e);
         cm.y1 = y;
         cm.count += e - s + 1;
-        labels[y * w + s..=y * w + e]
-            .iter_mut()
-            .for_each(|l| *l = c + 1);
     }
-    (labels, comps)
+    (runs, run_comp, comps)
 }
 
 /// Moore-neighbour tracing of a component's outer border, clockwise, from
@@ -597,7 +611,7 @@ fn otsu(v: &[f64]) -> Option<f64> {
 /// unlike a corner detector whose window sees the neighbouring bits).
 fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
     let mut q = *q;
-    for pass in 0..3 {
+    for pass in 0..2 {
         let mut lines: Vec<Option<([f64; 2], [f64; 2])>> = Vec::with_capacity(4);
         for k in 0..4 {
             let (a, b) = (q[k], q[(k + 1) % 4]);
@@ -611,11 +625,11 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
             // the bits. Later passes stay close to the fitted line.
             let cell = len / cells as f64;
             let (reach_in, reach_out) = if pass == 0 {
-                ((0.8 * cell).max(1.5), (1.0 * cell).max(1.5))
+                ((0.8 * cell).clamp(1.5, 6.0), cell.clamp(1.5, 8.0))
             } else {
-                ((0.4 * cell).clamp(1.5, 4.0), (0.4 * cell).clamp(1.5, 4.0))
+                ((0.4 * cell).clamp(1.5, 3.0), (0.4 * cell).clamp(1.5, 3.0))
             };
-            let samples = (len as usize / 2).clamp(6, 24);
+            let samples = (len as usize / 2).clamp(6, 16);
             let mut pts: Vec<[f64; 2]> = Vec::new();
             for s in 0..samples {
                 let t = 0.12 + 0.76 * (s as f64 + 0.5) / samples as f64;

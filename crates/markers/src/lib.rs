@@ -19,7 +19,7 @@ mod dict_data;
 mod pose;
 
 pub use detect::{detect_markers, DetectorConfig, Marker};
-pub use pose::{estimate_pose, Distortion, MarkerPose, PoseSolution};
+pub use pose::{estimate_pose, Distortion, MarkerPose, PoseSolution, CORNER_SIGMA_PX};
 
 /// A predefined marker dictionary.
 #[derive(Debug, Clone, Copy)]

@@ -55,7 +55,16 @@ pub struct PoseSolution {
     pub t_camera_marker: Pose,
     /// RMS reprojection error of the four corners, pixels.
     pub reprojection_error_px: f64,
+    /// 1-σ orientation uncertainty (largest axis), radians, for corners
+    /// good to `CORNER_SIGMA_PX`: small, far, face-on markers have a poorly
+    /// determined orientation even when the two solutions are not confused.
+    pub orientation_std: f64,
+    /// 1-σ position uncertainty (largest axis), metres.
+    pub position_std: f64,
 }
+
+/// Corner accuracy assumed for the uncertainty estimate, pixels.
+pub const CORNER_SIGMA_PX: f64 = 0.2;
 
 /// Both IPPE solutions, best first.
 #[derive(Debug, Clone, Copy)]
@@ -137,9 +146,12 @@ pub fn estimate_pose(
                 &dist,
             );
             let e = rms_error(&pose, &obj, corners, k, &dist);
+            let (orientation_std, position_std) = uncertainty(&pose, &obj, k, &dist);
             e.is_finite().then_some(PoseSolution {
                 t_camera_marker: pose,
                 reprojection_error_px: e,
+                orientation_std,
+                position_std,
             })
         })
         .collect();
@@ -234,6 +246,68 @@ fn translation_for(r: &Rotation3<f64>, obj: &[Vec3; 4], norm: &[[f64; 2]; 4]) ->
     }
     let t = ata.try_inverse()? * atb;
     (t.z > 0.0).then_some(t)
+}
+
+/// Local 6-DoF covariance σ²(JᵀJ)⁻¹ of the pixel projections; the largest
+/// standard deviations of its rotation and translation blocks.
+fn uncertainty(
+    pose: &Pose,
+    obj: &[Vec3; 4],
+    k: &PinholeIntrinsics,
+    dist: &Distortion,
+) -> (f64, f64) {
+    let proj = |p: &Pose| -> Option<nalgebra::SVector<f64, 8>> {
+        let mut r = nalgebra::SVector::<f64, 8>::zeros();
+        for (i, o) in obj.iter().enumerate() {
+            let q = project(k, dist, &(p * nalgebra::Point3::from(*o)).coords)?;
+            r[2 * i] = q[0];
+            r[2 * i + 1] = q[1];
+        }
+        Some(r)
+    };
+    let Some(r0) = proj(pose) else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    let mut jac = nalgebra::SMatrix::<f64, 8, 6>::zeros();
+    for j in 0..6 {
+        let h = if j < 3 {
+            1e-6
+        } else {
+            1e-6 * pose.translation.vector.norm().max(0.1)
+        };
+        let mut d = Vec3::zeros();
+        d[j % 3] = h;
+        let p = if j < 3 {
+            Pose::from_parts(
+                pose.translation,
+                UnitQuaternion::from_scaled_axis(d) * pose.rotation,
+            )
+        } else {
+            Pose::from_parts(
+                Translation3::from(pose.translation.vector + d),
+                pose.rotation,
+            )
+        };
+        let Some(r1) = proj(&p) else {
+            return (f64::INFINITY, f64::INFINITY);
+        };
+        jac.set_column(j, &((r1 - r0) / h));
+    }
+    let Some(cov) = (jac.transpose() * jac).try_inverse() else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    let cov = cov * CORNER_SIGMA_PX * CORNER_SIGMA_PX;
+    let largest = |m: nalgebra::Matrix3<f64>| {
+        nalgebra::SymmetricEigen::new(m)
+            .eigenvalues
+            .max()
+            .max(0.0)
+            .sqrt()
+    };
+    (
+        largest(cov.fixed_view::<3, 3>(0, 0).into_owned()),
+        largest(cov.fixed_view::<3, 3>(3, 3).into_owned()),
+    )
 }
 
 /// Gauss–Newton on the pixel residuals (numeric Jacobian: 8 residuals, 6 unknowns).

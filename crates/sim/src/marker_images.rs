@@ -137,6 +137,82 @@ fn perspective_square(
     })
 }
 
+/// Paints a marker (its full grid including the border, plus one cell of
+/// white quiet zone) whose quiet-zone corners land on `quiet` (TL, TR, BR,
+/// BL), by 4 × 4 sub-samples per pixel. `light` = (level, x slope, y slope)
+/// of the illumination across the marker. False when the quad is degenerate.
+#[allow(clippy::too_many_arguments)]
+fn draw_marker(
+    img: &mut [f64],
+    w: usize,
+    h: usize,
+    grid: &[Vec<bool>],
+    quiet: &[[f64; 2]; 4],
+    black: f64,
+    white: f64,
+    light: (f64, f64, f64),
+) -> bool {
+    let n = grid.len() - 2;
+    let src = [
+        [-1.0, -1.0],
+        [n as f64 + 3.0, -1.0],
+        [n as f64 + 3.0, n as f64 + 3.0],
+        [-1.0, n as f64 + 3.0],
+    ];
+    let Some(hm) = homography(&src, quiet).and_then(|m| invert(&m)) else {
+        return false;
+    };
+    let xs = quiet.iter().map(|p| p[0]);
+    let ys = quiet.iter().map(|p| p[1]);
+    let (x0, x1) = (
+        xs.clone().fold(f64::MAX, f64::min).floor().max(0.0) as usize,
+        (xs.fold(f64::MIN, f64::max).ceil() as usize).min(w - 1),
+    );
+    let (y0, y1) = (
+        ys.clone().fold(f64::MAX, f64::min).floor().max(0.0) as usize,
+        (ys.fold(f64::MIN, f64::max).ceil() as usize).min(h - 1),
+    );
+    let cells = (n + 2) as f64;
+    for py in y0..=y1 {
+        for px in x0..=x1 {
+            let (mut acc, mut hits) = (0.0, 0);
+            for sy in 0..4 {
+                for sx in 0..4 {
+                    let (x, y) = (
+                        px as f64 - 0.375 + 0.25 * sx as f64,
+                        py as f64 - 0.375 + 0.25 * sy as f64,
+                    );
+                    // Marker coordinates in cells: the grid spans [0, n + 2), the quiet zone one more cell.
+                    let m = apply(&hm, x, y);
+                    if m[0] < -1.0 || m[1] < -1.0 || m[0] >= cells + 1.0 || m[1] >= cells + 1.0 {
+                        continue;
+                    }
+                    let (cx, cy) = (m[0].floor(), m[1].floor());
+                    let is_white = cx < 0.0
+                        || cy < 0.0
+                        || cx >= cells
+                        || cy >= cells
+                        || grid[cy as usize][cx as usize];
+                    let l =
+                        (light.0 + light.1 * (m[0] / cells - 0.5) + light.2 * (m[1] / cells - 0.5))
+                            .clamp(0.5, 1.0);
+                    acc += if is_white {
+                        white * l
+                    } else {
+                        black + (white - black) * 0.03
+                    };
+                    hits += 1;
+                }
+            }
+            if hits > 0 {
+                let i = py * w + px;
+                img[i] = (img[i] * (16 - hits) as f64 + acc) / 16.0;
+            }
+        }
+    }
+    true
+}
+
 /// Draws one synthetic image. Same seed, same image.
 pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> MarkerImage {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -214,61 +290,14 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
         }
         let id = rng.gen_range(0..dict.codes.len());
         let grid = dict.marker_grid(id).unwrap();
-        // Marker plane coordinates: the quiet zone spans [-1, n + 1] cells.
-        let src = [
-            [-1.0, -1.0],
-            [n as f64 + 1.0, -1.0],
-            [n as f64 + 1.0, n as f64 + 1.0],
-            [-1.0, n as f64 + 1.0],
-        ];
-        let Some(hm) = homography(&src, &quiet).and_then(|m| invert(&m)) else {
-            continue;
-        };
         // Uneven lighting across the marker.
-        let (l0, lx, ly) = (
+        let light = (
             rng.gen_range(0.85..1.0),
             rng.gen_range(-0.15..0.15),
             rng.gen_range(-0.15..0.15),
         );
-        for py in bb[1].floor() as usize..=(bb[3].ceil() as usize).min(h - 1) {
-            for px in bb[0].floor() as usize..=(bb[2].ceil() as usize).min(w - 1) {
-                let (mut acc, mut hits) = (0.0, 0);
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let (x, y) = (
-                            px as f64 - 0.375 + 0.25 * sx as f64,
-                            py as f64 - 0.375 + 0.25 * sy as f64,
-                        );
-                        let m = apply(&hm, x, y);
-                        if m[0] < -1.0
-                            || m[1] < -1.0
-                            || m[0] >= n as f64 + 1.0
-                            || m[1] >= n as f64 + 1.0
-                        {
-                            continue;
-                        }
-                        let (cx, cy) = (m[0].floor(), m[1].floor());
-                        let is_white = cx < 0.0
-                            || cy < 0.0
-                            || cx >= n as f64
-                            || cy >= n as f64
-                            || grid[cy as usize][cx as usize];
-                        let light =
-                            (l0 + lx * (m[0] / n as f64 - 0.5) + ly * (m[1] / n as f64 - 0.5))
-                                .clamp(0.5, 1.0);
-                        acc += if is_white {
-                            white * light
-                        } else {
-                            black + (white - black) * 0.03
-                        };
-                        hits += 1;
-                    }
-                }
-                if hits > 0 {
-                    let i = py * w + px;
-                    img[i] = (img[i] * (16 - hits) as f64 + acc) / 16.0;
-                }
-            }
+        if !draw_marker(&mut img, w, h, &grid, &quiet, black, white, light) {
+            continue;
         }
         occupied.push([bb[0] - 4.0, bb[1] - 4.0, bb[2] + 4.0, bb[3] + 4.0]);
         markers.push(TrueMarker {
@@ -345,4 +374,67 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
         image: grey,
         markers,
     }
+}
+
+/// One marker of side `side` metres at `t_camera_marker` (marker frame: x
+/// right, y up, z out of the face) seen by a camera with intrinsics `k`, on a
+/// mid-grey background, with blur σ and noise σ (grey levels) drawn from the
+/// seed. `None` when any part of the marker is outside the image or behind
+/// the camera.
+pub fn marker_at_pose(
+    dict: &Dictionary,
+    id: usize,
+    side: f64,
+    t_camera_marker: &kitpick_geometry::Pose,
+    k: &kitpick_geometry::PinholeIntrinsics,
+    blur: f32,
+    noise: f64,
+    seed: u64,
+) -> Option<MarkerImage> {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let grid = dict.marker_grid(id)?;
+    let cell = side / grid.len() as f64;
+    let project = |half: f64| -> Option<[[f64; 2]; 4]> {
+        let pts = [[-half, half], [half, half], [half, -half], [-half, -half]];
+        let mut out = [[0.0; 2]; 4];
+        for (o, p) in out.iter_mut().zip(pts) {
+            let c = t_camera_marker * nalgebra::Point3::new(p[0], p[1], 0.0);
+            let (u, v) = k.project(&c.coords)?;
+            if u < 1.0 || v < 1.0 || u > w as f64 - 2.0 || v > h as f64 - 2.0 {
+                return None;
+            }
+            *o = [u, v];
+        }
+        Some(out)
+    };
+    let corners = project(side / 2.0)?;
+    let quiet = project(side / 2.0 + cell)?;
+    let mut img = vec![128.0; w * h];
+    if !draw_marker(&mut img, w, h, &grid, &quiet, 20.0, 230.0, (1.0, 0.0, 0.0)) {
+        return None;
+    }
+    let mut grey = GrayImage::from_raw(
+        k.width,
+        k.height,
+        img.iter().map(|v| v.clamp(0.0, 255.0) as u8).collect(),
+    )?;
+    if blur > 0.05 {
+        grey = imageproc::filter::gaussian_blur_f32(&grey, blur);
+    }
+    if noise > 0.0 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let dist = Normal::new(0.0, noise).ok()?;
+        for p in grey.pixels_mut() {
+            p.0[0] = (p.0[0] as f64 + dist.sample(&mut rng))
+                .round()
+                .clamp(0.0, 255.0) as u8;
+        }
+    }
+    Some(MarkerImage {
+        image: grey,
+        markers: vec![TrueMarker {
+            id: id as u32,
+            corners,
+        }],
+    })
 }
