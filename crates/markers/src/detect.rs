@@ -244,6 +244,9 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
     out
 }
 
+/// A horizontal run of mask pixels: (row, first column, last column).
+type Run = (usize, usize, usize);
+
 /// Bounding box, size and first (top-left-most) pixel of a component.
 struct Comp {
     x0: usize,
@@ -257,8 +260,8 @@ struct Comp {
 /// 8-connected components of the mask by runs and union–find. Returns the
 /// runs `(y, x0, x1)` with their component index, and the components.
 /// Labels are not painted here: only candidates are, later.
-fn components(bin: &[u8], w: usize, h: usize) -> (Vec<(usize, usize, usize)>, Vec<u32>, Vec<Comp>) {
-    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>) {
+    let mut runs: Vec<Run> = Vec::new();
     let mut parent: Vec<u32> = Vec::new();
     fn find(p: &mut [u32], mut i: u32) -> u32 {
         while p[i as usize] != i {
