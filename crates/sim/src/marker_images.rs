@@ -376,10 +376,20 @@ pub fn marker_image(seed: u64, dict: &Dictionary, cfg: &MarkerImageConfig) -> Ma
     }
 }
 
+/// Image degradations of a single-marker render.
+#[derive(Debug, Clone, Copy)]
+pub struct Look {
+    /// Gaussian blur σ, pixels.
+    pub blur: f32,
+    /// Sensor noise σ, grey levels.
+    pub noise: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
 /// One marker of side `side` metres at `t_camera_marker` (marker frame: x
 /// right, y up, z out of the face) seen by a camera with intrinsics `k`, on a
-/// mid-grey background, with blur σ and noise σ (grey levels) drawn from the
-/// seed. `None` when any part of the marker is outside the image or behind
+/// mid-grey background, degraded as `look` says. `None` when any part of the marker is outside the image or behind
 /// the camera.
 pub fn marker_at_pose(
     dict: &Dictionary,
@@ -387,9 +397,7 @@ pub fn marker_at_pose(
     side: f64,
     t_camera_marker: &kitpick_geometry::Pose,
     k: &kitpick_geometry::PinholeIntrinsics,
-    blur: f32,
-    noise: f64,
-    seed: u64,
+    look: &Look,
 ) -> Option<MarkerImage> {
     let (w, h) = (k.width as usize, k.height as usize);
     let grid = dict.marker_grid(id)?;
@@ -418,12 +426,12 @@ pub fn marker_at_pose(
         k.height,
         img.iter().map(|v| v.clamp(0.0, 255.0) as u8).collect(),
     )?;
-    if blur > 0.05 {
-        grey = imageproc::filter::gaussian_blur_f32(&grey, blur);
+    if look.blur > 0.05 {
+        grey = imageproc::filter::gaussian_blur_f32(&grey, look.blur);
     }
-    if noise > 0.0 {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let dist = Normal::new(0.0, noise).ok()?;
+    if look.noise > 0.0 {
+        let mut rng = ChaCha8Rng::seed_from_u64(look.seed);
+        let dist = Normal::new(0.0, look.noise).ok()?;
         for p in grey.pixels_mut() {
             p.0[0] = (p.0[0] as f64 + dist.sample(&mut rng))
                 .round()

@@ -4,7 +4,7 @@
 
 use kitpick_geometry::{orientation_error, PinholeIntrinsics, Pose};
 use kitpick_markers::{detect_markers, estimate_pose, DetectorConfig, Dictionary};
-use kitpick_sim::marker_images::marker_at_pose;
+use kitpick_sim::marker_images::{marker_at_pose, Look};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 /// Callers reject poses whose two IPPE solutions explain the corners this
@@ -48,7 +48,18 @@ fn pose_accuracy_and_ambiguity() {
                     axis,
                     (0.05 * (xi as f64 - 1.0), 0.03),
                 );
-                let Some(img) = marker_at_pose(&dict, 17, side, &truth, &k, 0.6, 2.0, seed) else {
+                let Some(img) = marker_at_pose(
+                    &dict,
+                    17,
+                    side,
+                    &truth,
+                    &k,
+                    &Look {
+                        blur: 0.6,
+                        noise: 2.0,
+                        seed,
+                    },
+                ) else {
                     continue;
                 };
                 let det = detect_markers(&img.image, &dict, &DetectorConfig::default());
