@@ -22,7 +22,12 @@ pub struct MarkersArgs {
     #[arg(long, value_name = "NAME", long_help = dictionary_help())]
     dictionary: String,
     /// Marker side length (the black square), metres; with --intrinsics gives poses.
-    #[arg(long, value_name = "M", requires = "intrinsics")]
+    #[arg(
+        long,
+        value_name = "M",
+        requires = "intrinsics",
+        allow_hyphen_values = true
+    )]
     marker_size: Option<f64>,
     /// Camera intrinsics, pixels.
     #[arg(

@@ -1,0 +1,225 @@
+//! End-to-end tests of `kitpick markers` and `kitpick sim markers`.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn kitpick(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kitpick"))
+        .args(args)
+        .output()
+        .expect("run kitpick")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("kitpick-markers-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn sample(name: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../markers/tests/data")
+        .join(name)
+        .to_string_lossy()
+        .to_string()
+}
+
+fn bad(o: &Output, needle: &str) {
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(
+        !e.contains("panicked") && e.trim().lines().count() == 1 && e.contains(needle),
+        "{e}"
+    );
+}
+
+#[test]
+fn json_with_pose() {
+    let img = sample("aruco_6x6_250_23.png");
+    let o = kitpick(&[
+        "markers",
+        "--image",
+        &img,
+        "--dictionary",
+        "aruco_6x6_250",
+        "--marker-size",
+        "0.05",
+        "--intrinsics",
+        "600,600,78,78",
+        "--json",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let m = &v["markers"][0];
+    assert_eq!(m["id"], 23);
+    assert_eq!(m["corners"].as_array().unwrap().len(), 4);
+    let z = m["pose"]["position"][2].as_f64().unwrap();
+    // 96 px wide at f = 600 px: 0.05 × 600 / 96 ≈ 0.31 m.
+    assert!((z - 0.3125).abs() < 0.01, "{z}");
+    assert!(
+        m["pose"]["ambiguity"].as_f64().is_some()
+            && m["pose"]["reprojection_error_px"].as_f64().unwrap() < 1.0
+    );
+    assert!(v["timing_ms"]["detect"].as_f64().is_some());
+}
+
+#[test]
+fn summary_and_debug_image() {
+    let out = tmp("dbg.png");
+    let o = kitpick(&[
+        "markers",
+        "--image",
+        &sample("apriltag_36h11_586.png"),
+        "--dictionary",
+        "apriltag_36h11",
+        "--debug-image",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("id  586"));
+    assert!(image::open(&out).is_ok());
+}
+
+#[test]
+fn bad_input_is_a_one_line_error() {
+    let img = sample("aruco_6x6_250_23.png");
+    bad(
+        &kitpick(&["markers", "--image", &img, "--dictionary", "aruco_9x9_1"]),
+        "unknown dictionary",
+    );
+    bad(
+        &kitpick(&[
+            "markers",
+            "--image",
+            "/nonexistent/x.png",
+            "--dictionary",
+            "aruco_6x6_250",
+        ]),
+        "x.png",
+    );
+    let junk = tmp("junk.png");
+    std::fs::write(&junk, b"not an image").unwrap();
+    bad(
+        &kitpick(&[
+            "markers",
+            "--image",
+            junk.to_str().unwrap(),
+            "--dictionary",
+            "aruco_6x6_250",
+        ]),
+        "junk.png",
+    );
+    bad(
+        &kitpick(&[
+            "markers",
+            "--image",
+            &img,
+            "--dictionary",
+            "aruco_6x6_250",
+            "--marker-size",
+            "0.05",
+            "--intrinsics",
+            "600,600",
+        ]),
+        "--intrinsics",
+    );
+    bad(
+        &kitpick(&[
+            "markers",
+            "--image",
+            &img,
+            "--dictionary",
+            "aruco_6x6_250",
+            "--marker-size",
+            "-1",
+            "--intrinsics",
+            "600,600,1,1",
+        ]),
+        "--marker-size",
+    );
+    bad(
+        &kitpick(&[
+            "markers",
+            "--image",
+            &img,
+            "--dictionary",
+            "aruco_6x6_250",
+            "--marker-size",
+            "0.05",
+            "--intrinsics",
+            "0,600,1,1",
+        ]),
+        "focal",
+    );
+    // Size without intrinsics is a usage error.
+    assert_eq!(
+        kitpick(&[
+            "markers",
+            "--image",
+            &img,
+            "--dictionary",
+            "aruco_6x6_250",
+            "--marker-size",
+            "0.05"
+        ])
+        .status
+        .code(),
+        Some(2)
+    );
+}
+
+#[test]
+fn synthetic_set_round_trip() {
+    let dir = tmp("set");
+    let o = kitpick(&[
+        "sim",
+        "markers",
+        "--out",
+        dir.to_str().unwrap(),
+        "--count",
+        "3",
+        "--dictionary",
+        "apriltag_36h11",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let mut found = 0;
+    let mut total = 0;
+    for im in truth["images"].as_array().unwrap() {
+        let file = dir.join(im["file"].as_str().unwrap());
+        let o = kitpick(&[
+            "markers",
+            "--image",
+            file.to_str().unwrap(),
+            "--dictionary",
+            "apriltag_36h11",
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let ids: Vec<u64> = v["markers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["id"].as_u64().unwrap())
+            .collect();
+        for t in im["markers"].as_array().unwrap() {
+            total += 1;
+            found += ids.contains(&t["id"].as_u64().unwrap()) as usize;
+        }
+    }
+    // Plumbing check (accuracy is measured in kitpick-sim's marker_recall test).
+    assert!(total > 0 && found * 2 >= total, "{found}/{total}");
+}

@@ -1,0 +1,33 @@
+//! Marker detection speed (single thread, image already decoded) on seeded
+//! synthetic 640×480 and 1280×720 frames. Lives in the simulator crate
+//! because the frames come from its generator.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use kitpick_markers::{detect_markers, DetectorConfig, Dictionary};
+use kitpick_sim::marker_images::{marker_image, MarkerImageConfig};
+
+fn bench(c: &mut Criterion) {
+    let dict = Dictionary::by_name("aruco_6x6_250").unwrap();
+    let cfg = DetectorConfig::default();
+    for (name, w, h) in [("detect_640x480", 640, 480), ("detect_1280x720", 1280, 720)] {
+        let img = marker_image(
+            11,
+            &dict,
+            &MarkerImageConfig {
+                width: w,
+                height: h,
+                ..MarkerImageConfig::default()
+            },
+        );
+        c.bench_function(name, |b| {
+            b.iter(|| detect_markers(std::hint::black_box(&img.image), &dict, &cfg))
+        });
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(4));
+    targets = bench
+}
+criterion_main!(benches);
