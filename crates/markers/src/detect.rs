@@ -68,9 +68,12 @@ pub fn detect_markers(img: &GrayImage, dict: &Dictionary, cfg: &DetectorConfig) 
     }
     let integral = Integral::new(img);
     let mut quads: Vec<Quad> = Vec::new();
+    // Buffers reused across window sizes (a fresh 4 MB label image per pass costs page faults).
+    let mut bin = Vec::new();
+    let mut labels = vec![0u32; (w * h) as usize];
     for &win in &cfg.windows {
-        let bin = threshold(img, &integral, win.max(3) | 1, cfg.threshold_offset);
-        let qs = quads_in(&bin, w as usize, h as usize, cfg);
+        threshold(img, &integral, win.max(3) | 1, cfg.threshold_offset, &mut bin);
+        let qs = quads_in(&bin, w as usize, h as usize, cfg, &mut labels);
         // The same border found at several window sizes is decoded from each
         // (one reading may fail where another succeeds) and merged below.
         quads.extend(qs);
@@ -147,27 +150,44 @@ impl Integral {
     }
 }
 
-/// Dark pixels (below the window mean minus `offset`) become 1.
-fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32) -> Vec<u8> {
+/// Dark pixels (below the window mean minus `offset`) become 1, written into `out`.
+fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Vec<u8>) {
     let (w, h) = (ii.w, ii.h);
     let r = (win / 2) as usize;
     let raw = img.as_raw();
     let off = offset.max(0.0) as i64;
-    let mut out = vec![0u8; w * h];
+    out.clear();
+    out.resize(w * h, 0);
     let stride = w + 1;
     for y in 0..h {
         let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-        let (row0, row1) = (y0 * stride, y1 * stride);
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            // pixel < mean − off  ⇔  (pixel + off)·area < sum, in integers.
-            let sum = (ii.sum[row1 + x1] + ii.sum[row0 + x0]) as i64
-                - (ii.sum[row0 + x1] + ii.sum[row1 + x0]) as i64;
-            let area = ((x1 - x0) * (y1 - y0)) as i64;
-            out[y * w + x] = (((raw[y * w + x] as i64) + off) * area < sum) as u8;
+        let (top, bot) = (&ii.sum[y0 * stride..(y0 + 1) * stride], &ii.sum[y1 * stride..(y1 + 1) * stride]);
+        let dy = (y1 - y0) as i64;
+        let row = &raw[y * w..(y + 1) * w];
+        let dst = &mut out[y * w..(y + 1) * w];
+        // pixel < mean − off  ⇔  (pixel + off)·area < window sum, in integers.
+        let at = |x: usize, x0: usize, x1: usize| -> u8 {
+            let sum = (bot[x1] + top[x0]) as i64 - (top[x1] + bot[x0]) as i64;
+            let area = (x1 - x0) as i64 * dy;
+            (((row[x] as i64) + off) * area < sum) as u8
+        };
+        let (left, right) = (r.min(w), w.saturating_sub(r + 1).max(r.min(w)));
+        for x in 0..left {
+            dst[x] = at(x, 0, (x + r + 1).min(w));
+        }
+        // Interior: the window never clips, so its area is constant.
+        if right > left {
+            let area = ((2 * r + 1) as i64) * dy;
+            for x in left..right {
+                let (x0, x1) = (x - r, x + r + 1);
+                let sum = (bot[x1] + top[x0]) as i64 - (top[x1] + bot[x0]) as i64;
+                dst[x] = (((row[x] as i64) + off) * area < sum) as u8;
+            }
+        }
+        for x in right.max(left)..w {
+            dst[x] = at(x, x.saturating_sub(r), w);
         }
     }
-    out
 }
 
 /// Convex quadrilaterals among the outer borders of dark regions.
@@ -175,7 +195,7 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32) -> Vec<u8> {
 /// Own connected components and border tracing rather than a general
 /// contour finder: a cluttered warehouse image has thousands of dark specks,
 /// and only components whose bounding box could hold a marker are traced.
-fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
+fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [u32]) -> Vec<Quad> {
     let max_perimeter = 4.0 * w.max(h) as f64;
     let min_side = (cfg.min_perimeter / 4.0 * 0.6).max(4.0) as usize;
     let (runs, run_comp, comps) = components(bin, w, h);
@@ -192,20 +212,21 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
         })
         .collect();
     // Paint only the candidates' labels (the specks of a cluttered image are most of the runs).
-    let mut labels = vec![0u32; w * h];
-    for (&(y, s, e), &c) in runs.iter().zip(&run_comp) {
-        if keep[c as usize] {
-            labels[y * w + s..=y * w + e]
-                .iter_mut()
-                .for_each(|l| *l = c + 1);
+    let paint = |labels: &mut [u32], clear: bool| {
+        for (&(y, s, e), &c) in runs.iter().zip(&run_comp) {
+            if keep[c as usize] {
+                let v = if clear { 0 } else { c + 1 };
+                labels[y * w + s..=y * w + e].iter_mut().for_each(|l| *l = v);
+            }
         }
-    }
+    };
+    paint(labels, false);
     let mut out = Vec::new();
     for (id, c) in comps.iter().enumerate() {
         if !keep[id] {
             continue;
         }
-        let pts = trace(&labels, w, h, id as u32 + 1, c.start);
+        let pts = trace(labels, w, h, id as u32 + 1, c.start);
         let len = arc_length(&pts, true);
         if len < cfg.min_perimeter || len > max_perimeter {
             continue;
@@ -241,6 +262,7 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig) -> Vec<Quad> {
         }
         out.push(q);
     }
+    paint(labels, true);
     out
 }
 
