@@ -72,7 +72,13 @@ pub fn detect_markers(img: &GrayImage, dict: &Dictionary, cfg: &DetectorConfig) 
     let mut bin = Vec::new();
     let mut labels = vec![0u32; (w * h) as usize];
     for &win in &cfg.windows {
-        threshold(img, &integral, win.max(3) | 1, cfg.threshold_offset, &mut bin);
+        threshold(
+            img,
+            &integral,
+            win.max(3) | 1,
+            cfg.threshold_offset,
+            &mut bin,
+        );
         let qs = quads_in(&bin, w as usize, h as usize, cfg, &mut labels);
         // The same border found at several window sizes is decoded from each
         // (one reading may fail where another succeeds) and merged below.
@@ -161,7 +167,10 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Ve
     let stride = w + 1;
     for y in 0..h {
         let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-        let (top, bot) = (&ii.sum[y0 * stride..(y0 + 1) * stride], &ii.sum[y1 * stride..(y1 + 1) * stride]);
+        let (top, bot) = (
+            &ii.sum[y0 * stride..(y0 + 1) * stride],
+            &ii.sum[y1 * stride..(y1 + 1) * stride],
+        );
         let dy = (y1 - y0) as i64;
         let row = &raw[y * w..(y + 1) * w];
         let dst = &mut out[y * w..(y + 1) * w];
@@ -216,7 +225,9 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [
         for (&(y, s, e), &c) in runs.iter().zip(&run_comp) {
             if keep[c as usize] {
                 let v = if clear { 0 } else { c + 1 };
-                labels[y * w + s..=y * w + e].iter_mut().for_each(|l| *l = v);
+                labels[y * w + s..=y * w + e]
+                    .iter_mut()
+                    .for_each(|l| *l = v);
             }
         }
     };

@@ -5,7 +5,15 @@ fn main() {
     let a: Vec<String> = std::env::args().collect();
     let (w, h): (u32, u32) = (a[1].parse().unwrap(), a[2].parse().unwrap());
     let dict = Dictionary::by_name("aruco_6x6_250").unwrap();
-    let img = marker_image(11, &dict, &MarkerImageConfig { width: w, height: h, ..MarkerImageConfig::default() });
+    let img = marker_image(
+        11,
+        &dict,
+        &MarkerImageConfig {
+            width: w,
+            height: h,
+            ..MarkerImageConfig::default()
+        },
+    );
     for _ in 0..2 {
         let t = std::time::Instant::now();
         let m = detect_markers(&img.image, &dict, &DetectorConfig::default());
