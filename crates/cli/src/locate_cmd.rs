@@ -1,5 +1,6 @@
 //! `kitpick locate`.
 
+use crate::args::parse_floats;
 use clap::Args;
 use kitpick_cloud::{
     depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud,
@@ -51,16 +52,6 @@ pub struct LocateArgs {
     /// Write the segmentation and the container front's 2-D fit to this PNG.
     #[arg(long, value_name = "OUT.png")]
     debug_image: Option<PathBuf>,
-}
-
-fn parse_floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>, String> {
-    let v: Result<Vec<f64>, _> = s.split(',').map(|t| t.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
-        _ => Err(format!(
-            "{what} must be {n} comma-separated finite numbers, got '{s}'"
-        )),
-    }
 }
 
 fn fail(msg: impl std::fmt::Display) -> ExitCode {

@@ -1,5 +1,6 @@
 //! `kitpick`: the command-line front end of the kitting system.
 
+mod args;
 mod locate_cmd;
 mod markers_cmd;
 mod sim_cmd;

@@ -1,5 +1,6 @@
 //! `kitpick markers`.
 
+use crate::args::parse_floats;
 use clap::Args;
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_filled_circle_mut, draw_line_segment_mut};
@@ -63,16 +64,6 @@ fn fail(msg: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(2)
 }
 
-fn floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>, String> {
-    let v: Result<Vec<f64>, _> = s.split(',').map(|t| t.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
-        _ => Err(format!(
-            "{what} must be {n} comma-separated finite numbers, got '{s}'"
-        )),
-    }
-}
-
 /// Runs the command.
 pub fn run(a: MarkersArgs) -> ExitCode {
     let t0 = Instant::now();
@@ -89,14 +80,14 @@ pub fn run(a: MarkersArgs) -> ExitCode {
                     "--marker-size must be a positive length in metres, got {side}"
                 ));
             }
-            let k = match floats(k, 4, "--intrinsics") {
+            let k = match parse_floats(k, 4, "--intrinsics") {
                 Ok(v) => v,
                 Err(e) => return fail(e),
             };
             let dist = match a
                 .distortion
                 .as_deref()
-                .map(|d| floats(d, 5, "--distortion"))
+                .map(|d| parse_floats(d, 5, "--distortion"))
             {
                 Some(Err(e)) => return fail(e),
                 Some(Ok(d)) => Some(Distortion {

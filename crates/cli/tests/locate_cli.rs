@@ -4,39 +4,11 @@
 use kitpick_cloud::{write_depth_png, write_pcd, write_ply_binary, PcdEncoding, PointCloud};
 use kitpick_geometry::Vec3;
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn kitpick(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kitpick"))
-        .args(args)
-        .output()
-        .expect("run kitpick")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("kitpick-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).to_string()
-}
-
-fn assert_bad_input(o: &Output, must_contain: &[&str]) {
-    let e = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "expected exit 2, stderr: {e}");
-    assert!(!e.contains("panicked"), "panic: {e}");
-    assert_eq!(
-        e.trim().lines().count(),
-        1,
-        "one-line message expected: {e}"
-    );
-    for m in must_contain {
-        assert!(e.contains(m), "'{m}' not in: {e}");
-    }
-}
+use common::{assert_bad_input, kitpick, stderr, tmp};
+use std::path::Path;
+use std::process::Output;
 
 fn scene_cloud(seed: u64) -> (ShelfScene, PointCloud) {
     let s = ShelfScene::generate(seed, &ShelfSceneConfig::default());

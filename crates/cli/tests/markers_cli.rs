@@ -1,19 +1,13 @@
 //! End-to-end tests of `kitpick markers` and `kitpick sim markers`.
 
+mod common;
+
+use common::{assert_bad_input, kitpick, tmp};
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn kitpick(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kitpick"))
-        .args(args)
-        .output()
-        .expect("run kitpick")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("kitpick-markers-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+fn bad(o: &Output, needle: &str) {
+    assert_bad_input(o, &[needle]);
 }
 
 fn sample(name: &str) -> String {
@@ -22,15 +16,6 @@ fn sample(name: &str) -> String {
         .join(name)
         .to_string_lossy()
         .to_string()
-}
-
-fn bad(o: &Output, needle: &str) {
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{e}");
-    assert!(
-        !e.contains("panicked") && e.trim().lines().count() == 1 && e.contains(needle),
-        "{e}"
-    );
 }
 
 #[test]

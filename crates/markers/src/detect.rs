@@ -181,20 +181,20 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Ve
             (((row[x] as i64) + off) * area < sum) as u8
         };
         let (left, right) = (r.min(w), w.saturating_sub(r + 1).max(r.min(w)));
-        for x in 0..left {
-            dst[x] = at(x, 0, (x + r + 1).min(w));
+        for (x, d) in dst.iter_mut().enumerate().take(left) {
+            *d = at(x, 0, (x + r + 1).min(w));
         }
         // Interior: the window never clips, so its area is constant.
         if right > left {
             let area = ((2 * r + 1) as i64) * dy;
-            for x in left..right {
+            for (x, d) in dst.iter_mut().enumerate().take(right).skip(left) {
                 let (x0, x1) = (x - r, x + r + 1);
                 let sum = (bot[x1] + top[x0]) as i64 - (top[x1] + bot[x0]) as i64;
-                dst[x] = (((row[x] as i64) + off) * area < sum) as u8;
+                *d = (((row[x] as i64) + off) * area < sum) as u8;
             }
         }
-        for x in right.max(left)..w {
-            dst[x] = at(x, x.saturating_sub(r), w);
+        for (x, d) in dst.iter_mut().enumerate().skip(right.max(left)) {
+            *d = at(x, x.saturating_sub(r), w);
         }
     }
 }
