@@ -157,13 +157,17 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         }
         let mut best: Option<(Plane, usize, f64, PlaneKind)> = None;
         let mut iters = cfg.max_iterations;
-        let packed: Vec<[f32; 4]> = alive
-            .iter()
-            .map(|&i| {
-                let (p, t) = sub.cells[i].unwrap();
+        // Interleaved order (stride 7 through the raster), so that any prefix
+        // samples the whole view: the preemptive test below scores a prefix.
+        let m = alive.len();
+        let stride = if m % 7 == 0 { 11 } else { 7 };
+        let packed: Vec<[f32; 4]> = (0..m)
+            .map(|k| {
+                let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
                 [p.x as f32, p.y as f32, p.z as f32, (1.0 / t) as f32]
             })
             .collect();
+        let prefix = (m / 4).max(1);
         let mut it = 0;
         while it < iters {
             it += 1;
@@ -182,13 +186,23 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
             );
             let mut count = 0usize;
             let mut score = 0.0f32;
-            for q in &packed {
-                let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
-                if r.abs() < 1.0 {
-                    count += 1;
-                    score += 1.0 - r * r;
+            let eval = |pts: &[[f32; 4]], count: &mut usize, score: &mut f32| {
+                for q in pts {
+                    let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
+                    if r.abs() < 1.0 {
+                        *count += 1;
+                        *score += 1.0 - r * r;
+                    }
                 }
+            };
+            eval(&packed[..prefix], &mut count, &mut score);
+            // Preemption: a hypothesis far behind the best on a quarter of
+            // the points will not win on all of them.
+            let best_so_far = best.map(|b| b.2).unwrap_or(0.0) as f32;
+            if score * (m as f32 / prefix as f32) < 0.5 * best_so_far {
+                continue;
             }
+            eval(&packed[prefix..], &mut count, &mut score);
             let score = score as f64;
             if best.is_none_or(|b| score > b.2) {
                 best = Some((pl, count, score, kind));
