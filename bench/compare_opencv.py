@@ -8,7 +8,8 @@ It builds kitpick, writes the images with `kitpick sim markers` (640x480 and
 1280x720, six dictionaries), creates a venv with opencv-contrib-python-headless
 under target/, runs both detectors on every image and prints recall, false
 positives, corner RMS against ground truth and the median detection time
-(image already decoded; kitpick's is its own `timing_ms.detect`).
+(image already decoded, fastest of a few runs on both sides; kitpick's is
+its own `timing_ms.detect` with `--repeat`).
 """
 import argparse
 import json
@@ -95,7 +96,8 @@ def main():
             truth = json.load(open(os.path.join(folder, "truth.json")))
             ours = []
             for im in truth["images"]:
-                o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json"], capture_output=True, text=True, check=True)
+                # Both sides: the fastest of three runs after a warm-up.
+                o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json", "--repeat", "4"], capture_output=True, text=True, check=True)
                 v = json.loads(o.stdout)
                 ours.append({"file": im["file"], "ms": v["timing_ms"]["detect"], "markers": v["markers"]})
             cv = json.loads(subprocess.run([py, "-c", OPENCV, folder, d], capture_output=True, text=True, check=True).stdout)

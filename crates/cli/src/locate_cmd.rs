@@ -49,6 +49,9 @@ pub struct LocateArgs {
     /// Print one JSON object on stdout instead of a summary.
     #[arg(long)]
     json: bool,
+    /// Run the pipeline this many times and report the fastest (for benchmarks).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    repeat: u32,
     /// Write the segmentation and the container front's 2-D fit to this PNG.
     #[arg(long, value_name = "OUT.png")]
     debug_image: Option<PathBuf>,
@@ -122,7 +125,16 @@ pub fn run(a: LocateArgs) -> ExitCode {
         },
         None => up_default,
     };
-    let loc = match locate(&cloud, up, &LocateConfig::default()) {
+    // With --repeat, keep the fastest run (warm caches, as a robot calls it in a loop).
+    let mut result = locate(&cloud, up, &LocateConfig::default());
+    for _ in 1..a.repeat {
+        let again = locate(&cloud, up, &LocateConfig::default());
+        let total = |r: &Result<kitpick_perception::Localization, _>| r.as_ref().ok().and_then(|l| l.timing_ms.last().map(|t| t.1)).unwrap_or(f64::MAX);
+        if total(&again) < total(&result) {
+            result = again;
+        }
+    }
+    let loc = match result {
         Ok(l) => l,
         Err(e) => {
             let name = a

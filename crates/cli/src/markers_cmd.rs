@@ -52,6 +52,9 @@ pub struct MarkersArgs {
     /// Write the image with the detected markers drawn on it.
     #[arg(long, value_name = "OUT.png")]
     debug_image: Option<PathBuf>,
+    /// Run the detection this many times and report the fastest (for benchmarks).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    repeat: u32,
 }
 
 fn dictionary_help() -> String {
@@ -121,9 +124,13 @@ pub fn run(a: MarkersArgs) -> ExitCode {
     if let Some(Err(e)) = intrinsics.map(|k| k.validate()) {
         return fail(format!("--intrinsics: {e}"));
     }
-    let td = Instant::now();
-    let markers = detect_markers(&img, &dict, &DetectorConfig::default());
-    let detect_ms = td.elapsed().as_secs_f64() * 1e3;
+    let mut markers = Vec::new();
+    let mut detect_ms = f64::MAX;
+    for _ in 0..a.repeat {
+        let td = Instant::now();
+        markers = detect_markers(&img, &dict, &DetectorConfig::default());
+        detect_ms = detect_ms.min(td.elapsed().as_secs_f64() * 1e3);
+    }
     let poses: Vec<Option<MarkerPose>> = markers
         .iter()
         .map(|m| match (&camera, &intrinsics) {
