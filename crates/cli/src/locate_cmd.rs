@@ -129,7 +129,12 @@ pub fn run(a: LocateArgs) -> ExitCode {
     let mut result = locate(&cloud, up, &LocateConfig::default());
     for _ in 1..a.repeat {
         let again = locate(&cloud, up, &LocateConfig::default());
-        let total = |r: &Result<kitpick_perception::Localization, _>| r.as_ref().ok().and_then(|l| l.timing_ms.last().map(|t| t.1)).unwrap_or(f64::MAX);
+        let total = |r: &Result<kitpick_perception::Localization, _>| {
+            r.as_ref()
+                .ok()
+                .and_then(|l| l.timing_ms.last().map(|t| t.1))
+                .unwrap_or(f64::MAX)
+        };
         if total(&again) < total(&result) {
             result = again;
         }

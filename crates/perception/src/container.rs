@@ -91,18 +91,25 @@ pub fn assign_roles(
     let is_band = |s: &Surface| s.height <= cfg.max_shelf_front_height && s.width >= 2.5 * s.height;
     // The nearest front-facing band is the shelf front; every band in its plane is too
     // (after the split it breaks into pieces: this board's front and the one above).
-    // The shelf front is near: the nearest of the front-facing surfaces or
-    // just behind it, never the back panel seen between the containers.
-    let d_near = surfaces
+    // The shelf front is near: at most 12 cm behind the nearest front-facing
+    // surface, never the back panel seen between the containers. Depth is the
+    // centroid's (a plane's offset d is small for a side face seen obliquely).
+    let z_near = surfaces
         .iter()
         .filter(|s| s.vertical && faces_camera(s) && s.cells.len() >= 100)
-        .map(|s| s.plane.d)
+        .map(|s| s.centroid.z)
         .fold(f64::MAX, f64::min);
     let shelf = surfaces
         .iter()
         .enumerate()
-        .filter(|(_, s)| s.vertical && faces_camera(s) && is_band(s) && s.plane.d <= d_near + 0.12)
-        .min_by(|a, b| a.1.plane.d.total_cmp(&b.1.plane.d))
+        .filter(|(_, s)| {
+            s.vertical
+                && s.cells.len() >= 100
+                && faces_camera(s)
+                && is_band(s)
+                && s.centroid.z <= z_near + 0.12
+        })
+        .min_by(|a, b| a.1.centroid.z.total_cmp(&b.1.centroid.z))
         .map(|(i, _)| surfaces[i].plane);
     if let Some(sf) = shelf {
         for s in surfaces.iter_mut() {

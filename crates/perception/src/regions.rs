@@ -500,7 +500,9 @@ fn kink_split(
     depth: usize,
 ) -> Vec<Vec<Pt>> {
     // Cheap exit first (most components are narrow or small).
-    let (lo, hi) = cells.iter().fold((f64::MAX, f64::MIN), |(l, h), q| (l.min(q.ab[along]), h.max(q.ab[along])));
+    let (lo, hi) = cells.iter().fold((f64::MAX, f64::MIN), |(l, h), q| {
+        (l.min(q.ab[along]), h.max(q.ab[along]))
+    });
     if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
         return vec![cells];
     }

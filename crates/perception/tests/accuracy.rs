@@ -139,3 +139,34 @@ fn vga_camera() {
     assert!(mt <= 0.003 && mr <= 0.5f64.to_radians());
     assert!(frac >= 0.95);
 }
+
+/// The shelf front (the study's "nearest vertical plane") is recognised, and
+/// what carries that role is the shelf front in the simulator's truth.
+#[test]
+fn shelf_front_role_matches_ground_truth() {
+    use kitpick_perception::Role;
+    use kitpick_sim::ObjectKind;
+    let (mut ok, n) = (0, 60);
+    for seed in 500..500 + n {
+        let scene = ShelfScene::generate(seed, &ShelfSceneConfig::default());
+        let frame = scene.render();
+        let loc = locate(&frame.cloud, scene.up_in_camera(), &LocateConfig::default()).unwrap();
+        let (mut shelf_cells, mut right) = (0usize, 0usize);
+        for (i, &s) in loc.cell_surface.iter().enumerate() {
+            if (s as usize) < loc.planes.len() && loc.planes[s as usize].role == Role::ShelfFront {
+                shelf_cells += 1;
+                let kind = scene
+                    .scene
+                    .objects
+                    .get(frame.labels[i] as usize)
+                    .map(|o| o.kind);
+                right += (kind == Some(ObjectKind::ShelfFront)) as usize;
+            }
+        }
+        if shelf_cells > 0 && right * 10 >= shelf_cells * 8 {
+            ok += 1;
+        }
+    }
+    println!("shelf front recognised (≥ 80 % pure) in {ok}/{n} scenes");
+    assert!(ok * 10 >= n * 9, "{ok}/{n}");
+}
