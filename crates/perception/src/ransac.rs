@@ -160,7 +160,14 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         // Interleaved order (stride 7 through the raster), so that any prefix
         // samples the whole view: the preemptive test below scores a prefix.
         let m = alive.len();
-        let stride = if m % 7 == 0 { 11 } else { 7 };
+        let gcd = |mut a: usize, mut b: usize| {
+            while b != 0 {
+                (a, b) = (b, a % b);
+            }
+            a
+        };
+        // A stride coprime with m visits every point exactly once.
+        let stride = (7..).find(|&s| gcd(s, m.max(1)) == 1).unwrap_or(1);
         let packed: Vec<[f32; 4]> = (0..m)
             .map(|k| {
                 let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
