@@ -184,13 +184,28 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Ve
         for (x, d) in dst.iter_mut().enumerate().take(left) {
             *d = at(x, 0, (x + r + 1).min(w));
         }
-        // Interior: the window never clips, so its area is constant.
+        // Interior: the window never clips, so its area is constant; written
+        // as a zip over slices so the compiler can vectorise it.
         if right > left {
-            let area = ((2 * r + 1) as i64) * dy;
-            for (x, d) in dst.iter_mut().enumerate().take(right).skip(left) {
-                let (x0, x1) = (x - r, x + r + 1);
-                let sum = (bot[x1] + top[x0]) as i64 - (top[x1] + bot[x0]) as i64;
-                *d = (((row[x] as i64) + off) * area < sum) as u8;
+            let area = (2 * r + 1) as u32 * dy as u32;
+            let off = off as u32;
+            let n = right - left;
+            let (t0, t1) = (
+                &top[left - r..left - r + n],
+                &top[left + r + 1..left + r + 1 + n],
+            );
+            let (b0, b1) = (
+                &bot[left - r..left - r + n],
+                &bot[left + r + 1..left + r + 1 + n],
+            );
+            for (((d, &p), (&a0, &a1)), (&c0, &c1)) in dst[left..right]
+                .iter_mut()
+                .zip(&row[left..right])
+                .zip(t0.iter().zip(t1))
+                .zip(b0.iter().zip(b1))
+            {
+                let sum = c1.wrapping_add(a0).wrapping_sub(a1).wrapping_sub(c0);
+                *d = ((p as u32 + off) * area < sum) as u8;
             }
         }
         for (x, d) in dst.iter_mut().enumerate().skip(right.max(left)) {
@@ -523,7 +538,8 @@ fn apply(hm: &Matrix3<f64>, x: f64, y: f64) -> [f64; 2] {
 fn sample(img: &GrayImage, x: f64, y: f64) -> f64 {
     let (w, h) = (img.width() as i64, img.height() as i64);
     let (x, y) = (x.clamp(0.0, (w - 1) as f64), y.clamp(0.0, (h - 1) as f64));
-    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    // Clamped to ≥ 0, so truncation is floor (and avoids a libm call).
+    let (x0, y0) = (x as i64, y as i64);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
     let raw = img.as_raw();

@@ -14,9 +14,15 @@ fn main() {
             ..MarkerImageConfig::default()
         },
     );
-    for _ in 0..2 {
+    for _ in 0..std::env::var("N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2)
+    {
         let t = std::time::Instant::now();
         let m = detect_markers(&img.image, &dict, &DetectorConfig::default());
-        eprintln!("total {:?} found {}", t.elapsed(), m.len());
+        if std::env::var("N").is_err() {
+            eprintln!("total {:?} found {}", t.elapsed(), m.len());
+        }
     }
 }
