@@ -6,7 +6,7 @@ use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_filled_circle_mut, draw_line_segment_mut};
 use kitpick_geometry::PinholeIntrinsics;
 use kitpick_markers::{
-    detect_markers, estimate_pose, DetectorConfig, Dictionary, Distortion, Marker, MarkerPose,
+    estimate_pose, DetectorConfig, Dictionary, Distortion, Marker, MarkerDetector, MarkerPose,
 };
 use serde_json::{json, Value};
 use std::path::PathBuf;
@@ -126,9 +126,10 @@ pub fn run(a: MarkersArgs) -> ExitCode {
     }
     let mut markers = Vec::new();
     let mut detect_ms = f64::MAX;
+    let mut detector = MarkerDetector::default();
     for _ in 0..a.repeat {
         let td = Instant::now();
-        markers = detect_markers(&img, &dict, &DetectorConfig::default());
+        markers = detector.detect(&img, &dict, &DetectorConfig::default());
         detect_ms = detect_ms.min(td.elapsed().as_secs_f64() * 1e3);
     }
     let poses: Vec<Option<MarkerPose>> = markers

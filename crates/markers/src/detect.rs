@@ -60,30 +60,68 @@ pub struct Marker {
 
 type Quad = [[f64; 2]; 4];
 
-/// Finds the markers of `dict` in a greyscale image.
+/// Finds the markers of `dict` in a greyscale image. For a stream of frames,
+/// [`MarkerDetector`] keeps its buffers between calls.
 pub fn detect_markers(img: &GrayImage, dict: &Dictionary, cfg: &DetectorConfig) -> Vec<Marker> {
-    let (w, h) = img.dimensions();
-    if w < 8 || h < 8 {
-        return Vec::new();
+    MarkerDetector::default().detect(img, dict, cfg)
+}
+
+/// A detector that reuses its image-sized buffers (summed-area table, mask,
+/// labels) from frame to frame: a few MB a frame that would otherwise be
+/// page-faulted in anew each time.
+#[derive(Debug, Default)]
+pub struct MarkerDetector {
+    integral: Vec<u32>,
+    bin: Vec<u8>,
+    labels: Vec<u32>,
+}
+
+impl MarkerDetector {
+    /// Finds the markers of `dict` in a greyscale image.
+    pub fn detect(
+        &mut self,
+        img: &GrayImage,
+        dict: &Dictionary,
+        cfg: &DetectorConfig,
+    ) -> Vec<Marker> {
+        let (w, h) = img.dimensions();
+        if w < 8 || h < 8 {
+            return Vec::new();
+        }
+        let integral = Integral::new(img, std::mem::take(&mut self.integral));
+        let mut quads: Vec<Quad> = Vec::new();
+        self.labels.clear();
+        self.labels.resize((w * h) as usize, 0);
+        for &win in &cfg.windows {
+            threshold(
+                img,
+                &integral,
+                win.max(3) | 1,
+                cfg.threshold_offset,
+                &mut self.bin,
+            );
+            // The same border found at several window sizes is decoded from each
+            // (one reading may fail where another succeeds) and merged below.
+            quads.extend(quads_in(
+                &self.bin,
+                w as usize,
+                h as usize,
+                cfg,
+                &mut self.labels,
+            ));
+        }
+        self.integral = integral.sum;
+        decode_all(img, dict, cfg, quads)
     }
-    let integral = Integral::new(img);
-    let mut quads: Vec<Quad> = Vec::new();
-    // Buffers reused across window sizes (a fresh 4 MB label image per pass costs page faults).
-    let mut bin = Vec::new();
-    let mut labels = vec![0u32; (w * h) as usize];
-    for &win in &cfg.windows {
-        threshold(
-            img,
-            &integral,
-            win.max(3) | 1,
-            cfg.threshold_offset,
-            &mut bin,
-        );
-        let qs = quads_in(&bin, w as usize, h as usize, cfg, &mut labels);
-        // The same border found at several window sizes is decoded from each
-        // (one reading may fail where another succeeds) and merged below.
-        quads.extend(qs);
-    }
+}
+
+/// Decodes, refines and merges the candidate quadrilaterals.
+fn decode_all(
+    img: &GrayImage,
+    dict: &Dictionary,
+    cfg: &DetectorConfig,
+    quads: Vec<Quad>,
+) -> Vec<Marker> {
     let max_err = (dict.max_correction as f64 * cfg.error_correction_rate).floor() as u32;
     let mut found: Vec<Marker> = Vec::new();
     for quad in quads {
@@ -141,9 +179,10 @@ struct Integral {
 }
 
 impl Integral {
-    fn new(img: &GrayImage) -> Self {
+    fn new(img: &GrayImage, mut sum: Vec<u32>) -> Self {
         let (w, h) = (img.width() as usize, img.height() as usize);
-        let mut sum = vec![0u32; (w + 1) * (h + 1)];
+        sum.clear();
+        sum.resize((w + 1) * (h + 1), 0);
         let raw = img.as_raw();
         for y in 0..h {
             let mut row = 0u32;

@@ -18,7 +18,7 @@ mod detect;
 mod dict_data;
 mod pose;
 
-pub use detect::{detect_markers, DetectorConfig, Marker};
+pub use detect::{detect_markers, DetectorConfig, Marker, MarkerDetector};
 pub use pose::{estimate_pose, Distortion, MarkerPose, PoseSolution, CORNER_SIGMA_PX};
 
 /// A predefined marker dictionary.

@@ -3,7 +3,7 @@
 //! because the frames come from its generator.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use kitpick_markers::{detect_markers, DetectorConfig, Dictionary};
+use kitpick_markers::{DetectorConfig, Dictionary, MarkerDetector};
 use kitpick_sim::marker_images::{marker_image, MarkerImageConfig};
 
 fn bench(c: &mut Criterion) {
@@ -19,8 +19,10 @@ fn bench(c: &mut Criterion) {
                 ..MarkerImageConfig::default()
             },
         );
+        // Buffers kept between frames, as a robot's detection loop does.
+        let mut det = MarkerDetector::default();
         c.bench_function(name, |b| {
-            b.iter(|| detect_markers(std::hint::black_box(&img.image), &dict, &cfg))
+            b.iter(|| det.detect(std::hint::black_box(&img.image), &dict, &cfg))
         });
     }
 }
