@@ -134,9 +134,11 @@ fn decode_all(
             Reading::Border(frac) if frac > 0.5 => continue,
             _ if cfg.refine => {
                 let refined = refine_corners(img, &quad, dict.bits + 2);
+                // A marker that no longer reads after refinement has corners
+                // we cannot trust: a wrong pose is worse than a miss.
                 match decode(img, &refined, dict, cfg, max_err) {
                     r @ Reading::Marker(..) => (refined, r),
-                    _ => (quad, first),
+                    _ => continue,
                 }
             }
             _ => (quad, first),
@@ -740,16 +742,18 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
                 let grad: Vec<f64> = (1..prof.len() - 1)
                     .map(|i| prof[i + 1] - prof[i - 1])
                     .collect();
-                let (im, gm) = grad.iter().enumerate().fold((0, f64::MIN), |acc, (i, &g)| {
-                    if g > acc.1 {
-                        (i, g)
-                    } else {
-                        acc
-                    }
-                });
-                if gm <= 4.0 || im == 0 || im + 1 >= grad.len() {
+                let gmax = grad.iter().cloned().fold(f64::MIN, f64::max);
+                if gmax <= 4.0 {
                     continue;
                 }
+                // The innermost strong rise (dark border → quiet zone), not
+                // the strongest: past a thin quiet zone a brighter background
+                // can give a larger step.
+                let Some(im) = (1..grad.len() - 1).find(|&i| {
+                    grad[i] >= 0.5 * gmax && grad[i] >= grad[i - 1] && grad[i] >= grad[i + 1]
+                }) else {
+                    continue;
+                };
                 let (g0, g1, g2) = (grad[im - 1], grad[im], grad[im + 1]);
                 let den = g0 - 2.0 * g1 + g2;
                 let off = if den.abs() > 1e-9 {

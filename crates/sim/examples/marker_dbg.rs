@@ -5,7 +5,11 @@ fn main() {
     let a: Vec<String> = std::env::args().collect();
     let dict = Dictionary::by_name(&a[1]).unwrap();
     let seeds: u64 = a[2].parse().unwrap();
-    for seed in 0..seeds {
+    let seed0: u64 = std::env::var("SEED0")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    for seed in seed0..seed0 + seeds {
         let env = |k: &str, d: f64| {
             std::env::var(k)
                 .ok()
