@@ -746,12 +746,16 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
                 if gmax <= 4.0 {
                     continue;
                 }
-                // The innermost strong rise (dark border → quiet zone), not
-                // the strongest: past a thin quiet zone a brighter background
-                // can give a larger step.
-                let Some(im) = (1..grad.len() - 1).find(|&i| {
-                    grad[i] >= 0.5 * gmax && grad[i] >= grad[i - 1] && grad[i] >= grad[i + 1]
-                }) else {
+                // The strong rise (dark border → light quiet zone) nearest to
+                // the current line, not simply the strongest: past a thin quiet
+                // zone a brighter background can give a larger step, and deep
+                // inside a black→white bit edge rises too.
+                let Some(im) = (1..grad.len() - 1)
+                    .filter(|&i| {
+                        grad[i] >= 0.5 * gmax && grad[i] >= grad[i - 1] && grad[i] >= grad[i + 1]
+                    })
+                    .min_by_key(|&i| (i as i32 - m_in).abs())
+                else {
                     continue;
                 };
                 let (g0, g1, g2) = (grad[im - 1], grad[im], grad[im + 1]);
