@@ -36,7 +36,7 @@ impl Default for DetectorConfig {
             windows: vec![3, 9, 23],
             threshold_offset: 7.0,
             min_perimeter: 40.0,
-            approx_rate: 0.04,
+            approx_rate: 0.03,
             min_side_rate: 0.1,
             max_border_error_rate: 0.25,
             error_correction_rate: 0.6,
