@@ -15,7 +15,13 @@ use std::process::ExitCode;
 /// warehouse simulator. All coordinates are metres in the camera optical
 /// frame (x right, y down, z forward) unless stated otherwise.
 #[derive(Parser)]
-#[command(name = "kitpick", version, about, long_about = None)]
+#[command(
+    name = "kitpick",
+    version,
+    about = "kitpick — container kitting for a mobile manipulator (simulated by default)",
+    long_about = None,
+    after_help = "Try:\n  kitpick locate --demo                 localize a container in a simulated shelf scene\n  kitpick locate --cloud scan.pcd --json\n  kitpick markers --image shelf.png --dictionary aruco_6x6_250\n  kitpick sim markers --out DIR         write synthetic marker images with ground truth\n\nCoordinates are metres in the camera optical frame (x right, y down, z forward)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
