@@ -133,7 +133,12 @@ fn decode_all(
         let (quad, reading) = match first {
             Reading::Border(frac) if frac > 0.5 => continue,
             _ if cfg.refine => {
-                let refined = refine_corners(img, &quad, dict.bits + 2);
+                let (refined, support) = refine_corners(img, &quad, dict.bits + 2);
+                // A side whose edge was found along less than half of it
+                // (a corner cut, a neighbour's edge) gives a corner we cannot trust.
+                if support < 0.5 {
+                    continue;
+                }
                 // A marker that no longer reads after refinement has corners
                 // we cannot trust: a wrong pose is worse than a miss.
                 match decode(img, &refined, dict, cfg, max_err) {
@@ -702,9 +707,13 @@ fn otsu(v: &[f64]) -> Option<f64> {
 /// Refines each side as a straight line through the gradient maxima across
 /// it, and the corners as the lines' intersections (≈0.05 px on clean edges,
 /// unlike a corner detector whose window sees the neighbouring bits).
-fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
+/// Also returns the support of the weakest side in the last pass: the
+/// fraction of its samples that found an edge within 0.75 px of its line.
+fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> (Quad, f64) {
     let mut q = *q;
+    let mut support = 0.0f64;
     for pass in 0..2 {
+        support = 1.0;
         let mut lines: Vec<Option<([f64; 2], [f64; 2])>> = Vec::with_capacity(4);
         for k in 0..4 {
             let (a, b) = (q[k], q[(k + 1) % 4]);
@@ -768,7 +777,14 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
                 let s_edge = ((im as f64 + off) - m_in as f64) * step;
                 pts.push([base[0] + nrm[0] * s_edge, base[1] + nrm[1] * s_edge]);
             }
-            lines.push(fit_line(&pts));
+            let line = fit_line(&pts);
+            let on_line = line.map_or(0, |(c, d)| {
+                pts.iter()
+                    .filter(|p| ((p[0] - c[0]) * d[1] - (p[1] - c[1]) * d[0]).abs() <= 0.75)
+                    .count()
+            });
+            support = support.min(on_line as f64 / samples as f64);
+            lines.push(line);
         }
         let side_len = (0..4).map(|k| dist(&q[k], &q[(k + 1) % 4])).sum::<f64>() / 4.0;
         let mut next = q;
@@ -786,7 +802,7 @@ fn refine_corners(img: &GrayImage, q: &Quad, cells: usize) -> Quad {
         }
         q = next;
     }
-    q
+    (q, support)
 }
 
 /// Total-least-squares line (point, unit direction) with one trimming round.

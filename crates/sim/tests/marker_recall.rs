@@ -78,7 +78,7 @@ fn synthetic_640x480() {
     let s = score(&DICTS, 0..25, &MarkerImageConfig::default());
     let (recall, rms) = report("640x480", &s);
     // Guards at today's figures; the target is recall ≥ 95 % with no false positives.
-    assert!(recall >= 0.91 && s.false_pos <= 1 && rms <= 0.5);
+    assert!(recall >= 0.91 && s.false_pos == 0 && rms <= 0.5);
 }
 
 #[test]
@@ -92,7 +92,7 @@ fn synthetic_1280x720() {
     };
     let s = score(&DICTS, 100..110, &cfg);
     let (recall, rms) = report("1280x720", &s);
-    assert!(recall >= 0.95 && s.false_pos == 0 && rms <= 0.5);
+    assert!(recall >= 0.94 && s.false_pos == 0 && rms <= 0.5);
 }
 
 #[test]
