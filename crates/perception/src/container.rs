@@ -79,11 +79,7 @@ pub struct ContainerEstimate {
 }
 
 /// Assigns roles and returns the index of the container front, or why there is none.
-pub fn assign_roles(
-    surfaces: &mut [Surface],
-    up: &Vec3,
-    cfg: &ContainerConfig,
-) -> Result<usize, String> {
+pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<usize, String> {
     let faces_camera = |s: &Surface| {
         let view = -s.centroid.normalize();
         s.plane.normal.dot(&view) > cfg.max_front_angle.cos()
@@ -123,7 +119,6 @@ pub fn assign_roles(
             }
         }
     }
-    let _ = up;
     let mut best: Option<(usize, f64)> = None;
     let d_min = surfaces
         .iter()

@@ -153,7 +153,7 @@ pub fn locate(
     let mut surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("surfaces", &mut timing);
-    let chosen = container::assign_roles(&mut surfaces, &up, &cfg.container);
+    let chosen = container::assign_roles(&mut surfaces, &cfg.container);
     let mut cell_surface = vec![u32::MAX; grid.pts.len()];
     for (k, s) in surfaces.iter().enumerate() {
         for &c in &s.cells {
