@@ -208,3 +208,35 @@ fn synthetic_set_round_trip() {
     // Plumbing check (accuracy is measured in kitpick-sim's marker_recall test).
     assert!(total > 0 && found * 2 >= total, "{found}/{total}");
 }
+
+#[test]
+fn pgm_and_colour_inputs() {
+    let grey = image::open(sample("aruco_4x4_50_7.png"))
+        .unwrap()
+        .to_luma8();
+    let pgm = tmp("m.pgm");
+    grey.save(&pgm).unwrap();
+    let colour = tmp("m.jpg");
+    image::DynamicImage::ImageLuma8(grey)
+        .to_rgb8()
+        .save(&colour)
+        .unwrap();
+    for f in [pgm, colour] {
+        let o = kitpick(&[
+            "markers",
+            "--image",
+            f.to_str().unwrap(),
+            "--dictionary",
+            "aruco_4x4_50",
+            "--json",
+        ]);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["markers"][0]["id"], 7, "{}", f.display());
+    }
+}
