@@ -529,8 +529,8 @@ fn square_to_quad(q: &Quad, n: f64) -> Option<Matrix3<f64>> {
     homography(&src, q)
 }
 
-/// DLT homography from 4 point pairs (h33 = 1).
-pub(crate) fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
+/// DLT homography mapping the 4 points `src` onto `dst` (h33 = 1).
+pub fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
     let mut a = SMatrix::<f64, 8, 8>::zeros();
     let mut b = SVector::<f64, 8>::zeros();
     for k in 0..4 {
@@ -570,8 +570,9 @@ pub(crate) fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Mat
     ))
 }
 
+/// Applies a homography to the point (x, y).
 #[inline]
-fn apply(hm: &Matrix3<f64>, x: f64, y: f64) -> [f64; 2] {
+pub fn apply_homography(hm: &Matrix3<f64>, x: f64, y: f64) -> [f64; 2] {
     let w = hm[(2, 0)] * x + hm[(2, 1)] * y + hm[(2, 2)];
     [
         (hm[(0, 0)] * x + hm[(0, 1)] * y + hm[(0, 2)]) / w,
@@ -624,7 +625,7 @@ fn decode(
             let mut s = 0.0;
             for dy in [-0.25, 0.0, 0.25] {
                 for dx in [-0.25, 0.0, 0.25] {
-                    let p = apply(&hm, c as f64 + 0.5 + dx, r as f64 + 0.5 + dy);
+                    let p = apply_homography(&hm, c as f64 + 0.5 + dx, r as f64 + 0.5 + dy);
                     s += sample(img, p[0], p[1]);
                 }
             }
@@ -872,7 +873,7 @@ mod tests {
             .iter()
             .enumerate()
         {
-            let p = apply(&h, s[0], s[1]);
+            let p = apply_homography(&h, s[0], s[1]);
             assert!(dist(&p, &q[k]) < 1e-9);
         }
     }

@@ -18,7 +18,9 @@ mod detect;
 mod dict_data;
 mod pose;
 
-pub use detect::{detect_markers, DetectorConfig, Marker, MarkerDetector};
+pub use detect::{
+    apply_homography, detect_markers, homography, DetectorConfig, Marker, MarkerDetector,
+};
 pub use pose::{estimate_pose, Distortion, MarkerPose, PoseSolution, CORNER_SIGMA_PX};
 
 /// A predefined marker dictionary.

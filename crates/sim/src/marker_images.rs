@@ -8,7 +8,7 @@
 //! the marker's homography (area sampling), with their real bit patterns.
 
 use image::GrayImage;
-use kitpick_markers::Dictionary;
+use kitpick_markers::{apply_homography, homography, Dictionary};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -70,49 +70,6 @@ pub struct MarkerImage {
     pub markers: Vec<TrueMarker>,
 }
 
-/// Homography (row-major 3×3) mapping `src` quad onto `dst` quad.
-fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<[f64; 9]> {
-    let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
-    let mut b = nalgebra::SVector::<f64, 8>::zeros();
-    for k in 0..4 {
-        let ([x, y], [u, v]) = (src[k], dst[k]);
-        let r1 = [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y];
-        let r2 = [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y];
-        for j in 0..8 {
-            a[(2 * k, j)] = r1[j];
-            a[(2 * k + 1, j)] = r2[j];
-        }
-        b[2 * k] = u;
-        b[2 * k + 1] = v;
-    }
-    let h = a.lu().solve(&b)?;
-    Some([h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0])
-}
-
-fn apply(h: &[f64; 9], x: f64, y: f64) -> [f64; 2] {
-    let w = h[6] * x + h[7] * y + h[8];
-    [
-        (h[0] * x + h[1] * y + h[2]) / w,
-        (h[3] * x + h[4] * y + h[5]) / w,
-    ]
-}
-
-fn invert(h: &[f64; 9]) -> Option<[f64; 9]> {
-    let m = nalgebra::Matrix3::from_row_slice(h);
-    let i = m.try_inverse()?;
-    Some([
-        i[(0, 0)],
-        i[(0, 1)],
-        i[(0, 2)],
-        i[(1, 0)],
-        i[(1, 1)],
-        i[(1, 2)],
-        i[(2, 0)],
-        i[(2, 1)],
-        i[(2, 2)],
-    ])
-}
-
 /// Corners of a square of side `side` px centred at `c`, tilted by `tilt`
 /// about an in-plane axis at angle `axis`, turned by `roll`, seen through a
 /// pinhole of focal length `f` from distance `f` (so `side` is the face-on size).
@@ -159,7 +116,7 @@ fn draw_marker(
         [n as f64 + 3.0, n as f64 + 3.0],
         [-1.0, n as f64 + 3.0],
     ];
-    let Some(hm) = homography(&src, quiet).and_then(|m| invert(&m)) else {
+    let Some(hm) = homography(&src, quiet).and_then(|m| m.try_inverse()) else {
         return false;
     };
     let xs = quiet.iter().map(|p| p[0]);
@@ -183,7 +140,7 @@ fn draw_marker(
                         py as f64 - 0.375 + 0.25 * sy as f64,
                     );
                     // Marker coordinates in cells: the grid spans [0, n + 2), the quiet zone one more cell.
-                    let m = apply(&hm, x, y);
+                    let m = apply_homography(&hm, x, y);
                     if m[0] < -1.0 || m[1] < -1.0 || m[0] >= cells + 1.0 || m[1] >= cells + 1.0 {
                         continue;
                     }
