@@ -6,7 +6,7 @@
 //! `T_a_b`: the pose of frame `b` expressed in frame `a`, so that
 //! `p_a = T_a_b * p_b`.
 
-use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// A rigid transform `T_parent_child` (rotation + translation), in metres.
@@ -152,11 +152,6 @@ pub fn fit_plane_from_moments(mean: Vec3, scatter: Matrix3<f64>, n: usize) -> Op
     let plane = Plane::from_point_normal(&mean, &normal)?;
     let rms = (ev[imin].max(0.0) / n as f64).sqrt();
     Some((plane, rms))
-}
-
-/// A point as `nalgebra::Point3` from a vector (convenience for transforms).
-pub fn point(v: &Vec3) -> Point3<f64> {
-    Point3::from(*v)
 }
 
 /// Angle between two vectors, radians (0 for a zero vector).
