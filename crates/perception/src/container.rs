@@ -368,6 +368,7 @@ pub fn fit_container(
     }
     // Keep only the outermost sample per slice along each edge: samples from
     // holes inside the front or from a sliver beside it are not the edge.
+    let slice = 1.5 * grid.point(s.cells[0] as usize).map(|p| p.z).unwrap_or(0.5) / grid.k.fx;
     for (side, sm) in samples.iter_mut().enumerate() {
         let (along, across, sign) = match side {
             0 => (0, 1, 1.0),
@@ -375,7 +376,6 @@ pub fn fit_container(
             2 => (0, 1, -1.0),
             _ => (1, 0, -1.0),
         };
-        let slice = 1.5 * grid.point(s.cells[0] as usize).map(|p| p.z).unwrap_or(0.5) / grid.k.fx;
         let mut best: std::collections::HashMap<i64, [f64; 2]> = std::collections::HashMap::new();
         for p in sm.iter() {
             let key = (p[along] / slice).floor() as i64;
