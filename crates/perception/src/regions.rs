@@ -231,8 +231,7 @@ pub fn extract_surfaces(
         }
         if !vertical {
             // Horizontal and oblique planes are not split: their role does not depend on it.
-            if let Some(s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
-                let mut s = s;
+            if let Some(mut s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
                 s.role = if horizontal {
                     Role::Horizontal
                 } else {
