@@ -19,6 +19,7 @@ fn main() {
                 ObjectKind::Container => [230, 150, 50],
                 ObjectKind::Strap => [255, 0, 0],
                 ObjectKind::Structure => [80, 60, 60],
+                _ => [200, 200, 200],
             },
             None => [0, 0, 0],
         };

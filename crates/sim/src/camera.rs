@@ -1,5 +1,6 @@
 //! A ray-casting depth camera with a time-of-flight noise model.
 
+use crate::caster::FrameCaster;
 use crate::scene::Scene;
 use kitpick_cloud::{DepthImage, PointCloud};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
@@ -138,22 +139,23 @@ impl DepthCamera {
     pub fn render(&self, scene: &Scene, seed: u64) -> DepthFrame {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
-        let rot = self.t_world_camera.rotation;
-        let origin = self.t_world_camera.translation.vector;
-        let prep = scene.prepare(&origin);
-        // Ideal depth z (along the optical axis), |cos incidence|, label.
+        let fc = FrameCaster::new(scene, k, &self.t_world_camera);
+        // Ideal depth z (along the optical axis), |cos incidence|, label, albedo.
         let mut z = vec![f64::NAN; w * h];
         let mut cos_inc = vec![0.0f64; w * h];
         let mut labels = vec![u16::MAX; w * h];
+        let mut albedo = vec![1.0f64; w * h];
         for v in 0..h {
             for u in 0..w {
-                let ray = k.ray(u as f64, v as f64);
-                let dir = rot * ray;
-                if let Some((t, n, idx)) = scene.cast_prepared(&prep, &dir) {
+                if let Some(hit) = fc.cast(u, v, u as f64, v as f64) {
                     let i = v * w + u;
-                    z[i] = t; // ray has z = 1 in the camera frame, so t is the depth
-                    cos_inc[i] = (n.dot(&dir) / dir.norm()).abs();
-                    labels[i] = idx.min(u16::MAX as usize - 1) as u16;
+                    let dir = fc.dir(u as f64, v as f64);
+                    z[i] = hit.t; // ray has z = 1 in the camera frame, so t is the depth
+                    cos_inc[i] = (hit.normal.dot(&dir) / dir.norm()).abs();
+                    labels[i] = hit.object.min(u16::MAX as usize - 1) as u16;
+                    albedo[i] = scene.objects[hit.object]
+                        .albedo_at(&hit.p_local, &hit.n_local)
+                        .0;
                 }
             }
         }
@@ -190,9 +192,8 @@ impl DepthCamera {
                                 u as f64 - 0.375 + 0.25 * sx as f64,
                                 v as f64 - 0.375 + 0.25 * sy as f64,
                             );
-                            let dir = rot * k.ray(fu, fv);
-                            if let Some((t, _, _)) = scene.cast_prepared(&prep, &dir) {
-                                sum += t;
+                            if let Some(hit) = fc.cast(u, v, fu, fv) {
+                                sum += hit.t;
                                 cnt += 1;
                             }
                         }
@@ -213,8 +214,7 @@ impl DepthCamera {
                 if !zi.is_finite() {
                     continue;
                 }
-                let label = labels[i] as usize;
-                let albedo = scene.objects.get(label).map(|o| o.albedo).unwrap_or(1.0);
+                let albedo = albedo[i];
                 let drop = rng.gen::<f64>() < nz.dropout
                     || cos_inc[i] < nz.grazing_cos
                     || (albedo < nz.dark_albedo && rng.gen::<f64>() < 0.5);

@@ -7,11 +7,15 @@
 //! the shelf (away from the robot), z up; the top of the shelf board is z = 0
 //! and its front edge is y = 0.
 
+mod bvh;
 mod camera;
+mod caster;
 pub mod marker_images;
 mod scene;
 mod shelf;
 
+pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
-pub use scene::{ObjectKind, OrientedBox, Scene};
+pub use caster::FrameCaster;
+pub use scene::{Hit, Object, ObjectKind, Scene, Shape, Texture};
 pub use shelf::{ShelfScene, ShelfSceneConfig};

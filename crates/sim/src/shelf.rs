@@ -4,7 +4,7 @@
 //! sometimes a strap hanging in front of the target.
 
 use crate::camera::{DepthCamera, TofNoise};
-use crate::scene::{ObjectKind, OrientedBox, Scene};
+use crate::scene::{Object, ObjectKind, Scene};
 use kitpick_geometry::{pose_from_axes, Pose, Vec3};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -95,31 +95,31 @@ impl ShelfScene {
         // Shelf board, its front strip (protruding above the board), the board
         // above with its strip, and a back panel.
         let span = 2.5;
-        scene.add(OrientedBox::new(
+        scene.add(Object::cuboid(
             Vec3::new(0.0, SHELF_DEPTH / 2.0, -BOARD / 2.0),
             0.0,
             Vec3::new(span, SHELF_DEPTH, BOARD),
             ObjectKind::ShelfBoard,
         ));
-        scene.add(OrientedBox::new(
+        scene.add(Object::cuboid(
             Vec3::new(0.0, -0.006, -0.01),
             0.0,
             Vec3::new(span, 0.012, 0.055),
             ObjectKind::ShelfFront,
         ));
-        scene.add(OrientedBox::new(
+        scene.add(Object::cuboid(
             Vec3::new(0.0, SHELF_DEPTH / 2.0, clearance + BOARD / 2.0),
             0.0,
             Vec3::new(span, SHELF_DEPTH, BOARD),
             ObjectKind::ShelfBoard,
         ));
-        scene.add(OrientedBox::new(
+        scene.add(Object::cuboid(
             Vec3::new(0.0, -0.006, clearance + 0.01),
             0.0,
             Vec3::new(span, 0.012, 0.055),
             ObjectKind::ShelfFront,
         ));
-        let mut back = OrientedBox::new(
+        let mut back = Object::cuboid(
             Vec3::new(0.0, SHELF_DEPTH + 0.01, 0.5),
             0.0,
             Vec3::new(span, 0.02, 2.0),
@@ -132,7 +132,7 @@ impl ShelfScene {
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let front_center = Vec3::new(x_off, y_front, h / 2.0);
         let center = front_center + rot * Vec3::new(0.0, CONTAINER_DEPTH / 2.0, 0.0);
-        let mut target_box = OrientedBox::new(
+        let mut target_box = Object::cuboid(
             center,
             yaw,
             Vec3::new(w, CONTAINER_DEPTH, h),
@@ -155,7 +155,7 @@ impl ShelfScene {
                 let fy = (y_front + dy).max(0.015);
                 let nfront = Vec3::new(fx, fy, nh / 2.0);
                 let ncenter = nfront + nrot * Vec3::new(0.0, CONTAINER_DEPTH / 2.0, 0.0);
-                let mut b = OrientedBox::new(
+                let mut b = Object::cuboid(
                     ncenter,
                     nyaw,
                     Vec3::new(nw, CONTAINER_DEPTH, nh),
@@ -174,7 +174,7 @@ impl ShelfScene {
             let sw = u(0.008, 0.02);
             let sy = y_front - u(0.01, 0.03);
             let bottom = u(0.01, 0.5 * h);
-            let mut strap = OrientedBox::new(
+            let mut strap = Object::cuboid(
                 Vec3::new(sx, sy, (bottom + clearance) / 2.0),
                 0.0,
                 Vec3::new(sw, 0.004, clearance - bottom),
@@ -183,6 +183,8 @@ impl ShelfScene {
             strap.albedo = 0.5;
             scene.add(strap);
         }
+
+        scene.build_index();
 
         // Grasp truth: middle of the front top edge, z into the container, x to the right, y down.
         let x_g = rot * Vec3::x();
