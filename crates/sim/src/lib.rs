@@ -10,12 +10,18 @@
 mod bvh;
 mod camera;
 mod caster;
+mod grey;
 pub mod marker_images;
+pub mod scenario;
 mod scene;
 mod shelf;
+mod stereo;
 
 pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
 pub use caster::FrameCaster;
+pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
+pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO};
 pub use scene::{Hit, Object, ObjectKind, Scene, Shape, Texture};
 pub use shelf::{ShelfScene, ShelfSceneConfig};
+pub use stereo::{StereoCamera, StereoNoise};

@@ -1,0 +1,558 @@
+//! Scenario files: the warehouse described in TOML (see
+//! `scenarios/default.toml`, which is also the built-in default).
+//!
+//! Parse errors come from the TOML reader with their line and column;
+//! semantic errors (a container on a location the rack does not have, a
+//! marker ID used twice, …) name the line of the table they are in.
+
+use serde::Deserialize;
+use std::ops::Range;
+use toml::Spanned;
+
+/// The default scenario file, as shipped.
+pub const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
+
+/// A scenario that cannot be used, with the line it is on (1-based, when known).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    /// Line of the offending table or value, if known.
+    pub line: Option<usize>,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl std::fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.line {
+            Some(l) => write!(f, "line {l}: {}", self.message),
+            None => write!(f, "{}", self.message),
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// The whole warehouse.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Free-text name.
+    pub name: String,
+    /// Marker dictionary name (`aruco_4x4_50`, `apriltag_36h11`, …).
+    pub dictionary: Spanned<String>,
+    /// The floor.
+    pub floor: Floor,
+    /// Corridors.
+    #[serde(default)]
+    pub aisles: Vec<Aisle>,
+    /// The robot's identity and start.
+    pub robot: RobotSpec,
+    /// Storage racks.
+    pub racks: Vec<Spanned<RackSpec>>,
+    /// The kitting trolley.
+    pub trolley: Spanned<TrolleySpec>,
+    /// Static obstacles.
+    #[serde(default)]
+    pub obstacles: Vec<Spanned<ObstacleSpec>>,
+    /// People walking about.
+    #[serde(default)]
+    pub people: Vec<Spanned<PersonSpec>>,
+    /// What varies with the seed.
+    #[serde(default)]
+    pub randomize: Randomize,
+}
+
+/// The floor: a rectangle from the origin.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Floor {
+    /// Extent along world x and y, metres.
+    pub size: [f64; 2],
+}
+
+/// A corridor between two points.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Aisle {
+    /// Its name.
+    pub name: String,
+    /// Start of the centre line (x, y), metres.
+    pub from: [f64; 2],
+    /// End of the centre line (x, y), metres.
+    pub to: [f64; 2],
+    /// Width, metres.
+    pub width: f64,
+}
+
+/// The robot.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// Robot ID written to the journal.
+    pub id: String,
+    /// Start pose: x, y (metres), yaw (degrees).
+    pub start: [f64; 3],
+}
+
+/// A storage rack.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RackSpec {
+    /// Rack ID (as on its label).
+    pub id: String,
+    /// ID of its rack marker.
+    pub marker_id: u32,
+    /// Side of the rack marker's black square, metres.
+    #[serde(default = "default_rack_marker")]
+    pub marker_size: f64,
+    /// Floor point at the middle of the rack front (x, y), metres.
+    pub position: [f64; 2],
+    /// Heading, degrees (0: the front faces world -y).
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Board top heights, bottom to top, metres; rows stand on all but the last.
+    pub board_heights: Vec<f64>,
+    /// Shelf locations per row.
+    pub columns: usize,
+    /// Width of one location, metres.
+    pub location_width: f64,
+    /// Depth of the boards, metres.
+    #[serde(default = "default_depth")]
+    pub depth: f64,
+    /// Side of the location markers' black square, metres.
+    #[serde(default = "default_location_marker")]
+    pub location_marker_size: f64,
+    /// Marker ID of row 1, column 1; the others follow row by row.
+    pub first_location_marker_id: u32,
+    /// Containers on the rack.
+    #[serde(default)]
+    pub containers: Vec<Spanned<ContainerSpec>>,
+}
+
+fn default_rack_marker() -> f64 {
+    0.15
+}
+fn default_location_marker() -> f64 {
+    0.05
+}
+fn default_depth() -> f64 {
+    0.45
+}
+
+/// A container on a shelf location.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContainerSpec {
+    /// Shelf row, 1-based from the bottom.
+    pub row: usize,
+    /// Column, 1-based from the left as seen from the front.
+    pub column: usize,
+    /// Label printed on it (the order names it).
+    pub label: String,
+    /// Width, depth, height, metres.
+    pub size: [f64; 3],
+}
+
+/// The kitting trolley.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrolleySpec {
+    /// Trolley ID.
+    pub id: String,
+    /// ID of its marker.
+    pub marker_id: u32,
+    /// Side of its marker's black square, metres.
+    #[serde(default = "default_rack_marker")]
+    pub marker_size: f64,
+    /// Floor point at the middle of its front (x, y), metres.
+    pub position: [f64; 2],
+    /// Heading, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Height of the top surface, metres.
+    pub top_height: f64,
+    /// Width and depth of the top, metres.
+    pub size: [f64; 2],
+    /// Slot rows (front to back).
+    pub rows: usize,
+    /// Slot columns.
+    pub columns: usize,
+    /// Slot centre spacing across and along (x, y), metres.
+    pub slot_pitch: [f64; 2],
+}
+
+/// A static obstacle (a box on the floor).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Centre on the floor (x, y), metres.
+    pub position: [f64; 2],
+    /// Size x, y, z, metres.
+    pub size: [f64; 3],
+    /// Heading, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+}
+
+/// A person walking a path back and forth.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PersonSpec {
+    /// Way points (x, y), metres; at least two.
+    pub path: Vec<[f64; 2]>,
+    /// Walking speed, m/s.
+    #[serde(default = "default_speed")]
+    pub speed: f64,
+    /// Time the walk starts (before it the person is not in the warehouse), seconds.
+    #[serde(default)]
+    pub start_s: f64,
+}
+
+fn default_speed() -> f64 {
+    1.2
+}
+
+/// Seeded variation.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Randomize {
+    /// Container offset from the location centre (±), metres.
+    #[serde(default = "d_offset")]
+    pub container_offset: f64,
+    /// Container yaw (±), degrees.
+    #[serde(default = "d_yaw")]
+    pub container_yaw_deg: f64,
+    /// Container front deeper or shallower (±), metres.
+    #[serde(default = "d_depth")]
+    pub container_depth_offset: f64,
+    /// Lighting gain range.
+    #[serde(default = "d_gain")]
+    pub lighting_gain: [f64; 2],
+    /// Marker ink wear range.
+    #[serde(default = "d_wear")]
+    pub marker_wear: [f64; 2],
+}
+
+fn d_offset() -> f64 {
+    0.02
+}
+fn d_yaw() -> f64 {
+    4.0
+}
+fn d_depth() -> f64 {
+    0.03
+}
+fn d_gain() -> [f64; 2] {
+    [0.75, 1.25]
+}
+fn d_wear() -> [f64; 2] {
+    [0.0, 0.15]
+}
+
+impl Default for Randomize {
+    fn default() -> Self {
+        Self {
+            container_offset: d_offset(),
+            container_yaw_deg: d_yaw(),
+            container_depth_offset: d_depth(),
+            lighting_gain: d_gain(),
+            marker_wear: d_wear(),
+        }
+    }
+}
+
+fn line_of(text: &str, span: Range<usize>) -> usize {
+    text[..span.start.min(text.len())].matches('\n').count() + 1
+}
+
+impl Scenario {
+    /// The built-in default scenario.
+    pub fn default_scenario() -> Self {
+        Self::parse(DEFAULT_SCENARIO).expect("the shipped default scenario is valid")
+    }
+
+    /// Parses and validates a scenario file's text.
+    pub fn parse(text: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|sp| line_of(text, sp));
+            ScenarioError {
+                line,
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        s.validate(text)?;
+        Ok(s)
+    }
+
+    fn validate(&self, text: &str) -> Result<(), ScenarioError> {
+        let err = |span: Range<usize>, message: String| ScenarioError {
+            line: Some(line_of(text, span)),
+            message,
+        };
+        let dict =
+            kitpick_markers::Dictionary::by_name(self.dictionary.get_ref()).ok_or_else(|| {
+                err(
+                    self.dictionary.span(),
+                    format!("unknown marker dictionary {:?}", self.dictionary.get_ref()),
+                )
+            })?;
+        let n_ids = dict.codes.len() as u32;
+        let [fx, fy] = self.floor.size;
+        if !(fx > 1.0 && fy > 1.0 && fx < 1000.0 && fy < 1000.0) {
+            return Err(ScenarioError {
+                line: None,
+                message: format!("floor size {fx} x {fy} m is not between 1 and 1000 m"),
+            });
+        }
+        let on_floor = |p: [f64; 2]| p[0] >= 0.0 && p[1] >= 0.0 && p[0] <= fx && p[1] <= fy;
+        let mut used: std::collections::BTreeMap<u32, String> = Default::default();
+        let mut use_id = |id: u32, what: String, span: Range<usize>| -> Result<(), ScenarioError> {
+            if id >= n_ids {
+                return Err(err(
+                    span,
+                    format!(
+                        "{what}: marker ID {id} is not in {} (IDs 0..{})",
+                        self.dictionary.get_ref(),
+                        n_ids - 1
+                    ),
+                ));
+            }
+            if let Some(prev) = used.insert(id, what.clone()) {
+                return Err(err(
+                    span,
+                    format!("{what}: marker ID {id} is already used by {prev}"),
+                ));
+            }
+            Ok(())
+        };
+        if self.racks.is_empty() {
+            return Err(ScenarioError {
+                line: None,
+                message: "the scenario has no racks".into(),
+            });
+        }
+        let mut rack_ids = std::collections::BTreeSet::new();
+        for r in &self.racks {
+            let sp = r.span();
+            let r = r.get_ref();
+            if !rack_ids.insert(r.id.clone()) {
+                return Err(err(sp, format!("rack {:?} is defined twice", r.id)));
+            }
+            if !on_floor(r.position) {
+                return Err(err(sp, format!("rack {:?} stands outside the floor", r.id)));
+            }
+            if r.board_heights.len() < 2 {
+                return Err(err(
+                    sp,
+                    format!("rack {:?}: board_heights needs at least two boards", r.id),
+                ));
+            }
+            if r.board_heights[0] < 0.3 {
+                return Err(err(sp, format!("rack {:?}: the first board must be at least 0.3 m high (the rack marker sits below it)", r.id)));
+            }
+            if r.board_heights.windows(2).any(|w| w[1] - w[0] < 0.15) {
+                return Err(err(
+                    sp,
+                    format!(
+                        "rack {:?}: board heights must rise by at least 0.15 m",
+                        r.id
+                    ),
+                ));
+            }
+            if r.columns == 0 || r.columns > 100 {
+                return Err(err(sp, format!("rack {:?}: columns must be 1..100", r.id)));
+            }
+            if !(0.1..=2.0).contains(&r.location_width) || !(0.2..=1.5).contains(&r.depth) {
+                return Err(err(
+                    sp,
+                    format!(
+                        "rack {:?}: location_width must be 0.1..2 m and depth 0.2..1.5 m",
+                        r.id
+                    ),
+                ));
+            }
+            if !(0.02..=0.3).contains(&r.marker_size)
+                || !(0.02..=0.1).contains(&r.location_marker_size)
+            {
+                return Err(err(
+                    sp,
+                    format!("rack {:?}: marker sizes out of range", r.id),
+                ));
+            }
+            use_id(r.marker_id, format!("rack {}", r.id), sp.clone())?;
+            let rows = r.board_heights.len() - 1;
+            for i in 0..rows * r.columns {
+                use_id(
+                    r.first_location_marker_id + i as u32,
+                    format!(
+                        "rack {} location {}/{}",
+                        r.id,
+                        i / r.columns + 1,
+                        i % r.columns + 1
+                    ),
+                    sp.clone(),
+                )?;
+            }
+            let mut taken = std::collections::BTreeSet::new();
+            for c in &r.containers {
+                let csp = c.span();
+                let c = c.get_ref();
+                if c.row == 0 || c.row > rows || c.column == 0 || c.column > r.columns {
+                    return Err(err(csp, format!("container {:?}: rack {} has rows 1..{} and columns 1..{}, not row {} column {}", c.label, r.id, rows, r.columns, c.row, c.column)));
+                }
+                if !taken.insert((c.row, c.column)) {
+                    return Err(err(
+                        csp,
+                        format!(
+                            "container {:?}: rack {} row {} column {} already holds a container",
+                            c.label, r.id, c.row, c.column
+                        ),
+                    ));
+                }
+                let [w, d, h] = c.size;
+                let clearance = r.board_heights[c.row] - r.board_heights[c.row - 1] - 0.025;
+                if !(w > 0.05 && d > 0.05 && h > 0.05) {
+                    return Err(err(
+                        csp,
+                        format!(
+                            "container {:?}: size must be positive and at least 5 cm",
+                            c.label
+                        ),
+                    ));
+                }
+                if w > r.location_width - 0.02 {
+                    return Err(err(
+                        csp,
+                        format!(
+                            "container {:?}: {w} m wide does not fit a {} m location",
+                            c.label, r.location_width
+                        ),
+                    ));
+                }
+                if d > r.depth {
+                    return Err(err(
+                        csp,
+                        format!(
+                            "container {:?}: {d} m deep does not fit the {} m board",
+                            c.label, r.depth
+                        ),
+                    ));
+                }
+                if h > clearance - 0.05 {
+                    return Err(err(csp, format!("container {:?}: {h} m high leaves less than 5 cm below the board above ({clearance:.2} m clear)", c.label)));
+                }
+            }
+        }
+        let t = self.trolley.get_ref();
+        let tsp = self.trolley.span();
+        if !on_floor(t.position) {
+            return Err(err(tsp, "the trolley stands outside the floor".into()));
+        }
+        if !(0.3..=1.2).contains(&t.top_height) {
+            return Err(err(tsp, "trolley top_height must be 0.3..1.2 m".into()));
+        }
+        if t.rows == 0 || t.columns == 0 {
+            return Err(err(
+                tsp,
+                "the trolley needs at least one slot row and column".into(),
+            ));
+        }
+        if t.columns as f64 * t.slot_pitch[0] > t.size[0] + 1e-9
+            || t.rows as f64 * t.slot_pitch[1] > t.size[1] + 1e-9
+        {
+            return Err(err(
+                tsp,
+                format!(
+                    "the trolley's {} x {} slots at {:?} m pitch do not fit its {:?} m top",
+                    t.rows, t.columns, t.slot_pitch, t.size
+                ),
+            ));
+        }
+        use_id(t.marker_id, format!("trolley {}", t.id), tsp)?;
+        for o in &self.obstacles {
+            if !on_floor(o.get_ref().position) || o.get_ref().size.iter().any(|&s| s <= 0.0) {
+                return Err(err(
+                    o.span(),
+                    "obstacle outside the floor or with a non-positive size".into(),
+                ));
+            }
+        }
+        for p in &self.people {
+            let ps = p.get_ref();
+            if ps.path.len() < 2 {
+                return Err(err(
+                    p.span(),
+                    "a person's path needs at least two points".into(),
+                ));
+            }
+            if !(ps.speed > 0.0 && ps.speed < 3.0) {
+                return Err(err(
+                    p.span(),
+                    format!("walking speed {} m/s is not in (0, 3)", ps.speed),
+                ));
+            }
+            if ps.path.iter().any(|&q| !on_floor(q)) {
+                return Err(err(p.span(), "a person's path leaves the floor".into()));
+            }
+        }
+        let rz = &self.randomize;
+        if rz.container_offset < 0.0
+            || rz.container_yaw_deg < 0.0
+            || rz.container_depth_offset < 0.0
+            || rz.lighting_gain[0] <= 0.0
+            || rz.lighting_gain[1] < rz.lighting_gain[0]
+            || rz.marker_wear[0] < 0.0
+            || rz.marker_wear[1] >= 0.9
+            || rz.marker_wear[1] < rz.marker_wear[0]
+        {
+            return Err(ScenarioError {
+                line: None,
+                message: "[randomize]: ranges must be non-negative, lighting gain positive, marker wear below 0.9".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_parses() {
+        let s = Scenario::default_scenario();
+        assert_eq!(s.racks.len(), 1);
+        assert_eq!(s.racks[0].get_ref().containers.len(), 6);
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let bad = DEFAULT_SCENARIO.replace(
+            "columns = 3\nlocation_width",
+            "columns = \"three\"\nlocation_width",
+        );
+        let e = Scenario::parse(&bad).unwrap_err();
+        let line = DEFAULT_SCENARIO
+            .lines()
+            .position(|l| l.starts_with("columns = 3"))
+            .unwrap()
+            + 1;
+        assert_eq!(e.line, Some(line), "{e}");
+
+        let bad = DEFAULT_SCENARIO.replace("row = 2\ncolumn = 3", "row = 3\ncolumn = 3");
+        let e = Scenario::parse(&bad).unwrap_err();
+        assert!(e.to_string().contains("row 3 column 3"), "{e}");
+        assert!(e.line.unwrap() > 60, "{e}");
+
+        let bad = DEFAULT_SCENARIO.replace("marker_id = 10", "marker_id = 3");
+        let e = Scenario::parse(&bad).unwrap_err();
+        assert!(e.to_string().contains("already used"), "{e}");
+
+        let bad = DEFAULT_SCENARIO.replace("dictionary = \"aruco_4x4_50\"", "dictionary = \"qr\"");
+        assert!(Scenario::parse(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("line 16"));
+        assert!(Scenario::parse("name = 1").is_err());
+    }
+}
