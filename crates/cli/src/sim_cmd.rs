@@ -20,6 +20,51 @@ enum SimCommand {
     /// Write seeded synthetic marker images (PNG) and their ground truth
     /// (truth.json: per image the IDs and corners, OpenCV pixel convention).
     Markers(MarkerSetArgs),
+    /// Render the warehouse from standard robot viewpoints (an overview of
+    /// each rack, the hand in front of each shelf location after alignment,
+    /// the trolley): every body and hand camera's greyscale PNG, 16-bit depth
+    /// PNG (mm), PCD cloud and label image, with intrinsics, camera poses and
+    /// ground truth as JSON.
+    Render(RenderArgs),
+    /// Print or check scenario files.
+    Scenario(ScenarioArgs),
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// Scenario file (TOML); the built-in default when not given.
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Seed of the world's variation and the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output folder (created).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Simulated time of the renders, seconds (moves the people).
+    #[arg(long, default_value_t = 0.0)]
+    time: f64,
+}
+
+#[derive(Args)]
+struct ScenarioArgs {
+    /// Print the built-in default scenario (a documented TOML file).
+    #[arg(long)]
+    print_default: bool,
+    /// Check a scenario file and print what it describes.
+    #[arg(long, value_name = "FILE")]
+    check: Option<PathBuf>,
+}
+
+/// Reads and validates a scenario file, or the default; errors name the file and line.
+pub fn load_scenario(path: Option<&std::path::Path>) -> Result<kitpick_sim::Scenario, String> {
+    match path {
+        None => Ok(kitpick_sim::Scenario::default_scenario()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            kitpick_sim::Scenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))
+        }
+    }
 }
 
 #[derive(Args)]
@@ -48,6 +93,77 @@ struct MarkerSetArgs {
 pub fn run(a: SimArgs) -> ExitCode {
     match a.what {
         SimCommand::Markers(m) => markers(m),
+        SimCommand::Render(r) => render(r),
+        SimCommand::Scenario(s) => scenario(s),
+    }
+}
+
+fn render(a: RenderArgs) -> ExitCode {
+    let fail = |m: String| {
+        eprintln!("kitpick sim render: {m}");
+        ExitCode::from(2)
+    };
+    let scenario = match load_scenario(a.scenario.as_deref()) {
+        Ok(s) => s,
+        Err(e) => return fail(e),
+    };
+    if !(a.time.is_finite() && a.time >= 0.0) {
+        return fail(format!(
+            "--time {} must be a non-negative number of seconds",
+            a.time
+        ));
+    }
+    let mut world = kitpick_sim::World::new(&scenario, a.seed);
+    world.set_time(a.time);
+    let t0 = std::time::Instant::now();
+    match kitpick_sim::export::write_render_set(&world, &a.out) {
+        Ok(views) => {
+            println!(
+                "rendered {} views of \"{}\" (seed {}) to {} in {:.1} s: {}",
+                views.len(),
+                scenario.name,
+                a.seed,
+                a.out.display(),
+                t0.elapsed().as_secs_f64(),
+                views.join(", ")
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail(e),
+    }
+}
+
+fn scenario(a: ScenarioArgs) -> ExitCode {
+    if a.print_default {
+        print!("{}", kitpick_sim::DEFAULT_SCENARIO);
+        return ExitCode::SUCCESS;
+    }
+    let Some(path) = a.check else {
+        eprintln!("kitpick sim scenario: give --print-default or --check FILE");
+        return ExitCode::from(2);
+    };
+    match load_scenario(Some(&path)) {
+        Ok(s) => {
+            let w = kitpick_sim::World::new(&s, 0);
+            println!(
+                "{}: \"{}\" — {} rack(s), {} shelf locations, {} containers, trolley {} with {} slots, {} obstacle(s), {} person(s), {} scene objects",
+                path.display(),
+                s.name,
+                w.racks.len(),
+                w.racks.iter().map(|r| r.locations.len()).sum::<usize>(),
+                w.containers.len(),
+                w.trolley.id,
+                w.trolley.slots.len(),
+                s.obstacles.len(),
+                s.people.len(),
+                w.scene.objects.len()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("kitpick sim scenario: {e}");
+            ExitCode::from(2)
+        }
     }
 }
 

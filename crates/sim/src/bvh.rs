@@ -32,7 +32,7 @@ impl Aabb {
 
     /// Entry distance of the ray (with precomputed reciprocal direction), if it meets the box before `t_max`.
     #[inline]
-    fn hit(&self, o: &Vec3, inv_d: &Vec3, t_max: f64) -> Option<f64> {
+    pub(crate) fn hit(&self, o: &Vec3, inv_d: &Vec3, t_max: f64) -> Option<f64> {
         let mut t0 = 0.0f64;
         let mut t1 = t_max;
         for a in 0..3 {

@@ -145,9 +145,12 @@ impl DepthCamera {
         let mut cos_inc = vec![0.0f64; w * h];
         let mut labels = vec![u16::MAX; w * h];
         let mut albedo = vec![1.0f64; w * h];
+        let mut hint = None;
         for v in 0..h {
             for u in 0..w {
-                if let Some(hit) = fc.cast(u, v, u as f64, v as f64) {
+                let hit = fc.cast_hinted(u, v, u as f64, v as f64, hint);
+                hint = hit.map(|h| h.object);
+                if let Some(hit) = hit {
                     let i = v * w + u;
                     let dir = fc.dir(u as f64, v as f64);
                     z[i] = hit.t; // ray has z = 1 in the camera frame, so t is the depth
@@ -192,7 +195,13 @@ impl DepthCamera {
                                 u as f64 - 0.375 + 0.25 * sx as f64,
                                 v as f64 - 0.375 + 0.25 * sy as f64,
                             );
-                            if let Some(hit) = fc.cast(u, v, fu, fv) {
+                            if let Some(hit) = fc.cast_hinted(
+                                u,
+                                v,
+                                fu,
+                                fv,
+                                Some(labels[i] as usize).filter(|&l| l < scene.objects.len()),
+                            ) {
                                 sum += hit.t;
                                 cnt += 1;
                             }

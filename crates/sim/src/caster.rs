@@ -4,6 +4,7 @@
 //! This keeps a frame's cost close to one primitive test per pixel whatever
 //! the size of the warehouse.
 
+use crate::bvh::Aabb;
 use crate::scene::{Hit, Prepared, Scene};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use nalgebra::Matrix3;
@@ -18,7 +19,9 @@ pub struct FrameCaster<'a> {
     r_world_camera: Matrix3<f64>,
     k: PinholeIntrinsics,
     tiles_x: usize,
-    candidates: Vec<Vec<usize>>,
+    aabbs: Vec<Aabb>,
+    /// Per tile: (lower bound of the hit depth, object), nearest bound first.
+    candidates: Vec<Vec<(f64, usize)>>,
 }
 
 impl<'a> FrameCaster<'a> {
@@ -40,7 +43,7 @@ impl<'a> FrameCaster<'a> {
                 let u1 = ((tx + 1) * TILE) as f64;
                 let v0 = (ty * TILE) as f64 - 1.0;
                 let v1 = ((ty + 1) * TILE) as f64;
-                let c = [
+                let corners = [
                     r * k.ray(u0, v0),
                     r * k.ray(u1, v0),
                     r * k.ray(u1, v1),
@@ -48,13 +51,82 @@ impl<'a> FrameCaster<'a> {
                 ];
                 // Inward normals of the four side planes (corners run clockwise
                 // in the image, which is counter-clockwise seen from behind).
-                let planes: Vec<Vec3> = (0..4).map(|i| c[i].cross(&c[(i + 1) % 4])).collect();
+                let planes: Vec<Vec3> = (0..4)
+                    .map(|i| corners[i].cross(&corners[(i + 1) % 4]))
+                    .collect();
                 scene.candidates_in_frustum(&origin, &planes, &mut buf);
-                candidates.push(buf.clone());
+                // Rays have camera z = 1, so a hit's t is its depth, which is at
+                // least the depth of the nearest corner of the object's box:
+                // testing nearest-bound first lets a ray stop early.
+                let fwd = r.column(2).into_owned();
+                let mut c: Vec<(f64, usize)> = buf
+                    .iter()
+                    .map(|&i| {
+                        let b = scene.objects[i].aabb();
+                        let mut lo = f64::INFINITY;
+                        for k in 0..8 {
+                            let p = Vec3::new(
+                                if k & 1 == 0 { b.min.x } else { b.max.x },
+                                if k & 2 == 0 { b.min.y } else { b.max.y },
+                                if k & 4 == 0 { b.min.z } else { b.max.z },
+                            );
+                            lo = lo.min((p - origin).dot(&fwd));
+                        }
+                        (lo.max(0.0), i)
+                    })
+                    .collect();
+                c.sort_by(|a, b| a.0.total_cmp(&b.0));
+                // Occlusion: when the four corner rays all hit the same flat
+                // face, that face covers the whole tile (a convex face projects
+                // to a convex region), so only objects that reach into the
+                // pyramid between the camera and the face can be seen here.
+                let corner_hits: Vec<Option<Hit>> = corners
+                    .iter()
+                    .map(|d| {
+                        let mut best = None;
+                        for &(_, i) in &c {
+                            scene.test_object(i, &prep, d, &mut best);
+                        }
+                        best
+                    })
+                    .collect();
+                if let Some(Some(h0)) = corner_hits.first() {
+                    let flat = matches!(
+                        scene.objects[h0.object].shape,
+                        crate::scene::Shape::Cuboid { .. }
+                    );
+                    let same = corner_hits.iter().all(|h| {
+                        h.is_some_and(|h| {
+                            h.object == h0.object && (h.n_local - h0.n_local).norm() < 1e-9
+                        })
+                    });
+                    if flat && same {
+                        let mut lo = origin;
+                        let mut hi = origin;
+                        for (h, d) in corner_hits.iter().zip(&corners) {
+                            let p = origin + d * h.expect("all hit").t;
+                            lo = lo.inf(&p);
+                            hi = hi.sup(&p);
+                        }
+                        let eps = 1e-6;
+                        c.retain(|&(_, i)| {
+                            let b = scene.objects[i].aabb();
+                            i == h0.object
+                                || (b.min.x <= hi.x + eps
+                                    && b.max.x >= lo.x - eps
+                                    && b.min.y <= hi.y + eps
+                                    && b.max.y >= lo.y - eps
+                                    && b.min.z <= hi.z + eps
+                                    && b.max.z >= lo.z - eps)
+                        });
+                    }
+                }
+                candidates.push(c);
             }
         }
         Self {
             scene,
+            aabbs: scene.objects.iter().map(|o| o.aabb()).collect(),
             prep,
             origin,
             r_world_camera: r,
@@ -80,10 +152,48 @@ impl<'a> FrameCaster<'a> {
     /// tile holds the sample (a sample at most half a pixel outside it).
     #[inline]
     pub fn cast(&self, ui: usize, vi: usize, u: f64, v: f64) -> Option<Hit> {
+        self.cast_hinted(ui, vi, u, v, None)
+    }
+
+    /// As [`FrameCaster::cast`], testing the object `hint` first (the object a
+    /// neighbouring ray hit): its hit bounds the search from the start.
+    #[inline]
+    pub fn cast_hinted(
+        &self,
+        ui: usize,
+        vi: usize,
+        u: f64,
+        v: f64,
+        hint: Option<usize>,
+    ) -> Option<Hit> {
         let t = (vi / TILE) * self.tiles_x + ui / TILE;
         let dir = self.dir(u, v);
+        let mut best: Option<Hit> = None;
+        if let Some(h) = hint {
+            self.scene.test_object(h, &self.prep, &dir, &mut best);
+        }
+        let inv_d = Vec3::new(1.0 / dir.x, 1.0 / dir.y, 1.0 / dir.z);
+        for &(lo, i) in &self.candidates[t] {
+            let t_best = best.as_ref().map_or(f64::INFINITY, |b| b.t);
+            if t_best <= lo {
+                break;
+            }
+            // The world box test is cheap and, for the many axis-aligned
+            // objects, exact: most candidates stop here.
+            if Some(i) != hint && self.aabbs[i].hit(&self.origin, &inv_d, t_best).is_some() {
+                self.scene.test_object(i, &self.prep, &dir, &mut best);
+            }
+        }
+        best
+    }
+
+    /// Hit of the ray through (u, v) with object `i` alone.
+    #[inline]
+    pub fn cast_object(&self, i: usize, u: f64, v: f64) -> Option<Hit> {
+        let mut best = None;
         self.scene
-            .cast_candidates(&self.prep, &self.candidates[t], &dir)
+            .test_object(i, &self.prep, &self.dir(u, v), &mut best);
+        best
     }
 
     /// Mean number of candidate objects per tile (diagnostics).

@@ -8,9 +8,6 @@ use crate::caster::FrameCaster;
 use crate::scene::{smooth_noise, Hit, Scene};
 use image::GrayImage;
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// Scene lighting (shared by all cameras of a frame).
 #[derive(Debug, Clone, Copy)]
@@ -95,18 +92,41 @@ pub struct GreyFrame {
 impl GreyCamera {
     /// Radiance of a hit (before exposure and vignetting).
     fn shade(&self, scene: &Scene, hit: &Option<Hit>, dir: &Vec3, light: &Lighting) -> (f64, u64) {
+        self.shade_cached(scene, hit, dir, light, &mut None)
+    }
+
+    /// As `shade`; `cache` holds (object, unevenness) of a nearby pixel. The
+    /// lighting field varies over metres, so neighbours on the same object
+    /// may share it.
+    fn shade_cached(
+        &self,
+        scene: &Scene,
+        hit: &Option<Hit>,
+        dir: &Vec3,
+        light: &Lighting,
+        cache: &mut Option<(usize, f64)>,
+    ) -> (f64, u64) {
         let Some(h) = hit else {
             return (0.08 * light.gain, u64::MAX);
         };
         let o = &scene.objects[h.object];
         let (a, key) = o.albedo_at(&h.p_local, &h.n_local);
         let p = self.t_world_camera.translation.vector + dir * h.t;
-        let d = dir.normalize();
+        let inv_len = 1.0 / dir.norm();
         let lambert = light.ambient
             + light.overhead * h.normal.dot(&light.to_light).max(0.0)
-            + light.fill * (-h.normal.dot(&d)).max(0.0);
-        let uneven =
-            1.0 + light.unevenness * 2.0 * (smooth_noise(p / 1.5 + light.pattern_offset) - 0.5);
+            + light.fill * (-h.normal.dot(dir) * inv_len).max(0.0);
+        let uneven = match *cache {
+            Some((obj, val)) if obj == h.object => val,
+            _ => {
+                let val = 1.0
+                    + light.unevenness
+                        * 2.0
+                        * (smooth_noise(p * (1.0 / 1.5) + light.pattern_offset) - 0.5);
+                *cache = Some((h.object, val));
+                val
+            }
+        };
         (
             a * lambert * light.gain * uneven,
             ((h.object as u64) << 32) | key as u64,
@@ -121,11 +141,17 @@ impl GreyCamera {
         let mut rad = vec![0.0f64; w * h];
         let mut keys = vec![0u64; w * h];
         let mut labels = vec![u16::MAX; w * h];
+        let mut hint = None;
+        let mut cache = None;
         for v in 0..h {
             for u in 0..w {
                 let (uf, vf) = (u as f64, v as f64);
-                let hit = fc.cast(u, v, uf, vf);
-                let (r, key) = self.shade(scene, &hit, &fc.dir(uf, vf), light);
+                let hit = fc.cast_hinted(u, v, uf, vf, hint);
+                hint = hit.map(|h| h.object);
+                if u % 4 == 0 {
+                    cache = None;
+                }
+                let (r, key) = self.shade_cached(scene, &hit, &fc.dir(uf, vf), light, &mut cache);
                 let i = v * w + u;
                 rad[i] = r;
                 keys[i] = key;
@@ -135,61 +161,73 @@ impl GreyCamera {
             }
         }
         // Anti-aliasing: where a pixel's key differs from a neighbour's, an
-        // edge (geometry or print) crosses it: average 4 × 4 sub-samples.
+        // edge (geometry or print) crosses it: average 8 sub-samples in an
+        // "8 rooks" pattern (8 levels along any near-axis edge, half the rays
+        // of a 4 × 4 grid). Inside one object (a print edge) the sub-rays test
+        // only that object.
+        const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
         let mut out = rad.clone();
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
                 let kk = keys[i];
-                let edge = (u > 0 && keys[i - 1] != kk)
-                    || (u + 1 < w && keys[i + 1] != kk)
-                    || (v > 0 && keys[i - w] != kk)
-                    || (v + 1 < h && keys[i + w] != kk);
-                if !edge {
+                let nb = [
+                    (u > 0).then(|| keys[i - 1]),
+                    (u + 1 < w).then(|| keys[i + 1]),
+                    (v > 0).then(|| keys[i - w]),
+                    (v + 1 < h).then(|| keys[i + w]),
+                ];
+                if nb.iter().flatten().all(|&n| n == kk) {
                     continue;
                 }
+                let same_object =
+                    kk != u64::MAX && nb.iter().flatten().all(|&n| n >> 32 == kk >> 32);
+                let label = Some(labels[i] as usize).filter(|&l| l < scene.objects.len());
                 let mut sum = 0.0;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let (fu, fv) = (
-                            u as f64 - 0.375 + 0.25 * sx as f64,
-                            v as f64 - 0.375 + 0.25 * sy as f64,
-                        );
-                        let hit = fc.cast(u, v, fu, fv);
-                        sum += self.shade(scene, &hit, &fc.dir(fu, fv), light).0;
+                for (sx, &sy) in ROOKS.iter().enumerate() {
+                    let (fu, fv) = (
+                        u as f64 - 0.4375 + 0.125 * sx as f64,
+                        v as f64 - 0.4375 + 0.125 * sy as f64,
+                    );
+                    let mut hit = None;
+                    if same_object {
+                        hit = fc.cast_object((kk >> 32) as usize, fu, fv);
                     }
+                    if hit.is_none() {
+                        hit = fc.cast_hinted(u, v, fu, fv, label);
+                    }
+                    sum += self.shade(scene, &hit, &fc.dir(fu, fv), light).0;
                 }
-                out[i] = sum / 16.0;
+                out[i] = sum / ROOKS.len() as f64;
             }
         }
-        // Exposure, vignetting, display gamma.
+        // Exposure and vignetting in linear light, lens blur, display gamma
+        // (through a table: powf per pixel cost as much as the ray casting),
+        // sensor noise.
         let (cx, cy) = (k.cx, k.cy);
         let r2max = cx * cx + cy * cy;
-        let mut img = GrayImage::new(k.width, k.height);
-        for v in 0..h {
-            for u in 0..w {
-                let r2 = ((u as f64 - cx).powi(2) + (v as f64 - cy).powi(2)) / r2max;
-                let x = (out[v * w + u] * self.look.exposure * (1.0 - self.look.vignetting * r2))
-                    .clamp(0.0, 1.0);
-                img.put_pixel(
-                    u as u32,
-                    v as u32,
-                    image::Luma([(255.0 * x.powf(1.0 / 2.2)).round() as u8]),
-                );
-            }
+        for (i, x) in out.iter_mut().enumerate() {
+            let (u, v) = ((i % w) as f64, (i / w) as f64);
+            let r2 = ((u - cx).powi(2) + (v - cy).powi(2)) / r2max;
+            *x = (*x * self.look.exposure * (1.0 - self.look.vignetting * r2)).clamp(0.0, 1.0);
         }
         if self.look.blur > 0.05 {
-            img = imageproc::filter::gaussian_blur_f32(&img, self.look.blur);
+            blur(&mut out, w, h, self.look.blur as f64);
         }
-        if self.look.noise > 0.0 {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            if let Ok(n) = Normal::new(0.0, self.look.noise) {
-                for p in img.pixels_mut() {
-                    p.0[0] = (p.0[0] as f64 + n.sample(&mut rng))
-                        .round()
-                        .clamp(0.0, 255.0) as u8;
-                }
-            }
+        const LUT: usize = 4096;
+        let gamma: Vec<f64> = (0..=LUT)
+            .map(|i| 255.0 * (i as f64 / LUT as f64).powf(1.0 / 2.2))
+            .collect();
+        let sigma = self.look.noise.max(0.0);
+        let mut img = GrayImage::new(k.width, k.height);
+        for (i, px) in img.as_mut().iter_mut().enumerate() {
+            let g = gamma[(out[i] * LUT as f64) as usize];
+            let n = if sigma > 0.0 {
+                sigma * gauss(seed, i as u64)
+            } else {
+                0.0
+            };
+            *px = (g + n).round().clamp(0.0, 255.0) as u8;
         }
         GreyFrame {
             image: img,
@@ -197,4 +235,51 @@ impl GreyCamera {
             intrinsics: *k,
         }
     }
+}
+
+/// Separable Gaussian blur of σ pixels (radius 3σ, edges clamped), in place.
+fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64) {
+    let r = (3.0 * sigma).ceil() as isize;
+    let mut k: Vec<f64> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = k.iter().sum();
+    k.iter_mut().for_each(|x| *x /= sum);
+    let mut tmp = vec![0.0; buf.len()];
+    for y in 0..h {
+        let row = &buf[y * w..(y + 1) * w];
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in k.iter().enumerate() {
+                let xx = (x as isize + j as isize - r).clamp(0, w as isize - 1) as usize;
+                acc += kv * row[xx];
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in k.iter().enumerate() {
+                let yy = (y as isize + j as isize - r).clamp(0, h as isize - 1) as usize;
+                acc += kv * tmp[yy * w + x];
+            }
+            buf[y * w + x] = acc;
+        }
+    }
+}
+
+/// Standard normal sample for pixel `i` of the frame with noise `seed`: a
+/// counter-based hash (splitmix64) gives four 16-bit uniforms whose sum is
+/// nearly Gaussian (Irwin–Hall, tails cut at ±3.5σ). A stream RNG with an
+/// exact sampler cost more than the rest of the image.
+#[inline]
+fn gauss(seed: u64, i: u64) -> f64 {
+    let mut z = seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    let s = (z & 0xFFFF) + ((z >> 16) & 0xFFFF) + ((z >> 32) & 0xFFFF) + (z >> 48);
+    // Mean 2, variance 4/12 for the sum of four U(0,1).
+    (s as f64 / 65536.0 - 2.0) * 3f64.sqrt()
 }

@@ -10,18 +10,24 @@
 mod bvh;
 mod camera;
 mod caster;
+pub mod export;
 mod grey;
 pub mod marker_images;
+pub mod robot;
 pub mod scenario;
 mod scene;
 mod shelf;
 mod stereo;
+pub mod views;
+pub mod world;
 
 pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
 pub use caster::FrameCaster;
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
+pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
 pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO};
 pub use scene::{Hit, Object, ObjectKind, Scene, Shape, Texture};
 pub use shelf::{ShelfScene, ShelfSceneConfig};
 pub use stereo::{StereoCamera, StereoNoise};
+pub use world::{PoseRecord, World};

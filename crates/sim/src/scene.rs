@@ -206,7 +206,7 @@ impl Object {
         match &self.texture {
             Texture::Plain => (self.albedo, 0),
             Texture::Speckle { scale, amplitude } => {
-                let v = value_noise(p_local / *scale);
+                let v = face_noise(&(p_local / *scale), n_local);
                 (
                     (self.albedo * (1.0 + amplitude * (v - 0.5) * 2.0)).clamp(0.0, 1.0),
                     0,
@@ -218,8 +218,8 @@ impl Object {
                 }
                 let cells = grid.len();
                 let cell = side / cells as f64;
-                let c = ((p_local.x + side / 2.0) / cell).floor();
-                let r = ((side / 2.0 - p_local.y) / cell).floor();
+                let c = fast_floor((p_local.x + side / 2.0) / cell);
+                let r = fast_floor((side / 2.0 - p_local.y) / cell);
                 if c < 0.0 || r < 0.0 || c >= cells as f64 || r >= cells as f64 {
                     return (0.85, 1); // white quiet zone
                 }
@@ -306,24 +306,59 @@ fn intersect_cylinder(r: f64, hl: f64, o: &Vec3, d: &Vec3) -> Option<(f64, Vec3)
     best
 }
 
-/// Smooth value noise in [0, 1] on the integer lattice (hash-based, so it is
-/// the same for every run and needs no stored texture).
-fn value_noise(p: Vec3) -> f64 {
-    let (x0, y0, z0) = (p.x.floor(), p.y.floor(), p.z.floor());
-    let (fx, fy, fz) = (p.x - x0, p.y - y0, p.z - z0);
-    let s = |t: f64| t * t * (3.0 - 2.0 * t);
-    let (sx, sy, sz) = (s(fx), s(fy), s(fz));
-    let h = |i: f64, j: f64, k: f64| lattice_hash(i as i64, j as i64, k as i64);
-    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
-    let x00 = lerp(h(x0, y0, z0), h(x0 + 1.0, y0, z0), sx);
-    let x10 = lerp(h(x0, y0 + 1.0, z0), h(x0 + 1.0, y0 + 1.0, z0), sx);
-    let x01 = lerp(h(x0, y0, z0 + 1.0), h(x0 + 1.0, y0, z0 + 1.0), sx);
-    let x11 = lerp(
-        h(x0, y0 + 1.0, z0 + 1.0),
-        h(x0 + 1.0, y0 + 1.0, z0 + 1.0),
-        sx,
-    );
-    lerp(lerp(x00, x10, sy), lerp(x01, x11, sy), sz)
+/// `x.floor()` without the libm call (not inlined on baseline x86-64).
+#[inline]
+fn fast_floor(x: f64) -> f64 {
+    let i = x as i64 as f64;
+    if i > x {
+        i - 1.0
+    } else {
+        i
+    }
+}
+
+/// Lattice values of the noise, 256 × 256 and periodic: a table lookup costs
+/// a fraction of hashing the lattice point for every sample.
+fn lattice_table() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..65536)
+            .map(|k| lattice_hash(k & 255, k >> 8, 0) as f32)
+            .collect()
+    })
+}
+
+/// Smooth 2-D value noise in [0, 1] on the integer lattice (hash-based, so
+/// it is the same for every run and needs no stored texture).
+#[inline]
+fn value_noise2(x: f64, y: f64) -> f64 {
+    let (x0, y0) = (fast_floor(x), fast_floor(y));
+    let (fx, fy) = (x - x0, y - y0);
+    let sx = fx * fx * (3.0 - 2.0 * fx);
+    let sy = fy * fy * (3.0 - 2.0 * fy);
+    let t = lattice_table();
+    let (i, j) = ((x0 as i64 & 255) as usize, (y0 as i64 & 255) as usize);
+    let (i1, j1) = ((i + 1) & 255, (j + 1) & 255);
+    let a = t[(j << 8) | i] as f64;
+    let b = t[(j << 8) | i1] as f64;
+    let c = t[(j1 << 8) | i] as f64;
+    let d = t[(j1 << 8) | i1] as f64;
+    let top = a + (b - a) * sx;
+    let bottom = c + (d - c) * sx;
+    top + (bottom - top) * sy
+}
+
+/// Noise on a box face: the two in-plane coordinates of the point.
+#[inline]
+fn face_noise(p: &Vec3, n: &Vec3) -> f64 {
+    let (ax, ay, az) = (n.x.abs(), n.y.abs(), n.z.abs());
+    if az >= ax && az >= ay {
+        value_noise2(p.x, p.y)
+    } else if ay >= ax {
+        value_noise2(p.x, p.z)
+    } else {
+        value_noise2(p.y, p.z)
+    }
 }
 
 /// A deterministic hash of a lattice point to [0, 1).
@@ -337,9 +372,11 @@ pub(crate) fn lattice_hash(i: i64, j: i64, k: i64) -> f64 {
     (h >> 11) as f64 / (1u64 << 53) as f64
 }
 
-/// Smooth noise in [0, 1] at a world point (for hole patterns and lighting).
+/// Smooth noise in [0, 1] at a world point (for hole patterns and lighting):
+/// 2-D noise on an oblique projection, so floors and walls both vary.
+#[inline]
 pub(crate) fn smooth_noise(p: Vec3) -> f64 {
-    value_noise(p)
+    value_noise2(p.x + 0.71 * p.z, p.y - 0.37 * p.z)
 }
 
 /// A ray hit.
@@ -434,8 +471,15 @@ impl Scene {
             .collect()
     }
 
+    /// Tests object `i`, keeping the nearer of its hit and `best`.
     #[inline]
-    fn test(&self, i: usize, prep: &[Prepared], dir: &Vec3, best: &mut Option<Hit>) {
+    pub(crate) fn test_object(
+        &self,
+        i: usize,
+        prep: &[Prepared],
+        dir: &Vec3,
+        best: &mut Option<Hit>,
+    ) {
         let p = &prep[i];
         let d_local = p.r_object_world * dir;
         if let Some((t, n)) = self.objects[i].intersect_local(&p.origin_local, &d_local) {
@@ -451,21 +495,6 @@ impl Scene {
         }
     }
 
-    /// Nearest hit among the given candidate objects (from [`Scene::candidates_in_frustum`]).
-    #[inline]
-    pub(crate) fn cast_candidates(
-        &self,
-        prep: &[Prepared],
-        candidates: &[usize],
-        dir: &Vec3,
-    ) -> Option<Hit> {
-        let mut best = None;
-        for &i in candidates {
-            self.test(i, prep, dir, &mut best);
-        }
-        best
-    }
-
     /// Nearest hit of the ray `origin + t·dir` with the origin prepared.
     pub(crate) fn cast_prepared(
         &self,
@@ -478,18 +507,18 @@ impl Scene {
             Some(bvh) => {
                 bvh.traverse(origin, dir, |i, t_max| {
                     if !self.dynamic[i] {
-                        self.test(i, prep, dir, &mut best);
+                        self.test_object(i, prep, dir, &mut best);
                     }
                     let _ = t_max;
                     best.map_or(f64::INFINITY, |b| b.t)
                 });
                 for &i in &self.dynamic_list {
-                    self.test(i, prep, dir, &mut best);
+                    self.test_object(i, prep, dir, &mut best);
                 }
             }
             None => {
                 for i in 0..self.objects.len() {
-                    self.test(i, prep, dir, &mut best);
+                    self.test_object(i, prep, dir, &mut best);
                 }
             }
         }

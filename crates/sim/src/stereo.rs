@@ -63,10 +63,13 @@ impl StereoCamera {
         let mut z = vec![f64::NAN; w * h];
         let mut labels = vec![u16::MAX; w * h];
         let mut keep = vec![false; w * h];
+        let mut hint = None;
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
-                let Some(hit) = fc.cast(u, v, u as f64, v as f64) else {
+                let hit = fc.cast_hinted(u, v, u as f64, v as f64, hint);
+                hint = hit.map(|h| h.object);
+                let Some(hit) = hit else {
                     continue;
                 };
                 let dir = fc.dir(u as f64, v as f64);

@@ -1,0 +1,766 @@
+//! A Spot-like mobile manipulator in the simulated warehouse: a base moving
+//! in the plane with velocity and acceleration limits, collision checks and
+//! drifting odometry; an arm whose hand must stay inside a reach envelope;
+//! a parallel gripper with force feedback and a grasp model for container
+//! lips; the body and hand cameras.
+//!
+//! Frames: base `B` on the floor below the body centre, x forward, y left,
+//! z up; hand `H` at the tool centre point between the jaw tips, x out of
+//! the gripper, y left, z up (Spot's conventions).
+
+use crate::camera::{DepthCamera, DepthFrame};
+use crate::grey::{GreyCamera, GreyFrame, GreyLook};
+use crate::stereo::{StereoCamera, StereoNoise};
+use crate::world::{ContainerState, World};
+use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Pose, Vec3};
+use nalgebra::{Translation3, UnitQuaternion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Limits and tolerances of the robot model.
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    /// Largest base speed, m/s.
+    pub max_speed: f64,
+    /// Largest base yaw rate, rad/s.
+    pub max_yaw_rate: f64,
+    /// Base acceleration limit, m/s².
+    pub max_accel: f64,
+    /// Base yaw acceleration limit, rad/s².
+    pub max_yaw_accel: f64,
+    /// Odometry position noise per metre travelled (σ, fraction).
+    pub odom_noise: f64,
+    /// Odometry heading noise per metre travelled (σ, radians).
+    pub odom_yaw_noise: f64,
+    /// Half length and width of the base footprint, metres.
+    pub footprint_half: [f64; 2],
+    /// Arm shoulder in the base frame.
+    pub shoulder: Vec3,
+    /// Reach envelope: hand distance from the shoulder, metres.
+    pub reach: (f64, f64),
+    /// Lowest hand height above the floor, metres.
+    pub min_hand_height: f64,
+    /// Hand speed along linear paths, m/s.
+    pub hand_speed: f64,
+    /// Widest gripper opening, metres.
+    pub max_opening: f64,
+    /// Largest gripper force, newtons.
+    pub max_force: f64,
+    /// Grasp tolerance of a container lip.
+    pub grasp: GraspTolerance,
+}
+
+/// How far the hand may be from a lip's grasp frame for the grasp to hold.
+#[derive(Debug, Clone, Copy)]
+pub struct GraspTolerance {
+    /// Lateral offset along the lip, as a fraction of the container width.
+    pub lateral_fraction: f64,
+    /// Vertical offset, metres (the lip must sit between the jaw tips).
+    pub vertical: f64,
+    /// Offset along the approach direction, metres.
+    pub depth: f64,
+    /// Angle between the hand and the grasp frame, radians.
+    pub angle: f64,
+    /// Beyond the tolerance but within this factor of it the jaws catch the
+    /// lip but it slips out when the container is lifted.
+    pub slip_factor: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            max_speed: 1.0,
+            max_yaw_rate: 1.0,
+            max_accel: 1.0,
+            max_yaw_accel: 2.0,
+            odom_noise: 0.01,
+            odom_yaw_noise: 0.004,
+            footprint_half: [0.55, 0.25],
+            shoulder: Vec3::new(0.29, 0.0, 0.72),
+            reach: (0.2, 0.95),
+            min_hand_height: 0.05,
+            hand_speed: 0.5,
+            max_opening: 0.09,
+            max_force: 130.0,
+            grasp: GraspTolerance {
+                lateral_fraction: 0.3,
+                vertical: 0.008,
+                depth: 0.012,
+                angle: 5f64.to_radians(),
+                slip_factor: 1.6,
+            },
+        }
+    }
+}
+
+/// Kind of camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraKind {
+    /// Greyscale image.
+    Grey,
+    /// Stereo depth (body cameras).
+    StereoDepth,
+    /// Time-of-flight depth (hand).
+    TofDepth,
+}
+
+/// A camera on the robot.
+#[derive(Debug, Clone)]
+pub struct CameraMount {
+    /// Name, e.g. `frontleft_grey`, `hand_depth`.
+    pub name: &'static str,
+    /// What it produces.
+    pub kind: CameraKind,
+    /// Whether it rides on the hand (else on the body).
+    pub on_hand: bool,
+    /// Optical frame in the base frame (body) or hand frame (hand).
+    pub t_parent_camera: Pose,
+    /// Intrinsics.
+    pub intrinsics: PinholeIntrinsics,
+}
+
+/// Optical frame at `p` looking along heading `yaw` (left positive) pitched down by `pitch`.
+pub fn look_pose(p: Vec3, yaw: f64, pitch: f64) -> Pose {
+    let fwd = Vec3::new(
+        pitch.cos() * yaw.cos(),
+        pitch.cos() * yaw.sin(),
+        -pitch.sin(),
+    );
+    let right = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
+    let down = fwd.cross(&right);
+    pose_from_axes(right, down, fwd, p)
+}
+
+/// Spot's camera set: five body cameras (greyscale 640 × 480 and stereo
+/// depth 424 × 240 each) and the hand's greyscale and ToF cameras.
+pub fn spot_cameras() -> Vec<CameraMount> {
+    let grey = |hfov: f64| {
+        let vfov = 2.0 * ((hfov / 2.0).tan() * 480.0 / 640.0).atan();
+        PinholeIntrinsics::from_fov(640, 480, hfov, vfov)
+    };
+    let depth = {
+        let hfov = 86f64.to_radians();
+        let vfov = 2.0 * ((hfov / 2.0).tan() * 240.0 / 424.0).atan();
+        PinholeIntrinsics::from_fov(424, 240, hfov, vfov)
+    };
+    let d = f64::to_radians;
+    let body = [
+        ("frontleft", Vec3::new(0.42, 0.04, 0.52), d(25.0), d(20.0)),
+        (
+            "frontright",
+            Vec3::new(0.42, -0.04, 0.52),
+            d(-25.0),
+            d(20.0),
+        ),
+        ("left", Vec3::new(-0.15, 0.11, 0.48), d(90.0), d(15.0)),
+        ("right", Vec3::new(-0.15, -0.11, 0.48), d(-90.0), d(15.0)),
+        ("back", Vec3::new(-0.43, 0.0, 0.5), d(180.0), d(15.0)),
+    ];
+    let names_grey = [
+        "frontleft_grey",
+        "frontright_grey",
+        "left_grey",
+        "right_grey",
+        "back_grey",
+    ];
+    let names_depth = [
+        "frontleft_depth",
+        "frontright_depth",
+        "left_depth",
+        "right_depth",
+        "back_depth",
+    ];
+    let mut out = Vec::new();
+    for (i, (_, p, yaw, pitch)) in body.iter().enumerate() {
+        let pose = look_pose(*p, *yaw, *pitch);
+        out.push(CameraMount {
+            name: names_grey[i],
+            kind: CameraKind::Grey,
+            on_hand: false,
+            t_parent_camera: pose,
+            intrinsics: grey(d(100.0)),
+        });
+        out.push(CameraMount {
+            name: names_depth[i],
+            kind: CameraKind::StereoDepth,
+            on_hand: false,
+            t_parent_camera: pose,
+            intrinsics: depth,
+        });
+    }
+    // Hand cameras sit just behind and above the jaws, looking along hand x.
+    let t_hand_camera = look_pose(Vec3::new(-0.02, 0.0, 0.025), 0.0, 0.0);
+    out.push(CameraMount {
+        name: "hand_grey",
+        kind: CameraKind::Grey,
+        on_hand: true,
+        t_parent_camera: t_hand_camera,
+        intrinsics: grey(d(60.0)),
+    });
+    out.push(CameraMount {
+        name: "hand_depth",
+        kind: CameraKind::TofDepth,
+        on_hand: true,
+        t_parent_camera: t_hand_camera,
+        intrinsics: PinholeIntrinsics::from_fov(224, 171, d(56.0), d(44.0)),
+    });
+    out
+}
+
+/// Result of closing the gripper.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct GripReading {
+    /// Whether something is between the jaws (Spot's `is_gripper_holding_item`).
+    pub holding: bool,
+    /// Force the jaws press with, newtons.
+    pub force: f64,
+    /// Jaw opening, metres.
+    pub opening: f64,
+}
+
+/// Why an arm command was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ArmError {
+    /// The pose lies outside the reach envelope.
+    OutOfReach(String),
+}
+
+impl std::fmt::Display for ArmError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ArmError::OutOfReach(s) => write!(f, "hand pose out of reach: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for ArmError {}
+
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    container: usize,
+    t_hand_container: Pose,
+    /// Hand height at closing; a slipping grasp loses the container when the hand rises.
+    z_at_close: f64,
+    slipping: bool,
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct SimRobot {
+    /// Limits and tolerances.
+    pub config: RobotConfig,
+    /// Its cameras.
+    pub cameras: Vec<CameraMount>,
+    /// True base pose (ground truth).
+    pub t_world_base: Pose,
+    /// Odometry's estimate of the base pose in the odometry frame (= world at start).
+    pub t_odom_base: Pose,
+    vel: [f64; 3],
+    cmd_vel: [f64; 3],
+    /// Hand pose in the base frame.
+    pub t_base_hand: Pose,
+    hand_target: Option<Pose>,
+    /// Jaw opening, metres.
+    pub opening: f64,
+    force: f64,
+    held: Option<Held>,
+    /// Set when the base ran into something (it stops there).
+    pub collided: Option<String>,
+    /// Makes the next grasp slip (fault injection).
+    pub inject_slip: bool,
+    rng: ChaCha8Rng,
+    frame_counter: u64,
+}
+
+/// The hand's stowed pose in the base frame (folded over the body, looking forward).
+pub fn stow_pose() -> Pose {
+    Pose::translation(0.45, 0.0, 0.62)
+}
+
+fn planar(x: f64, y: f64, yaw: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::new(x, y, 0.0),
+        UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+    )
+}
+
+/// Heading (yaw about z) of a pose.
+pub fn yaw_of(p: &Pose) -> f64 {
+    let x = p.rotation * Vec3::x();
+    x.y.atan2(x.x)
+}
+
+impl SimRobot {
+    /// A robot standing at (x, y, yaw) with the arm stowed and the gripper open; `seed` fixes odometry noise.
+    pub fn new(x: f64, y: f64, yaw: f64, seed: u64) -> Self {
+        let config = RobotConfig::default();
+        Self {
+            opening: config.max_opening,
+            config,
+            cameras: spot_cameras(),
+            t_world_base: planar(x, y, yaw),
+            t_odom_base: planar(x, y, yaw),
+            vel: [0.0; 3],
+            cmd_vel: [0.0; 3],
+            t_base_hand: stow_pose(),
+            hand_target: None,
+            force: 0.0,
+            held: None,
+            collided: None,
+            inject_slip: false,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0_F00D),
+            frame_counter: 0,
+        }
+    }
+
+    /// Commands a base velocity (vx, vy in the base frame, m/s; yaw rate, rad/s), clamped to the limits.
+    pub fn command_velocity(&mut self, vx: f64, vy: f64, wz: f64) {
+        let c = &self.config;
+        let s = vx.hypot(vy);
+        let k = if s > c.max_speed {
+            c.max_speed / s
+        } else {
+            1.0
+        };
+        self.cmd_vel = [vx * k, vy * k, wz.clamp(-c.max_yaw_rate, c.max_yaw_rate)];
+    }
+
+    /// Current base velocity (vx, vy, wz) in the base frame.
+    pub fn velocity(&self) -> [f64; 3] {
+        self.vel
+    }
+
+    /// Stops the base at once (the velocity command becomes zero; the base brakes at its limit).
+    pub fn stop(&mut self) {
+        self.cmd_vel = [0.0; 3];
+        self.hand_target = None;
+    }
+
+    /// Commands the hand to move linearly to `t_base_hand`; refused outside the reach envelope.
+    pub fn command_hand(&mut self, t_base_hand: Pose) -> Result<(), ArmError> {
+        self.check_reach(&t_base_hand)?;
+        self.hand_target = Some(t_base_hand);
+        Ok(())
+    }
+
+    /// Whether a hand pose (base frame) is inside the reach envelope.
+    pub fn check_reach(&self, t_base_hand: &Pose) -> Result<(), ArmError> {
+        let p = t_base_hand.translation.vector;
+        let d = (p - self.config.shoulder).norm();
+        if d < self.config.reach.0 || d > self.config.reach.1 {
+            return Err(ArmError::OutOfReach(format!(
+                "{:.0} mm from the shoulder (envelope {:.0}–{:.0} mm)",
+                d * 1e3,
+                self.config.reach.0 * 1e3,
+                self.config.reach.1 * 1e3
+            )));
+        }
+        if p.z < self.config.min_hand_height {
+            return Err(ArmError::OutOfReach(format!(
+                "{:.0} mm above the floor",
+                p.z * 1e3
+            )));
+        }
+        if p.x < 0.0 && p.z < 0.8 {
+            return Err(ArmError::OutOfReach(
+                "behind the shoulder, inside the body".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether the hand has reached its target.
+    pub fn hand_settled(&self) -> bool {
+        self.hand_target.is_none()
+    }
+
+    /// True hand pose in the world.
+    pub fn t_world_hand(&self) -> Pose {
+        self.t_world_base * self.t_base_hand
+    }
+
+    /// Advances the robot by `dt` seconds in `world` (people move with the world's clock).
+    pub fn step(&mut self, world: &mut World, dt: f64) {
+        let c = self.config.clone();
+        // Base: accelerate towards the command within the limits.
+        for (i, lim) in [(0, c.max_accel), (1, c.max_accel), (2, c.max_yaw_accel)] {
+            let dv = (self.cmd_vel[i] - self.vel[i]).clamp(-lim * dt, lim * dt);
+            self.vel[i] += dv;
+        }
+        let [vx, vy, wz] = self.vel;
+        if vx != 0.0 || vy != 0.0 || wz != 0.0 {
+            let delta = planar(vx * dt, vy * dt, wz * dt);
+            let next = self.t_world_base * delta;
+            if let Some(what) = self.collision(world, &next) {
+                self.vel = [0.0; 3];
+                self.cmd_vel = [0.0; 3];
+                self.collided = Some(what);
+            } else {
+                self.t_world_base = next;
+                // Odometry integrates the same motion with noise that grows with distance.
+                let dist = (vx * dt).hypot(vy * dt);
+                let n = Normal::new(0.0, 1.0).expect("unit normal");
+                let ex = c.odom_noise * dist * n.sample(&mut self.rng);
+                let ey = c.odom_noise * dist * n.sample(&mut self.rng);
+                let eyaw = c.odom_yaw_noise * dist * n.sample(&mut self.rng);
+                self.t_odom_base *= planar(vx * dt + ex, vy * dt + ey, wz * dt + eyaw);
+            }
+        }
+        // Arm: straight-line motion towards the target at the hand speed.
+        if let Some(target) = self.hand_target {
+            let p = self.t_base_hand.translation.vector;
+            let q = target.translation.vector;
+            let dist = (q - p).norm();
+            let step = c.hand_speed * dt;
+            let ang = self.t_base_hand.rotation.angle_to(&target.rotation);
+            if dist <= step && ang <= 1.5 * dt {
+                self.t_base_hand = target;
+                self.hand_target = None;
+            } else {
+                // Neither the linear nor the angular speed limit is exceeded.
+                let f_lin = if dist > 1e-12 { step / dist } else { 1.0 };
+                let f_ang = if ang > 1e-12 { 1.5 * dt / ang } else { 1.0 };
+                let f = f_lin.min(f_ang).min(1.0);
+                let rot = self.t_base_hand.rotation.slerp(&target.rotation, f);
+                self.t_base_hand = Pose::from_parts(Translation3::from(p + (q - p) * f), rot);
+            }
+        }
+        world.set_time(world.time + dt);
+        self.carry(world);
+    }
+
+    fn carry(&mut self, world: &mut World) {
+        let Some(h) = self.held else { return };
+        let t_world_hand = self.t_world_hand();
+        if h.slipping && t_world_hand.translation.z > h.z_at_close + 0.01 {
+            // The lip was caught only by the jaw tips: it slips out on the lift.
+            self.held = None;
+            self.drop_container(world, h.container);
+            return;
+        }
+        world.scene.set_pose(
+            world.containers[h.container].object,
+            t_world_hand * h.t_hand_container,
+        );
+    }
+
+    fn collision(&self, world: &World, t_world_base: &Pose) -> Option<String> {
+        let [hx, hy] = self.config.footprint_half;
+        for f in &world.footprints {
+            for (sx, sy) in [
+                (-1.0, -1.0),
+                (-1.0, 1.0),
+                (1.0, -1.0),
+                (1.0, 1.0),
+                (0.0, 0.0),
+                (1.0, 0.0),
+                (-1.0, 0.0),
+                (0.0, 1.0),
+                (0.0, -1.0),
+            ] {
+                let p = t_world_base * nalgebra::Point3::new(sx * hx, sy * hy, 0.0);
+                if f.distance(p.x, p.y) <= 0.0 {
+                    return Some(f.what.clone());
+                }
+            }
+        }
+        None
+    }
+
+    /// Closes the jaws with `force` newtons and reports what they hold.
+    pub fn close_gripper(&mut self, world: &mut World, force: f64) -> GripReading {
+        let force = force.clamp(0.0, self.config.max_force);
+        if let Some(h) = self.held {
+            return GripReading {
+                holding: true,
+                force,
+                opening: world.containers[h.container].size.x.min(0.004),
+            };
+        }
+        let t_world_hand = self.t_world_hand();
+        let tol = self.config.grasp;
+        let mut best: Option<(usize, f64)> = None;
+        for (i, c) in world.containers.iter().enumerate() {
+            if c.state == ContainerState::Held {
+                continue;
+            }
+            let g = world.t_world_grasp(i);
+            // Hand expressed in the grasp frame (x along the lip, y down, z into the container).
+            let e = g.inverse() * t_world_hand;
+            let p = e.translation.vector;
+            // Hand x should be grasp z, hand z should be grasp -y.
+            let ax = e.rotation * Vec3::x();
+            let az = e.rotation * Vec3::z();
+            let ang = ax.angle(&Vec3::z()).max(az.angle(&-Vec3::y()));
+            let score = [
+                p.x.abs() / (tol.lateral_fraction * c.size.x),
+                p.y.abs() / tol.vertical,
+                p.z.abs() / tol.depth,
+                ang / tol.angle,
+            ]
+            .into_iter()
+            .fold(0.0, f64::max);
+            if best.is_none_or(|b| score < b.1) {
+                best = Some((i, score));
+            }
+        }
+        match best {
+            Some((i, score)) if score <= tol.slip_factor => {
+                let slipping = score > 1.0 || std::mem::take(&mut self.inject_slip);
+                let t_hand_container = t_world_hand.inverse() * world.t_world_container(i);
+                self.held = Some(Held {
+                    container: i,
+                    t_hand_container,
+                    z_at_close: t_world_hand.translation.z,
+                    slipping,
+                });
+                world.containers[i].state = ContainerState::Held;
+                self.opening = 0.004;
+                // A grip on the jaw tips builds only part of the force.
+                self.force = if slipping {
+                    force * self.rng.gen_range(0.3..0.6)
+                } else {
+                    force
+                };
+                GripReading {
+                    holding: true,
+                    force: self.force,
+                    opening: self.opening,
+                }
+            }
+            _ => {
+                self.opening = 0.0;
+                self.force = 0.0;
+                GripReading {
+                    holding: false,
+                    force: 0.0,
+                    opening: 0.0,
+                }
+            }
+        }
+    }
+
+    /// Current gripper reading.
+    pub fn grip(&self) -> GripReading {
+        GripReading {
+            holding: self.held.is_some(),
+            force: if self.held.is_some() { self.force } else { 0.0 },
+            opening: self.opening,
+        }
+    }
+
+    /// Index of the container in the gripper.
+    pub fn held_container(&self) -> Option<usize> {
+        self.held.map(|h| h.container)
+    }
+
+    /// Opens the jaws; a held container drops onto whatever is below it.
+    pub fn open_gripper(&mut self, world: &mut World) {
+        self.opening = self.config.max_opening;
+        self.force = 0.0;
+        if let Some(h) = self.held.take() {
+            self.drop_container(world, h.container);
+        }
+    }
+
+    fn drop_container(&self, world: &mut World, c: usize) {
+        let t = world.t_world_container(c);
+        let s = world.containers[c].size;
+        let yaw = yaw_of(&t);
+        let centre = t.translation.vector;
+        // Lowest point of the (possibly tilted) box, then straight down to the support.
+        let mut lowest = f64::INFINITY;
+        for sx in [-1.0, 1.0] {
+            for sy in [-1.0, 1.0] {
+                for sz in [-1.0, 1.0] {
+                    let p =
+                        t * nalgebra::Point3::new(sx * s.x / 2.0, sy * s.y / 2.0, sz * s.z / 2.0);
+                    lowest = lowest.min(p.z);
+                }
+            }
+        }
+        let start = Vec3::new(centre.x, centre.y, lowest - 1e-4);
+        let support = world
+            .scene
+            .cast(&start, &Vec3::new(0.0, 0.0, -1.0))
+            .map(|h| start.z - h.t)
+            .unwrap_or(0.0);
+        let pose = Pose::from_parts(
+            Translation3::new(centre.x, centre.y, support + s.z / 2.0),
+            UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+        );
+        world.scene.set_pose(world.containers[c].object, pose);
+        world.containers[c].state = ContainerState::Released;
+    }
+
+    /// World pose of a camera's optical frame.
+    pub fn t_world_camera(&self, cam: &CameraMount) -> Pose {
+        if cam.on_hand {
+            self.t_world_hand() * cam.t_parent_camera
+        } else {
+            self.t_world_base * cam.t_parent_camera
+        }
+    }
+
+    /// The camera called `name`.
+    pub fn camera(&self, name: &str) -> Option<&CameraMount> {
+        self.cameras.iter().find(|c| c.name == name)
+    }
+
+    fn next_seed(&mut self, world: &World) -> u64 {
+        self.frame_counter += 1;
+        world.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ self.frame_counter.wrapping_mul(0xD1B5_4A32_D192_ED03)
+    }
+
+    /// Renders a greyscale camera.
+    pub fn render_grey(&mut self, world: &World, name: &str) -> Option<GreyFrame> {
+        let cam = self.camera(name)?.clone();
+        if cam.kind != CameraKind::Grey {
+            return None;
+        }
+        let seed = self.next_seed(world);
+        let gc = GreyCamera {
+            intrinsics: cam.intrinsics,
+            t_world_camera: self.t_world_camera(&cam),
+            look: GreyLook::default(),
+        };
+        Some(gc.render(&world.scene, &world.lighting, seed))
+    }
+
+    /// Renders a depth camera (stereo on the body, ToF on the hand).
+    pub fn render_depth(&mut self, world: &World, name: &str) -> Option<DepthFrame> {
+        let cam = self.camera(name)?.clone();
+        let seed = self.next_seed(world);
+        let t = self.t_world_camera(&cam);
+        match cam.kind {
+            CameraKind::StereoDepth => Some(
+                StereoCamera {
+                    intrinsics: cam.intrinsics,
+                    t_world_camera: t,
+                    noise: StereoNoise::default(),
+                }
+                .render(&world.scene, seed),
+            ),
+            CameraKind::TofDepth => {
+                let mut c = DepthCamera::hand_tof(t);
+                c.intrinsics = cam.intrinsics;
+                Some(c.render(&world.scene, seed))
+            }
+            CameraKind::Grey => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    fn hand_at_grasp(robot: &SimRobot, world: &World, c: usize, err: Vec3) -> Pose {
+        let g = world.t_world_grasp(c);
+        let t_world_hand = g * pose_from_axes(Vec3::z(), -Vec3::x(), -Vec3::y(), err);
+        robot.t_world_base.inverse() * t_world_hand
+    }
+
+    fn settle(robot: &mut SimRobot, world: &mut World) {
+        for _ in 0..2000 {
+            if robot.hand_settled() {
+                break;
+            }
+            robot.step(world, 0.02);
+        }
+    }
+
+    #[test]
+    fn grasp_within_tolerance_holds_and_carries() {
+        let mut world = World::new(&Scenario::default_scenario(), 3);
+        let g = world.t_world_grasp(1);
+        let front = g.translation.vector - (g.rotation * Vec3::z()) * 0.75;
+        let mut robot = SimRobot::new(front.x, front.y, std::f64::consts::FRAC_PI_2, 1);
+        let target = hand_at_grasp(&robot, &world, 1, Vec3::new(0.01, 0.003, -0.004));
+        robot.command_hand(target).unwrap();
+        settle(&mut robot, &mut world);
+        let r = robot.close_gripper(&mut world, 40.0);
+        assert!(r.holding && (r.force - 40.0).abs() < 1e-9);
+        let lift = Pose::translation(0.0, 0.0, 0.05) * target;
+        robot.command_hand(lift).unwrap();
+        settle(&mut robot, &mut world);
+        assert!(robot.grip().holding);
+        let z = world.t_world_container(1).translation.z;
+        assert!(
+            (z - (world.racks[0].locations[1].board_height
+                + world.containers[1].size.z / 2.0
+                + 0.05))
+                .abs()
+                < 1e-6
+        );
+        robot.open_gripper(&mut world);
+        // Released, it falls back onto the board.
+        let z = world.t_world_container(1).translation.z;
+        assert!(
+            (z - (world.racks[0].locations[1].board_height + world.containers[1].size.z / 2.0))
+                .abs()
+                < 1e-3,
+            "z {z}"
+        );
+    }
+
+    #[test]
+    fn off_lip_grasps_miss_or_slip() {
+        let mut world = World::new(&Scenario::default_scenario(), 3);
+        let g = world.t_world_grasp(0);
+        let front = g.translation.vector - (g.rotation * Vec3::z()) * 0.75;
+        let mut robot = SimRobot::new(front.x, front.y, std::f64::consts::FRAC_PI_2, 1);
+        // 3 cm too high: nothing between the jaws.
+        let target = hand_at_grasp(&robot, &world, 0, Vec3::new(0.0, -0.03, 0.0));
+        robot.command_hand(target).unwrap();
+        settle(&mut robot, &mut world);
+        assert!(!robot.close_gripper(&mut world, 40.0).holding);
+        robot.open_gripper(&mut world);
+        // 1.1 cm too high: caught by the tips, slips on the lift.
+        let target = hand_at_grasp(&robot, &world, 0, Vec3::new(0.0, -0.011, 0.0));
+        robot.command_hand(target).unwrap();
+        settle(&mut robot, &mut world);
+        let r = robot.close_gripper(&mut world, 40.0);
+        assert!(r.holding && r.force < 40.0);
+        robot
+            .command_hand(Pose::translation(0.0, 0.0, 0.05) * target)
+            .unwrap();
+        settle(&mut robot, &mut world);
+        assert!(!robot.grip().holding);
+    }
+
+    #[test]
+    fn base_obeys_limits_and_stops_at_obstacles() {
+        let mut world = World::new(&Scenario::default_scenario(), 3);
+        let mut robot = SimRobot::new(2.5, 0.8, std::f64::consts::FRAC_PI_2, 1);
+        robot.command_velocity(5.0, 0.0, 0.0);
+        robot.step(&mut world, 0.1);
+        assert!((robot.velocity()[0] - 0.1).abs() < 1e-12, "accel limited");
+        for _ in 0..100 {
+            robot.step(&mut world, 0.1);
+        }
+        assert!(robot.velocity()[0] <= 1.0 + 1e-12);
+        // Driving north from (1.2, 0.8) runs into the rack (front at y = 3.2).
+        for _ in 0..100 {
+            robot.step(&mut world, 0.1);
+        }
+        assert!(
+            robot.collided.as_deref().unwrap_or("").contains("rack"),
+            "{:?}",
+            robot.collided
+        );
+        let y = robot.t_world_base.translation.y;
+        assert!(y < 3.2 - 0.5 && y > 2.4, "stopped at {y}");
+        // Odometry drifted, but only a little.
+        let drift =
+            (robot.t_odom_base.translation.vector - robot.t_world_base.translation.vector).norm();
+        assert!(drift > 0.0 && drift < 0.1, "drift {drift}");
+        assert!(robot
+            .command_hand(Pose::translation(1.5, 0.0, 0.5))
+            .is_err());
+    }
+}
