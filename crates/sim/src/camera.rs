@@ -166,7 +166,7 @@ impl DepthCamera {
         let nz = self.noise;
         // Flying pixels: a ToF pixel whose footprint straddles a depth edge
         // returns a mix of the depths it covers (weighted by coverage, found
-        // by 4 × 4 sub-rays), so its depth lies between the two surfaces.
+        // by 8 sub-rays), so its depth lies between the two surfaces.
         let mut z_mixed = z.clone();
         if nz.flying > 0.0 {
             for v in 0..h {
@@ -189,22 +189,17 @@ impl DepthCamera {
                         continue;
                     }
                     let (mut sum, mut cnt) = (0.0, 0usize);
-                    for sy in 0..4 {
-                        for sx in 0..4 {
-                            let (fu, fv) = (
-                                u as f64 - 0.375 + 0.25 * sx as f64,
-                                v as f64 - 0.375 + 0.25 * sy as f64,
-                            );
-                            if let Some(hit) = fc.cast_hinted(
-                                u,
-                                v,
-                                fu,
-                                fv,
-                                Some(labels[i] as usize).filter(|&l| l < scene.objects.len()),
-                            ) {
-                                sum += hit.t;
-                                cnt += 1;
-                            }
+                    // Coverage from 8 sub-rays in an "8 rooks" pattern.
+                    const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
+                    let label = Some(labels[i] as usize).filter(|&l| l < scene.objects.len());
+                    for (sx, &sy) in ROOKS.iter().enumerate() {
+                        let (fu, fv) = (
+                            u as f64 - 0.4375 + 0.125 * sx as f64,
+                            v as f64 - 0.4375 + 0.125 * sy as f64,
+                        );
+                        if let Some(hit) = fc.cast_hinted(u, v, fu, fv, label) {
+                            sum += hit.t;
+                            cnt += 1;
                         }
                     }
                     // Sub-rays that miss everything return no light: they do not pull the mix.

@@ -9,8 +9,6 @@ use crate::scene::{Hit, Prepared, Scene};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use nalgebra::Matrix3;
 
-const TILE: usize = 16;
-
 /// Ray caster for one camera pose.
 pub struct FrameCaster<'a> {
     scene: &'a Scene,
@@ -18,10 +16,14 @@ pub struct FrameCaster<'a> {
     origin: Vec3,
     r_world_camera: Matrix3<f64>,
     k: PinholeIntrinsics,
+    tile: usize,
     tiles_x: usize,
     aabbs: Vec<Aabb>,
     /// Per tile: (lower bound of the hit depth, object), nearest bound first.
     candidates: Vec<Vec<(f64, usize)>>,
+    /// Per tile: the one cuboid face (object, axis, sign) that covers it with
+    /// nothing in front, when there is one.
+    faces: Vec<Option<(usize, usize, f64)>>,
 }
 
 impl<'a> FrameCaster<'a> {
@@ -30,19 +32,24 @@ impl<'a> FrameCaster<'a> {
         let origin = t_world_camera.translation.vector;
         let r = *t_world_camera.rotation.to_rotation_matrix().matrix();
         let prep = scene.prepare(&origin);
+        let aabbs: Vec<Aabb> = scene.objects.iter().map(|o| o.aabb()).collect();
         let (w, h) = (k.width as usize, k.height as usize);
-        let tiles_x = w.div_ceil(TILE);
-        let tiles_y = h.div_ceil(TILE);
+        // Tiles of similar angular size whatever the resolution: low-resolution
+        // cameras (ToF, stereo) get 8-pixel tiles.
+        let tile = if w >= 480 { 16 } else { 8 };
+        let tiles_x = w.div_ceil(tile);
+        let tiles_y = h.div_ceil(tile);
         let mut candidates = Vec::with_capacity(tiles_x * tiles_y);
+        let mut faces = vec![None; tiles_x * tiles_y];
         let mut buf = Vec::new();
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
                 // Frustum through the tile's corners, widened by a pixel so
                 // sub-pixel samples near the tile edge stay inside it.
-                let u0 = (tx * TILE) as f64 - 1.0;
-                let u1 = ((tx + 1) * TILE) as f64;
-                let v0 = (ty * TILE) as f64 - 1.0;
-                let v1 = ((ty + 1) * TILE) as f64;
+                let u0 = (tx * tile) as f64 - 1.0;
+                let u1 = ((tx + 1) * tile) as f64;
+                let v0 = (ty * tile) as f64 - 1.0;
+                let v1 = ((ty + 1) * tile) as f64;
                 let corners = [
                     r * k.ray(u0, v0),
                     r * k.ray(u1, v0),
@@ -62,7 +69,7 @@ impl<'a> FrameCaster<'a> {
                 let mut c: Vec<(f64, usize)> = buf
                     .iter()
                     .map(|&i| {
-                        let b = scene.objects[i].aabb();
+                        let b = aabbs[i];
                         let mut lo = f64::INFINITY;
                         for k in 0..8 {
                             let p = Vec3::new(
@@ -110,7 +117,7 @@ impl<'a> FrameCaster<'a> {
                         }
                         let eps = 1e-6;
                         c.retain(|&(_, i)| {
-                            let b = scene.objects[i].aabb();
+                            let b = aabbs[i];
                             i == h0.object
                                 || (b.min.x <= hi.x + eps
                                     && b.max.x >= lo.x - eps
@@ -119,6 +126,15 @@ impl<'a> FrameCaster<'a> {
                                     && b.min.z <= hi.z + eps
                                     && b.max.z >= lo.z - eps)
                         });
+                        if c.len() == 1 {
+                            // Every ray of the tile enters this one face: a
+                            // ray–plane intersection is all a ray needs.
+                            let n = h0.n_local;
+                            let axis = (0..3)
+                                .max_by(|&a, &b| n[a].abs().total_cmp(&n[b].abs()))
+                                .unwrap_or(0);
+                            faces[candidates.len()] = Some((h0.object, axis, n[axis].signum()));
+                        }
                     }
                 }
                 candidates.push(c);
@@ -126,13 +142,15 @@ impl<'a> FrameCaster<'a> {
         }
         Self {
             scene,
-            aabbs: scene.objects.iter().map(|o| o.aabb()).collect(),
+            aabbs,
             prep,
             origin,
             r_world_camera: r,
             k: *k,
+            tile,
             tiles_x,
             candidates,
+            faces,
         }
     }
 
@@ -166,8 +184,25 @@ impl<'a> FrameCaster<'a> {
         v: f64,
         hint: Option<usize>,
     ) -> Option<Hit> {
-        let t = (vi / TILE) * self.tiles_x + ui / TILE;
+        let t = (vi / self.tile) * self.tiles_x + ui / self.tile;
         let dir = self.dir(u, v);
+        if let Some((obj, axis, sign)) = self.faces[t] {
+            let p = &self.prep[obj];
+            let o = &self.scene.objects[obj];
+            if let crate::scene::Shape::Cuboid { half } = o.shape {
+                let d_local = p.r_object_world * dir;
+                let tt = (sign * half[axis] - p.origin_local[axis]) / d_local[axis];
+                let mut n_local = Vec3::zeros();
+                n_local[axis] = sign;
+                return Some(Hit {
+                    t: tt,
+                    normal: o.t_world_object.rotation * n_local,
+                    object: obj,
+                    p_local: p.origin_local + d_local * tt,
+                    n_local,
+                });
+            }
+        }
         let mut best: Option<Hit> = None;
         if let Some(h) = hint {
             self.scene.test_object(h, &self.prep, &dir, &mut best);
@@ -194,6 +229,11 @@ impl<'a> FrameCaster<'a> {
         self.scene
             .test_object(i, &self.prep, &self.dir(u, v), &mut best);
         best
+    }
+
+    /// Fraction of tiles covered by a single face (diagnostics).
+    pub fn face_tile_fraction(&self) -> f64 {
+        self.faces.iter().filter(|f| f.is_some()).count() as f64 / self.faces.len() as f64
     }
 
     /// Mean number of candidate objects per tile (diagnostics).

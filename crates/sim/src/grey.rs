@@ -104,35 +104,36 @@ impl GreyCamera {
         hit: &Option<Hit>,
         dir: &Vec3,
         light: &Lighting,
-        cache: &mut Option<(usize, f64)>,
+        cache: &mut Option<(usize, f64, f64)>,
     ) -> (f64, u64) {
         let Some(h) = hit else {
             return (0.08 * light.gain, u64::MAX);
         };
         let o = &scene.objects[h.object];
         let (a, key) = o.albedo_at(&h.p_local, &h.n_local);
-        let p = self.t_world_camera.translation.vector + dir * h.t;
-        let inv_len = 1.0 / dir.norm();
-        let lambert = light.ambient
-            + light.overhead * h.normal.dot(&light.to_light).max(0.0)
-            + light.fill * (-h.normal.dot(dir) * inv_len).max(0.0);
-        let uneven = match *cache {
-            Some((obj, val)) if obj == h.object => val,
+        // Illumination (Lambert terms × the lighting field) of a nearby pixel
+        // on the same face is reused: it changes by well under 1 % over the
+        // few pixels a cache entry lives.
+        let face = h.n_local.x * 1.0 + h.n_local.y * 3.0 + h.n_local.z * 9.0;
+        let light_factor = match *cache {
+            Some((obj, f, val)) if obj == h.object && f == face => val,
             _ => {
-                let val = 1.0
+                let p = self.t_world_camera.translation.vector + dir * h.t;
+                let inv_len = 1.0 / dir.norm();
+                let lambert = light.ambient
+                    + light.overhead * h.normal.dot(&light.to_light).max(0.0)
+                    + light.fill * (-h.normal.dot(dir) * inv_len).max(0.0);
+                let uneven = 1.0
                     + light.unevenness
                         * 2.0
                         * (smooth_noise(p * (1.0 / 1.5) + light.pattern_offset) - 0.5);
-                *cache = Some((h.object, val));
+                let val = lambert * light.gain * uneven;
+                *cache = Some((h.object, face, val));
                 val
             }
         };
-        (
-            a * lambert * light.gain * uneven,
-            ((h.object as u64) << 32) | key as u64,
-        )
+        (a * light_factor, ((h.object as u64) << 32) | key as u64)
     }
-
     /// Renders the image; `seed` fixes the sensor noise.
     pub fn render(&self, scene: &Scene, light: &Lighting, seed: u64) -> GreyFrame {
         let k = &self.intrinsics;
@@ -184,21 +185,41 @@ impl GreyCamera {
                     kk != u64::MAX && nb.iter().flatten().all(|&n| n >> 32 == kk >> 32);
                 let label = Some(labels[i] as usize).filter(|&l| l < scene.objects.len());
                 let mut sum = 0.0;
-                for (sx, &sy) in ROOKS.iter().enumerate() {
-                    let (fu, fv) = (
-                        u as f64 - 0.4375 + 0.125 * sx as f64,
-                        v as f64 - 0.4375 + 0.125 * sy as f64,
-                    );
-                    let mut hit = None;
-                    if same_object {
-                        hit = fc.cast_object((kk >> 32) as usize, fu, fv);
+                let mut cache = None;
+                if same_object {
+                    // A print edge (marker cells): 8 rooks, one object to test.
+                    let obj = (kk >> 32) as usize;
+                    for (sx, &sy) in ROOKS.iter().enumerate() {
+                        let (fu, fv) = (
+                            u as f64 - 0.4375 + 0.125 * sx as f64,
+                            v as f64 - 0.4375 + 0.125 * sy as f64,
+                        );
+                        let hit = fc
+                            .cast_object(obj, fu, fv)
+                            .or_else(|| fc.cast_hinted(u, v, fu, fv, label));
+                        sum += self
+                            .shade_cached(scene, &hit, &fc.dir(fu, fv), light, &mut cache)
+                            .0;
                     }
-                    if hit.is_none() {
-                        hit = fc.cast_hinted(u, v, fu, fv, label);
+                    out[i] = sum / ROOKS.len() as f64;
+                } else {
+                    // A silhouette: four rotated-grid samples are enough (marker
+                    // plates carry a white quiet zone, so no marker corner lies on one).
+                    const RGSS: [(f64, f64); 4] = [
+                        (-0.375, -0.125),
+                        (0.125, -0.375),
+                        (0.375, 0.125),
+                        (-0.125, 0.375),
+                    ];
+                    for (du, dv) in RGSS {
+                        let (fu, fv) = (u as f64 + du, v as f64 + dv);
+                        let hit = fc.cast_hinted(u, v, fu, fv, label);
+                        sum += self
+                            .shade_cached(scene, &hit, &fc.dir(fu, fv), light, &mut cache)
+                            .0;
                     }
-                    sum += self.shade(scene, &hit, &fc.dir(fu, fv), light).0;
+                    out[i] = sum / 4.0;
                 }
-                out[i] = sum / ROOKS.len() as f64;
             }
         }
         // Exposure and vignetting in linear light, lens blur, display gamma
@@ -239,32 +260,46 @@ impl GreyCamera {
 
 /// Separable Gaussian blur of σ pixels (radius 3σ, edges clamped), in place.
 fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64) {
-    let r = (3.0 * sigma).ceil() as isize;
-    let mut k: Vec<f64> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+    let r = (3.0 * sigma).ceil() as usize;
+    let mut k: Vec<f64> = (0..=2 * r)
+        .map(|i| {
+            let d = i as f64 - r as f64;
+            (-d * d / (2.0 * sigma * sigma)).exp()
+        })
         .collect();
     let sum: f64 = k.iter().sum();
     k.iter_mut().for_each(|x| *x /= sum);
+    if w <= 2 * r || h <= 2 * r {
+        return;
+    }
+    let clamped = |x: isize, n: usize| x.clamp(0, n as isize - 1) as usize;
     let mut tmp = vec![0.0; buf.len()];
     for y in 0..h {
         let row = &buf[y * w..(y + 1) * w];
+        let out = &mut tmp[y * w..(y + 1) * w];
         for x in 0..w {
-            let mut acc = 0.0;
-            for (j, kv) in k.iter().enumerate() {
-                let xx = (x as isize + j as isize - r).clamp(0, w as isize - 1) as usize;
-                acc += kv * row[xx];
+            if x >= r && x + r < w {
+                // Interior: no clamping, a straight dot product.
+                out[x] = row[x - r..=x + r].iter().zip(&k).map(|(a, b)| a * b).sum();
+            } else {
+                out[x] = k
+                    .iter()
+                    .enumerate()
+                    .map(|(j, kv)| kv * row[clamped(x as isize + j as isize - r as isize, w)])
+                    .sum();
             }
-            tmp[y * w + x] = acc;
         }
     }
     for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (j, kv) in k.iter().enumerate() {
-                let yy = (y as isize + j as isize - r).clamp(0, h as isize - 1) as usize;
-                acc += kv * tmp[yy * w + x];
+        let rows: Vec<usize> = (0..=2 * r)
+            .map(|j| clamped(y as isize + j as isize - r as isize, h) * w)
+            .collect();
+        let out = &mut buf[y * w..(y + 1) * w];
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for (kv, &ro) in k.iter().zip(&rows) {
+            for (o, t) in out.iter_mut().zip(&tmp[ro..ro + w]) {
+                *o += kv * t;
             }
-            buf[y * w + x] = acc;
         }
     }
 }
