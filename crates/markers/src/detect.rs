@@ -28,6 +28,10 @@ pub struct DetectorConfig {
     pub min_contrast: f64,
     /// Sub-pixel refinement of the sides and corners.
     pub refine: bool,
+    /// Markers with a corner closer than this to the image border are
+    /// dropped (OpenCV's `minDistanceToBorder`): a marker cut by the border
+    /// can still decode, but its outer corner lies on the border, not on the marker.
+    pub min_distance_to_border: f64,
 }
 
 impl Default for DetectorConfig {
@@ -42,6 +46,7 @@ impl Default for DetectorConfig {
             error_correction_rate: 0.6,
             min_contrast: 20.0,
             refine: true,
+            min_distance_to_border: 3.0,
         }
     }
 }
@@ -154,7 +159,16 @@ fn decode_all(
         // Rotate so that corner 0 is the printed marker's top-left.
         let mut corners = quad;
         corners.rotate_left(rot);
-        if !corners.iter().all(|c| c[0].is_finite() && c[1].is_finite()) {
+        let (wf, hf) = (img.width() as f64, img.height() as f64);
+        let b = cfg.min_distance_to_border;
+        if !corners.iter().all(|c| {
+            c[0].is_finite()
+                && c[1].is_finite()
+                && c[0] >= b
+                && c[1] >= b
+                && c[0] <= wf - 1.0 - b
+                && c[1] <= hf - 1.0 - b
+        }) {
             continue;
         }
         let m = Marker {

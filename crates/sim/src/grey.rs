@@ -90,12 +90,7 @@ pub struct GreyFrame {
 }
 
 impl GreyCamera {
-    /// Radiance of a hit (before exposure and vignetting).
-    fn shade(&self, scene: &Scene, hit: &Option<Hit>, dir: &Vec3, light: &Lighting) -> (f64, u64) {
-        self.shade_cached(scene, hit, dir, light, &mut None)
-    }
-
-    /// As `shade`; `cache` holds (object, unevenness) of a nearby pixel. The
+    /// Radiance of a hit (before exposure and vignetting); `cache` holds (object, unevenness) of a nearby pixel. The
     /// lighting field varies over metres, so neighbours on the same object
     /// may share it.
     fn shade_cached(

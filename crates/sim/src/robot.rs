@@ -310,7 +310,7 @@ impl SimRobot {
             held: None,
             collided: None,
             inject_slip: false,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0_F00D),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0F_00D0),
             frame_counter: 0,
         }
     }

@@ -514,6 +514,48 @@ impl Scenario {
     }
 }
 
+/// Text of a large warehouse scenario: `racks` racks of `rows` × `columns`
+/// locations in rows of five along aisles, every location with a container
+/// (for scaling benchmarks and fleet-size evaluations). Uses `aruco_6x6_1000`
+/// for enough marker IDs.
+pub fn large_warehouse_toml(racks: usize, rows: usize, columns: usize) -> String {
+    use std::fmt::Write;
+    let lw = 0.36;
+    let rack_w = columns as f64 * lw + 0.1;
+    let per_line = 5usize;
+    let lines = racks.div_ceil(per_line);
+    let fx = per_line as f64 * (rack_w + 1.0) + 2.0;
+    let fy = lines as f64 * 3.2 + 4.0;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "name = \"large warehouse {racks} racks x {} locations\"\ndictionary = \"aruco_6x6_1000\"",
+        rows * columns
+    );
+    let _ = writeln!(
+        s,
+        "[floor]\nsize = [{fx:.2}, {fy:.2}]\n[robot]\nid = \"spot-01\"\nstart = [1.0, 1.0, 90.0]"
+    );
+    let boards: Vec<String> = (0..=rows)
+        .map(|r| format!("{:.2}", 0.4 + 0.4 * r as f64))
+        .collect();
+    let mut next_id = 0u32;
+    for k in 0..racks {
+        let (i, j) = (k % per_line, k / per_line);
+        let x = 1.0 + rack_w / 2.0 + i as f64 * (rack_w + 1.0);
+        let y = 3.0 + j as f64 * 3.2;
+        let _ = writeln!(s, "[[racks]]\nid = \"R{}\"\nmarker_id = {next_id}\nposition = [{x:.3}, {y:.3}]\nboard_heights = [{}]\ncolumns = {columns}\nlocation_width = {lw}\nfirst_location_marker_id = {}", k + 1, boards.join(", "), next_id + 1);
+        next_id += 1 + (rows * columns) as u32;
+        for r in 1..=rows {
+            for c in 1..=columns {
+                let _ = writeln!(s, "[[racks.containers]]\nrow = {r}\ncolumn = {c}\nlabel = \"C-{}-{r}-{c}\"\nsize = [0.24, 0.30, 0.20]", k + 1);
+            }
+        }
+    }
+    let _ = writeln!(s, "[trolley]\nid = \"T1\"\nmarker_id = {next_id}\nposition = [1.5, 1.0]\ntop_height = 0.55\nsize = [0.9, 0.6]\nrows = 2\ncolumns = 3\nslot_pitch = [0.28, 0.30]");
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -568,46 +610,4 @@ mod tests {
             .contains("line 16"));
         assert!(Scenario::parse("name = 1").is_err());
     }
-}
-
-/// Text of a large warehouse scenario: `racks` racks of `rows` × `columns`
-/// locations in rows of five along aisles, every location with a container
-/// (for scaling benchmarks and fleet-size evaluations). Uses `aruco_6x6_1000`
-/// for enough marker IDs.
-pub fn large_warehouse_toml(racks: usize, rows: usize, columns: usize) -> String {
-    use std::fmt::Write;
-    let lw = 0.36;
-    let rack_w = columns as f64 * lw + 0.1;
-    let per_line = 5usize;
-    let lines = racks.div_ceil(per_line);
-    let fx = per_line as f64 * (rack_w + 1.0) + 2.0;
-    let fy = lines as f64 * 3.2 + 4.0;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "name = \"large warehouse {racks} racks x {} locations\"\ndictionary = \"aruco_6x6_1000\"",
-        rows * columns
-    );
-    let _ = writeln!(
-        s,
-        "[floor]\nsize = [{fx:.2}, {fy:.2}]\n[robot]\nid = \"spot-01\"\nstart = [1.0, 1.0, 90.0]"
-    );
-    let boards: Vec<String> = (0..=rows)
-        .map(|r| format!("{:.2}", 0.4 + 0.4 * r as f64))
-        .collect();
-    let mut next_id = 0u32;
-    for k in 0..racks {
-        let (i, j) = (k % per_line, k / per_line);
-        let x = 1.0 + rack_w / 2.0 + i as f64 * (rack_w + 1.0);
-        let y = 3.0 + j as f64 * 3.2;
-        let _ = writeln!(s, "[[racks]]\nid = \"R{}\"\nmarker_id = {next_id}\nposition = [{x:.3}, {y:.3}]\nboard_heights = [{}]\ncolumns = {columns}\nlocation_width = {lw}\nfirst_location_marker_id = {}", k + 1, boards.join(", "), next_id + 1);
-        next_id += 1 + (rows * columns) as u32;
-        for r in 1..=rows {
-            for c in 1..=columns {
-                let _ = writeln!(s, "[[racks.containers]]\nrow = {r}\ncolumn = {c}\nlabel = \"C-{}-{r}-{c}\"\nsize = [0.24, 0.30, 0.20]", k + 1);
-            }
-        }
-    }
-    let _ = writeln!(s, "[trolley]\nid = \"T1\"\nmarker_id = {next_id}\nposition = [1.5, 1.0]\ntop_height = 0.55\nsize = [0.9, 0.6]\nrows = 2\ncolumns = 3\nslot_pitch = [0.28, 0.30]");
-    s
 }

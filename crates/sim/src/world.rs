@@ -300,7 +300,7 @@ fn front_marker_pose(t_world_parent: &Pose, x: f64, y: f64, z: f64) -> Pose {
 impl World {
     /// Builds the world of `scenario` with the variation of `seed`.
     pub fn new(scenario: &Scenario, seed: u64) -> Self {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0F_3A12);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x005E_ED0F_3A12);
         let mut uni = move |lo: f64, hi: f64| if hi > lo { rng.gen_range(lo..hi) } else { lo };
         let dictionary = Dictionary::by_name(scenario.dictionary.get_ref())
             .expect("scenario validated: dictionary exists");
