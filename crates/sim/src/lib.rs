@@ -10,6 +10,7 @@
 mod bvh;
 mod camera;
 mod caster;
+pub mod driver;
 pub mod export;
 mod grey;
 pub mod marker_images;
@@ -24,6 +25,7 @@ pub mod world;
 pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
 pub use caster::FrameCaster;
+pub use driver::{Faults, SimDriver};
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
 pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO};

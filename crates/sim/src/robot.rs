@@ -632,7 +632,30 @@ impl SimRobot {
 
     /// Renders a depth camera (stereo on the body, ToF on the hand).
     pub fn render_depth(&mut self, world: &World, name: &str) -> Option<DepthFrame> {
-        let cam = self.camera(name)?.clone();
+        self.render_depth_decimated(world, name, 1)
+    }
+
+    /// Renders a depth camera at 1/`decimate` of its resolution per axis
+    /// (same field of view and noise model), for cheap monitoring.
+    pub fn render_depth_decimated(
+        &mut self,
+        world: &World,
+        name: &str,
+        decimate: u32,
+    ) -> Option<DepthFrame> {
+        let mut cam = self.camera(name)?.clone();
+        if decimate > 1 {
+            let f = decimate as f64;
+            let k = cam.intrinsics;
+            cam.intrinsics = PinholeIntrinsics {
+                fx: k.fx / f,
+                fy: k.fy / f,
+                cx: (k.cx + 0.5) / f - 0.5,
+                cy: (k.cy + 0.5) / f - 0.5,
+                width: (k.width / decimate).max(1),
+                height: (k.height / decimate).max(1),
+            };
+        }
         let seed = self.next_seed(world);
         let t = self.t_world_camera(&cam);
         match cam.kind {

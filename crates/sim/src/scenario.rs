@@ -206,6 +206,9 @@ pub struct PersonSpec {
     /// Time the walk starts (before it the person is not in the warehouse), seconds.
     #[serde(default)]
     pub start_s: f64,
+    /// Time the person leaves the warehouse, seconds (never when absent).
+    #[serde(default)]
+    pub end_s: Option<f64>,
 }
 
 fn default_speed() -> f64 {

@@ -185,6 +185,8 @@ pub struct Person {
     pub speed: f64,
     /// Start of the walk, seconds.
     pub start_s: f64,
+    /// When the person leaves, seconds.
+    pub end_s: f64,
     /// Scene objects (legs, torso, arms, head) and their offsets in the person frame.
     parts: Vec<(usize, Pose)>,
 }
@@ -192,7 +194,7 @@ pub struct Person {
 impl Person {
     /// Position (x, y) and heading at time `t`, or `None` before the walk starts.
     pub fn pose_at(&self, t: f64) -> Option<(f64, f64, f64)> {
-        if t < self.start_s {
+        if t < self.start_s || t >= self.end_s {
             return None;
         }
         let seg: Vec<f64> = self
@@ -229,6 +231,47 @@ impl Person {
         }
         None
     }
+}
+
+/// Adds a person's body parts (legs, arms, torso, head) as dynamic objects;
+/// returns them with their offsets in the person frame (x forward, z up).
+fn person_parts(scene: &mut Scene, cloth: f64, trousers: f64) -> Vec<(usize, Pose)> {
+    let mut parts = Vec::new();
+    let mut part = |scene: &mut Scene, o: Object, offset: Pose| {
+        let i = scene.add_dynamic(o);
+        parts.push((i, offset));
+    };
+    for side in [-1.0, 1.0] {
+        part(
+            scene,
+            Object::upright_cylinder(Vec3::zeros(), 0.075, 0.85, ObjectKind::Person)
+                .with_albedo(trousers),
+            Pose::translation(0.0, side * 0.1, 0.425),
+        );
+        part(
+            scene,
+            Object::upright_cylinder(Vec3::zeros(), 0.045, 0.6, ObjectKind::Person)
+                .with_albedo(cloth),
+            Pose::translation(0.0, side * 0.23, 1.15),
+        );
+    }
+    part(
+        scene,
+        Object::cuboid(
+            Vec3::zeros(),
+            0.0,
+            Vec3::new(0.24, 0.38, 0.6),
+            ObjectKind::Person,
+        )
+        .with_albedo(cloth),
+        Pose::translation(0.0, 0.0, 1.15),
+    );
+    part(
+        scene,
+        Object::sphere(Vec3::zeros(), 0.11, ObjectKind::Person).with_albedo(0.55),
+        Pose::translation(0.0, 0.0, 1.6),
+    );
+    parts
 }
 
 /// An oriented rectangle on the floor that the base must not enter.
@@ -683,45 +726,12 @@ impl World {
             let p = p.get_ref();
             let cloth = uni(0.15, 0.6);
             let trousers = uni(0.1, 0.4);
-            let mut parts = Vec::new();
-            let mut part = |scene: &mut Scene, o: Object, offset: Pose| {
-                let i = scene.add_dynamic(o);
-                parts.push((i, offset));
-            };
-            for side in [-1.0, 1.0] {
-                part(
-                    &mut scene,
-                    Object::upright_cylinder(Vec3::zeros(), 0.075, 0.85, ObjectKind::Person)
-                        .with_albedo(trousers),
-                    Pose::translation(0.0, side * 0.1, 0.425),
-                );
-                part(
-                    &mut scene,
-                    Object::upright_cylinder(Vec3::zeros(), 0.045, 0.6, ObjectKind::Person)
-                        .with_albedo(cloth),
-                    Pose::translation(0.0, side * 0.23, 1.15),
-                );
-            }
-            part(
-                &mut scene,
-                Object::cuboid(
-                    Vec3::zeros(),
-                    0.0,
-                    Vec3::new(0.24, 0.38, 0.6),
-                    ObjectKind::Person,
-                )
-                .with_albedo(cloth),
-                Pose::translation(0.0, 0.0, 1.15),
-            );
-            part(
-                &mut scene,
-                Object::sphere(Vec3::zeros(), 0.11, ObjectKind::Person).with_albedo(0.55),
-                Pose::translation(0.0, 0.0, 1.6),
-            );
+            let parts = person_parts(&mut scene, cloth, trousers);
             people.push(Person {
                 path: p.path.clone(),
                 speed: p.speed,
                 start_s: p.start_s,
+                end_s: p.end_s.unwrap_or(f64::INFINITY),
                 parts,
             });
         }
@@ -748,6 +758,20 @@ impl World {
         };
         world.set_time(0.0);
         world
+    }
+
+    /// Adds a person who stands at (x, y) facing `heading` from `from` to `to`
+    /// seconds (fault tests: someone in the robot's way).
+    pub fn add_standing_person(&mut self, x: f64, y: f64, from: f64, to: f64) {
+        let parts = person_parts(&mut self.scene, 0.3, 0.2);
+        self.people.push(Person {
+            path: vec![[x, y], [x + 1e-3, y]],
+            speed: 1e-6,
+            start_s: from,
+            end_s: to,
+            parts,
+        });
+        self.set_time(self.time);
     }
 
     /// Moves the people to where they are at time `t` (seconds).
