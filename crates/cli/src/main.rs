@@ -1,8 +1,11 @@
 //! `kitpick`: the command-line front end of the kitting system.
 
 mod args;
+mod demo_cmd;
+mod journal_cmd;
 mod locate_cmd;
 mod markers_cmd;
+mod report;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -44,8 +47,18 @@ enum Command {
     /// pixel convention (centre of the top-left pixel = 0,0). Exit codes:
     /// 0 done (also when nothing was found), 2 bad input.
     Markers(markers_cmd::MarkersArgs),
-    /// Write simulator outputs (synthetic marker images with ground truth).
+    /// Write simulator outputs: renders of the warehouse, scenario files, synthetic marker images.
     Sim(sim_cmd::SimArgs),
+    /// Run a whole simulated kitting order: navigate, align, localize, pick,
+    /// place, with retries, the safety layer and the journal.
+    ///
+    /// Writes DIR/journal.sqlite, DIR/evidence/ and DIR/report.html. Exit
+    /// codes: 0 the kit is complete, 1 a line failed twice, 2 bad input.
+    Demo(demo_cmd::DemoArgs),
+    /// As `demo`, for a given scenario and order.
+    Run(demo_cmd::DemoArgs),
+    /// Verify or show a journal.
+    Journal(journal_cmd::JournalArgs),
 }
 
 fn main() -> ExitCode {
@@ -62,5 +75,14 @@ fn main() -> ExitCode {
         Command::Locate(args) => locate_cmd::run(args),
         Command::Markers(args) => markers_cmd::run(args),
         Command::Sim(args) => sim_cmd::run(args),
+        Command::Demo(args) => demo_cmd::run(args),
+        Command::Run(args) => {
+            if args.scenario.is_none() || args.order.is_none() {
+                eprintln!("kitpick run: --scenario FILE and --order FILE are required (kitpick demo runs the defaults)");
+                return ExitCode::from(2);
+            }
+            demo_cmd::run(args)
+        }
+        Command::Journal(args) => journal_cmd::run(args),
     }
 }

@@ -276,7 +276,7 @@ pub struct SimRobot {
 
 /// The hand's stowed pose in the base frame (folded over the body, looking forward).
 pub fn stow_pose() -> Pose {
-    Pose::translation(0.45, 0.0, 0.62)
+    Pose::translation(0.0, 0.0, 0.8)
 }
 
 fn planar(x: f64, y: f64, yaw: f64) -> Pose {
@@ -644,6 +644,7 @@ impl SimRobot {
         decimate: u32,
     ) -> Option<DepthFrame> {
         let mut cam = self.camera(name)?.clone();
+        let full_focal = cam.intrinsics.fx;
         if decimate > 1 {
             let f = decimate as f64;
             let k = cam.intrinsics;
@@ -663,7 +664,10 @@ impl SimRobot {
                 StereoCamera {
                     intrinsics: cam.intrinsics,
                     t_world_camera: t,
-                    noise: StereoNoise::default(),
+                    noise: StereoNoise {
+                        matcher_focal: Some(full_focal),
+                        ..StereoNoise::default()
+                    },
                 }
                 .render(&world.scene, seed),
             ),

@@ -27,6 +27,9 @@ pub struct StereoNoise {
     pub grazing_cos: f64,
     /// Measurable range, metres.
     pub range: (f64, f64),
+    /// Focal length (pixels) the disparity is matched at, when the frame is
+    /// a decimated copy of a finer matcher output (`None`: the frame's own).
+    pub matcher_focal: Option<f64>,
 }
 
 impl Default for StereoNoise {
@@ -38,6 +41,7 @@ impl Default for StereoNoise {
             untextured_holes: 0.35,
             grazing_cos: 0.15,
             range: (0.2, 6.0),
+            matcher_focal: None,
         }
     }
 }
@@ -84,7 +88,7 @@ impl StereoCamera {
                 keep[i] = cos >= nz.grazing_cos && !untextured;
             }
         }
-        let f = k.fx;
+        let f = nz.matcher_focal.unwrap_or(k.fx);
         let unit = Normal::new(0.0, 1.0).expect("unit normal");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut pts = vec![[f32::NAN; 3]; w * h];

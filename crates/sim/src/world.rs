@@ -865,7 +865,7 @@ mod tests {
         assert!(w.people_positions().is_empty(), "nobody before start_s");
         w.set_time(21.0);
         let p = w.people_positions()[0];
-        assert!((p[0] - (7.5 - 1.2)).abs() < 1e-9 && (p[1] - 1.2).abs() < 1e-9);
+        assert!((p[0] - (7.5 - 1.2)).abs() < 1e-9 && (p[1] - 0.9).abs() < 1e-9);
         // The person is hit by a ray through their torso.
         let hit = w
             .scene

@@ -144,12 +144,12 @@ fn renders_are_deterministic_per_seed() {
 fn a_person_walking_by_is_seen_by_the_body_cameras_at_the_right_distance() {
     let world_scenario = Scenario::default_scenario();
     let mut world = World::new(&world_scenario, 1);
-    // The default person walks along y = 1.2 from x = 7.5, starting at 20 s.
+    // The default person walks along y = 0.9 from x = 7.5, starting at 20 s.
     world.set_time(20.0 + 1.5 / 1.2);
     let p = world.people_positions()[0];
     assert!((p[0] - 6.0).abs() < 1e-9);
     // Robot 2 m west of them, facing east: they are in front.
-    let mut robot = SimRobot::new(4.0, 1.2, 0.0, 1);
+    let mut robot = SimRobot::new(4.0, 0.9, 0.0, 1);
     robot.t_base_hand = kitpick_sim::robot::stow_pose();
     let mut seen = 0;
     for cam in ["frontleft", "frontright"] {

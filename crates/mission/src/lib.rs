@@ -1,0 +1,16 @@
+//! kitpick's kitting mission on top of the robot interface: orders and
+//! their validation against the site map, point-to-point planning, the
+//! study's behaviours with one retry each, the safety layer alongside every
+//! motion, and a GMP journal record for every step.
+
+pub mod mission;
+pub mod order;
+pub mod plan;
+pub mod site;
+
+pub use mission::{
+    progress_from_journal, KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig,
+    OnFailure, Reason,
+};
+pub use order::{Order, OrderLine};
+pub use site::SiteMap;

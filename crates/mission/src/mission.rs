@@ -1,0 +1,1338 @@
+//! The kitting mission: the study's sequence of objectives per order line —
+//! navigate to the rack by its marker, align to the shelf location, localize
+//! the container, pick it, navigate to the trolley, place it in its slot —
+//! each with its own success check, one retry from the last good point, a
+//! reason code on the second failure, the safety layer running alongside
+//! every motion, and a journal record for every step.
+
+use crate::order::{Order, OrderLine};
+use crate::plan::Planner;
+use crate::site::{SiteMap, SiteRack};
+use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
+use kitpick_journal::{EvidenceRef, Journal, NewRecord};
+use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector};
+use kitpick_perception::{locate, LocateConfig};
+use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
+use kitpick_safety::{SafetyMonitor, SceneContext};
+use nalgebra::{Translation3, UnitQuaternion};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+/// Why an objective failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum Reason {
+    /// No path to the goal around the known obstacles.
+    NoPath,
+    /// The base did not reach its goal in time.
+    NavigationTimeout,
+    /// The base ran into something.
+    Collision,
+    /// The rack or trolley marker was not seen.
+    MarkerNotFound,
+    /// The shelf-location marker was not seen in the overview.
+    LocationMarkerNotFound,
+    /// The final pose in front of a marker was out of tolerance.
+    AlignmentOutOfTolerance,
+    /// A hand pose was out of reach.
+    OutOfReach,
+    /// The hand depth frame gave no container.
+    LocalizationFailed,
+    /// The container was found with too little confidence.
+    LocalizationLowConfidence,
+    /// The container found does not match the expected one (size, place).
+    LocalizationImplausible,
+    /// The gripper closed on nothing.
+    GraspMissed,
+    /// The gripper closed with too little force (the lip sits on the jaw tips).
+    GraspWeak,
+    /// The container slipped out while lifting or carrying.
+    GraspSlipped,
+    /// After placing, the slot did not show the container.
+    PlaceNotVerified,
+    /// The container was not in the gripper when it was to be placed.
+    ContainerLost,
+    /// A person stayed inside the protective distance too long.
+    SafetyTimeout,
+}
+
+impl Reason {
+    /// The reason code as written to the journal.
+    pub fn code(self) -> String {
+        serde_json::to_value(self)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default()
+    }
+}
+
+/// A failed objective.
+#[derive(Debug, Clone)]
+pub struct Failure {
+    /// Step that failed.
+    pub step: &'static str,
+    /// Reason code.
+    pub reason: Reason,
+    /// Details for people.
+    pub detail: String,
+}
+
+fn fail<T>(step: &'static str, reason: Reason, detail: impl Into<String>) -> Result<T, Failure> {
+    Err(Failure {
+        step,
+        reason,
+        detail: detail.into(),
+    })
+}
+
+/// What to do after a line failed twice.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnFailure {
+    /// Go on with the next line (the kit is marked incomplete).
+    Continue,
+    /// Stop the order.
+    Stop,
+}
+
+/// Mission settings.
+#[derive(Debug, Clone)]
+pub struct MissionConfig {
+    /// Control and safety tick, seconds.
+    pub tick: f64,
+    /// Attempts per objective (the study: one retry).
+    pub attempts: u32,
+    /// After a line failed.
+    pub on_failure: OnFailure,
+    /// Base stand-off in front of rack and trolley markers, metres.
+    pub standoff: f64,
+    /// Hand camera distance in front of the location marker, metres.
+    pub hand_standoff: f64,
+    /// Hand camera height above the board for localization, metres.
+    pub localize_lift: f64,
+    /// Gripper force, newtons.
+    pub grasp_force: f64,
+    /// Lowest accepted localization confidence.
+    pub min_confidence: f64,
+    /// Base speed far from goals, m/s.
+    pub cruise_speed: f64,
+    /// Longest protective stop before the line is given up, seconds.
+    pub max_stop: f64,
+    /// Store evidence images and frames in the journal.
+    pub evidence: bool,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        Self {
+            tick: 0.1,
+            attempts: 2,
+            on_failure: OnFailure::Continue,
+            standoff: 1.0,
+            hand_standoff: 0.3,
+            localize_lift: 0.12,
+            grasp_force: 40.0,
+            min_confidence: 0.5,
+            cruise_speed: 0.8,
+            max_stop: 300.0,
+            evidence: true,
+        }
+    }
+}
+
+/// The outcome of one order line.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct LineOutcome {
+    /// Line number, 1-based.
+    pub line: u32,
+    /// Container label.
+    pub label: String,
+    /// Placed and verified.
+    pub ok: bool,
+    /// Step that failed twice.
+    pub failed_step: Option<String>,
+    /// Reason code of the failure.
+    pub reason: Option<String>,
+    /// Retries used.
+    pub retries: u32,
+    /// Protective stops during the line.
+    pub safety_stops: u32,
+    /// Localization error against simulator ground truth, millimetres.
+    pub translation_error_mm: Option<f64>,
+    /// Localization orientation error, degrees.
+    pub orientation_error_deg: Option<f64>,
+    /// Gripper force at the grasp, newtons.
+    pub grasp_force: Option<f64>,
+    /// Failures on the way (step, reason), also those that a retry fixed.
+    pub failures: Vec<(String, String)>,
+    /// Simulated time the line took, seconds.
+    pub duration_s: f64,
+    /// Evidence files (names in the evidence folder).
+    pub evidence: Vec<String>,
+}
+
+/// The outcome of an order.
+#[derive(Debug, Clone, Serialize)]
+pub struct KitOutcome {
+    /// Order ID.
+    pub order_id: String,
+    /// Per line.
+    pub lines: Vec<LineOutcome>,
+    /// Every line placed.
+    pub complete: bool,
+    /// Protective stops in total.
+    pub safety_stops: u32,
+    /// Robot time at the end, seconds.
+    pub end_time_s: f64,
+}
+
+/// How far a line got before a restart (from the journal).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LineProgress {
+    /// Nothing done that changes the world.
+    NotStarted,
+    /// The container was picked and is (or should be) in the gripper.
+    Picked,
+    /// The container was placed and verified.
+    Placed,
+    /// The line has its outcome.
+    Done,
+}
+
+/// Line progress per line number from an order's journal records.
+pub fn progress_from_journal(
+    records: &[kitpick_journal::Record],
+) -> std::collections::HashMap<u32, LineProgress> {
+    let mut m = std::collections::HashMap::new();
+    for r in records {
+        let Some(l) = r.line else { continue };
+        let e = m.entry(l).or_insert(LineProgress::NotStarted);
+        match r.kind.as_str() {
+            "line_outcome" => *e = LineProgress::Done,
+            "step" if r.payload["ok"] == true => match r.payload["step"].as_str() {
+                Some("pick") if *e == LineProgress::NotStarted => *e = LineProgress::Picked,
+                Some("place") if *e != LineProgress::Done => *e = LineProgress::Placed,
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+    m
+}
+
+/// A marker measurement in the odometry frame.
+#[derive(Debug, Clone, Copy)]
+struct MarkerFix {
+    /// Marker centre.
+    pos: Vec3,
+    /// Horizontal unit normal out of the marker (towards the robot).
+    normal: Vec3,
+}
+
+impl MarkerFix {
+    /// The x axis of the rack/trolley frame (to the right seen from the front).
+    fn right(&self) -> Vec3 {
+        (-self.normal).cross(&Vec3::z())
+    }
+}
+
+fn planar(x: f64, y: f64, yaw: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::new(x, y, 0.0),
+        UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+    )
+}
+
+fn wrap(a: f64) -> f64 {
+    let mut a = a % std::f64::consts::TAU;
+    if a > std::f64::consts::PI {
+        a -= std::f64::consts::TAU;
+    }
+    if a < -std::f64::consts::PI {
+        a += std::f64::consts::TAU;
+    }
+    a
+}
+
+/// Hand axes of a grasp: hand x along the grasp z (into the container),
+/// hand z up (grasp −y).
+fn hand_at_grasp(t_base_grasp: &Pose) -> Pose {
+    t_base_grasp * pose_from_axes(Vec3::z(), -Vec3::x(), -Vec3::y(), Vec3::zeros())
+}
+
+/// Level hand pose at `p` (base frame) facing the horizontal direction `fwd` (base frame).
+fn level_hand(p: Vec3, fwd: Vec3) -> Pose {
+    let x = Vec3::new(fwd.x, fwd.y, 0.0).normalize();
+    let y = Vec3::z().cross(&x);
+    pose_from_axes(x, y, Vec3::z(), p)
+}
+
+/// A callback that receives one line per step.
+type ProgressFn<'a> = Box<dyn FnMut(&str) + 'a>;
+
+/// The mission over one robot.
+pub struct Mission<'a> {
+    robot: &'a mut dyn Robot,
+    site: &'a SiteMap,
+    /// Settings.
+    pub cfg: MissionConfig,
+    journal: Option<&'a mut Journal>,
+    safety: SafetyMonitor,
+    footprints: Vec<([f64; 2], f64, [f64; 2])>,
+    dict: Dictionary,
+    detector: MarkerDetector,
+    planner: Planner,
+    locate_cfg: LocateConfig,
+    last_check: f64,
+    safety_stops: u32,
+    /// Time spent in protective stops (not counted against step time-outs).
+    stopped_time: f64,
+    order_id: String,
+    line: Option<u32>,
+    t_hand_camera: Option<Pose>,
+    /// Size of the container in the gripper, if any.
+    carrying: Option<[f64; 3]>,
+    progress: Option<ProgressFn<'a>>,
+    line_evidence: Vec<String>,
+}
+
+impl<'a> Mission<'a> {
+    /// A mission for `robot` at `site`, journaling into `journal` when given.
+    pub fn new(
+        robot: &'a mut dyn Robot,
+        site: &'a SiteMap,
+        cfg: MissionConfig,
+        journal: Option<&'a mut Journal>,
+        safety: SafetyMonitor,
+    ) -> Result<Self, String> {
+        let dict = Dictionary::by_name(&site.dictionary)
+            .ok_or_else(|| format!("unknown marker dictionary {:?}", site.dictionary))?;
+        let planner = Planner::new(site.floor, &site.footprints, 0.62);
+        let footprints = site
+            .footprints
+            .iter()
+            .map(|f| (f.center, f.yaw, f.half))
+            .collect();
+        Ok(Self {
+            robot,
+            site,
+            cfg,
+            journal,
+            safety,
+            footprints,
+            dict,
+            detector: MarkerDetector::default(),
+            planner,
+            locate_cfg: LocateConfig::default(),
+            last_check: f64::NEG_INFINITY,
+            safety_stops: 0,
+            stopped_time: 0.0,
+            order_id: String::new(),
+            line: None,
+            t_hand_camera: None,
+            carrying: None,
+            progress: None,
+            line_evidence: Vec::new(),
+        })
+    }
+
+    /// Calls `f` with a one-line description of every step as it happens.
+    pub fn on_progress(&mut self, f: impl FnMut(&str) + 'a) {
+        self.progress = Some(Box::new(f));
+    }
+
+    fn say(&mut self, msg: &str) {
+        if let Some(p) = self.progress.as_mut() {
+            p(msg);
+        }
+    }
+
+    fn record(
+        &mut self,
+        kind: &str,
+        payload: Value,
+        evidence: Vec<EvidenceRef>,
+    ) -> Result<(), String> {
+        let (order, line) = (self.order_id.clone(), self.line);
+        if let Some(j) = self.journal.as_deref_mut() {
+            let mut payload = payload;
+            payload["robot_time_s"] = json!(self.robot.now());
+            j.append(NewRecord {
+                order_id: Some(order),
+                line,
+                kind: kind.into(),
+                payload,
+                evidence,
+            })
+            .map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+
+    fn evidence_png(&mut self, img: &image::GrayImage, role: &str) -> Vec<EvidenceRef> {
+        if !self.cfg.evidence {
+            return vec![];
+        }
+        let Some(j) = self.journal.as_deref() else {
+            return vec![];
+        };
+        let mut buf = std::io::Cursor::new(Vec::new());
+        if img.write_to(&mut buf, image::ImageFormat::Png).is_err() {
+            return vec![];
+        }
+        match j.store_evidence(buf.get_ref(), "png", role) {
+            Ok(e) => {
+                self.line_evidence.push(e.file.clone());
+                vec![e]
+            }
+            Err(_) => vec![],
+        }
+    }
+
+    fn ctx(&self) -> SceneContext {
+        // The container in the gripper hangs in front of the body cameras:
+        // tell the detector where it is (hand frame: it extends forward and down).
+        let mut own_load = Vec::new();
+        if let (true, Some(size)) = (self.robot.gripper().holding, self.carrying) {
+            let h = self.robot.hand_pose();
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for &x in &[-0.08, size[1] + 0.08] {
+                for &y in &[-(size[0] / 2.0 + 0.08), size[0] / 2.0 + 0.08] {
+                    for &z in &[-(size[2] + 0.08), 0.08] {
+                        let p = h * nalgebra::Point3::new(x, y, z);
+                        for k in 0..3 {
+                            lo[k] = lo[k].min(p[k]);
+                            hi[k] = hi[k].max(p[k]);
+                        }
+                    }
+                }
+            }
+            own_load.push((lo, hi));
+        }
+        SceneContext {
+            static_footprints: self.footprints.clone(),
+            t_odom_base: self.robot.odometry(),
+            own_load,
+        }
+    }
+
+    /// Lets time pass for one control tick and runs the safety check when due.
+    /// Returns `Ok(true)` when a protective stop happened (the caller re-commands).
+    fn tick(&mut self, dt: f64) -> Result<bool, Failure> {
+        self.robot.wait(dt);
+        if let Some(f) = self.robot.state().fault {
+            return fail("drive", Reason::Collision, f);
+        }
+        let now = self.robot.now();
+        if now - self.last_check < self.safety.config.check_period - 1e-9 {
+            return Ok(false);
+        }
+        self.last_check = now;
+        let ctx = self.ctx();
+        let r = self.safety.check(self.robot, &ctx);
+        if !r.unsafe_now {
+            return Ok(false);
+        }
+        // Protective stop: at once, then wait until clear for the clear time.
+        self.robot.stop();
+        self.safety_stops += 1;
+        let stopped_at = now;
+        self.say(&format!("  ⛔ safety stop: {}", r.reason));
+        let _ = self.record("safety_stop", json!({"camera": r.camera, "distance_m": r.nearest, "reason": r.reason, "protective_distance_m": self.safety.config.protective_distance}), vec![]);
+        let mut clear_since: Option<f64> = None;
+        loop {
+            self.robot.wait(self.safety.config.check_period);
+            let t = self.robot.now();
+            let ctx = self.ctx();
+            let r2 = self.safety.check(self.robot, &ctx);
+            if r2.unsafe_now {
+                clear_since = None;
+            } else if t - *clear_since.get_or_insert(t) >= self.safety.config.clear_time {
+                break;
+            }
+            if t - stopped_at > self.cfg.max_stop {
+                let _ = self.record(
+                    "safety_timeout",
+                    json!({"stopped_for_s": t - stopped_at, "reason": r2.reason}),
+                    vec![],
+                );
+                return fail(
+                    "safety",
+                    Reason::SafetyTimeout,
+                    format!("stopped {:.0} s: {}", t - stopped_at, r2.reason),
+                );
+            }
+        }
+        self.last_check = self.robot.now();
+        let stopped_for = self.robot.now() - stopped_at;
+        self.stopped_time += stopped_for;
+        self.say(&format!("  ▶ resumed after {stopped_for:.1} s"));
+        let _ = self.record(
+            "safety_resume",
+            json!({"stopped_for_s": stopped_for}),
+            vec![],
+        );
+        Ok(true)
+    }
+
+    fn odom(&self) -> [f64; 3] {
+        self.robot.odometry()
+    }
+
+    fn t_odom_base(&self) -> Pose {
+        let o = self.odom();
+        planar(o[0], o[1], o[2])
+    }
+
+    /// Drives the base to (x, y, yaw) in the odometry frame.
+    fn drive_to(&mut self, goal: [f64; 3], tol: f64, max_speed: f64) -> Result<(), Failure> {
+        let t0 = self.robot.now() - self.stopped_time;
+        loop {
+            let o = self.odom();
+            let (dx, dy) = (goal[0] - o[0], goal[1] - o[1]);
+            let (c, s) = (o[2].cos(), o[2].sin());
+            let (ex, ey) = (c * dx + s * dy, -s * dx + c * dy);
+            let eyaw = wrap(goal[2] - o[2]);
+            let dist = ex.hypot(ey);
+            if dist < tol && eyaw.abs() < 0.01 {
+                self.robot.command_base_velocity(0.0, 0.0, 0.0);
+                // Let the base come to rest.
+                for _ in 0..10 {
+                    let v = self.robot.state().velocity;
+                    if v.iter().all(|x| x.abs() < 1e-3) {
+                        break;
+                    }
+                    self.tick(self.cfg.tick)?;
+                }
+                return Ok(());
+            }
+            // Slow down near the goal (the base brakes at 1 m/s²).
+            let speed = (0.9 * dist + 0.03).min(max_speed);
+            let k = if dist > 1e-9 { speed / dist } else { 0.0 };
+            let wz = (2.0 * eyaw).clamp(-0.8, 0.8);
+            self.robot.command_base_velocity(ex * k, ey * k, wz);
+            self.tick(self.cfg.tick)?;
+            if self.robot.now() - self.stopped_time - t0 > 90.0 {
+                self.robot.command_base_velocity(0.0, 0.0, 0.0);
+                return fail(
+                    "drive",
+                    Reason::NavigationTimeout,
+                    format!("{dist:.2} m short of the goal after 90 s"),
+                );
+            }
+        }
+    }
+
+    /// Follows a planned path to `goal`, heading along the path, arriving with the goal yaw.
+    fn go_to(&mut self, goal: [f64; 3]) -> Result<(), Failure> {
+        let o = self.odom();
+        let path = self
+            .planner
+            .plan([o[0], o[1]], [goal[0], goal[1]])
+            .ok_or(Failure {
+                step: "drive",
+                reason: Reason::NoPath,
+                detail: format!("no path to ({:.2}, {:.2})", goal[0], goal[1]),
+            })?;
+        for w in path.iter().skip(1).take(path.len().saturating_sub(2)) {
+            let o = self.odom();
+            let heading = (w[1] - o[1]).atan2(w[0] - o[0]);
+            self.drive_to([o[0], o[1], heading], 0.05, 0.0)?;
+            self.drive_to([w[0], w[1], heading], 0.12, self.cfg.cruise_speed)?;
+        }
+        let o = self.odom();
+        if (goal[0] - o[0]).hypot(goal[1] - o[1]) > 0.3 {
+            let heading = (goal[1] - o[1]).atan2(goal[0] - o[0]);
+            self.drive_to([o[0], o[1], heading], 0.05, 0.0)?;
+        }
+        self.drive_to(goal, 0.02, self.cfg.cruise_speed)
+    }
+
+    /// Moves the hand along a straight line (re-commanding after a protective stop).
+    fn move_hand(&mut self, target: Pose) -> Result<(), Failure> {
+        self.robot.command_hand(target, 0.02).map_err(|e| Failure {
+            step: "arm",
+            reason: Reason::OutOfReach,
+            detail: e.to_string(),
+        })?;
+        let t0 = self.robot.now() - self.stopped_time;
+        loop {
+            let here = self.robot.hand_pose();
+            let reached = translation_error(&here, &target) < 1e-3
+                && orientation_error(&here, &target) < 0.01;
+            if !self.robot.arm_moving() && reached {
+                return Ok(());
+            }
+            if self.tick(self.cfg.tick)? || (!self.robot.arm_moving() && !reached) {
+                self.robot.command_hand(target, 0.02).map_err(|e| Failure {
+                    step: "arm",
+                    reason: Reason::OutOfReach,
+                    detail: e.to_string(),
+                })?;
+            }
+            if self.robot.now() - self.stopped_time - t0 > 30.0 {
+                return fail(
+                    "arm",
+                    Reason::OutOfReach,
+                    "hand did not reach its target in 30 s",
+                );
+            }
+        }
+    }
+
+    fn hand_camera(&mut self) -> Result<Pose, Failure> {
+        if let Some(t) = self.t_hand_camera {
+            return Ok(t);
+        }
+        match self.robot.capture(CameraId::Hand, Capture::Depth) {
+            Ok(Frame::Depth(d)) => {
+                let t = self.robot.hand_pose().inverse() * d.t_base_camera;
+                self.t_hand_camera = Some(t);
+                Ok(t)
+            }
+            _ => fail(
+                "arm",
+                Reason::LocalizationFailed,
+                "hand camera gives no frames",
+            ),
+        }
+    }
+
+    /// Hand pose (base frame) putting the hand camera at `p_odom` looking along `fwd_odom` (pitched by its z).
+    fn hand_for_camera(&mut self, p_odom: Vec3, fwd_odom: Vec3) -> Result<Pose, Failure> {
+        let t_hand_camera = self.hand_camera()?;
+        let t_base_odom = self.t_odom_base().inverse();
+        let p = t_base_odom * nalgebra::Point3::from(p_odom);
+        let f = (t_base_odom.rotation * fwd_odom).normalize();
+        let right = f.cross(&Vec3::z()).normalize();
+        let down = f.cross(&right);
+        let t_base_camera = pose_from_axes(right, down, f, p.coords);
+        Ok(t_base_camera * t_hand_camera.inverse())
+    }
+
+    fn grey(&mut self, cam: CameraId) -> Option<GreyFrame> {
+        match self.robot.capture(cam, Capture::Grey) {
+            Ok(Frame::Grey(g)) => Some(g),
+            _ => None,
+        }
+    }
+
+    /// Looks for marker `id` of side `side` in the cameras; its pose in the
+    /// odometry frame (with the ambiguity ratio) and the image.
+    fn observe(
+        &mut self,
+        cams: &[CameraId],
+        id: u32,
+        side: f64,
+        prior_normal: Option<Vec3>,
+    ) -> Option<(Pose, f64, GreyFrame)> {
+        for &cam in cams {
+            let Some(g) = self.grey(cam) else { continue };
+            let found = self
+                .detector
+                .detect(&g.image, &self.dict, &DetectorConfig::default());
+            let Some(m) = found.iter().find(|m| m.id == id) else {
+                continue;
+            };
+            let Some(p) = estimate_pose(&m.corners, side, &g.intrinsics, None) else {
+                continue;
+            };
+            let t_odom_camera = self.t_odom_base() * g.t_base_camera;
+            // Seen nearly head-on from afar the two planar solutions explain the
+            // corners equally well: take the one that agrees with what we know.
+            let mut sol = p.best.t_camera_marker;
+            if let Some(n) = prior_normal {
+                if p.ambiguity > 0.5 {
+                    let na = (t_odom_camera * p.best.t_camera_marker).rotation * Vec3::z();
+                    let nb = (t_odom_camera * p.alternative.t_camera_marker).rotation * Vec3::z();
+                    if nb.dot(&n) > na.dot(&n) {
+                        sol = p.alternative.t_camera_marker;
+                    }
+                }
+            }
+            return Some((t_odom_camera * sol, p.ambiguity, g));
+        }
+        None
+    }
+
+    fn fix_from(t_odom_marker: &Pose) -> MarkerFix {
+        let n = t_odom_marker.rotation * Vec3::z();
+        MarkerFix {
+            pos: t_odom_marker.translation.vector,
+            normal: Vec3::new(n.x, n.y, 0.0).normalize(),
+        }
+    }
+
+    /// Goal yaw facing the marker from a point in front of it.
+    fn facing(fix: &MarkerFix) -> f64 {
+        (-fix.normal.y).atan2(-fix.normal.x)
+    }
+
+    /// Navigates to `standoff` metres head-on in front of a marker whose
+    /// rough pose the site map gives: angled approach, refined estimates.
+    fn navigate_to_marker(
+        &mut self,
+        step: &'static str,
+        id: u32,
+        side: f64,
+        prior: MarkerFix,
+        standoff: f64,
+    ) -> Result<MarkerFix, Failure> {
+        let front = [CameraId::FrontLeft, CameraId::FrontRight];
+        // Approach point 2.2 m out, 30° off the marker's axis (on the side we come from).
+        let o = self.odom();
+        let side_sign = {
+            let to_robot = Vec3::new(o[0], o[1], 0.0) - Vec3::new(prior.pos.x, prior.pos.y, 0.0);
+            if prior.right().dot(&to_robot) >= 0.0 {
+                -1.0
+            } else {
+                1.0
+            }
+        };
+        let rot = |a: f64| UnitQuaternion::from_axis_angle(&Vec3::z_axis(), a);
+        let dir = rot(side_sign * 30f64.to_radians()) * prior.normal;
+        let a = prior.pos + dir * 2.2;
+        self.go_to([a.x, a.y, (-dir.y).atan2(-dir.x)])?;
+        let mut seen = self.observe(&front, id, side, Some(prior.normal));
+        // Not seen: look around a little.
+        for turn in [0.35, -0.35] {
+            if seen.is_some() {
+                break;
+            }
+            let o = self.odom();
+            self.drive_to([o[0], o[1], o[2] + turn], 0.05, 0.0)?;
+            seen = self.observe(&front, id, side, Some(prior.normal));
+        }
+        let Some((t, amb, img)) = seen else {
+            return fail(
+                step,
+                Reason::MarkerNotFound,
+                format!("marker {id} not seen from the approach point"),
+            );
+        };
+        let mut fix = Self::fix_from(&t);
+        if amb > 0.5 {
+            fix.normal = prior.normal;
+        }
+        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"));
+        let _ = self.record("step", json!({"step": format!("{step}_marker_seen"), "ok": true, "marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z], "ambiguity": amb}), ev);
+        // Refine on the way in: halfway at 15°, then head-on.
+        let mid_dir = rot(side_sign * 15f64.to_radians()) * fix.normal;
+        let mid = fix.pos + mid_dir * (standoff + 0.6);
+        self.drive_to([mid.x, mid.y, (-mid_dir.y).atan2(-mid_dir.x)], 0.03, 0.5)?;
+        if let Some((t, amb, _)) = self.observe(&front, id, side, Some(fix.normal)) {
+            let f2 = Self::fix_from(&t);
+            fix.pos = f2.pos;
+            if amb < 0.5 {
+                fix.normal = f2.normal;
+            }
+        }
+        for _ in 0..3 {
+            let g = fix.pos + fix.normal * standoff;
+            self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.4)?;
+            let Some((t, _, img)) = self.observe(&front, id, side, Some(fix.normal)) else {
+                return fail(
+                    step,
+                    Reason::MarkerNotFound,
+                    format!("marker {id} lost close in"),
+                );
+            };
+            // Check in the base frame: straight ahead at the stand-off.
+            let m_base = self.t_odom_base().inverse() * t;
+            let p = m_base.translation.vector;
+            let dist = p.x.hypot(p.y);
+            let lateral = p.y;
+            fix.pos = t.translation.vector;
+            if (dist - standoff).abs() < 0.03 && lateral.abs() < 0.03 {
+                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"));
+                let _ = self.record("step", json!({"step": step, "ok": true, "marker_id": id, "distance_m": dist, "lateral_m": lateral}), ev);
+                return Ok(fix);
+            }
+        }
+        fail(
+            step,
+            Reason::AlignmentOutOfTolerance,
+            format!("could not settle {standoff} m in front of marker {id}"),
+        )
+    }
+
+    fn rack_prior(&self, rack: &SiteRack) -> MarkerFix {
+        // The rack marker sits at the middle of the rack front, low.
+        let [x, y, yaw] = rack.pose;
+        let n = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
+        MarkerFix {
+            pos: Vec3::new(x, y, 0.2),
+            normal: n,
+        }
+    }
+
+    /// Shelf alignment: overview, base in front of the location, hand at the marker, refined.
+    fn align_location(
+        &mut self,
+        rack: &SiteRack,
+        rack_fix: &MarkerFix,
+        row: usize,
+        column: usize,
+    ) -> Result<MarkerFix, Failure> {
+        let id = rack.location_marker(row, column);
+        let inner = rack.columns as f64 * rack.location_width;
+        let x_loc = -inner / 2.0 + (column as f64 - 0.5) * rack.location_width;
+        let board = rack.board_heights[row - 1];
+        let expected = rack_fix.pos + rack_fix.right() * x_loc;
+        let expected = Vec3::new(expected.x, expected.y, board - 0.03);
+        // Overview from the rack stop: the hand camera raised in front of the body, turned to the location.
+        let base_pos = self.t_odom_base().translation.vector;
+        let cam = base_pos + (-rack_fix.normal) * 0.5 + Vec3::new(0.0, 0.0, board + 0.08);
+        let look = expected - cam;
+        let hand = self.hand_for_camera(cam, look)?;
+        self.move_hand(hand)?;
+        let Some((t, _, img)) = self.observe(
+            &[CameraId::Hand],
+            id,
+            rack.location_marker_size,
+            Some(rack_fix.normal),
+        ) else {
+            return fail(
+                "align_location",
+                Reason::LocationMarkerNotFound,
+                format!("location marker {id} not in the overview"),
+            );
+        };
+        let ev = self.evidence_png(&img.image, "overview");
+        let mut fix = MarkerFix {
+            pos: t.translation.vector,
+            normal: rack_fix.normal,
+        };
+        let _ = self.record("step", json!({"step": "overview", "ok": true, "location_marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z]}), ev);
+        // Base in front of the location marker.
+        let g = fix.pos + fix.normal * self.cfg.standoff;
+        self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
+        // Hand camera 0.3 m in front of the marker, at its height; refine twice.
+        for k in 0..3 {
+            let cam = fix.pos + fix.normal * self.cfg.hand_standoff;
+            let hand = self.hand_for_camera(cam, -fix.normal)?;
+            self.move_hand(hand)?;
+            let Some((t, _, img)) = self.observe(
+                &[CameraId::Hand],
+                id,
+                rack.location_marker_size,
+                Some(fix.normal),
+            ) else {
+                return fail(
+                    "align_location",
+                    Reason::LocationMarkerNotFound,
+                    format!("location marker {id} lost at the hand"),
+                );
+            };
+            let err = (t.translation.vector - fix.pos).norm();
+            fix.pos = t.translation.vector;
+            if err < 0.004 && k > 0 {
+                let ev = self.evidence_png(&img.image, "location_marker");
+                let _ = self.record("step", json!({"step": "align_location", "ok": true, "location_marker_id": id, "correction_mm": err * 1e3}), ev);
+                return Ok(fix);
+            }
+        }
+        fail(
+            "align_location",
+            Reason::AlignmentOutOfTolerance,
+            format!("hand did not settle in front of marker {id}"),
+        )
+    }
+
+    /// Localizes the container from the hand depth frame at the localization viewpoint.
+    fn localize(
+        &mut self,
+        loc_fix: &MarkerFix,
+        board: f64,
+        label: &str,
+        size: [f64; 3],
+        rack: &SiteRack,
+    ) -> Result<(Pose, f64, f64), Failure> {
+        let cam = loc_fix.pos + loc_fix.normal * self.cfg.hand_standoff;
+        let cam = Vec3::new(cam.x, cam.y, board + self.cfg.localize_lift);
+        let hand = self.hand_for_camera(cam, -loc_fix.normal)?;
+        self.move_hand(hand)?;
+        let d: DepthFrame = match self.robot.capture(CameraId::Hand, Capture::Depth) {
+            Ok(Frame::Depth(d)) => d,
+            _ => {
+                return fail(
+                    "localize",
+                    Reason::LocalizationFailed,
+                    "no hand depth frame",
+                )
+            }
+        };
+        let up = d.t_base_camera.rotation.inverse() * Vec3::z();
+        let loc = match locate(&d.cloud, up, &self.locate_cfg) {
+            Ok(l) => l,
+            Err(e) => return fail("localize", Reason::LocalizationFailed, e.to_string()),
+        };
+        let mut ev = Vec::new();
+        if self.cfg.evidence {
+            if let Some(j) = self.journal.as_deref() {
+                let pcd = kitpick_cloud::write_pcd(
+                    &d.cloud,
+                    kitpick_cloud::PcdEncoding::BinaryCompressed,
+                );
+                if let Ok(e) = j.store_evidence(&pcd, "pcd", "hand_depth") {
+                    self.line_evidence.push(e.file.clone());
+                    ev.push(e);
+                }
+                let dbg = kitpick_perception::debug::render(&loc);
+                let mut buf = std::io::Cursor::new(Vec::new());
+                if dbg.write_to(&mut buf, image::ImageFormat::Png).is_ok() {
+                    if let Ok(e) = j.store_evidence(buf.get_ref(), "png", "localization_debug") {
+                        self.line_evidence.push(e.file.clone());
+                        ev.push(e);
+                    }
+                }
+            }
+        }
+        let Some(c) = loc.container else {
+            let _ = self.record(
+                "step",
+                json!({"step": "localize", "ok": false, "reason": loc.reason}),
+                ev,
+            );
+            return fail(
+                "localize",
+                Reason::LocalizationFailed,
+                loc.reason.unwrap_or_default(),
+            );
+        };
+        let t_base_grasp = d.t_base_camera * c.t_camera_grasp;
+        // Plausibility: size as registered, grasp point in front of this location.
+        let g_odom = self.t_odom_base() * t_base_grasp;
+        let lateral = (g_odom.translation.vector - loc_fix.pos).dot(&loc_fix.right());
+        let (te, re) = match self.robot.ground_truth_grasp(label) {
+            Some(truth) => (
+                Some(translation_error(&truth, &t_base_grasp)),
+                Some(orientation_error(&truth, &t_base_grasp)),
+            ),
+            None => (None, None),
+        };
+        let payload = json!({"step": "localize", "ok": true, "confidence": c.confidence, "width_m": c.width, "height_m": c.height,
+            "grasp_base": kitpick_geometry_pose_json(&t_base_grasp), "lateral_offset_m": lateral,
+            "translation_error_mm": te.map(|v| v * 1e3), "orientation_error_deg": re.map(f64::to_degrees)});
+        if c.confidence < self.cfg.min_confidence {
+            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev);
+            return fail(
+                "localize",
+                Reason::LocalizationLowConfidence,
+                format!("confidence {:.2}", c.confidence),
+            );
+        }
+        if (c.width - size[0]).abs() > 0.03
+            || (c.height - size[2]).abs() > 0.04
+            || lateral.abs() > rack.location_width / 2.0
+        {
+            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "implausible", "width_m": c.width, "height_m": c.height, "lateral_offset_m": lateral}), ev);
+            return fail("localize", Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
+        }
+        self.record("step", payload, ev).map_err(|e| Failure {
+            step: "journal",
+            reason: Reason::LocalizationFailed,
+            detail: e,
+        })?;
+        Ok((t_base_grasp, te.unwrap_or(f64::NAN), re.unwrap_or(f64::NAN)))
+    }
+
+    /// Picks the container at `t_base_grasp` (base frame at the time of localization; the base has not moved since).
+    fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, Failure> {
+        let grasp = hand_at_grasp(t_base_grasp);
+        let back = |d: f64| grasp * Pose::translation(-d, 0.0, 0.0);
+        self.robot.open_gripper();
+        self.move_hand(back(0.12))?;
+        self.move_hand(grasp)?;
+        let g = self.robot.close_gripper(self.cfg.grasp_force);
+        if !g.holding {
+            self.robot.open_gripper();
+            self.move_hand(back(0.12))?;
+            let _ = self.record(
+                "step",
+                json!({"step": "pick", "ok": false, "reason": "grasp_missed", "force_n": g.force}),
+                vec![],
+            );
+            return fail("pick", Reason::GraspMissed, "the jaws closed on nothing");
+        }
+        if g.force < 0.8 * self.cfg.grasp_force {
+            self.robot.open_gripper();
+            self.move_hand(back(0.12))?;
+            let _ = self.record(
+                "step",
+                json!({"step": "pick", "ok": false, "reason": "grasp_weak", "force_n": g.force}),
+                vec![],
+            );
+            return fail(
+                "pick",
+                Reason::GraspWeak,
+                format!(
+                    "grip force {:.0} N of {:.0} N",
+                    g.force, self.cfg.grasp_force
+                ),
+            );
+        }
+        let lifted = Pose::translation(0.0, 0.0, 0.04) * grasp;
+        self.move_hand(lifted)?;
+        if !self.robot.gripper().holding {
+            self.robot.open_gripper();
+            self.move_hand(Pose::translation(0.0, 0.0, 0.04) * back(0.12))?;
+            let _ = self.record(
+                "step",
+                json!({"step": "pick", "ok": false, "reason": "grasp_slipped"}),
+                vec![],
+            );
+            return fail(
+                "pick",
+                Reason::GraspSlipped,
+                "the container slipped out on the lift",
+            );
+        }
+        self.move_hand(lifted * Pose::translation(-0.3, 0.0, 0.0))?;
+        self.move_hand(level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x()))?;
+        if !self.robot.gripper().holding {
+            return fail(
+                "pick",
+                Reason::GraspSlipped,
+                "the container slipped out while retracting",
+            );
+        }
+        let _ = self.record(
+            "step",
+            json!({"step": "pick", "ok": true, "force_n": g.force, "opening_m": g.opening}),
+            vec![],
+        );
+        Ok(g.force)
+    }
+
+    /// Places the held container on the trolley slot, verified from the hand depth camera.
+    fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), Failure> {
+        let t = self.site.trolley.clone();
+        let prior = {
+            let [x, y, yaw] = t.pose;
+            MarkerFix {
+                pos: Vec3::new(x, y, 0.35),
+                normal: Vec3::new(yaw.sin(), -yaw.cos(), 0.0),
+            }
+        };
+        let fix = self.navigate_to_marker(
+            "navigate_trolley",
+            t.marker_id,
+            t.marker_size,
+            prior,
+            self.cfg.standoff,
+        )?;
+        // Closer for the reach, re-measuring the trolley frame there.
+        let g = fix.pos + fix.normal * 0.66;
+        self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
+        let fix = match self.observe(
+            &[CameraId::FrontLeft, CameraId::FrontRight],
+            t.marker_id,
+            t.marker_size,
+            Some(fix.normal),
+        ) {
+            Some((tm, amb, _)) => {
+                let mut f = Self::fix_from(&tm);
+                if amb > 0.5 {
+                    f.normal = fix.normal;
+                }
+                f
+            }
+            None => fix,
+        };
+        if !self.robot.gripper().holding {
+            return fail(
+                "place",
+                Reason::ContainerLost,
+                "nothing in the gripper at the trolley",
+            );
+        }
+        let into = -fix.normal;
+        let origin = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
+        let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
+        let [sx, sy] = t.slots[k];
+        let p_slot = origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height);
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let t_base_odom = self.t_odom_base().inverse();
+        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
+        let fwd_base = t_base_odom.rotation * into;
+        self.move_hand(level_hand(
+            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
+            fwd_base,
+        ))?;
+        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        self.robot.open_gripper();
+        self.move_hand(level_hand(
+            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
+            fwd_base,
+        ))?;
+        // Verify from above: the slot must show a container-high surface.
+        let cam = p_slot - into * 0.35 + Vec3::new(0.0, 0.0, size[2] + 0.35);
+        let target = p_slot + Vec3::new(0.0, 0.0, size[2] / 2.0);
+        let hand = self.hand_for_camera(cam, target - cam)?;
+        self.move_hand(hand)?;
+        let d = match self.robot.capture(CameraId::Hand, Capture::Depth) {
+            Ok(Frame::Depth(d)) => d,
+            _ => {
+                return fail(
+                    "place",
+                    Reason::PlaceNotVerified,
+                    "no hand depth frame to verify",
+                )
+            }
+        };
+        let t_odom_camera = self.t_odom_base() * d.t_base_camera;
+        let mut inside = 0usize;
+        for p in &d.cloud.points {
+            if !p[2].is_finite() {
+                continue;
+            }
+            let q = t_odom_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let rel = q.coords - p_slot;
+            let (x, y, z) = (rel.dot(&fix.right()), rel.dot(&into), rel.z);
+            if x.abs() < size[0] / 2.0 + 0.01
+                && y.abs() < size[1] / 2.0 + 0.01
+                && z > 0.5 * size[2]
+                && z < size[2] + 0.03
+            {
+                inside += 1;
+            }
+        }
+        let ok = inside >= 150;
+        let mut ev = Vec::new();
+        if self.cfg.evidence {
+            if let Some(j) = self.journal.as_deref() {
+                let pcd = kitpick_cloud::write_pcd(
+                    &d.cloud,
+                    kitpick_cloud::PcdEncoding::BinaryCompressed,
+                );
+                if let Ok(e) = j.store_evidence(&pcd, "pcd", "place_verification_depth") {
+                    self.line_evidence.push(e.file.clone());
+                    ev.push(e);
+                }
+            }
+        }
+        self.move_hand(kitpick_geometry_stow())?;
+        if !ok {
+            let _ = self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev);
+            return fail(
+                "place",
+                Reason::PlaceNotVerified,
+                format!("{inside} depth points on the slot"),
+            );
+        }
+        self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": t.marker_id, "points_in_slot": inside}), ev).map_err(|e| Failure { step: "journal", reason: Reason::PlaceNotVerified, detail: e })?;
+        Ok(())
+    }
+
+    /// Runs `f` up to `attempts` times; failures are journaled and collected.
+    fn attempt<T>(
+        &mut self,
+        out: &mut LineOutcome,
+        mut f: impl FnMut(&mut Self) -> Result<T, Failure>,
+    ) -> Result<T, Failure> {
+        let mut last = None;
+        for k in 0..self.cfg.attempts {
+            match f(self) {
+                Ok(v) => return Ok(v),
+                Err(e) => {
+                    self.say(&format!(
+                        "  ✗ {} failed: {} ({})",
+                        e.step,
+                        e.reason.code(),
+                        e.detail
+                    ));
+                    let _ = self.record("step_failed", json!({"step": e.step, "reason": e.reason.code(), "detail": e.detail, "attempt": k + 1}), vec![]);
+                    out.failures.push((e.step.to_string(), e.reason.code()));
+                    if k + 1 < self.cfg.attempts {
+                        out.retries += 1;
+                        // Back to a known state before the retry: hand stowed unless holding.
+                        if !self.robot.gripper().holding {
+                            let _ = self.move_hand(kitpick_geometry_stow());
+                        }
+                    }
+                    last = Some(e);
+                    if matches!(last.as_ref().map(|e| e.reason), Some(Reason::SafetyTimeout)) {
+                        break;
+                    }
+                }
+            }
+        }
+        Err(last.expect("at least one attempt"))
+    }
+
+    fn run_line(&mut self, n: u32, line: &OrderLine, progress: LineProgress) -> LineOutcome {
+        let t0 = self.robot.now();
+        let stops0 = self.safety_stops;
+        self.line = Some(n);
+        self.line_evidence.clear();
+        let mut out = LineOutcome {
+            line: n,
+            label: line.container.clone(),
+            ok: false,
+            failed_step: None,
+            reason: None,
+            retries: 0,
+            safety_stops: 0,
+            translation_error_mm: None,
+            orientation_error_deg: None,
+            grasp_force: None,
+            failures: vec![],
+            duration_s: 0.0,
+            evidence: vec![],
+        };
+        let site = self.site;
+        let rack = site.rack(&line.rack).expect("order validated");
+        let size = site
+            .container_at(&line.rack, line.row, line.column)
+            .map(|c| c.size)
+            .unwrap_or([0.25, 0.3, 0.2]);
+        self.carrying = Some(size);
+        let result: Result<(), Failure> = (|| {
+            if progress == LineProgress::NotStarted {
+                self.say(&format!(
+                    "line {n}: {} from rack {} row {} column {} → slot {:?}",
+                    line.container, line.rack, line.row, line.column, line.slot
+                ));
+                let _ = self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![]);
+                let prior = self.rack_prior(rack);
+                let rack_fix = self.attempt(&mut out, |m| {
+                    m.say("  → navigate to rack");
+                    m.move_hand(kitpick_geometry_stow())?;
+                    m.navigate_to_marker(
+                        "navigate_rack",
+                        rack.marker_id,
+                        rack.marker_size,
+                        prior,
+                        m.cfg.standoff,
+                    )
+                })?;
+                let board = rack.board_heights[line.row - 1];
+                let (force, te, re) = self.attempt(&mut out, |m| {
+                    m.say("  → align to the shelf location");
+                    let g = rack_fix.pos + rack_fix.normal * m.cfg.standoff;
+                    m.drive_to([g.x, g.y, Self::facing(&rack_fix)], 0.01, 0.3)?;
+                    let loc_fix = m.align_location(rack, &rack_fix, line.row, line.column)?;
+                    m.say("  → localize and pick");
+                    let (g, te, re) = m.localize(&loc_fix, board, &line.container, size, rack)?;
+                    let f = m.pick(&g)?;
+                    Ok((f, te, re))
+                })?;
+                out.grasp_force = Some(force);
+                out.translation_error_mm = te.is_finite().then_some(te * 1e3);
+                out.orientation_error_deg = re.is_finite().then_some(re.to_degrees());
+            }
+            if progress != LineProgress::Placed {
+                if !self.robot.gripper().holding {
+                    return fail(
+                        "place",
+                        Reason::ContainerLost,
+                        "the container is not in the gripper (restart after the pick)",
+                    );
+                }
+                self.attempt(&mut out, |m| {
+                    m.say("  → navigate to the trolley and place");
+                    if !m.robot.gripper().holding {
+                        return fail(
+                            "place",
+                            Reason::ContainerLost,
+                            "the container fell out of the gripper",
+                        );
+                    }
+                    m.place(line.slot, size)
+                })?;
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => out.ok = true,
+            Err(e) => {
+                out.failed_step = Some(e.step.to_string());
+                out.reason = Some(e.reason.code());
+                // Never drive on with a container hanging in the gripper.
+                if self.robot.gripper().holding {
+                    self.robot.open_gripper();
+                }
+                let _ = self.move_hand(kitpick_geometry_stow());
+            }
+        }
+        out.safety_stops = self.safety_stops - stops0;
+        out.duration_s = self.robot.now() - t0;
+        out.evidence = self.line_evidence.clone();
+        self.say(&format!(
+            "line {n}: {} {}",
+            if out.ok { "✓ placed" } else { "✗ failed" },
+            out.reason.clone().unwrap_or_default()
+        ));
+        let _ = self.record(
+            "line_outcome",
+            serde_json::to_value(&out).unwrap_or(Value::Null),
+            vec![],
+        );
+        self.line = None;
+        out
+    }
+
+    /// Runs the order (validated first). With `progress` from a journal, lines
+    /// already done are skipped and a picked or placed line continues.
+    pub fn run(
+        &mut self,
+        order: &Order,
+        journal_records: Option<&[kitpick_journal::Record]>,
+    ) -> Result<KitOutcome, String> {
+        let resume_map = journal_records.map(progress_from_journal);
+        let resume = resume_map.as_ref();
+        order.validate(self.site).map_err(|e| e.join("; "))?;
+        self.order_id = order.order_id.clone();
+        if resume.is_none() {
+            self.record("order_received", json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
+        } else {
+            self.record("order_resumed", json!({"robot_time_s": self.robot.now(), "gripper_holding": self.robot.gripper().holding}), vec![])?;
+        }
+        let mut lines = Vec::new();
+        for (i, l) in order.lines.iter().enumerate() {
+            let n = i as u32 + 1;
+            let p = resume
+                .and_then(|m| m.get(&n).copied())
+                .unwrap_or(LineProgress::NotStarted);
+            if p == LineProgress::Done {
+                // Done before the restart: its outcome is in the journal.
+                let prev = journal_records
+                    .into_iter()
+                    .flatten()
+                    .rev()
+                    .find(|r| r.kind == "line_outcome" && r.line == Some(n))
+                    .and_then(|r| serde_json::from_value::<LineOutcome>(r.payload.clone()).ok());
+                if let Some(o) = prev {
+                    lines.push(o);
+                }
+                continue;
+            }
+            let out = self.run_line(n, l, p);
+            let failed = !out.ok;
+            lines.push(out);
+            if failed && self.cfg.on_failure == OnFailure::Stop {
+                break;
+            }
+        }
+        let complete = lines.iter().all(|l| l.ok) && lines.len() == order.lines.len();
+        let kit = KitOutcome {
+            order_id: order.order_id.clone(),
+            complete,
+            safety_stops: self.safety_stops,
+            end_time_s: self.robot.now(),
+            lines,
+        };
+        self.record("order_finished", json!({"lines_run": kit.lines.len(), "lines_ok": kit.lines.iter().filter(|l| l.ok).count(), "safety_stops": kit.safety_stops}), vec![])?;
+        Ok(kit)
+    }
+}
+
+fn kitpick_geometry_stow() -> Pose {
+    Pose::translation(0.0, 0.0, 0.8)
+}
+
+fn kitpick_geometry_pose_json(p: &Pose) -> Value {
+    let t = p.translation.vector;
+    let q = p.rotation.coords;
+    json!({"position": [t.x, t.y, t.z], "orientation_xyzw": [q.x, q.y, q.z, q.w]})
+}

@@ -1,0 +1,440 @@
+//! The safety layer: a person detector runs on every body camera; the
+//! distance of each person is measured from depth inside the detection box
+//! (a robust statistic over the central part of the box); when anyone is
+//! closer than the protective distance the robot stops at once, and it
+//! resumes only after the area has been clear for a while. Fail-safe: a
+//! missing or stale frame counts as a person at distance zero.
+//!
+//! # Choosing the protective distance
+//!
+//! Following ISO 13855's `S = K·T + C`: a person walking at `K` = 1.6 m/s
+//! towards the robot covers `K·T` while the robot notices (up to one check
+//! period plus processing) and stops (its speed over its deceleration), and
+//! `C` covers the measurement error. With the defaults — checks every
+//! 0.25 s, the simulated Spot braking from 1 m/s at 1 m/s² in 1 s — `T` ≈
+//! 1.3 s, so a person walking straight at a full-speed robot needs about
+//! 2.1 m + C; the 2 m default (the study's) is right for the slower speeds
+//! the mission drives near racks and the trolley (≤ 0.5 m/s there, `T` ≈
+//! 0.8 s, 1.3 m + C). Raise `protective_distance` for faster driving or a
+//! longer check period.
+
+use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
+use kitpick_robot::{CameraId, DepthFrame, GreyFrame};
+
+/// A person found in one camera.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// Box in the depth image, pixels (u0, v0, u1, v1).
+    pub bbox: [f64; 4],
+    /// Detector confidence in [0, 1].
+    pub score: f64,
+}
+
+/// A person detector. It sees one body camera's greyscale image (when
+/// captured) and depth frame, and returns boxes in the depth image.
+pub trait PersonDetector: Send {
+    /// Name for the log.
+    fn name(&self) -> &str;
+    /// Finds people.
+    fn detect(
+        &mut self,
+        grey: Option<&GreyFrame>,
+        depth: &DepthFrame,
+        ctx: &SceneContext,
+    ) -> Vec<Detection>;
+    /// Whether the detector needs the greyscale image (image detectors do; depth ones do not).
+    fn needs_grey(&self) -> bool {
+        false
+    }
+}
+
+/// What the site map says about where static things are (racks, trolley,
+/// obstacles, walls): floor rectangles in the odometry frame, and the robot's
+/// current odometry pose (x, y, yaw).
+#[derive(Debug, Clone, Default)]
+pub struct SceneContext {
+    /// Static rectangles: centre (x, y), yaw, half extents — odometry frame.
+    pub static_footprints: Vec<([f64; 2], f64, [f64; 2])>,
+    /// Base pose in the odometry frame.
+    pub t_odom_base: [f64; 3],
+    /// Boxes in the base frame (min, max corners) holding the robot's own
+    /// load, e.g. the container it carries: not a person.
+    pub own_load: Vec<([f64; 3], [f64; 3])>,
+}
+
+impl SceneContext {
+    fn is_static(&self, x: f64, y: f64, margin: f64) -> bool {
+        self.static_footprints.iter().any(|(c, yaw, h)| {
+            let (dx, dy) = (x - c[0], y - c[1]);
+            let (cs, sn) = (yaw.cos(), yaw.sin());
+            let (lx, ly) = (cs * dx + sn * dy, -sn * dx + cs * dy);
+            lx.abs() <= h[0] + margin && ly.abs() <= h[1] + margin
+        })
+    }
+}
+
+/// The detector shipped with kitpick (no model needed): people are what the
+/// depth shows standing upright where the site map has nothing — point
+/// clusters on the floor plan between 1.2 and 2.2 m tall and at most a metre
+/// across, away from racks, trolley, obstacles and walls.
+#[derive(Debug, Clone)]
+pub struct DepthPersonDetector {
+    /// Floor-plan cell size, metres.
+    pub cell: f64,
+    /// Lowest top of a person, metres.
+    pub min_height: f64,
+    /// Widest person cluster, metres.
+    pub max_width: f64,
+    /// Margin around static footprints, metres.
+    pub static_margin: f64,
+    /// Fewest points in a cluster.
+    pub min_points: usize,
+    /// Farthest range considered, metres.
+    pub max_range: f64,
+}
+
+impl Default for DepthPersonDetector {
+    fn default() -> Self {
+        Self {
+            cell: 0.1,
+            min_height: 1.2,
+            max_width: 1.1,
+            static_margin: 0.12,
+            min_points: 25,
+            max_range: 6.0,
+        }
+    }
+}
+
+impl PersonDetector for DepthPersonDetector {
+    fn name(&self) -> &str {
+        "depth-clusters"
+    }
+
+    fn detect(
+        &mut self,
+        _grey: Option<&GreyFrame>,
+        depth: &DepthFrame,
+        ctx: &SceneContext,
+    ) -> Vec<Detection> {
+        let [ox, oy, oyaw] = ctx.t_odom_base;
+        let (cs, sn) = (oyaw.cos(), oyaw.sin());
+        let w = depth.cloud.width;
+        // Points above the floor, not explained by the map, binned on the floor plan.
+        let mut cells: std::collections::HashMap<(i32, i32), (usize, f64, Vec<usize>)> =
+            Default::default();
+        for (i, p) in depth.cloud.points.iter().enumerate() {
+            if !p[2].is_finite() {
+                continue;
+            }
+            let pb =
+                depth.t_base_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            if pb.z < 0.15 || pb.z > 2.3 || pb.x.hypot(pb.y) > self.max_range {
+                continue;
+            }
+            let q = [pb.x, pb.y, pb.z];
+            if ctx
+                .own_load
+                .iter()
+                .any(|(lo, hi)| (0..3).all(|k| q[k] >= lo[k] && q[k] <= hi[k]))
+            {
+                continue;
+            }
+            let (x, y) = (ox + cs * pb.x - sn * pb.y, oy + sn * pb.x + cs * pb.y);
+            // Stereo depth scatters with the square of the range: widen the
+            // margin around mapped structure to match (3σ at 0.08 px disparity noise).
+            let r2 = pb.coords.norm_squared();
+            if ctx.is_static(x, y, self.static_margin + 0.02 * r2) {
+                continue;
+            }
+            let key = (
+                (pb.x / self.cell).floor() as i32,
+                (pb.y / self.cell).floor() as i32,
+            );
+            let e = cells.entry(key).or_insert((0, 0.0, Vec::new()));
+            e.0 += 1;
+            e.1 = e.1.max(pb.z);
+            e.2.push(i);
+        }
+        // Sparse cells are scatter, not surfaces.
+        cells.retain(|_, c| c.0 >= 3);
+        // Connected cells (8-neighbourhood) form clusters.
+        let mut seen = std::collections::HashSet::new();
+        let mut out = Vec::new();
+        let keys: Vec<(i32, i32)> = {
+            let mut k: Vec<_> = cells.keys().copied().collect();
+            k.sort();
+            k
+        };
+        for start in keys {
+            if !seen.insert(start) {
+                continue;
+            }
+            let mut stack = vec![start];
+            let mut members = Vec::new();
+            while let Some(c) = stack.pop() {
+                members.push(c);
+                for dx in -1..=1 {
+                    for dy in -1..=1 {
+                        let n = (c.0 + dx, c.1 + dy);
+                        if cells.contains_key(&n) && seen.insert(n) {
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+            let count: usize = members.iter().map(|c| cells[c].0).sum();
+            let top = members.iter().map(|c| cells[c].1).fold(0.0, f64::max);
+            let (x0, x1) = members
+                .iter()
+                .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.0), a.1.max(c.0)));
+            let (y0, y1) = members
+                .iter()
+                .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.1), a.1.max(c.1)));
+            let extent = ((x1 - x0 + 1).max(y1 - y0 + 1)) as f64 * self.cell;
+            if count < self.min_points || extent > self.max_width {
+                continue;
+            }
+            let (mut u0, mut v0, mut u1, mut v1) = (
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            );
+            for c in &members {
+                for &i in &cells[c].2 {
+                    let (u, v) = ((i % w) as f64, (i / w) as f64);
+                    u0 = u0.min(u);
+                    v0 = v0.min(v);
+                    u1 = u1.max(u);
+                    v1 = v1.max(v);
+                }
+            }
+            // Close up, a person is cut off by the top of the image: then
+            // reaching up out of the frame counts as tall enough.
+            let cut_off = v0 <= 1.0 && top >= 0.5;
+            if top < self.min_height && !cut_off {
+                continue;
+            }
+            let score =
+                (top / 1.7).min(1.0) * (count as f64 / (self.min_points as f64 * 4.0)).min(1.0);
+            out.push(Detection {
+                bbox: [u0, v0, u1, v1],
+                score,
+            });
+        }
+        out
+    }
+}
+
+/// Distance (on the floor plan, from the base centre) of what the depth
+/// frame shows inside the central 60 % of a box: the 30th percentile, so a
+/// few background pixels in the box do not push the person away and a few
+/// flying pixels do not pull them closer.
+pub fn distance_in_box(depth: &DepthFrame, bbox: &[f64; 4]) -> Option<f64> {
+    let (w, h) = (depth.cloud.width, depth.cloud.height);
+    let [u0, v0, u1, v1] = *bbox;
+    let (cu, cv, hu, hv) = (
+        (u0 + u1) / 2.0,
+        (v0 + v1) / 2.0,
+        (u1 - u0) * 0.3,
+        (v1 - v0) * 0.3,
+    );
+    let (a, b) = (
+        ((cu - hu).floor().max(0.0)) as usize,
+        ((cu + hu).ceil() as usize).min(w.saturating_sub(1)),
+    );
+    let (c, d) = (
+        ((cv - hv).floor().max(0.0)) as usize,
+        ((cv + hv).ceil() as usize).min(h.saturating_sub(1)),
+    );
+    let mut ds = Vec::new();
+    for v in c..=d {
+        for u in a..=b {
+            let p = depth.cloud.points[v * w + u];
+            if p[2].is_finite() {
+                let pb = depth.t_base_camera
+                    * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                ds.push(pb.x.hypot(pb.y));
+            }
+        }
+    }
+    if ds.is_empty() {
+        return None;
+    }
+    ds.sort_by(f64::total_cmp);
+    Some(ds[ds.len() * 3 / 10])
+}
+
+/// Maps a box from a greyscale image to the depth image of the same camera
+/// pose (different intrinsics), for image detectors.
+pub fn grey_box_to_depth(
+    bbox: &[f64; 4],
+    grey: &PinholeIntrinsics,
+    t_base_grey: &Pose,
+    depth: &PinholeIntrinsics,
+    t_base_depth: &Pose,
+) -> Option<[f64; 4]> {
+    let r = t_base_depth.rotation.inverse() * t_base_grey.rotation;
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for (u, v) in [
+        (bbox[0], bbox[1]),
+        (bbox[2], bbox[1]),
+        (bbox[0], bbox[3]),
+        (bbox[2], bbox[3]),
+    ] {
+        let ray: Vec3 = r * grey.ray(u, v);
+        let (du, dv) = depth.project(&ray)?;
+        b = [b[0].min(du), b[1].min(dv), b[2].max(du), b[3].max(dv)];
+    }
+    Some(b)
+}
+
+/// Safety settings.
+#[derive(Debug, Clone)]
+pub struct SafetyConfig {
+    /// Stop when a person is closer than this, metres.
+    pub protective_distance: f64,
+    /// Resume after the area has been clear this long, seconds.
+    pub clear_time: f64,
+    /// A frame older than this counts as missing, seconds.
+    pub max_frame_age: f64,
+    /// Time between checks, seconds.
+    pub check_period: f64,
+    /// Depth decimation per axis for the checks.
+    pub decimate: u32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            protective_distance: 2.0,
+            clear_time: 2.0,
+            max_frame_age: 0.5,
+            check_period: 0.25,
+            decimate: 4,
+        }
+    }
+}
+
+/// Result of one check.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckResult {
+    /// Nearest person, metres (0 for a missing or stale frame), if any.
+    pub nearest: Option<f64>,
+    /// Camera that saw it.
+    pub camera: Option<CameraId>,
+    /// Why (person, stale frame, missing frame).
+    pub reason: String,
+    /// Whether the robot must stop.
+    pub unsafe_now: bool,
+}
+
+/// Runs the detector over all body cameras and decides.
+pub struct SafetyMonitor {
+    /// Settings.
+    pub config: SafetyConfig,
+    detector: Box<dyn PersonDetector>,
+}
+
+impl SafetyMonitor {
+    /// A monitor with the given detector.
+    pub fn new(config: SafetyConfig, detector: Box<dyn PersonDetector>) -> Self {
+        Self { config, detector }
+    }
+
+    /// The detector's name.
+    pub fn detector_name(&self) -> &str {
+        self.detector.name()
+    }
+
+    /// One check of every body camera.
+    pub fn check(
+        &mut self,
+        robot: &mut dyn kitpick_robot::Robot,
+        ctx: &SceneContext,
+    ) -> CheckResult {
+        let now = robot.now();
+        let mut nearest: Option<(f64, CameraId, String)> = None;
+        let mut consider = |d: f64, cam: CameraId, why: String| {
+            if nearest.as_ref().is_none_or(|n| d < n.0) {
+                nearest = Some((d, cam, why));
+            }
+        };
+        for cam in CameraId::BODY {
+            let depth = match robot.capture(
+                cam,
+                kitpick_robot::Capture::DepthDecimated(self.config.decimate),
+            ) {
+                Ok(kitpick_robot::Frame::Depth(d)) => d,
+                Ok(_) | Err(_) => {
+                    consider(
+                        0.0,
+                        cam,
+                        format!("no frame from {}", cam.spot_depth_source()),
+                    );
+                    continue;
+                }
+            };
+            if now - depth.stamp > self.config.max_frame_age {
+                consider(
+                    0.0,
+                    cam,
+                    format!(
+                        "stale frame from {} ({:.1} s old)",
+                        cam.spot_depth_source(),
+                        now - depth.stamp
+                    ),
+                );
+                continue;
+            }
+            let grey = if self.detector.needs_grey() {
+                match robot.capture(cam, kitpick_robot::Capture::Grey) {
+                    Ok(kitpick_robot::Frame::Grey(g))
+                        if now - g.stamp <= self.config.max_frame_age =>
+                    {
+                        Some(g)
+                    }
+                    _ => {
+                        consider(
+                            0.0,
+                            cam,
+                            format!("no fresh frame from {}", cam.spot_image_source()),
+                        );
+                        continue;
+                    }
+                }
+            } else {
+                None
+            };
+            for det in self.detector.detect(grey.as_ref(), &depth, ctx) {
+                if let Some(d) = distance_in_box(&depth, &det.bbox) {
+                    consider(
+                        d,
+                        cam,
+                        format!("person at {d:.2} m ({})", self.detector.name()),
+                    );
+                }
+            }
+        }
+        match nearest {
+            Some((d, cam, why)) => CheckResult {
+                nearest: Some(d),
+                camera: Some(cam),
+                unsafe_now: d < self.config.protective_distance,
+                reason: why,
+            },
+            None => CheckResult {
+                nearest: None,
+                camera: None,
+                reason: "clear".into(),
+                unsafe_now: false,
+            },
+        }
+    }
+}
