@@ -143,13 +143,13 @@ pub fn apply_faults(
         match f.as_str() {
             "slip" => driver.robot.inject_slip = true,
             "hide-marker" => {
-                // The first line's location marker is covered for the first 60 s.
+                // The first line's location marker is covered in the first hand image that would show it.
                 let l = &order.lines[0];
                 let id = site
                     .rack(&l.rack)
                     .map(|r| r.location_marker(l.row, l.column))
                     .ok_or("unknown rack")?;
-                driver.faults.hidden_markers.push((id, 60.0));
+                driver.faults.hidden_markers.push((id, 1));
             }
             "localization" => driver.faults.corrupt_hand_depth = 1,
             "person" => {

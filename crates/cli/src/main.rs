@@ -13,17 +13,17 @@ use std::process::ExitCode;
 
 /// kitpick — container kitting for a mobile manipulator (simulated by default).
 ///
-/// Finds shelf containers in depth-camera point clouds, computes grasp poses,
-/// and (in later releases) runs whole kitting missions against the built-in
-/// warehouse simulator. All coordinates are metres in the camera optical
-/// frame (x right, y down, z forward) unless stated otherwise.
+/// Runs whole kitting missions against the built-in warehouse simulator,
+/// finds shelf containers in depth-camera point clouds, detects fiducial
+/// markers, and keeps a tamper-evident journal of every step. Coordinates
+/// are metres; camera optical frames are x right, y down, z forward.
 #[derive(Parser)]
 #[command(
     name = "kitpick",
     version,
     about = "kitpick — container kitting for a mobile manipulator (simulated by default)",
     long_about = None,
-    after_help = "Try:\n  kitpick locate --demo                 localize a container in a simulated shelf scene\n  kitpick locate --cloud scan.pcd --json\n  kitpick markers --image shelf.png --dictionary aruco_6x6_250\n  kitpick sim markers --out DIR         write synthetic marker images with ground truth\n\nCoordinates are metres in the camera optical frame (x right, y down, z forward)."
+    after_help = "Try:\n  kitpick demo                          a whole simulated kitting run (journal, evidence, report)\n  kitpick journal verify kitpick-demo/journal.sqlite\n  kitpick sim render --out DIR          renders of the simulated warehouse with ground truth\n  kitpick locate --demo                 localize a container in a simulated shelf scene\n  kitpick locate --cloud scan.pcd --json\n  kitpick markers --image shelf.png --dictionary aruco_6x6_250\n  kitpick sim markers --out DIR         write synthetic marker images with ground truth\n\nCoordinates are metres in the camera optical frame (x right, y down, z forward)."
 )]
 struct Cli {
     #[command(subcommand)]

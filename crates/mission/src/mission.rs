@@ -286,6 +286,8 @@ pub struct Mission<'a> {
     safety_stops: u32,
     /// Time spent in protective stops (not counted against step time-outs).
     stopped_time: f64,
+    /// Attempt of the objective running now (0 = first).
+    attempt_no: u32,
     order_id: String,
     line: Option<u32>,
     t_hand_camera: Option<Pose>,
@@ -326,6 +328,7 @@ impl<'a> Mission<'a> {
             last_check: f64::NEG_INFINITY,
             safety_stops: 0,
             stopped_time: 0.0,
+            attempt_no: 0,
             order_id: String::new(),
             line: None,
             t_hand_camera: None,
@@ -583,7 +586,11 @@ impl<'a> Mission<'a> {
         if let Some(t) = self.t_hand_camera {
             return Ok(t);
         }
-        match self.robot.capture(CameraId::Hand, Capture::Depth) {
+        // A small frame is enough: only its pose is needed.
+        match self
+            .robot
+            .capture(CameraId::Hand, Capture::DepthDecimated(8))
+        {
             Ok(Frame::Depth(d)) => {
                 let t = self.robot.hand_pose().inverse() * d.t_base_camera;
                 self.t_hand_camera = Some(t);
@@ -847,8 +854,14 @@ impl<'a> Mission<'a> {
         size: [f64; 3],
         rack: &SiteRack,
     ) -> Result<(Pose, f64, f64), Failure> {
-        let cam = loc_fix.pos + loc_fix.normal * self.cfg.hand_standoff;
-        let cam = Vec3::new(cam.x, cam.y, board + self.cfg.localize_lift);
+        // Camera at the expected container's mid-height (so the shelf front
+        // stays in view below it); a retry looks from a little farther back.
+        let retry = self.attempt_no > 0;
+        let back = if retry { 0.05 } else { 0.0 };
+        let lift = (size[2] / 2.0 + 0.02).clamp(0.08, self.cfg.localize_lift + 0.02)
+            - if retry { 0.01 } else { 0.0 };
+        let cam = loc_fix.pos + loc_fix.normal * (self.cfg.hand_standoff + back);
+        let cam = Vec3::new(cam.x, cam.y, board + lift);
         let hand = self.hand_for_camera(cam, -loc_fix.normal)?;
         self.move_hand(hand)?;
         let d: DepthFrame = match self.robot.capture(CameraId::Hand, Capture::Depth) {
@@ -1132,7 +1145,10 @@ impl<'a> Mission<'a> {
     ) -> Result<T, Failure> {
         let mut last = None;
         for k in 0..self.cfg.attempts {
-            match f(self) {
+            self.attempt_no = k;
+            let r = f(self);
+            self.attempt_no = 0;
+            match r {
                 Ok(v) => return Ok(v),
                 Err(e) => {
                     self.say(&format!(

@@ -20,6 +20,10 @@ pub struct ContainerConfig {
     pub centrality_scale: f64,
     /// Largest angle between a container front's normal and the view ray, radians.
     pub max_front_angle: f64,
+    /// A container front stands at most this far behind the shelf front,
+    /// metres: what is deeper is the rack's back panel or a wall seen
+    /// beside a narrow container.
+    pub max_depth_behind_shelf: f64,
 }
 
 impl Default for ContainerConfig {
@@ -29,6 +33,7 @@ impl Default for ContainerConfig {
             shelf_front_tolerance: 0.02,
             min_container_side: 0.06,
             centrality_scale: 0.2,
+            max_depth_behind_shelf: 0.3,
             max_front_angle: 60f64.to_radians(),
         }
     }
@@ -134,7 +139,7 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
         }
         if let Some(sf) = shelf {
             // A container stands behind the shelf front, never in front of it.
-            if s.plane.d < sf.d - 0.01 {
+            if s.plane.d < sf.d - 0.01 || s.plane.d > sf.d + cfg.max_depth_behind_shelf {
                 continue;
             }
         }

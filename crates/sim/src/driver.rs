@@ -17,8 +17,9 @@ const STEP: f64 = 0.05;
 /// Faults to inject.
 #[derive(Debug, Clone, Default)]
 pub struct Faults {
-    /// Marker IDs covered (by a sticker or a passing trolley) until the given time.
-    pub hidden_markers: Vec<(u32, f64)>,
+    /// Marker IDs covered (a sticker, a passing trolley) for the first `n`
+    /// hand-camera images that would show them.
+    pub hidden_markers: Vec<(u32, u32)>,
     /// Hand depth frames to return empty (sensor glitch), counted down per capture.
     pub corrupt_hand_depth: u32,
     /// A camera whose frames stop updating from `.1` to `.2` seconds (stale).
@@ -35,7 +36,8 @@ pub struct SimDriver {
     pub robot_id: String,
     /// Injected faults.
     pub faults: Faults,
-    covers: Vec<(usize, f64)>,
+    /// Cover object, marker object, hand images left before it goes.
+    covers: Vec<(usize, usize, u32)>,
     last_frames: std::collections::HashMap<(CameraId, bool), (f64, Frame)>,
     /// Frames rendered so far (for performance accounting).
     pub frames_rendered: u64,
@@ -76,8 +78,9 @@ impl SimDriver {
 
     /// Covers the markers listed in `faults.hidden_markers` (call after setting faults).
     pub fn apply_faults(&mut self) {
-        for &(id, until) in &self.faults.hidden_markers.clone() {
+        for &(id, n) in &self.faults.hidden_markers.clone() {
             if let Some(m) = self.world.markers.iter().find(|m| m.id == id) {
+                let marker_object = m.object;
                 let pose = m.t_world_marker * Pose::translation(0.0, 0.0, 0.004);
                 let mut cover = Object::cuboid(
                     Vec3::zeros(),
@@ -88,7 +91,7 @@ impl SimDriver {
                 .with_albedo(0.5);
                 cover.t_world_object = pose;
                 let i = self.world.scene.add_dynamic(cover);
-                self.covers.push((i, until));
+                self.covers.push((i, marker_object, n));
             }
         }
     }
@@ -146,6 +149,19 @@ impl SimDriver {
                     .robot
                     .render_grey(&self.world, grey_name)
                     .ok_or_else(|| RobotError::Camera(grey_name.into()))?;
+                if camera == CameraId::Hand {
+                    // A cover counts the hand images that would have shown its marker.
+                    for (cover, _marker, left) in self.covers.iter_mut() {
+                        if *left > 0 && f.labels.contains(&(*cover as u16)) {
+                            *left -= 1;
+                            if *left == 0 {
+                                self.world
+                                    .scene
+                                    .set_pose(*cover, Pose::translation(-100.0, -100.0, -100.0));
+                            }
+                        }
+                    }
+                }
                 Ok(Frame::Grey(GreyFrame {
                     image: f.image,
                     intrinsics: f.intrinsics,
@@ -170,6 +186,7 @@ impl SimDriver {
                     .ok_or_else(|| RobotError::Camera(depth_name.into()))?;
                 if camera == CameraId::Hand
                     && mount.kind == CameraKind::TofDepth
+                    && dec == 1
                     && self.faults.corrupt_hand_depth > 0
                 {
                     self.faults.corrupt_hand_depth -= 1;
@@ -209,14 +226,6 @@ impl Robot for SimDriver {
             let h = left.min(STEP);
             self.robot.step(&mut self.world, h);
             left -= h;
-        }
-        let t = self.world.time;
-        for (i, until) in &self.covers {
-            if t >= *until {
-                self.world
-                    .scene
-                    .set_pose(*i, Pose::translation(-100.0, -100.0, -100.0));
-            }
         }
     }
 

@@ -581,7 +581,9 @@ impl SimRobot {
                 }
             }
         }
-        let start = Vec3::new(centre.x, centre.y, lowest - 1e-4);
+        // From just above the lowest point (inside the box, so the box itself
+        // does not count): a container resting on a board finds that board.
+        let start = Vec3::new(centre.x, centre.y, lowest + 2e-3);
         let support = world
             .scene
             .cast(&start, &Vec3::new(0.0, 0.0, -1.0))
@@ -789,5 +791,41 @@ mod tests {
         assert!(robot
             .command_hand(Pose::translation(1.5, 0.0, 0.5))
             .is_err());
+    }
+}
+#[cfg(test)]
+mod slip_tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    #[test]
+    fn an_injected_slip_then_release_leaves_the_container_where_it_stood() {
+        let mut world = World::new(&Scenario::default_scenario(), 2);
+        let before = world.t_world_container(0);
+        let g = world.t_world_grasp(0);
+        let front = g.translation.vector - (g.rotation * Vec3::z()) * 0.75;
+        let mut robot = SimRobot::new(front.x, front.y, std::f64::consts::FRAC_PI_2, 1);
+        let t_world_hand = g * pose_from_axes(Vec3::z(), -Vec3::x(), -Vec3::y(), Vec3::zeros());
+        robot
+            .command_hand(robot.t_world_base.inverse() * t_world_hand)
+            .unwrap();
+        for _ in 0..400 {
+            robot.step(&mut world, 0.05);
+        }
+        robot.inject_slip = true;
+        let r = robot.close_gripper(&mut world, 40.0);
+        assert!(r.holding && r.force < 40.0);
+        for _ in 0..10 {
+            robot.step(&mut world, 0.05);
+        }
+        robot.open_gripper(&mut world);
+        let after = world.t_world_container(0);
+        let d = (after.translation.vector - before.translation.vector).norm();
+        assert!(
+            d < 1e-6,
+            "moved {d} m: {:?} -> {:?}",
+            before.translation,
+            after.translation
+        );
     }
 }

@@ -1,0 +1,318 @@
+//! `kitpick demo`, `kitpick run` and `kitpick journal` end to end: a whole
+//! simulated kit, the injected faults of the mission issue, orders that must
+//! be refused before the robot moves, tampering, and kill -9 at random points
+//! followed by `--resume`.
+
+mod common;
+use common::{assert_bad_input, kitpick, tmp};
+use std::process::{Command, Stdio};
+
+fn records(journal: &std::path::Path) -> Vec<serde_json::Value> {
+    let o = kitpick(&["journal", "show", journal.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn count(recs: &[serde_json::Value], f: impl Fn(&serde_json::Value) -> bool) -> usize {
+    recs.iter().filter(|r| f(r)).count()
+}
+
+fn step_ok(r: &serde_json::Value, step: &str) -> bool {
+    r["kind"] == "step" && r["payload"]["step"] == step && r["payload"]["ok"] == true
+}
+
+#[test]
+fn the_demo_kit_completes_with_a_verified_journal_and_a_report() {
+    let out = tmp("demo");
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let j = out.join("journal.sqlite");
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
+    let recs = records(&j);
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "line_outcome"
+            && r["payload"]["ok"] == true),
+        6
+    );
+    for line in 1..=6 {
+        assert_eq!(
+            count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
+            1,
+            "line {line} picked once"
+        );
+    }
+    // Every record carries time, robot and a chained hash; localization errors are recorded.
+    assert!(recs
+        .iter()
+        .all(|r| r["robot_id"] == "spot-01" && r["hash"].as_str().unwrap().len() == 64));
+    let errs: Vec<f64> = recs
+        .iter()
+        .filter(|r| step_ok(r, "localize"))
+        .map(|r| r["payload"]["translation_error_mm"].as_f64().unwrap())
+        .collect();
+    assert_eq!(errs.len(), 6);
+    assert!(errs.iter().all(|e| *e < 10.0), "{errs:?}");
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("6 of 6 containers placed") && report.contains("evidence/"));
+    // A second run into the same journal without --resume is refused.
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_bad_input(&o, &["--resume"]);
+
+    // Tampering with an evidence file is found, at its record.
+    let ev = recs
+        .iter()
+        .find(|r| !r["evidence"].as_array().unwrap().is_empty())
+        .unwrap();
+    let file = out
+        .join("evidence")
+        .join(ev["evidence"][0]["file"].as_str().unwrap());
+    let mut bytes = std::fs::read(&file).unwrap();
+    bytes[10] ^= 0xFF;
+    std::fs::write(&file, bytes).unwrap();
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert_eq!(v.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&v.stderr).contains(&format!("record {}", ev["seq"])),
+        "{}",
+        String::from_utf8_lossy(&v.stderr)
+    );
+}
+
+/// Runs the demo with one injected fault; returns the exit code and the records.
+fn with_fault(fault: &str, seed: &str) -> (Option<i32>, Vec<serde_json::Value>, String) {
+    let out = tmp(&format!("fault-{fault}"));
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        seed,
+        "--out",
+        out.to_str().unwrap(),
+        "--fault",
+        fault,
+    ]);
+    let log = String::from_utf8_lossy(&o.stdout).to_string();
+    (o.status.code(), records(&out.join("journal.sqlite")), log)
+}
+
+#[test]
+fn injected_faults_are_handled_and_recorded() {
+    // Grasp slip: the weak grip is noticed while closing, the line retried.
+    let (code, recs, log) = with_fault("slip", "2");
+    assert_eq!(code, Some(0), "{log}");
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "step_failed"
+            && (r["payload"]["reason"] == "grasp_weak"
+                || r["payload"]["reason"] == "grasp_slipped")),
+        1
+    );
+    assert_eq!(count(&recs, |r| r["line"] == 1 && step_ok(r, "pick")), 1);
+
+    // A covered location marker: not found once, found on the retry.
+    let (code, recs, log) = with_fault("hide-marker", "2");
+    assert_eq!(code, Some(0), "{log}");
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "step_failed"
+            && r["payload"]["reason"] == "location_marker_not_found"),
+        1
+    );
+
+    // A broken hand depth frame: localization fails once, then succeeds.
+    let (code, recs, log) = with_fault("localization", "2");
+    assert_eq!(code, Some(0), "{log}");
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "step_failed"
+            && r["payload"]["step"] == "localize"),
+        1
+    );
+
+    // A stale back camera counts as a person: stop, then resume once frames are fresh.
+    let (code, recs, log) = with_fault("stale-camera", "2");
+    assert_eq!(code, Some(0), "{log}");
+    assert!(
+        recs.iter().any(|r| r["kind"] == "safety_stop"
+            && r["payload"]["reason"].as_str().unwrap().contains("stale")),
+        "{log}"
+    );
+}
+
+#[test]
+fn a_person_in_the_way_for_30_s_stops_the_robot_until_they_leave() {
+    let (code, recs, log) = with_fault("person", "2");
+    assert_eq!(code, Some(0), "{log}");
+    let stops: Vec<f64> = recs
+        .iter()
+        .filter(|r| r["kind"] == "safety_resume")
+        .map(|r| r["payload"]["stopped_for_s"].as_f64().unwrap())
+        .collect();
+    assert!(stops.iter().any(|s| *s >= 25.0), "stops {stops:?}");
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "safety_stop"),
+        stops.len(),
+        "every stop resumed"
+    );
+}
+
+#[test]
+fn orders_that_cannot_be_done_are_refused_before_the_robot_moves() {
+    let good = "order_id = \"K-1\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 1]\n";
+    let cases = [
+        (good.replace("rack = \"R1\"", "rack = \"R9\""), "unknown rack"),
+        (good.replace("row = 1", "row = 3"), "rows 1..2"),
+        (good.replace("C-1002", "C-9999"), "holds \"C-1002\""),
+        (format!("{good}[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 3\ncontainer = \"C-1003\"\nslot = [1, 1]\n"), "already used by line 1"),
+        (good.replace("slot = [1, 1]", "slot = [3, 1]"), "slot rows 1..2"),
+        ("order_id = \"K-1\"\nlines = []\n".to_string(), "no lines"),
+        ("{ not json".to_string(), "JSON"),
+    ];
+    for (i, (text, needle)) in cases.iter().enumerate() {
+        let p = tmp(&format!("order{i}.toml"));
+        std::fs::write(&p, text).unwrap();
+        let out = tmp(&format!("refused{i}"));
+        let o = kitpick(&[
+            "run",
+            "--scenario",
+            "/dev/null",
+            "--order",
+            p.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let o = kitpick(&[
+            "demo",
+            "--order",
+            p.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_bad_input(&o, &[needle]);
+        assert!(
+            !out.join("journal.sqlite").exists(),
+            "nothing written for a refused order"
+        );
+    }
+    let o = kitpick(&["journal", "verify", "/no/such/journal.sqlite"]);
+    assert_bad_input(&o, &["no such journal"]);
+}
+
+#[test]
+fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() {
+    let out = tmp("crash");
+    let _ = std::fs::remove_dir_all(&out);
+    let j = out.join("journal.sqlite");
+    let bin = env!("CARGO_BIN_EXE_kitpick");
+    let mut rng = 0x2545_F491_4F6C_DD1Du64;
+    let mut kills = 0;
+    let mut seen_records = 0usize;
+    for round in 0..40 {
+        let mut args = vec![
+            "demo",
+            "--seed",
+            "5",
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ];
+        if round > 0 {
+            args.push("--resume");
+        }
+        let mut child = Command::new(bin)
+            .args(&args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        let delay_ms = 150 + rng % 1800;
+        let t0 = std::time::Instant::now();
+        let mut finished = None;
+        while t0.elapsed().as_millis() < delay_ms as u128 {
+            if let Some(s) = child.try_wait().unwrap() {
+                finished = Some(s);
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        if finished.is_none() {
+            child.kill().unwrap(); // SIGKILL
+            child.wait().unwrap();
+            kills += 1;
+        }
+        if j.exists() {
+            // Nothing committed before the kill is ever lost, and the chain holds.
+            let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+            assert!(
+                v.status.success(),
+                "after kill {kills}: {}",
+                String::from_utf8_lossy(&v.stderr)
+            );
+            let n = records(&j).len();
+            assert!(n >= seen_records, "records went from {seen_records} to {n}");
+            seen_records = n;
+        }
+        if finished.is_some() && kills >= 20 {
+            break;
+        }
+    }
+    assert!(kills >= 20, "only {kills} kills");
+    // Finish the order.
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--resume",
+    ]);
+    assert!(
+        o.status.code() == Some(0),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let recs = records(&j);
+    for line in 1..=6 {
+        assert_eq!(
+            count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
+            1,
+            "line {line} picked exactly once"
+        );
+        assert_eq!(
+            count(&recs, |r| r["line"] == line
+                && r["kind"] == "line_outcome"
+                && r["payload"]["ok"] == true),
+            1,
+            "line {line} placed once"
+        );
+    }
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert!(v.status.success());
+    println!("{kills} kills, {} records", recs.len());
+}
