@@ -261,9 +261,9 @@ fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() 
         }
         if finished.is_none() {
             child.kill().unwrap(); // SIGKILL
-            child.wait().unwrap();
             kills += 1;
         }
+        child.wait().unwrap();
         if j.exists() {
             // Nothing committed before the kill is ever lost, and the chain holds.
             let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
