@@ -2,6 +2,7 @@
 
 mod args;
 mod demo_cmd;
+mod eval_cmd;
 mod journal_cmd;
 mod locate_cmd;
 mod markers_cmd;
@@ -59,6 +60,9 @@ enum Command {
     Run(demo_cmd::DemoArgs),
     /// Verify or show a journal.
     Journal(journal_cmd::JournalArgs),
+    /// Reproduce the study's experiments in the simulator: `localization`
+    /// (Table I) and `kitting` (Table II).
+    Eval(eval_cmd::EvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -84,5 +88,6 @@ fn main() -> ExitCode {
             demo_cmd::run(args)
         }
         Command::Journal(args) => journal_cmd::run(args),
+        Command::Eval(args) => eval_cmd::run(args),
     }
 }

@@ -170,6 +170,27 @@ pub struct LineOutcome {
     pub evidence: Vec<String>,
 }
 
+impl LineOutcome {
+    /// A line not yet done.
+    pub fn new(line: u32, label: &str) -> Self {
+        Self {
+            line,
+            label: label.to_string(),
+            ok: false,
+            failed_step: None,
+            reason: None,
+            retries: 0,
+            safety_stops: 0,
+            translation_error_mm: None,
+            orientation_error_deg: None,
+            grasp_force: None,
+            failures: vec![],
+            duration_s: 0.0,
+            evidence: vec![],
+        }
+    }
+}
+
 /// The outcome of an order.
 #[derive(Debug, Clone, Serialize)]
 pub struct KitOutcome {
@@ -1181,21 +1202,7 @@ impl<'a> Mission<'a> {
         let stops0 = self.safety_stops;
         self.line = Some(n);
         self.line_evidence.clear();
-        let mut out = LineOutcome {
-            line: n,
-            label: line.container.clone(),
-            ok: false,
-            failed_step: None,
-            reason: None,
-            retries: 0,
-            safety_stops: 0,
-            translation_error_mm: None,
-            orientation_error_deg: None,
-            grasp_force: None,
-            failures: vec![],
-            duration_s: 0.0,
-            evidence: vec![],
-        };
+        let mut out = LineOutcome::new(n, &line.container);
         let site = self.site;
         let rack = site.rack(&line.rack).expect("order validated");
         let size = site
@@ -1286,6 +1293,52 @@ impl<'a> Mission<'a> {
         );
         self.line = None;
         out
+    }
+
+    /// The study's Table I protocol for one approach: navigate to the rack,
+    /// align to the line's location and localize its container (no pick);
+    /// returns the localization's translation and orientation errors against
+    /// the robot's ground truth (simulation), metres and radians, with the
+    /// retries used.
+    pub fn localize_line(
+        &mut self,
+        order_id: &str,
+        n: u32,
+        line: &OrderLine,
+    ) -> Result<(f64, f64, u32), Failure> {
+        self.order_id = order_id.to_string();
+        self.line = Some(n);
+        let site = self.site;
+        let rack = site.rack(&line.rack).ok_or(Failure {
+            step: "order",
+            reason: Reason::MarkerNotFound,
+            detail: format!("unknown rack {}", line.rack),
+        })?;
+        let size = site
+            .container_at(&line.rack, line.row, line.column)
+            .map(|c| c.size)
+            .unwrap_or([0.25, 0.3, 0.2]);
+        let mut out = LineOutcome::new(n, &line.container);
+        let prior = self.rack_prior(rack);
+        let rack_fix = self.attempt(&mut out, |m| {
+            m.move_hand(kitpick_geometry_stow())?;
+            m.navigate_to_marker(
+                "navigate_rack",
+                rack.marker_id,
+                rack.marker_size,
+                prior,
+                m.cfg.standoff,
+            )
+        })?;
+        let board = rack.board_heights[line.row - 1];
+        let (_, te, re) = self.attempt(&mut out, |m| {
+            let g = rack_fix.pos + rack_fix.normal * m.cfg.standoff;
+            m.drive_to([g.x, g.y, Self::facing(&rack_fix)], 0.01, 0.3)?;
+            let loc_fix = m.align_location(rack, &rack_fix, line.row, line.column)?;
+            m.localize(&loc_fix, board, &line.container, size, rack)
+        })?;
+        self.line = None;
+        Ok((te, re, out.retries))
     }
 
     /// Runs the order (validated first). With `progress` from a journal, lines

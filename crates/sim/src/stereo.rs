@@ -94,14 +94,16 @@ impl StereoCamera {
         let mut pts = vec![[f32::NAN; 3]; w * h];
         // Occlusion shadow: the right imager cannot see what a nearer object
         // to its side hides; the matcher finds nothing there.
+        // (In this frame's pixels: a decimated frame's disparities are smaller.)
+        let fk = k.fx;
         let shadow = |u: usize, v: usize| -> bool {
             let zi = z[v * w + u];
-            let span = (f * nz.baseline / zi).ceil() as usize;
+            let span = (fk * nz.baseline / zi).ceil() as usize;
             (1..=span.min(u)).any(|s| {
                 let zj = z[v * w + u - s];
                 zj.is_finite()
                     && zj < zi * 0.95
-                    && f * nz.baseline * (1.0 / zj - 1.0 / zi) >= s as f64
+                    && fk * nz.baseline * (1.0 / zj - 1.0 / zi) >= s as f64
             })
         };
         for v in 0..h {

@@ -1,3 +1,4 @@
+#![allow(dead_code)] // each test binary uses a different subset
 //! Helpers shared by the CLI end-to-end tests.
 
 use std::path::PathBuf;

@@ -1,0 +1,467 @@
+//! `kitpick eval`: the study's two experiments in the simulator, with the
+//! same protocol and metrics, and at scale.
+//!
+//! - `localization` (Table I): three container placements × five approaches
+//!   to the rack, full pipeline (navigate, align, localize), translation
+//!   error and the angle of q_truth · q_est⁻¹ against ground truth.
+//! - `kitting` (Table II): N kits of six containers, per-container and
+//!   per-kit success with Wilson 95 % intervals, a failure taxonomy, retries
+//!   and safety stops per kit; placements, container sizes, spacing,
+//!   lighting, people and marker wear vary with each kit's seed.
+
+use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
+use clap::{Args, Subcommand};
+use kitpick_mission::{Mission, MissionConfig, Order};
+use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
+use kitpick_sim::scenario::PersonSpec;
+use kitpick_sim::{Scenario, SimDriver, World};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Arguments of `kitpick eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    what: EvalCommand,
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Table I: localization error in the full loop (navigate, align, localize).
+    Localization(LocArgs),
+    /// Table II: success rates over whole kits.
+    Kitting(KitArgs),
+}
+
+#[derive(Args)]
+struct LocArgs {
+    /// Base seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Random placements (one approach each) instead of the 3 × 5 protocol.
+    #[arg(long)]
+    trials: Option<usize>,
+    /// Parallel jobs (results do not depend on it).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Report folder (report.html and plots).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct KitArgs {
+    /// Number of kits.
+    #[arg(long, default_value_t = 20)]
+    kits: usize,
+    /// Base seed: kit k uses seed + k.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Parallel jobs (results do not depend on it).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Report folder (report.html and plots).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+/// Wilson score interval (95 %) of k successes in n trials.
+pub fn wilson(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let z = 1.959_963_984_540_054;
+    let (n, p) = (n as f64, k as f64 / n as f64);
+    let c = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let h = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    [(c - h).max(0.0), (c + h).min(1.0)]
+}
+
+fn mean_p95(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let p95 = s[((s.len() as f64 * 0.95).ceil() as usize).clamp(1, s.len()) - 1];
+    (s.iter().sum::<f64>() / s.len() as f64, p95)
+}
+
+/// The dynamic variation of one kit: container sizes, people walking by.
+fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
+    let mut s = base.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000E_7A11);
+    for r in s.racks.iter_mut() {
+        let r = r.get_mut();
+        let lw = r.location_width;
+        let heights = r.board_heights.clone();
+        for c in r.containers.iter_mut() {
+            let c = c.get_mut();
+            let clearance = heights[c.row] - heights[c.row - 1] - 0.025 - 0.06;
+            c.size[0] = rng.gen_range(0.20..(lw - 0.08).max(0.21));
+            c.size[2] = rng.gen_range(0.15..clearance.clamp(0.16, 0.23));
+        }
+    }
+    let [fx, _] = s.floor.size;
+    s.people.clear();
+    for _ in 0..rng.gen_range(1..=2) {
+        let y = rng.gen_range(0.6..1.4);
+        let start = rng.gen_range(0.0..200.0);
+        let spec = PersonSpec {
+            path: vec![[fx - 0.5, y], [0.6, y]],
+            speed: rng.gen_range(0.9..1.5),
+            start_s: start,
+            end_s: Some(start + rng.gen_range(40.0..120.0)),
+        };
+        s.people.push(toml::Spanned::new(0..0, spec));
+    }
+    s
+}
+
+fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, String> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(j) = jobs {
+        if j == 0 {
+            return Err("--jobs must be at least 1".into());
+        }
+        b = b.num_threads(j);
+    }
+    b.build().map_err(|e| e.to_string())
+}
+
+/// Runs the command.
+pub fn run(a: EvalArgs) -> ExitCode {
+    let r = match a.what {
+        EvalCommand::Localization(l) => localization(l),
+        EvalCommand::Kitting(k) => kitting(k),
+    };
+    match r {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("kitpick eval: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+struct LocRow {
+    placement: usize,
+    approach: usize,
+    label: String,
+    te: Option<f64>,
+    re: Option<f64>,
+    retries: u32,
+    failure: Option<String>,
+}
+
+fn localization(a: LocArgs) -> Result<ExitCode, String> {
+    let base = Scenario::default_scenario();
+    // Table I: three placements of the container of row 1, column 2, five approaches each.
+    let runs: Vec<(usize, usize)> = match a.trials {
+        Some(0) => return Err("--trials must be at least 1".into()),
+        Some(n) => (0..n).map(|i| (i, 0)).collect(),
+        None => (0..3).flat_map(|p| (0..5).map(move |k| (p, k))).collect(),
+    };
+    let t0 = std::time::Instant::now();
+    let rows: Vec<LocRow> = pool(a.jobs)?.install(|| {
+        runs.par_iter()
+            .map(|&(p, k)| {
+                let world_seed = a.seed.wrapping_mul(1000).wrapping_add(p as u64);
+                let world = World::new(&base, world_seed);
+                let site = site_from_world(&world);
+                let order = Order::default_for(&site, "TABLE-I");
+                let line = if a.trials.is_some() {
+                    order.lines[p % order.lines.len()].clone()
+                } else {
+                    order.lines[1].clone()
+                };
+                let mut driver = SimDriver::new(world, world_seed ^ ((k as u64 + 1) * 0x9E37));
+                // Each approach starts from a different spot of the aisle.
+                let mut rng =
+                    ChaCha8Rng::seed_from_u64(world_seed.wrapping_mul(31).wrapping_add(k as u64));
+                let (x, y, yaw) = (
+                    rng.gen_range(0.8..4.5),
+                    rng.gen_range(0.6..1.4),
+                    rng.gen_range(-3.1..3.1),
+                );
+                driver.robot.t_world_base = kitpick_geometry::Pose::from_parts(
+                    nalgebra::Translation3::new(x, y, 0.0),
+                    nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), yaw),
+                );
+                driver.robot.t_odom_base = driver.robot.t_world_base;
+                let monitor = SafetyMonitor::new(
+                    SafetyConfig::default(),
+                    Box::new(DepthPersonDetector::default()),
+                );
+                let cfg = MissionConfig {
+                    evidence: false,
+                    ..MissionConfig::default()
+                };
+                let res = match Mission::new(&mut driver, &site, cfg, None, monitor) {
+                    Ok(mut m) => m
+                        .localize_line("TABLE-I", 1, &line)
+                        .map_err(|f| format!("{}: {}", f.step, f.reason.code())),
+                    Err(e) => Err(e),
+                };
+                match res {
+                    Ok((te, re, retries)) => LocRow {
+                        placement: p + 1,
+                        approach: k + 1,
+                        label: line.container.clone(),
+                        te: Some(te),
+                        re: Some(re),
+                        retries,
+                        failure: None,
+                    },
+                    Err(e) => LocRow {
+                        placement: p + 1,
+                        approach: k + 1,
+                        label: line.container.clone(),
+                        te: None,
+                        re: None,
+                        retries: 1,
+                        failure: Some(e),
+                    },
+                }
+            })
+            .collect()
+    });
+    let te: Vec<f64> = rows.iter().filter_map(|r| r.te).map(|v| v * 1e3).collect();
+    let re: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| r.re)
+        .map(f64::to_degrees)
+        .collect();
+    let (tm, tp) = mean_p95(&te);
+    let (rm, rp) = mean_p95(&re);
+    if a.json {
+        let j = json!({"runs": rows.len(), "localized": te.len(),
+            "translation_error_mm": {"mean": tm, "p95": tp}, "orientation_error_deg": {"mean": rm, "p95": rp},
+            "rows": rows.iter().map(|r| json!({"placement": r.placement, "approach": r.approach, "container": r.label,
+                "translation_error_mm": r.te.map(|v| v * 1e3), "orientation_error_deg": r.re.map(f64::to_degrees), "retries": r.retries, "failure": r.failure})).collect::<Vec<_>>()});
+        println!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
+    } else {
+        println!(
+            "{:>9} {:>8} {:>9} {:>16} {:>16}",
+            "placement", "approach", "container", "translation mm", "orientation °"
+        );
+        for r in &rows {
+            match (r.te, r.re) {
+                (Some(t), Some(o)) => println!(
+                    "{:>9} {:>8} {:>9} {:>16.2} {:>16.3}",
+                    r.placement,
+                    r.approach,
+                    r.label,
+                    t * 1e3,
+                    o.to_degrees()
+                ),
+                _ => println!(
+                    "{:>9} {:>8} {:>9} {:>33}",
+                    r.placement,
+                    r.approach,
+                    r.label,
+                    r.failure.clone().unwrap_or_default()
+                ),
+            }
+        }
+        println!("mean: {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs; study: 6 mm / 1.6°; {:.1} s", te.len(), rows.len(), t0.elapsed().as_secs_f64());
+    }
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)?;
+        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)?;
+        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table I</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Localization in the full loop (Table I protocol)</h1><p>mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}</p><table><tr><th>placement</th><th>approach</th><th>container</th><th>translation error</th><th>orientation error</th><th></th></tr>", te.len(), rows.len(), if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" });
+        for r in &rows {
+            h += &format!(
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                r.placement,
+                r.approach,
+                r.label,
+                r.te.map(|v| format!("{:.2} mm", v * 1e3))
+                    .unwrap_or("–".into()),
+                r.re.map(|v| format!("{:.3}°", v.to_degrees()))
+                    .unwrap_or("–".into()),
+                if r.te.is_some_and(|t| t < 0.01) {
+                    "✓"
+                } else {
+                    "✗"
+                }
+            );
+        }
+        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
+        std::fs::write(out.join("report.html"), h)
+            .map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn kitting(a: KitArgs) -> Result<ExitCode, String> {
+    if a.kits == 0 {
+        return Err("--kits must be at least 1".into());
+    }
+    let base = Scenario::default_scenario();
+    let t0 = std::time::Instant::now();
+    let kits: Vec<Result<kitpick_mission::KitOutcome, String>> = pool(a.jobs)?.install(|| {
+        (0..a.kits)
+            .into_par_iter()
+            .map(|k| {
+                let seed = a.seed.wrapping_add(k as u64);
+                let sc = varied_scenario(&base, seed);
+                let spec = KitSpec {
+                    scenario: &sc,
+                    order: None,
+                    seed,
+                    faults: &[],
+                    mission: MissionConfig {
+                        evidence: false,
+                        ..MissionConfig::default()
+                    },
+                    safety: SafetyConfig::default(),
+                };
+                run_kit(spec, None, None, None).map(|r| r.outcome)
+            })
+            .collect()
+    });
+    let wall = t0.elapsed().as_secs_f64();
+    let mut containers = 0;
+    let mut ok_containers = 0;
+    let mut ok_kits = 0;
+    let mut failures: std::collections::BTreeMap<String, usize> = Default::default();
+    let mut recovered: std::collections::BTreeMap<String, usize> = Default::default();
+    let (mut retries, mut stops) = (0u32, 0u32);
+    let (mut te, mut re) = (Vec::new(), Vec::new());
+    let mut per_kit = Vec::new();
+    for (k, r) in kits.iter().enumerate() {
+        match r {
+            Ok(o) => {
+                containers += o.lines.len();
+                let ok = o.lines.iter().filter(|l| l.ok).count();
+                ok_containers += ok;
+                ok_kits += o.complete as usize;
+                stops += o.safety_stops;
+                for l in &o.lines {
+                    retries += l.retries;
+                    if let (Some(s), Some(r)) = (&l.failed_step, &l.reason) {
+                        *failures.entry(format!("{s}:{r}")).or_default() += 1;
+                    }
+                    if l.ok {
+                        for (s, r) in &l.failures {
+                            *recovered.entry(format!("{s}:{r}")).or_default() += 1;
+                        }
+                    }
+                    te.extend(l.translation_error_mm);
+                    re.extend(l.orientation_error_deg);
+                }
+                per_kit.push(json!({"kit": k + 1, "seed": a.seed + k as u64, "placed": ok, "lines": o.lines.len(), "complete": o.complete,
+                    "retries": o.lines.iter().map(|l| l.retries).sum::<u32>(), "safety_stops": o.safety_stops, "sim_time_s": o.end_time_s}));
+            }
+            Err(e) => {
+                *failures.entry(format!("setup:{e}")).or_default() += 1;
+                per_kit.push(json!({"kit": k + 1, "error": e}));
+            }
+        }
+    }
+    let n = a.kits;
+    let (tm, tp) = mean_p95(&te);
+    let (rm, rp) = mean_p95(&re);
+    let csr = ok_containers as f64 / containers.max(1) as f64;
+    let ksr = ok_kits as f64 / n as f64;
+    let j = json!({
+        "kits": n, "containers": containers,
+        "container_success_rate": csr, "kit_success_rate": ksr,
+        "container_ci95": wilson(ok_containers, containers), "kit_ci95": wilson(ok_kits, n),
+        "localization": {"translation_error_mm": {"mean": tm, "p95": tp}, "orientation_error_deg": {"mean": rm, "p95": rp}},
+        "failures": failures,
+        "recovered_by_retry": recovered,
+        "retries_per_kit": retries as f64 / n as f64,
+        "safety_stops_per_kit": stops as f64 / n as f64,
+        "wall_time_s": wall,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
+    } else {
+        let ci = wilson(ok_containers, containers);
+        let kci = wilson(ok_kits, n);
+        println!("kits {n}, containers {containers}");
+        println!("per container: {ok_containers}/{containers} = {:.2} % (95 % CI {:.2}–{:.2} %); study 96.66 %", csr * 100.0, ci[0] * 100.0, ci[1] * 100.0);
+        println!(
+            "per kit:       {ok_kits}/{n} = {:.2} % (95 % CI {:.2}–{:.2} %); study 80 %",
+            ksr * 100.0,
+            kci[0] * 100.0,
+            kci[1] * 100.0
+        );
+        println!("localization:  mean {tm:.2} mm / {rm:.3}°, p95 {tp:.2} mm / {rp:.3}°");
+        println!(
+            "retries per kit {:.2}, safety stops per kit {:.2}; {wall:.1} s wall",
+            retries as f64 / n as f64,
+            stops as f64 / n as f64
+        );
+        for (k, v) in &failures {
+            println!("  failed  {k}: {v}");
+        }
+        for (k, v) in &recovered {
+            println!("  retried {k}: {v}");
+        }
+    }
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)?;
+        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)?;
+        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{ok_containers}/{containers} containers ({:.2} %, study 96.66 %) · {ok_kits}/{n} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>", csr * 100.0, ksr * 100.0, serde_json::to_string_pretty(&j).unwrap_or_default());
+        for r in &per_kit {
+            h += &format!(
+                "<tr><td>{}</td><td>{}</td><td>{}/{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                r["kit"],
+                r["seed"],
+                r["placed"],
+                r["lines"],
+                r["retries"],
+                r["safety_stops"],
+                if r["complete"] == true { "✓" } else { "✗" }
+            );
+        }
+        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
+        std::fs::write(out.join("report.html"), h)
+            .map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(if ok_kits == n {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// A bar histogram of `v` over [lo, hi] in 20 bins as a PNG (axes labelled in the HTML).
+fn histogram_png(path: &Path, v: &[f64], lo: f64, hi: f64) -> Result<(), String> {
+    let (w, h, bins) = (400u32, 160u32, 20usize);
+    let mut counts = vec![0usize; bins];
+    for &x in v {
+        let b = (((x - lo) / (hi - lo)) * bins as f64)
+            .floor()
+            .clamp(0.0, bins as f64 - 1.0) as usize;
+        counts[b] += 1;
+    }
+    let max = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let bw = w / bins as u32;
+    for (i, &c) in counts.iter().enumerate() {
+        let bh = (c as f64 / max as f64 * (h - 10) as f64) as u32;
+        for x in i as u32 * bw + 1..(i as u32 + 1) * bw - 1 {
+            for y in h - bh..h {
+                img.put_pixel(x, y, image::Rgb([60, 110, 200]));
+            }
+        }
+    }
+    img.save(path)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
