@@ -37,6 +37,11 @@ pub struct DemoArgs {
     /// No progress output (only the summary).
     #[arg(long)]
     pub quiet: bool,
+    /// Person detector model (YOLO-family ONNX, 640×640 input, class 0 =
+    /// person) instead of the built-in depth detector; needs a build with
+    /// `--features onnx`.
+    #[arg(long, value_name = "FILE")]
+    pub person_model: Option<PathBuf>,
     /// Do not store evidence files (faster, for evaluations).
     #[arg(long, hide = true)]
     pub no_evidence: bool,
@@ -176,6 +181,19 @@ pub fn apply_faults(
     Ok(())
 }
 
+/// The person detector: the built-in depth one, or a user's ONNX model.
+pub fn person_detector(
+    model: Option<&Path>,
+) -> Result<Box<dyn kitpick_safety::PersonDetector>, String> {
+    match model {
+        None => Ok(Box::new(DepthPersonDetector::default())),
+        #[cfg(feature = "onnx")]
+        Some(p) => Ok(Box::new(kitpick_safety::onnx::OnnxPersonDetector::load(p, kitpick_safety::onnx::OnnxConfig::default())?)),
+        #[cfg(not(feature = "onnx"))]
+        Some(p) => Err(format!("{}: this kitpick was built without ONNX support (cargo build --release --features onnx)", p.display())),
+    }
+}
+
 /// Runs a kit; returns the outcome (for `demo`, `run` and the evaluation).
 pub struct KitRun {
     /// The outcome.
@@ -198,6 +216,8 @@ pub struct KitSpec<'a> {
     pub mission: MissionConfig,
     /// Safety settings.
     pub safety: SafetyConfig,
+    /// ONNX person model (None: the depth detector).
+    pub person_model: Option<&'a Path>,
 }
 
 /// Runs the order in a fresh simulated world (journal optional); with
@@ -215,7 +235,9 @@ pub fn run_kit(
         faults,
         mission: cfg,
         safety,
+        person_model,
     } = spec;
+    let detector = person_detector(person_model)?;
     let world = World::new(scenario, seed);
     let site = site_from_world(&world);
     let order = order
@@ -249,7 +271,7 @@ pub fn run_kit(
             }
         }
     }
-    let monitor = SafetyMonitor::new(safety, Box::new(DepthPersonDetector::default()));
+    let monitor = SafetyMonitor::new(safety, detector);
     let outcome = {
         let mut m = Mission::new(&mut driver, &site, cfg, journal, monitor)?;
         if let Some(p) = progress.as_mut() {
@@ -302,6 +324,9 @@ pub fn run(a: DemoArgs) -> ExitCode {
                 errs.join("; ")
             ));
         }
+    }
+    if let Err(e) = person_detector(a.person_model.as_deref()) {
+        return fail(e);
     }
     if let Err(e) = std::fs::create_dir_all(&a.out) {
         return fail(format!("{}: {e}", a.out.display()));
@@ -358,6 +383,7 @@ pub fn run(a: DemoArgs) -> ExitCode {
         faults: &a.fault,
         mission: cfg,
         safety,
+        person_model: a.person_model.as_deref(),
     };
     let run = run_kit(spec, Some(&mut journal), resume.as_deref(), Some(&mut say));
     let run = match run {

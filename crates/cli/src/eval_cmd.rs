@@ -327,6 +327,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, String> {
                         ..MissionConfig::default()
                     },
                     safety: SafetyConfig::default(),
+                    person_model: None,
                 };
                 run_kit(spec, None, None, None).map(|r| r.outcome)
             })

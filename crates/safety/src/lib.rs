@@ -438,3 +438,6 @@ impl SafetyMonitor {
         }
     }
 }
+
+#[cfg(feature = "onnx")]
+pub mod onnx;
