@@ -363,9 +363,32 @@ pub fn run(a: DemoArgs) -> ExitCode {
     }
     let t0 = std::time::Instant::now();
     let quiet = a.quiet;
+    // A bar over the order's lines under the live line per step.
+    let n_lines = order.as_ref().map(|o| o.lines.len()).unwrap_or_else(|| {
+        site.containers
+            .len()
+            .min(site.trolley.rows * site.trolley.columns)
+    });
+    let bar = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(n_lines as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} lines  {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let mut say = |s: &str| {
         if !quiet {
-            println!("{s}");
+            // Not a terminal (piped, logged): plain lines, no bar.
+            if bar.is_hidden() {
+                println!("{s}");
+            } else {
+                bar.println(s);
+            }
+        }
+        if s.starts_with("line ") && (s.contains("✓") || s.contains("✗")) {
+            bar.inc(1);
         }
     };
     let cfg = MissionConfig {
@@ -390,6 +413,7 @@ pub fn run(a: DemoArgs) -> ExitCode {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
+    bar.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     let o = &run.outcome;
     println!(

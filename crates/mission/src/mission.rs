@@ -682,6 +682,24 @@ impl<'a> Mission<'a> {
         None
     }
 
+    /// The location marker in the hand camera, or the alignment failure.
+    fn observe_location(
+        &mut self,
+        id: u32,
+        side: f64,
+        normal: Vec3,
+        missing: &str,
+    ) -> Result<(Pose, GreyFrame), Failure> {
+        match self.observe(&[CameraId::Hand], id, side, Some(normal)) {
+            Some((t, _, img)) => Ok((t, img)),
+            None => fail(
+                "align_location",
+                Reason::LocationMarkerNotFound,
+                format!("location marker {id} {missing}"),
+            ),
+        }
+    }
+
     fn fix_from(t_odom_marker: &Pose) -> MarkerFix {
         let n = t_odom_marker.rotation * Vec3::z();
         MarkerFix {
@@ -813,18 +831,12 @@ impl<'a> Mission<'a> {
         let look = expected - cam;
         let hand = self.hand_for_camera(cam, look)?;
         self.move_hand(hand)?;
-        let Some((t, _, img)) = self.observe(
-            &[CameraId::Hand],
+        let (t, img) = self.observe_location(
             id,
             rack.location_marker_size,
-            Some(rack_fix.normal),
-        ) else {
-            return fail(
-                "align_location",
-                Reason::LocationMarkerNotFound,
-                format!("location marker {id} not in the overview"),
-            );
-        };
+            rack_fix.normal,
+            "not in the overview",
+        )?;
         let ev = self.evidence_png(&img.image, "overview");
         let mut fix = MarkerFix {
             pos: t.translation.vector,
@@ -839,18 +851,12 @@ impl<'a> Mission<'a> {
             let cam = fix.pos + fix.normal * self.cfg.hand_standoff;
             let hand = self.hand_for_camera(cam, -fix.normal)?;
             self.move_hand(hand)?;
-            let Some((t, _, img)) = self.observe(
-                &[CameraId::Hand],
+            let (t, img) = self.observe_location(
                 id,
                 rack.location_marker_size,
-                Some(fix.normal),
-            ) else {
-                return fail(
-                    "align_location",
-                    Reason::LocationMarkerNotFound,
-                    format!("location marker {id} lost at the hand"),
-                );
-            };
+                fix.normal,
+                "lost at the hand",
+            )?;
             let err = (t.translation.vector - fix.pos).norm();
             fix.pos = t.translation.vector;
             if err < 0.004 && k > 0 {
