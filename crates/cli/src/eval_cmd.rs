@@ -204,10 +204,20 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
                     Box::new(DepthPersonDetector::default()),
                 );
                 let cfg = MissionConfig {
-                    evidence: false,
+                    evidence: a.out.is_some(),
                     ..MissionConfig::default()
                 };
-                let res = match Mission::new(&mut driver, &site, cfg, None, monitor) {
+                // With a report folder, each run keeps a journal with its
+                // evidence, so the report can show the worst cases' pictures.
+                let mut journal = a.out.as_ref().and_then(|o| {
+                    kitpick_journal::Journal::open(
+                        &o.join(format!("run_{}_{}", p + 1, k + 1))
+                            .join("journal.sqlite"),
+                        "spot-01",
+                    )
+                    .ok()
+                });
+                let res = match Mission::new(&mut driver, &site, cfg, journal.as_mut(), monitor) {
                     Ok(mut m) => m
                         .localize_line("TABLE-I", 1, &line)
                         .map_err(|f| format!("{}: {}", f.step, f.reason.code())),
@@ -298,7 +308,38 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
                 }
             );
         }
-        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
+        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\">";
+        // The three worst runs with their localization pictures.
+        let mut worst: Vec<&LocRow> = rows.iter().collect();
+        worst.sort_by(|x, y| {
+            y.te.unwrap_or(f64::INFINITY)
+                .total_cmp(&x.te.unwrap_or(f64::INFINITY))
+        });
+        h += "<h2>Worst cases</h2>";
+        for r in worst.iter().take(3) {
+            let dir = format!("run_{}_{}", r.placement, r.approach);
+            h += &format!(
+                "<h3>placement {} approach {}: {}</h3>",
+                r.placement,
+                r.approach,
+                r.te.map(|v| format!(
+                    "{:.2} mm / {:.3}°",
+                    v * 1e3,
+                    r.re.unwrap_or(0.0).to_degrees()
+                ))
+                .unwrap_or_else(|| r.failure.clone().unwrap_or_default())
+            );
+            if let Ok(recs) = kitpick_journal::read(&out.join(&dir).join("journal.sqlite"), None) {
+                for e in recs
+                    .iter()
+                    .flat_map(|x| x.evidence.iter())
+                    .filter(|e| e.file.ends_with(".png"))
+                {
+                    h += &format!("<a href=\"{dir}/evidence/{f}\"><img style=\"height:160px\" src=\"{dir}/evidence/{f}\" title=\"{role}\"></a>", f = e.file, role = e.role);
+                }
+            }
+        }
+        h += "</body></html>\n";
         std::fs::write(out.join("report.html"), h)
             .map_err(|e| format!("{}: {e}", out.display()))?;
     }

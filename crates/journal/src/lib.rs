@@ -259,6 +259,37 @@ impl Journal {
         })
     }
 
+    /// Corrects record `seq` the GMP way: nothing is changed, a new
+    /// `correction` record names the corrected record, the reason and the
+    /// corrected values.
+    pub fn correct(
+        &mut self,
+        seq: i64,
+        reason: &str,
+        corrected: Value,
+    ) -> Result<Record, JournalError> {
+        if reason.trim().is_empty() {
+            return Err(JournalError("a correction needs a reason".into()));
+        }
+        let target = self
+            .records(None)?
+            .into_iter()
+            .find(|r| r.seq == seq)
+            .ok_or_else(|| {
+                JournalError(format!(
+                    "{}: no record {seq} to correct",
+                    self.path.display()
+                ))
+            })?;
+        self.append(NewRecord {
+            order_id: target.order_id,
+            line: target.line,
+            kind: "correction".into(),
+            payload: serde_json::json!({"corrects_seq": seq, "corrects_hash": target.hash, "reason": reason, "corrected": corrected}),
+            evidence: vec![],
+        })
+    }
+
     /// All records (of one order when given), in sequence.
     pub fn records(&self, order: Option<&str>) -> Result<Vec<Record>, JournalError> {
         read_records(&self.conn, order)
@@ -467,6 +498,31 @@ mod tests {
         );
         assert_eq!(j.records(Some("K1")).unwrap().len(), 3);
         assert_eq!(j.records(Some("other")).unwrap().len(), 0);
+    }
+
+    #[test]
+    fn corrections_are_new_records_with_a_reason() {
+        let d = tmpdir("correct");
+        let p = d.join("journal.sqlite");
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        j.append(rec("step", Some(1))).unwrap();
+        let c = j
+            .correct(
+                1,
+                "slot misread by the operator",
+                serde_json::json!({"slot": [1, 2]}),
+            )
+            .unwrap();
+        assert_eq!((c.seq, c.kind.as_str(), c.line), (2, "correction", Some(1)));
+        assert_eq!(c.payload["corrects_seq"], 1);
+        assert_eq!(
+            j.records(None).unwrap()[0].payload["x"],
+            1,
+            "the original stays as it was"
+        );
+        assert!(j.correct(9, "x", Value::Null).is_err());
+        assert!(j.correct(1, " ", Value::Null).is_err());
+        assert!(verify(&p).unwrap().first_bad.is_none());
     }
 
     #[test]
