@@ -221,98 +221,110 @@ fn orders_that_cannot_be_done_are_refused_before_the_robot_moves() {
 
 #[test]
 fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() {
-    let out = tmp("crash");
-    let _ = std::fs::remove_dir_all(&out);
-    let j = out.join("journal.sqlite");
     let bin = env!("CARGO_BIN_EXE_kitpick");
     let mut rng = 0x2545_F491_4F6C_DD1Du64;
     let mut kills = 0;
-    let mut seen_records = 0usize;
-    for round in 0..40 {
-        let mut args = vec![
+    // Orders are run, killed and resumed until at least 20 kills have happened
+    // (how many a single order takes depends on the machine's speed).
+    for campaign in 1..=12 {
+        if kills >= 20 {
+            break;
+        }
+        let out = tmp(&format!("crash{campaign}"));
+        let _ = std::fs::remove_dir_all(&out);
+        let j = out.join("journal.sqlite");
+        let seed = (4 + campaign).to_string();
+        let mut seen_records = 0usize;
+        for round in 0..60 {
+            let mut args = vec![
+                "demo",
+                "--seed",
+                seed.as_str(),
+                "--out",
+                out.to_str().unwrap(),
+                "--quiet",
+            ];
+            if round > 0 {
+                args.push("--resume");
+            }
+            let mut child = Command::new(bin)
+                .args(&args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap();
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let delay_ms = 150 + rng % 1800;
+            let t0 = std::time::Instant::now();
+            let mut finished = false;
+            while t0.elapsed().as_millis() < delay_ms as u128 {
+                if child.try_wait().unwrap().is_some() {
+                    finished = true;
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            if !finished {
+                child.kill().unwrap(); // SIGKILL
+                kills += 1;
+            }
+            child.wait().unwrap();
+            if j.exists() {
+                // Nothing committed before the kill is ever lost, and the chain holds.
+                let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+                assert!(
+                    v.status.success(),
+                    "after kill {kills}: {}",
+                    String::from_utf8_lossy(&v.stderr)
+                );
+                let n = records(&j).len();
+                assert!(n >= seen_records, "records went from {seen_records} to {n}");
+                seen_records = n;
+            }
+            if finished {
+                break;
+            }
+        }
+        // Finish the order (a no-op when the last run did) and check it.
+        let o = kitpick(&[
             "demo",
             "--seed",
-            "5",
+            seed.as_str(),
             "--out",
             out.to_str().unwrap(),
             "--quiet",
-        ];
-        if round > 0 {
-            args.push("--resume");
-        }
-        let mut child = Command::new(bin)
-            .args(&args)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        let delay_ms = 150 + rng % 1800;
-        let t0 = std::time::Instant::now();
-        let mut finished = None;
-        while t0.elapsed().as_millis() < delay_ms as u128 {
-            if let Some(s) = child.try_wait().unwrap() {
-                finished = Some(s);
-                break;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(10));
-        }
-        if finished.is_none() {
-            child.kill().unwrap(); // SIGKILL
-            kills += 1;
-        }
-        child.wait().unwrap();
-        if j.exists() {
-            // Nothing committed before the kill is ever lost, and the chain holds.
-            let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
-            assert!(
-                v.status.success(),
-                "after kill {kills}: {}",
-                String::from_utf8_lossy(&v.stderr)
+            "--resume",
+        ]);
+        assert!(
+            o.status.code() == Some(0),
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let recs = records(&j);
+        for line in 1..=6 {
+            assert_eq!(
+                count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
+                1,
+                "order {campaign} line {line} picked exactly once"
             );
-            let n = records(&j).len();
-            assert!(n >= seen_records, "records went from {seen_records} to {n}");
-            seen_records = n;
+            assert_eq!(
+                count(&recs, |r| r["line"] == line
+                    && r["kind"] == "line_outcome"
+                    && r["payload"]["ok"] == true),
+                1,
+                "order {campaign} line {line} placed once"
+            );
         }
-        if finished.is_some() && kills >= 20 {
-            break;
-        }
+        assert!(kitpick(&["journal", "verify", j.to_str().unwrap()])
+            .status
+            .success());
+        println!(
+            "order {campaign}: {} records, {kills} kills so far",
+            recs.len()
+        );
     }
     assert!(kills >= 20, "only {kills} kills");
-    // Finish the order.
-    let o = kitpick(&[
-        "demo",
-        "--seed",
-        "5",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-        "--resume",
-    ]);
-    assert!(
-        o.status.code() == Some(0),
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let recs = records(&j);
-    for line in 1..=6 {
-        assert_eq!(
-            count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
-            1,
-            "line {line} picked exactly once"
-        );
-        assert_eq!(
-            count(&recs, |r| r["line"] == line
-                && r["kind"] == "line_outcome"
-                && r["payload"]["ok"] == true),
-            1,
-            "line {line} placed once"
-        );
-    }
-    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
-    assert!(v.status.success());
-    println!("{kills} kills, {} records", recs.len());
 }
