@@ -343,7 +343,7 @@ pub fn run(a: DemoArgs) -> ExitCode {
     let resume = match (a.resume, previous.is_empty()) {
         (false, false) => {
             return fail(format!(
-                "{} already holds order {order_id}; continue it with --resume or use another --out",
+                "{} already holds order {order_id}; continue it with --resume, or use another --out (or remove that folder)",
                 jpath.display()
             ))
         }
