@@ -240,6 +240,14 @@ pub fn progress_from_journal(
     m
 }
 
+/// The registered size of the line's container (a typical one when the
+/// site map has none; orders are validated against it first).
+fn expected_size(site: &SiteMap, line: &OrderLine) -> [f64; 3] {
+    site.container_at(&line.rack, line.row, line.column)
+        .map(|c| c.size)
+        .unwrap_or([0.25, 0.3, 0.2])
+}
+
 /// A marker measurement in the odometry frame.
 #[derive(Debug, Clone, Copy)]
 struct MarkerFix {
@@ -392,24 +400,49 @@ impl<'a> Mission<'a> {
         Ok(())
     }
 
-    fn evidence_png(&mut self, img: &image::GrayImage, role: &str) -> Vec<EvidenceRef> {
-        if !self.cfg.evidence {
-            return vec![];
-        }
-        let Some(j) = self.journal.as_deref() else {
+    /// Whether evidence is being kept (callers skip encoding otherwise).
+    fn keeps_evidence(&self) -> bool {
+        self.cfg.evidence && self.journal.is_some()
+    }
+
+    /// Stores evidence bytes, remembering the file for the line's report.
+    fn evidence(&mut self, bytes: &[u8], ext: &str, role: &str) -> Vec<EvidenceRef> {
+        let Some(j) = self.journal.as_deref().filter(|_| self.cfg.evidence) else {
             return vec![];
         };
-        let mut buf = std::io::Cursor::new(Vec::new());
-        if img.write_to(&mut buf, image::ImageFormat::Png).is_err() {
-            return vec![];
-        }
-        match j.store_evidence(buf.get_ref(), "png", role) {
+        match j.store_evidence(bytes, ext, role) {
             Ok(e) => {
                 self.line_evidence.push(e.file.clone());
                 vec![e]
             }
             Err(_) => vec![],
         }
+    }
+
+    /// An image (greyscale or colour) as PNG evidence.
+    fn evidence_png<P, C>(&mut self, img: &image::ImageBuffer<P, C>, role: &str) -> Vec<EvidenceRef>
+    where
+        P: image::PixelWithColorType,
+        [P::Subpixel]: image::EncodableLayout,
+        C: std::ops::Deref<Target = [P::Subpixel]>,
+    {
+        if !self.keeps_evidence() {
+            return vec![];
+        }
+        let mut buf = std::io::Cursor::new(Vec::new());
+        if img.write_to(&mut buf, image::ImageFormat::Png).is_err() {
+            return vec![];
+        }
+        self.evidence(buf.get_ref(), "png", role)
+    }
+
+    /// A depth frame as PCD evidence.
+    fn evidence_pcd(&mut self, cloud: &kitpick_cloud::PointCloud, role: &str) -> Vec<EvidenceRef> {
+        if !self.keeps_evidence() {
+            return vec![];
+        }
+        let pcd = kitpick_cloud::write_pcd(cloud, kitpick_cloud::PcdEncoding::BinaryCompressed);
+        self.evidence(&pcd, "pcd", role)
     }
 
     fn ctx(&self) -> SceneContext {
@@ -906,26 +939,12 @@ impl<'a> Mission<'a> {
             Ok(l) => l,
             Err(e) => return fail("localize", Reason::LocalizationFailed, e.to_string()),
         };
-        let mut ev = Vec::new();
-        if self.cfg.evidence {
-            if let Some(j) = self.journal.as_deref() {
-                let pcd = kitpick_cloud::write_pcd(
-                    &d.cloud,
-                    kitpick_cloud::PcdEncoding::BinaryCompressed,
-                );
-                if let Ok(e) = j.store_evidence(&pcd, "pcd", "hand_depth") {
-                    self.line_evidence.push(e.file.clone());
-                    ev.push(e);
-                }
-                let dbg = kitpick_perception::debug::render(&loc);
-                let mut buf = std::io::Cursor::new(Vec::new());
-                if dbg.write_to(&mut buf, image::ImageFormat::Png).is_ok() {
-                    if let Ok(e) = j.store_evidence(buf.get_ref(), "png", "localization_debug") {
-                        self.line_evidence.push(e.file.clone());
-                        ev.push(e);
-                    }
-                }
-            }
+        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth");
+        if self.keeps_evidence() {
+            ev.extend(self.evidence_png(
+                &kitpick_perception::debug::render(&loc),
+                "localization_debug",
+            ));
         }
         let Some(c) = loc.container else {
             let _ = self.record(
@@ -951,7 +970,7 @@ impl<'a> Mission<'a> {
             None => (None, None),
         };
         let payload = json!({"step": "localize", "ok": true, "confidence": c.confidence, "width_m": c.width, "height_m": c.height,
-            "grasp_base": kitpick_geometry_pose_json(&t_base_grasp), "lateral_offset_m": lateral,
+            "grasp_base": pose_json(&t_base_grasp), "lateral_offset_m": lateral,
             "translation_error_mm": te.map(|v| v * 1e3), "orientation_error_deg": re.map(f64::to_degrees)});
         if c.confidence < self.cfg.min_confidence {
             let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev);
@@ -1138,20 +1157,8 @@ impl<'a> Mission<'a> {
             }
         }
         let ok = inside >= 150;
-        let mut ev = Vec::new();
-        if self.cfg.evidence {
-            if let Some(j) = self.journal.as_deref() {
-                let pcd = kitpick_cloud::write_pcd(
-                    &d.cloud,
-                    kitpick_cloud::PcdEncoding::BinaryCompressed,
-                );
-                if let Ok(e) = j.store_evidence(&pcd, "pcd", "place_verification_depth") {
-                    self.line_evidence.push(e.file.clone());
-                    ev.push(e);
-                }
-            }
-        }
-        self.move_hand(kitpick_geometry_stow())?;
+        let ev = self.evidence_pcd(&d.cloud, "place_verification_depth");
+        self.move_hand(stow_pose())?;
         if !ok {
             let _ = self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev);
             return fail(
@@ -1162,6 +1169,36 @@ impl<'a> Mission<'a> {
         }
         self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": t.marker_id, "points_in_slot": inside}), ev).map_err(|e| Failure { step: "journal", reason: Reason::PlaceNotVerified, detail: e })?;
         Ok(())
+    }
+
+    /// Objective 1: stow the hand and navigate to the rack's marker.
+    fn reach_rack(&mut self, rack: &SiteRack) -> Result<MarkerFix, Failure> {
+        self.move_hand(stow_pose())?;
+        let prior = self.rack_prior(rack);
+        self.navigate_to_marker(
+            "navigate_rack",
+            rack.marker_id,
+            rack.marker_size,
+            prior,
+            self.cfg.standoff,
+        )
+    }
+
+    /// Objectives 2 and 3 from the rack stop (the last good point): back to
+    /// the stop, shelf alignment, localization; the grasp pose in the base
+    /// frame with the errors against ground truth.
+    fn align_and_localize(
+        &mut self,
+        rack: &SiteRack,
+        rack_fix: &MarkerFix,
+        line: &OrderLine,
+        size: [f64; 3],
+    ) -> Result<(Pose, f64, f64), Failure> {
+        let g = rack_fix.pos + rack_fix.normal * self.cfg.standoff;
+        self.drive_to([g.x, g.y, Self::facing(rack_fix)], 0.01, 0.3)?;
+        let loc_fix = self.align_location(rack, rack_fix, line.row, line.column)?;
+        let board = rack.board_heights[line.row - 1];
+        self.localize(&loc_fix, board, &line.container, size, rack)
     }
 
     /// Runs `f` up to `attempts` times; failures are journaled and collected.
@@ -1190,7 +1227,7 @@ impl<'a> Mission<'a> {
                         out.retries += 1;
                         // Back to a known state before the retry: hand stowed unless holding.
                         if !self.robot.gripper().holding {
-                            let _ = self.move_hand(kitpick_geometry_stow());
+                            let _ = self.move_hand(stow_pose());
                         }
                     }
                     last = Some(e);
@@ -1211,10 +1248,7 @@ impl<'a> Mission<'a> {
         let mut out = LineOutcome::new(n, &line.container);
         let site = self.site;
         let rack = site.rack(&line.rack).expect("order validated");
-        let size = site
-            .container_at(&line.rack, line.row, line.column)
-            .map(|c| c.size)
-            .unwrap_or([0.25, 0.3, 0.2]);
+        let size = expected_size(site, line);
         self.carrying = Some(size);
         let result: Result<(), Failure> = (|| {
             if progress == LineProgress::NotStarted {
@@ -1223,26 +1257,13 @@ impl<'a> Mission<'a> {
                     line.container, line.rack, line.row, line.column, line.slot
                 ));
                 let _ = self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![]);
-                let prior = self.rack_prior(rack);
                 let rack_fix = self.attempt(&mut out, |m| {
                     m.say("  → navigate to rack");
-                    m.move_hand(kitpick_geometry_stow())?;
-                    m.navigate_to_marker(
-                        "navigate_rack",
-                        rack.marker_id,
-                        rack.marker_size,
-                        prior,
-                        m.cfg.standoff,
-                    )
+                    m.reach_rack(rack)
                 })?;
-                let board = rack.board_heights[line.row - 1];
                 let (force, te, re) = self.attempt(&mut out, |m| {
-                    m.say("  → align to the shelf location");
-                    let g = rack_fix.pos + rack_fix.normal * m.cfg.standoff;
-                    m.drive_to([g.x, g.y, Self::facing(&rack_fix)], 0.01, 0.3)?;
-                    let loc_fix = m.align_location(rack, &rack_fix, line.row, line.column)?;
-                    m.say("  → localize and pick");
-                    let (g, te, re) = m.localize(&loc_fix, board, &line.container, size, rack)?;
+                    m.say("  → align to the shelf location, localize and pick");
+                    let (g, te, re) = m.align_and_localize(rack, &rack_fix, line, size)?;
                     let f = m.pick(&g)?;
                     Ok((f, te, re))
                 })?;
@@ -1281,7 +1302,7 @@ impl<'a> Mission<'a> {
                 if self.robot.gripper().holding {
                     self.robot.open_gripper();
                 }
-                let _ = self.move_hand(kitpick_geometry_stow());
+                let _ = self.move_hand(stow_pose());
             }
         }
         out.safety_stops = self.safety_stops - stops0;
@@ -1320,28 +1341,11 @@ impl<'a> Mission<'a> {
             reason: Reason::MarkerNotFound,
             detail: format!("unknown rack {}", line.rack),
         })?;
-        let size = site
-            .container_at(&line.rack, line.row, line.column)
-            .map(|c| c.size)
-            .unwrap_or([0.25, 0.3, 0.2]);
+        let size = expected_size(site, line);
         let mut out = LineOutcome::new(n, &line.container);
-        let prior = self.rack_prior(rack);
-        let rack_fix = self.attempt(&mut out, |m| {
-            m.move_hand(kitpick_geometry_stow())?;
-            m.navigate_to_marker(
-                "navigate_rack",
-                rack.marker_id,
-                rack.marker_size,
-                prior,
-                m.cfg.standoff,
-            )
-        })?;
-        let board = rack.board_heights[line.row - 1];
+        let rack_fix = self.attempt(&mut out, |m| m.reach_rack(rack))?;
         let (_, te, re) = self.attempt(&mut out, |m| {
-            let g = rack_fix.pos + rack_fix.normal * m.cfg.standoff;
-            m.drive_to([g.x, g.y, Self::facing(&rack_fix)], 0.01, 0.3)?;
-            let loc_fix = m.align_location(rack, &rack_fix, line.row, line.column)?;
-            m.localize(&loc_fix, board, &line.container, size, rack)
+            m.align_and_localize(rack, &rack_fix, line, size)
         })?;
         self.line = None;
         Ok((te, re, out.retries))
@@ -1402,11 +1406,13 @@ impl<'a> Mission<'a> {
     }
 }
 
-fn kitpick_geometry_stow() -> Pose {
+/// The hand folded over the body (base frame).
+fn stow_pose() -> Pose {
     Pose::translation(0.0, 0.0, 0.8)
 }
 
-fn kitpick_geometry_pose_json(p: &Pose) -> Value {
+/// A pose as the journal writes it.
+fn pose_json(p: &Pose) -> Value {
     let t = p.translation.vector;
     let q = p.rotation.coords;
     json!({"position": [t.x, t.y, t.z], "orientation_xyzw": [q.x, q.y, q.z, q.w]})

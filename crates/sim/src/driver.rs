@@ -36,8 +36,8 @@ pub struct SimDriver {
     pub robot_id: String,
     /// Injected faults.
     pub faults: Faults,
-    /// Cover object, marker object, hand images left before it goes.
-    covers: Vec<(usize, usize, u32)>,
+    /// Cover object and the hand images left before it goes.
+    covers: Vec<(usize, u32)>,
     last_frames: std::collections::HashMap<(CameraId, bool), (f64, Frame)>,
     /// Frames rendered so far (for performance accounting).
     pub frames_rendered: u64,
@@ -80,7 +80,6 @@ impl SimDriver {
     pub fn apply_faults(&mut self) {
         for &(id, n) in &self.faults.hidden_markers.clone() {
             if let Some(m) = self.world.markers.iter().find(|m| m.id == id) {
-                let marker_object = m.object;
                 let pose = m.t_world_marker * Pose::translation(0.0, 0.0, 0.004);
                 let mut cover = Object::cuboid(
                     Vec3::zeros(),
@@ -91,7 +90,7 @@ impl SimDriver {
                 .with_albedo(0.5);
                 cover.t_world_object = pose;
                 let i = self.world.scene.add_dynamic(cover);
-                self.covers.push((i, marker_object, n));
+                self.covers.push((i, n));
             }
         }
     }
@@ -151,7 +150,7 @@ impl SimDriver {
                     .ok_or_else(|| RobotError::Camera(grey_name.into()))?;
                 if camera == CameraId::Hand {
                     // A cover counts the hand images that would have shown its marker.
-                    for (cover, _marker, left) in self.covers.iter_mut() {
+                    for (cover, left) in self.covers.iter_mut() {
                         if *left > 0 && f.labels.contains(&(*cover as u16)) {
                             *left -= 1;
                             if *left == 0 {
