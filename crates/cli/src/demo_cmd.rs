@@ -42,8 +42,8 @@ pub struct DemoArgs {
     /// `--features onnx`.
     #[arg(long, value_name = "FILE")]
     pub person_model: Option<PathBuf>,
-    /// Do not store evidence files (faster, for evaluations).
-    #[arg(long, hide = true)]
+    /// Do not store evidence files (faster; the journal still records every step).
+    #[arg(long)]
     pub no_evidence: bool,
 }
 
