@@ -7,6 +7,8 @@ mod journal_cmd;
 mod locate_cmd;
 mod markers_cmd;
 mod report;
+#[cfg(feature = "spot")]
+mod serve_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};

@@ -28,6 +28,11 @@ enum SimCommand {
     Render(RenderArgs),
     /// Print or check scenario files.
     Scenario(ScenarioArgs),
+    /// Serve the simulated warehouse as a Boston Dynamics Spot over Spot's
+    /// gRPC API (TLS, user/password auth, E-Stop, lease, power, state,
+    /// commands, images), for the official Spot SDK or `kitpick run`.
+    #[cfg(feature = "spot")]
+    Serve(crate::serve_cmd::ServeArgs),
 }
 
 #[derive(Args)]
@@ -95,6 +100,8 @@ pub fn run(a: SimArgs) -> ExitCode {
         SimCommand::Markers(m) => markers(m),
         SimCommand::Render(r) => render(r),
         SimCommand::Scenario(s) => scenario(s),
+        #[cfg(feature = "spot")]
+        SimCommand::Serve(s) => crate::serve_cmd::run(s),
     }
 }
 

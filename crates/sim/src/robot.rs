@@ -338,6 +338,11 @@ impl SimRobot {
         self.hand_target = None;
     }
 
+    /// Stops the hand where it is (the base keeps its command).
+    pub fn stop_hand(&mut self) {
+        self.hand_target = None;
+    }
+
     /// Commands the hand to move linearly to `t_base_hand`; refused outside the reach envelope.
     pub fn command_hand(&mut self, t_base_hand: Pose) -> Result<(), ArmError> {
         self.check_reach(&t_base_hand)?;
