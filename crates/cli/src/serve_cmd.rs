@@ -82,12 +82,21 @@ pub fn run(a: ServeArgs) -> ExitCode {
     };
     let tls_dir = match a.tls_dir {
         Some(d) => d,
-        None => {
-            let d = std::env::temp_dir().join(format!("kitpick-spot-{}", std::process::id()));
-            eprintln!("kitpick sim serve: certificates in {}", d.display());
-            d
-        }
+        // Printed with the address once serving.
+        None => std::env::temp_dir().join(format!("kitpick-spot-{}", std::process::id())),
     };
+    if !(a.time_scale.is_finite() && a.time_scale > 0.0 && a.time_scale <= 1000.0) {
+        return fail(format!(
+            "--time-scale {} must be in (0, 1000]",
+            a.time_scale
+        ));
+    }
+    if !a.clock_skew.is_finite() {
+        return fail(format!(
+            "--clock-skew {} must be a number of seconds",
+            a.clock_skew
+        ));
+    }
     let password = std::env::var(PASSWORD_ENV).unwrap_or_else(|_| "kitpick".into());
     let config = kitpick_spot_sim::ServeConfig {
         addr: a.spot,
