@@ -8,14 +8,12 @@
 //! the Boston Dynamics SDK License (`third_party/bosdyn/LICENSE`); the helpers
 //! in this crate's own modules are Apache-2.0.
 
-#![allow(missing_docs, clippy::all, clippy::pedantic)]
+#![warn(missing_docs)]
+
+pub mod client;
 
 /// The generated `bosdyn.api` package.
-#[allow(
-    clippy::doc_lazy_continuation,
-    clippy::large_enum_variant,
-    rustdoc::all
-)]
+#[allow(missing_docs, clippy::all, clippy::pedantic, rustdoc::all)]
 pub mod bosdyn {
     pub mod api {
         tonic::include_proto!("bosdyn.api");

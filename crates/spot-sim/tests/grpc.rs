@@ -8,45 +8,26 @@ use kitpick_geometry::Pose;
 use kitpick_robot::Robot;
 use kitpick_spot_api::api;
 use kitpick_spot_sim::convert;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig};
+use tonic::transport::Channel;
 
-type Auth = Box<dyn FnMut(tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> + Send>;
+use kitpick_spot_api::client::{self, Authed, Bearer};
 
 async fn channel(addr: std::net::SocketAddr, ca: &str, authority: &str) -> Channel {
-    Channel::from_shared(format!("https://{addr}"))
-        .unwrap()
-        .tls_config(
-            ClientTlsConfig::new()
-                .ca_certificate(Certificate::from_pem(ca))
-                .domain_name(authority),
-        )
-        .unwrap()
-        .connect()
+    client::channel(&addr.to_string(), ca, authority)
         .await
         .unwrap()
 }
 
-fn bearer(token: &str) -> Auth {
-    let value: tonic::metadata::MetadataValue<_> = format!("Bearer {token}").parse().unwrap();
-    Box::new(move |mut req: tonic::Request<()>| {
-        req.metadata_mut().insert("authorization", value.clone());
-        Ok(req)
-    })
+fn bearer(token: &str) -> Bearer {
+    Bearer::new(token)
 }
 
 fn header() -> Option<api::RequestHeader> {
-    Some(api::RequestHeader {
-        request_timestamp: Some(convert::timestamp(now())),
-        client_name: "kitpick-test".into(),
-        disable_rpc_logging: false,
-    })
+    client::header("kitpick-test", now())
 }
 
 fn now() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs_f64()
+    client::unix_now()
 }
 
 fn ok(h: &Option<api::ResponseHeader>) -> bool {
@@ -79,27 +60,13 @@ fn tmp(name: &str) -> std::path::PathBuf {
 }
 
 struct Clients {
-    state: api::robot_state_service_client::RobotStateServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    command: api::robot_command_service_client::RobotCommandServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    image: api::image_service_client::ImageServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    lease: api::lease_service_client::LeaseServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    power: api::power_service_client::PowerServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    estop: api::estop_service_client::EstopServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
-    time: api::time_sync_service_client::TimeSyncServiceClient<
-        tonic::service::interceptor::InterceptedService<Channel, Auth>,
-    >,
+    state: api::robot_state_service_client::RobotStateServiceClient<Authed>,
+    command: api::robot_command_service_client::RobotCommandServiceClient<Authed>,
+    image: api::image_service_client::ImageServiceClient<Authed>,
+    lease: api::lease_service_client::LeaseServiceClient<Authed>,
+    power: api::power_service_client::PowerServiceClient<Authed>,
+    estop: api::estop_service_client::EstopServiceClient<Authed>,
+    time: api::time_sync_service_client::TimeSyncServiceClient<Authed>,
 }
 
 async fn login(addr: std::net::SocketAddr, ca: &str, password: &str) -> Result<String, i32> {
@@ -481,7 +448,7 @@ async fn kitting_client_sequence_over_tls() {
         // independent draws of the same scene differ by ~1 σ√2 at the median.
         .map(|(v, p)| {
             let z = p[2] as f64;
-            (*v as f64 / 1000.0 - z).abs() / (0.002 * (z / 0.4).powi(2)).max(0.001)
+            (*v as f64 / 1000.0 - z).abs() / f64::max(0.002 * (z / 0.4).powi(2), 0.001)
         })
         .collect();
     assert!(diffs.len() > 1000, "{} valid pixels", diffs.len());
