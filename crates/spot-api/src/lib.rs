@@ -11,6 +11,8 @@
 #![warn(missing_docs)]
 
 pub mod client;
+pub mod convert;
+pub mod spot;
 
 /// The generated `bosdyn.api` package.
 #[allow(missing_docs, clippy::all, clippy::pedantic, rustdoc::all)]

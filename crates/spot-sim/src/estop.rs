@@ -103,7 +103,7 @@ impl EstopState {
             let timeout = spec
                 .timeout
                 .as_ref()
-                .and_then(crate::convert::duration_seconds)
+                .and_then(kitpick_spot_api::convert::duration_seconds)
                 .filter(|t| *t > 0.0 && *t < 1e6)
                 .map(Duration::from_secs_f64)
                 .unwrap_or(Duration::ZERO);
@@ -141,7 +141,7 @@ impl EstopState {
         let timeout = new
             .timeout
             .as_ref()
-            .and_then(crate::convert::duration_seconds)
+            .and_then(kitpick_spot_api::convert::duration_seconds)
             .filter(|t| *t > 0.0 && *t < 1e6);
         let Some(timeout) = timeout else {
             return (Status::InvalidEndpoint, None);
@@ -276,7 +276,7 @@ impl EstopState {
                         endpoint: Some(e.spec.clone()),
                         stop_level: level,
                         time_since_valid_response: since
-                            .map(|s| crate::convert::duration(s.as_secs_f64())),
+                            .map(|s| kitpick_spot_api::convert::duration(s.as_secs_f64())),
                     }
                 })
                 .collect(),
@@ -294,7 +294,7 @@ mod tests {
         api::EstopEndpoint {
             role: "PDB_rooted".into(),
             name: "kitpick".into(),
-            timeout: Some(crate::convert::duration(timeout)),
+            timeout: Some(kitpick_spot_api::convert::duration(timeout)),
             ..Default::default()
         }
     }

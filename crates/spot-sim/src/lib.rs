@@ -17,7 +17,6 @@
 //! wall clock. Timeouts that guard the link to the operator (E-Stop
 //! check-ins, lease staleness, token lifetime) run on the wall clock.
 
-pub mod convert;
 pub mod estop;
 pub mod lease;
 pub mod model;
@@ -35,6 +34,7 @@ use kitpick_spot_api::api;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 
+pub use kitpick_spot_api::convert;
 pub use model::SpotModel;
 pub use services::{Credentials, ServedClock, Shared, Spot};
 pub use tls::{TlsError, TlsIdentity};

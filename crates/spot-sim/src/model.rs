@@ -18,21 +18,15 @@ use kitpick_geometry::{Pose, Vec3};
 use kitpick_robot::{CameraId, Robot};
 use kitpick_sim::SimDriver;
 use kitpick_spot_api::api;
+use kitpick_spot_api::spot::motor_power;
 
-use crate::convert;
 use crate::estop::EstopState;
 use crate::lease::LeaseState;
+use kitpick_spot_api::convert;
 
 /// Height of Spot's `body` frame above kitpick's floor-level `base` frame, metres.
-pub const BODY_HEIGHT: f64 = 0.5;
-/// Distance from the wrist (`arm0.link_wr1`) to the `hand` frame along x,
-/// metres (Spot's default `wrist_tform_tool`).
-pub const WRIST_TO_HAND: f64 = 0.19557;
-/// Claw angle of a fully open gripper, radians (closed = 0).
-pub const CLAW_OPEN_ANGLE: f64 = -std::f64::consts::FRAC_PI_2;
-/// Lever from the claw joint to where the jaws meet a lip, metres: turns a
-/// `maximum_torque` (N·m) into the grip force (N) of the simulated gripper.
-pub const JAW_LEVER: f64 = 0.1;
+pub const BODY_HEIGHT: f64 = kitpick_spot_api::spot::NOMINAL_BODY_HEIGHT;
+pub use kitpick_spot_api::spot::{CLAW_LEVER, CLAW_OPEN_ANGLE, WRIST_TO_HAND};
 /// Time for the motors to power on, simulated seconds.
 const POWER_ON_TIME: f64 = 1.0;
 /// Time to stand up or sit down, simulated seconds.
@@ -47,11 +41,7 @@ pub const MAX_VELOCITY_HORIZON: f64 = 10.0;
 /// Largest simulation step, seconds (the simulator driver's own step).
 const STEP: f64 = 0.05;
 
-/// `PowerCommandRequest.request` values (the generated enum keeps only the
-/// deprecated aliases `REQUEST_ON`/`REQUEST_OFF` of these).
-pub const REQUEST_OFF_MOTORS: i32 = 1;
-/// See [`REQUEST_OFF_MOTORS`].
-pub const REQUEST_ON_MOTORS: i32 = 2;
+pub use kitpick_spot_api::spot::{REQUEST_OFF_MOTORS, REQUEST_ON_MOTORS};
 
 /// The hand's ready pose (unstowed, in front of the body) in the base frame.
 pub fn ready_pose() -> Pose {
@@ -834,7 +824,7 @@ impl SpotModel {
         }
         let max_force = self.driver.robot.config.max_force;
         let force = match c.maximum_torque {
-            Some(t) if t.is_finite() && t > 0.0 => (t / JAW_LEVER).min(max_force),
+            Some(t) if t.is_finite() && t > 0.0 => (t / CLAW_LEVER).min(max_force),
             Some(_) => return Err(refuse(S::InvalidRequest, "maximum_torque must be positive")),
             None => max_force,
         };
@@ -1131,10 +1121,10 @@ impl SpotModel {
         let now = convert::timestamp(self.robot_time());
         let r = &self.driver.robot;
         let motor = match self.power {
-            Power::Off => 1,
-            Power::On => 2,
-            Power::PoweringOn { .. } => 3,
-            Power::PoweringOff { .. } => 4,
+            Power::Off => motor_power::OFF,
+            Power::On => motor_power::ON,
+            Power::PoweringOn { .. } => motor_power::POWERING_ON,
+            Power::PoweringOff { .. } => motor_power::POWERING_OFF,
         };
         let (level, why) = self.estop.level(wall);
         let estopped = level != api::EstopStopLevel::EstopLevelNone as i32;

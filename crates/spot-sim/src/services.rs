@@ -11,8 +11,8 @@ use kitpick_robot::{Capture, Frame, Robot};
 use kitpick_spot_api::api;
 use tonic::{Request, Response, Status};
 
-use crate::convert::{self, timestamp};
 use crate::model::{self, SpotModel};
+use kitpick_spot_api::convert::{self, timestamp};
 
 /// Most image requests answered in one `GetImage` call.
 pub const MAX_IMAGE_REQUESTS: usize = 32;
@@ -1071,16 +1071,29 @@ fn render(m: &mut SpotModel, request: &api::ImageRequest) -> api::ImageResponse 
             }
         }
     };
-    if request.resize_ratio != 0.0 && request.resize_ratio != 1.0 {
+    // Depth may be asked for at 1/n of its resolution (the safety layer's
+    // decimated frames), rendered at that resolution.
+    let ratio = request.resize_ratio;
+    let n = if ratio > 0.0 {
+        (1.0 / ratio).round()
+    } else {
+        0.0
+    };
+    let decimation = if ratio == 0.0 || ratio == 1.0 {
+        1
+    } else if src.depth && ratio > 0.0 && ratio < 1.0 && n <= 16.0 && (1.0 / ratio - n).abs() < 1e-6
+    {
+        n as u32
+    } else {
         return api::ImageResponse {
             source: Some(source),
             ..fail(S::UnsupportedResizeRatioRequested)
         };
-    }
-    let what = if src.depth {
-        Capture::Depth
-    } else {
-        Capture::Grey
+    };
+    let what = match (src.depth, decimation) {
+        (false, _) => Capture::Grey,
+        (true, 1) => Capture::Depth,
+        (true, n) => Capture::DepthDecimated(n),
     };
     let frame = match m.driver.capture(src.camera, what) {
         Ok(f) => f,
@@ -1091,6 +1104,7 @@ fn render(m: &mut SpotModel, request: &api::ImageRequest) -> api::ImageResponse 
             }
         }
     };
+    let mut source = source;
     let (cols, rows, data, stamp) = match frame {
         Frame::Depth(d) => {
             let mut data = Vec::with_capacity(d.cloud.points.len() * 2);
@@ -1102,6 +1116,21 @@ fn render(m: &mut SpotModel, request: &api::ImageRequest) -> api::ImageResponse 
                     0
                 };
                 data.extend_from_slice(&v.to_le_bytes());
+            }
+            if decimation > 1 {
+                // The source as this image was taken: decimated intrinsics.
+                let k = d.intrinsics;
+                source.cols = k.width as i32;
+                source.rows = k.height as i32;
+                if let Some(api::image_source::CameraModels::Pinhole(p)) =
+                    source.camera_models.as_mut()
+                {
+                    p.intrinsics = Some(api::image_source::pinhole_model::CameraIntrinsics {
+                        focal_length: Some(api::Vec2 { x: k.fx, y: k.fy }),
+                        principal_point: Some(api::Vec2 { x: k.cx, y: k.cy }),
+                        skew: Some(api::Vec2 { x: 0.0, y: 0.0 }),
+                    });
+                }
             }
             (d.cloud.width, d.cloud.height, data, d.stamp)
         }

@@ -1,8 +1,8 @@
 //! Conversions between kitpick's types (SI units, `Pose` = `T_parent_child`)
 //! and Spot's messages (`SE3Pose`, `google.protobuf.Timestamp`, frame trees).
 
+use crate::api;
 use kitpick_geometry::{Pose, Vec3};
-use kitpick_spot_api::api;
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
 /// Seconds (robot clock, UNIX epoch) as a protobuf timestamp.
