@@ -1,9 +1,13 @@
 //! `kitpick demo` and `kitpick run`: a kitting order end to end against the
 //! simulated warehouse, with the journal, the evidence and a report.
 
+use crate::error::{CliError, EXIT_FAILED};
 use clap::Args;
+use kitpick_journal::{Journal, Record, StorageFault};
 use kitpick_mission::site::{Footprint, SiteContainer, SiteRack, SiteTrolley};
-use kitpick_mission::{KitOutcome, LineProgress, Mission, MissionConfig, Order, SiteMap};
+use kitpick_mission::{
+    KitOutcome, LineProgress, Mission, MissionConfig, MissionError, Order, SiteMap,
+};
 use kitpick_robot::CameraId;
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
 use kitpick_sim::{Scenario, SimDriver, World};
@@ -31,7 +35,10 @@ pub struct DemoArgs {
     /// Protective distance of the safety layer, metres.
     #[arg(long, default_value_t = 2.0)]
     pub protective_distance: f64,
-    /// Inject faults (repeatable): slip, hide-marker, localization, person, stale-camera.
+    /// Inject faults (repeatable): slip, hide-marker, localization, person,
+    /// stale-camera; storage:N (every journal record after the N-th of this
+    /// run fails, as on a full disk), evidence-storage:N (the same for
+    /// evidence files).
     #[arg(long, value_name = "FAULT")]
     pub fault: Vec<String>,
     /// No progress output (only the summary).
@@ -132,11 +139,6 @@ pub fn site_from_world(world: &World) -> SiteMap {
     }
 }
 
-fn fail(msg: String) -> ExitCode {
-    eprintln!("kitpick demo: {msg}");
-    ExitCode::from(2)
-}
-
 /// Applies named faults to the simulator (for fault tests and demonstrations).
 pub fn apply_faults(
     driver: &mut SimDriver,
@@ -194,7 +196,7 @@ pub fn person_detector(
     }
 }
 
-/// Runs a kit; returns the outcome (for `demo`, `run` and the evaluation).
+/// A kit run: the outcome (for `demo`, `run` and the evaluation).
 pub struct KitRun {
     /// The outcome.
     pub outcome: KitOutcome,
@@ -220,33 +222,33 @@ pub struct KitSpec<'a> {
     pub person_model: Option<&'a Path>,
 }
 
-/// Runs the order in a fresh simulated world (journal optional); with
-/// `resume` (the order's journal records) it continues an interrupted run.
-pub fn run_kit(
-    spec: KitSpec,
-    journal: Option<&mut kitpick_journal::Journal>,
-    resume: Option<&[kitpick_journal::Record]>,
-    mut progress: Option<&mut dyn FnMut(&str)>,
-) -> Result<KitRun, String> {
-    let KitSpec {
-        scenario,
-        order,
-        seed,
-        faults,
-        mission: cfg,
-        safety,
-        person_model,
-    } = spec;
-    let detector = person_detector(person_model)?;
-    let world = World::new(scenario, seed);
+/// A simulated world ready for an order: the robot's driver, the site map
+/// it is given and the order (defaulted and validated).
+pub struct KitWorld {
+    /// The simulated robot and world.
+    pub driver: SimDriver,
+    /// The site map.
+    pub site: SiteMap,
+    /// The order.
+    pub order: Order,
+}
+
+/// Builds the world of a kit: seeded, with its faults; with `resume` (the
+/// order's journal records) the world is made to look as the journal says it
+/// is after a restart (placed containers on their slots, a picked one in the
+/// gripper).
+pub fn kit_world(spec: &KitSpec, resume: Option<&[Record]>) -> Result<KitWorld, CliError> {
+    let world = World::new(spec.scenario, spec.seed);
     let site = site_from_world(&world);
-    let order = order
+    let order = spec
+        .order
         .cloned()
-        .unwrap_or_else(|| Order::default_for(&site, &format!("KIT-{seed:04}")));
-    order.validate(&site).map_err(|e| e.join("; "))?;
-    let mut driver = SimDriver::new(world, seed);
-    apply_faults(&mut driver, faults, &order, &site)?;
-    // After a restart the simulated world must look as the journal says it is.
+        .unwrap_or_else(|| Order::default_for(&site, &format!("KIT-{:04}", spec.seed)));
+    order
+        .validate(&site)
+        .map_err(|e| CliError::BadInput(e.join("; ")))?;
+    let mut driver = SimDriver::new(world, spec.seed);
+    apply_faults(&mut driver, spec.faults, &order, &site).map_err(CliError::BadInput)?;
     if let Some(records) = resume {
         let prog = kitpick_mission::progress_from_journal(records);
         for (i, l) in order.lines.iter().enumerate() {
@@ -271,42 +273,100 @@ pub fn run_kit(
             }
         }
     }
-    let monitor = SafetyMonitor::new(safety, detector);
-    let outcome = {
-        let mut m = Mission::new(&mut driver, &site, cfg, journal, monitor)?;
-        if let Some(p) = progress.as_mut() {
-            m.on_progress(|s| p(s));
-        }
-        m.run(&order, resume)?
-    };
-    Ok(KitRun {
-        outcome,
-        frames: driver.frames_rendered,
+    Ok(KitWorld {
+        driver,
+        site,
+        order,
     })
 }
 
+/// Runs (or, with `resume`, continues) the order on a world as it stands.
+pub fn run_mission(
+    kit: &mut KitWorld,
+    mission: MissionConfig,
+    safety: SafetyConfig,
+    detector: Box<dyn kitpick_safety::PersonDetector>,
+    journal: Option<&mut Journal>,
+    resume: Option<&[Record]>,
+    mut progress: Option<&mut dyn FnMut(&str)>,
+) -> Result<KitOutcome, MissionError> {
+    let monitor = SafetyMonitor::new(safety, detector);
+    let mut m = Mission::new(&mut kit.driver, &kit.site, mission, journal, monitor)?;
+    if let Some(p) = progress.as_mut() {
+        m.on_progress(|s| p(s));
+    }
+    m.run(&kit.order, resume)
+}
+
+/// Runs the order in a fresh simulated world (journal optional); with
+/// `resume` (the order's journal records) it continues an interrupted run.
+pub fn run_kit(
+    spec: KitSpec,
+    journal: Option<&mut Journal>,
+    resume: Option<&[Record]>,
+    progress: Option<&mut dyn FnMut(&str)>,
+) -> Result<KitRun, CliError> {
+    let detector = person_detector(spec.person_model).map_err(CliError::BadInput)?;
+    let mut kit = kit_world(&spec, resume)?;
+    let outcome = run_mission(
+        &mut kit,
+        spec.mission,
+        spec.safety,
+        detector,
+        journal,
+        resume,
+        progress,
+    )?;
+    Ok(KitRun {
+        outcome,
+        frames: kit.driver.frames_rendered,
+    })
+}
+
+/// Splits the storage faults (`storage:N`, `evidence-storage:N`) from the
+/// simulator's faults.
+fn storage_faults(faults: &[String]) -> Result<(StorageFault, Vec<String>), CliError> {
+    let mut storage = StorageFault::default();
+    let mut rest = Vec::new();
+    for f in faults {
+        let count = |n: &str| {
+            n.parse::<u64>().map_err(|_| {
+                CliError::BadInput(format!(
+                    "--fault {f}: the number of writes before the failure must be a whole number"
+                ))
+            })
+        };
+        if let Some(n) = f.strip_prefix("storage:") {
+            storage.records_before_failure = Some(count(n)?);
+        } else if let Some(n) = f.strip_prefix("evidence-storage:") {
+            storage.evidence_before_failure = Some(count(n)?);
+        } else {
+            rest.push(f.clone());
+        }
+    }
+    Ok((storage, rest))
+}
+
 /// `kitpick demo` / `kitpick run`.
-pub fn run(a: DemoArgs) -> ExitCode {
-    let scenario = match crate::sim_cmd::load_scenario(a.scenario.as_deref()) {
-        Ok(s) => s,
-        Err(e) => return fail(e),
-    };
+pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
+    let scenario =
+        crate::sim_cmd::load_scenario(a.scenario.as_deref()).map_err(CliError::BadInput)?;
     let order = match &a.order {
         None => None,
-        Some(p) => match std::fs::read_to_string(p)
-            .map_err(|e| e.to_string())
-            .and_then(|t| Order::parse(&t))
-        {
-            Ok(o) => Some(o),
-            Err(e) => return fail(format!("{}: {e}", p.display())),
-        },
+        Some(p) => Some(
+            std::fs::read_to_string(p)
+                .map_err(|e| e.to_string())
+                .and_then(|t| Order::parse(&t))
+                .map_err(|e| CliError::BadInput(format!("{}: {e}", p.display())))?,
+        ),
     };
     if !(a.protective_distance.is_finite() && a.protective_distance > 0.0) {
-        return fail(format!(
+        return Err(CliError::BadInput(format!(
             "--protective-distance {} must be a positive number of metres",
             a.protective_distance
-        ));
+        )));
     }
+    let (storage_fault, sim_faults) = storage_faults(&a.fault)?;
     // Validate before anything moves or is written.
     let site = site_from_world(&World::new(&scenario, a.seed));
     let order_id = order
@@ -315,37 +375,28 @@ pub fn run(a: DemoArgs) -> ExitCode {
         .unwrap_or_else(|| format!("KIT-{:04}", a.seed));
     if let Some(o) = &order {
         if let Err(errs) = o.validate(&site) {
-            return fail(format!(
+            return Err(CliError::BadInput(format!(
                 "{}: {}",
                 a.order
                     .as_ref()
                     .map(|p| p.display().to_string())
                     .unwrap_or_default(),
                 errs.join("; ")
-            ));
+            )));
         }
     }
-    if let Err(e) = person_detector(a.person_model.as_deref()) {
-        return fail(e);
-    }
-    if let Err(e) = std::fs::create_dir_all(&a.out) {
-        return fail(format!("{}: {e}", a.out.display()));
-    }
+    person_detector(a.person_model.as_deref()).map_err(CliError::BadInput)?;
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| CliError::Output(format!("{}: {e}", a.out.display())))?;
     let jpath = a.out.join("journal.sqlite");
-    let mut journal = match kitpick_journal::Journal::open(&jpath, &scenario.robot.id) {
-        Ok(j) => j,
-        Err(e) => return fail(e.to_string()),
-    };
-    let previous = match journal.records(Some(&order_id)) {
-        Ok(r) => r,
-        Err(e) => return fail(e.to_string()),
-    };
+    let mut journal = Journal::open(&jpath, &scenario.robot.id)?;
+    let previous = journal.records(Some(&order_id))?;
     let resume = match (a.resume, previous.is_empty()) {
         (false, false) => {
-            return fail(format!(
+            return Err(CliError::BadInput(format!(
                 "{} already holds order {order_id}; continue it with --resume, or use another --out (or remove that folder)",
                 jpath.display()
-            ))
+            )))
         }
         (true, true) => None, // nothing to resume: a fresh start
         (true, false) => Some(previous),
@@ -403,17 +454,15 @@ pub fn run(a: DemoArgs) -> ExitCode {
         scenario: &scenario,
         order: order.as_ref(),
         seed: a.seed,
-        faults: &a.fault,
+        faults: &sim_faults,
         mission: cfg,
         safety,
         person_model: a.person_model.as_deref(),
     };
+    journal.inject_fault(storage_fault);
     let run = run_kit(spec, Some(&mut journal), resume.as_deref(), Some(&mut say));
-    let run = match run {
-        Ok(r) => r,
-        Err(e) => return fail(e),
-    };
     bar.finish_and_clear();
+    let run = run?;
     let wall = t0.elapsed().as_secs_f64();
     let o = &run.outcome;
     println!(
@@ -430,11 +479,8 @@ pub fn run(a: DemoArgs) -> ExitCode {
     report_and_exit(&a.out, &jpath, &order_id)
 }
 
-fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> ExitCode {
-    let records = match kitpick_journal::read(jpath, Some(order_id)) {
-        Ok(r) => r,
-        Err(e) => return fail(e.to_string()),
-    };
+fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode, CliError> {
+    let records = kitpick_journal::read(jpath, Some(order_id))?;
     let outcomes: Vec<kitpick_mission::LineOutcome> = {
         let mut by_line = std::collections::BTreeMap::new();
         for r in records.iter().filter(|r| r.kind == "line_outcome") {
@@ -453,19 +499,274 @@ fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> ExitCode {
         .and_then(|r| r.payload["order"]["lines"].as_array().map(|a| a.len()))
         .unwrap_or(outcomes.len());
     let complete = outcomes.len() == order_lines && outcomes.iter().all(|o| o.ok);
-    if let Err(e) =
-        crate::report::write_kit_report(&out.join("report.html"), order_id, &records, &outcomes)
-    {
-        return fail(e);
-    }
+    crate::report::write_kit_report(&out.join("report.html"), order_id, &records, &outcomes)
+        .map_err(CliError::Output)?;
     println!(
         "journal {}  report {}",
         jpath.display(),
         out.join("report.html").display()
     );
-    if complete {
+    Ok(if complete {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(1)
+        ExitCode::from(EXIT_FAILED)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    //! No lost record: a journal store that fails after the N-th record (or
+    //! evidence file) stops the run with a storage error; the same simulated
+    //! robot, resumed with the journal, completes the kit with each line
+    //! picked and placed once.
+
+    use super::*;
+    use kitpick_robot::Robot;
+    use kitpick_sim::world::ContainerState;
+    use std::sync::OnceLock;
+
+    const SEED: u64 = 1;
+
+    fn tmpdir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("kitpick-storage-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn scenario() -> &'static Scenario {
+        static S: OnceLock<Scenario> = OnceLock::new();
+        S.get_or_init(Scenario::default_scenario)
+    }
+
+    fn spec() -> KitSpec<'static> {
+        KitSpec {
+            scenario: scenario(),
+            order: None,
+            seed: SEED,
+            faults: &[],
+            mission: MissionConfig::default(),
+            safety: SafetyConfig::default(),
+            person_model: None,
+        }
+    }
+
+    fn run(
+        kit: &mut KitWorld,
+        journal: &mut Journal,
+        resume: Option<&[Record]>,
+    ) -> Result<KitOutcome, MissionError> {
+        run_mission(
+            kit,
+            MissionConfig::default(),
+            SafetyConfig::default(),
+            Box::new(DepthPersonDetector::default()),
+            Some(journal),
+            resume,
+            None,
+        )
+    }
+
+    /// The records of the kit run without a fault (the runs with one are the
+    /// same up to the failure: the simulation is seeded).
+    fn reference() -> &'static [Record] {
+        static R: OnceLock<Vec<Record>> = OnceLock::new();
+        R.get_or_init(|| {
+            let d = tmpdir("reference");
+            let mut j = Journal::open(&d.join("journal.sqlite"), "spot-01").unwrap();
+            let mut kit = kit_world(&spec(), None).unwrap();
+            assert!(run(&mut kit, &mut j, None).unwrap().complete);
+            j.records(None).unwrap()
+        })
+    }
+
+    fn step_is(r: &Record, step: &str) -> bool {
+        r.kind == "step" && r.payload["step"] == step && r.payload["ok"] == true
+    }
+
+    /// Runs the kit with `fault` until it stops, checks the stop, resumes on
+    /// the same simulated robot and checks the finished kit. `failing` is the
+    /// reference record whose write (or whose evidence) fails.
+    fn fail_then_resume(name: &str, fault: StorageFault, failing: &Record) {
+        let d = tmpdir(name);
+        let jp = d.join("journal.sqlite");
+        let mut kit = kit_world(&spec(), None).unwrap();
+        let mut j = Journal::open(&jp, "spot-01").unwrap();
+        j.inject_fault(fault);
+        let err = run(&mut kit, &mut j, None).unwrap_err();
+        let MissionError::Storage(e) = &err else {
+            panic!("{name}: not a storage error: {err}")
+        };
+        assert!(e.to_string().contains("no space left"), "{name}: {e}");
+        drop(j);
+        // Stopped at once, and what was written before verifies.
+        assert!(!kit.driver.arm_moving(), "{name}: the hand is held still");
+        let v = kitpick_journal::verify(&jp).unwrap();
+        assert_eq!(v.first_bad, None, "{name}");
+        assert_eq!(
+            v.records as i64,
+            failing.seq - 1,
+            "{name}: stopped at the failing write"
+        );
+        let label = |r: &Record| {
+            let n = r.line.unwrap() as usize;
+            kit.order.lines[n - 1].container.clone()
+        };
+        if step_is(failing, "pick") {
+            assert!(
+                kit.driver.gripper().holding,
+                "{name}: the picked container is kept"
+            );
+        }
+        if step_is(failing, "place") {
+            assert!(!kit.driver.gripper().holding, "{name}");
+            let c = kit
+                .driver
+                .world
+                .container_by_label(&label(failing))
+                .unwrap();
+            assert_eq!(
+                kit.driver.world.containers[c].state,
+                ContainerState::Released
+            );
+        }
+        // Space freed: the same robot continues the order from its journal.
+        let mut j = Journal::open(&jp, "spot-01").unwrap();
+        let before = j.records(None).unwrap();
+        let resume = (!before.is_empty()).then_some(before.as_slice());
+        let kit_outcome = run(&mut kit, &mut j, resume).unwrap();
+        assert!(kit_outcome.complete, "{name}: {kit_outcome:?}");
+        let v = kitpick_journal::verify(&jp).unwrap();
+        assert_eq!(v.first_bad, None, "{name}");
+        let recs = j.records(None).unwrap();
+        for (i, l) in kit.order.lines.iter().enumerate() {
+            let n = Some(i as u32 + 1);
+            let count =
+                |f: &dyn Fn(&Record) -> bool| recs.iter().filter(|r| r.line == n && f(r)).count();
+            assert_eq!(
+                count(&|r| step_is(r, "pick")),
+                1,
+                "{name}: line {} picked once",
+                i + 1
+            );
+            assert_eq!(
+                count(&|r| step_is(r, "place")),
+                1,
+                "{name}: line {} placed once",
+                i + 1
+            );
+            assert_eq!(
+                count(&|r| r.kind == "line_outcome" && r.payload["ok"] == true),
+                1,
+                "{name}: line {} done once",
+                i + 1
+            );
+            // And in the world: on its own slot.
+            let w = &kit.driver.world;
+            let c = w.container_by_label(&l.container).unwrap();
+            let slot = w
+                .trolley
+                .slots
+                .iter()
+                .find(|s| s.row == l.slot[0] && s.column == l.slot[1])
+                .unwrap();
+            let off =
+                w.t_world_container(c).translation.vector - slot.t_world_slot.translation.vector;
+            assert!(
+                w.containers[c].state == ContainerState::Released && off.x.hypot(off.y) < 0.03,
+                "{name}: {} is {:.3} m from its slot",
+                l.container,
+                off.x.hypot(off.y)
+            );
+        }
+        if step_is(failing, "pick") || step_is(failing, "place") {
+            assert!(
+                recs.iter()
+                    .any(|r| r.line == failing.line && r.payload["recovered"] == true),
+                "{name}: the lost {} is journaled as recovered",
+                failing.payload["step"]
+            );
+        }
+    }
+
+    /// Every record when KITPICK_EVERY_RECORD is set (about 20 minutes), else a sample.
+    fn every() -> bool {
+        std::env::var_os("KITPICK_EVERY_RECORD").is_some()
+    }
+
+    #[test]
+    fn a_journal_write_failing_at_each_pick_and_place_record_stops_and_resumes_to_a_complete_kit() {
+        let refs = reference();
+        let picks: Vec<&Record> = refs
+            .iter()
+            .filter(|r| step_is(r, "pick") || step_is(r, "place"))
+            .collect();
+        assert_eq!(picks.len(), 12);
+        for r in picks {
+            let fault = StorageFault {
+                records_before_failure: Some(r.seq as u64 - 1),
+                ..Default::default()
+            };
+            fail_then_resume(&format!("record-{}", r.seq), fault, r);
+        }
+    }
+
+    #[test]
+    fn a_journal_write_failing_at_other_records_stops_and_resumes_to_a_complete_kit() {
+        let refs = reference();
+        let sample: Vec<&Record> = if every() {
+            refs.iter().collect()
+        } else {
+            // The first and last records, one of each other kind, and a
+            // record written while a container is held (between pick and place).
+            let mut kinds = std::collections::BTreeSet::new();
+            let mut s: Vec<&Record> = refs
+                .iter()
+                .filter(|r| !step_is(r, "pick") && !step_is(r, "place"))
+                .filter(|r| kinds.insert((r.kind.clone(), r.payload["step"].to_string())))
+                .collect();
+            s.push(refs.last().unwrap());
+            let held = refs
+                .iter()
+                .skip_while(|r| !step_is(r, "pick"))
+                .find(|r| r.kind == "safety_stop")
+                .unwrap();
+            s.push(held);
+            s
+        };
+        for r in sample {
+            let fault = StorageFault {
+                records_before_failure: Some(r.seq as u64 - 1),
+                ..Default::default()
+            };
+            fail_then_resume(&format!("record-{}", r.seq), fault, r);
+        }
+    }
+
+    #[test]
+    fn an_evidence_write_failing_stops_and_resumes_to_a_complete_kit() {
+        let refs = reference();
+        // Evidence files in the order they are stored, with the record naming them.
+        let stored: Vec<(&Record, &str)> = refs
+            .iter()
+            .flat_map(|r| r.evidence.iter().map(move |e| (r, e.role.as_str())))
+            .collect();
+        let picked: Vec<usize> = if every() {
+            (0..stored.len()).collect()
+        } else {
+            // Each line's place verification (stored after the container is
+            // put down, before the place record), the first file and one of each role.
+            let mut roles = std::collections::BTreeSet::new();
+            (0..stored.len())
+                .filter(|&k| stored[k].1 == "place_verification_depth" || roles.insert(stored[k].1))
+                .collect()
+        };
+        for k in picked {
+            let fault = StorageFault {
+                evidence_before_failure: Some(k as u64),
+                ..Default::default()
+            };
+            fail_then_resume(&format!("evidence-{k}"), fault, stored[k].0);
+        }
     }
 }

@@ -218,10 +218,13 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
                     .ok()
                 });
                 let res = match Mission::new(&mut driver, &site, cfg, journal.as_mut(), monitor) {
-                    Ok(mut m) => m
-                        .localize_line("TABLE-I", 1, &line)
-                        .map_err(|f| format!("{}: {}", f.step, f.reason.code())),
-                    Err(e) => Err(e),
+                    Ok(mut m) => m.localize_line("TABLE-I", 1, &line).map_err(|e| match e {
+                        kitpick_mission::StepError::Failed(f) => {
+                            format!("{}: {}", f.step, f.reason.code())
+                        }
+                        e => e.to_string(),
+                    }),
+                    Err(e) => Err(e.to_string()),
                 };
                 match res {
                     Ok((te, re, retries)) => LocRow {
@@ -370,7 +373,9 @@ fn kitting(a: KitArgs) -> Result<ExitCode, String> {
                     safety: SafetyConfig::default(),
                     person_model: None,
                 };
-                run_kit(spec, None, None, None).map(|r| r.outcome)
+                run_kit(spec, None, None, None)
+                    .map(|r| r.outcome)
+                    .map_err(|e| e.to_string())
             })
             .collect()
     });

@@ -2,6 +2,7 @@
 
 mod args;
 mod demo_cmd;
+mod error;
 mod eval_cmd;
 mod journal_cmd;
 mod locate_cmd;
@@ -79,13 +80,13 @@ fn main() -> ExitCode {
         Command::Locate(args) => locate_cmd::run(args),
         Command::Markers(args) => markers_cmd::run(args),
         Command::Sim(args) => sim_cmd::run(args),
-        Command::Demo(args) => demo_cmd::run(args),
+        Command::Demo(args) => error::exit("demo", demo_cmd::run(args)),
         Command::Run(args) => {
             if args.scenario.is_none() || args.order.is_none() {
                 eprintln!("kitpick run: --scenario FILE and --order FILE are required (kitpick demo runs the defaults)");
-                return ExitCode::from(2);
+                return ExitCode::from(error::EXIT_BAD_INPUT);
             }
-            demo_cmd::run(args)
+            error::exit("run", demo_cmd::run(args))
         }
         Command::Journal(args) => journal_cmd::run(args),
         Command::Eval(args) => eval_cmd::run(args),

@@ -19,17 +19,86 @@ use std::path::{Path, PathBuf};
 /// The previous-hash of the first record.
 pub const GENESIS: &str = "0000000000000000000000000000000000000000000000000000000000000000";
 
-/// A journal failure, naming the file.
-#[derive(Debug)]
-pub struct JournalError(pub String);
+/// A journal failure; every variant names the file it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum JournalError {
+    /// The SQLite database could not be opened, read or written.
+    #[error("{}: {what}: {source}", path.display())]
+    Database {
+        /// The journal file.
+        path: PathBuf,
+        /// What was being done.
+        what: &'static str,
+        /// SQLite's error.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// A file or folder beside the journal (evidence) could not be written.
+    #[error("{}: {what}: {source}", path.display())]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// What was being done.
+        what: &'static str,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A record could not be encoded (does not happen with plain data).
+    #[error("{}: cannot encode a record: {source}", path.display())]
+    Encode {
+        /// The journal file.
+        path: PathBuf,
+        /// The encoder's error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// There is no journal at the path (reading and verifying never create one).
+    #[error("{}: no such journal file", path.display())]
+    NotFound {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// A request the journal refuses (a correction without a reason, or of a record that does not exist).
+    #[error("{}: {why}", path.display())]
+    Refused {
+        /// The journal file.
+        path: PathBuf,
+        /// Why.
+        why: String,
+    },
+}
 
-impl std::fmt::Display for JournalError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+impl JournalError {
+    /// The file the failure concerns.
+    pub fn path(&self) -> &Path {
+        match self {
+            JournalError::Database { path, .. }
+            | JournalError::Io { path, .. }
+            | JournalError::Encode { path, .. }
+            | JournalError::NotFound { path }
+            | JournalError::Refused { path, .. } => path,
+        }
     }
 }
 
-impl std::error::Error for JournalError {}
+/// A storage fault to inject (the test double of a full or failing disk):
+/// every write after the given number of successful ones fails, as a disk
+/// that stays full would, until the journal is opened again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StorageFault {
+    /// Records that may still be appended before every append fails.
+    pub records_before_failure: Option<u64>,
+    /// Evidence files that may still be stored before every store fails.
+    pub evidence_before_failure: Option<u64>,
+}
+
+fn injected(what: &str, after: u64) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::StorageFull,
+        format!("no space left on device (injected storage fault after {after} {what})"),
+    )
+}
 
 /// A stored evidence file.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -128,6 +197,10 @@ pub struct Journal {
     evidence_dir: PathBuf,
     robot_id: String,
     last: Option<(i64, String)>,
+    fault: StorageFault,
+    /// Records appended and evidence files stored since opening (for the fault).
+    appended: u64,
+    stored: u64,
 }
 
 const SCHEMA: &str = "
@@ -154,17 +227,27 @@ impl Journal {
     /// Opens (creating if needed) the journal at `path`; evidence goes to
     /// `evidence/` beside it. `robot_id` is written into every record.
     pub fn open(path: &Path, robot_id: &str) -> Result<Self, JournalError> {
-        let e = |m: String| JournalError(format!("{}: {m}", path.display()));
+        let db = |what: &'static str| {
+            move |source| JournalError::Database {
+                path: path.to_path_buf(),
+                what,
+                source,
+            }
+        };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|x| e(x.to_string()))?;
+            std::fs::create_dir_all(dir).map_err(|source| JournalError::Io {
+                path: dir.to_path_buf(),
+                what: "cannot create the journal's folder",
+                source,
+            })?;
         }
-        let conn = Connection::open(path).map_err(|x| e(x.to_string()))?;
+        let conn = Connection::open(path).map_err(db("cannot open"))?;
         conn.pragma_update(None, "journal_mode", "WAL")
-            .map_err(|x| e(x.to_string()))?;
+            .map_err(db("cannot switch to WAL"))?;
         conn.pragma_update(None, "synchronous", "FULL")
-            .map_err(|x| e(x.to_string()))?;
+            .map_err(db("cannot make writes durable"))?;
         conn.execute_batch(SCHEMA)
-            .map_err(|x| e(format!("not a kitpick journal or unwritable: {x}")))?;
+            .map_err(db("not a kitpick journal or unwritable"))?;
         let last = conn
             .query_row(
                 "SELECT seq, hash FROM records ORDER BY seq DESC LIMIT 1",
@@ -172,16 +255,36 @@ impl Journal {
                 |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)),
             )
             .optional()
-            .map_err(|x| e(x.to_string()))?;
+            .map_err(db("cannot read the last record"))?;
         let evidence_dir = path.parent().unwrap_or(Path::new(".")).join("evidence");
-        std::fs::create_dir_all(&evidence_dir).map_err(|x| e(format!("evidence folder: {x}")))?;
+        std::fs::create_dir_all(&evidence_dir).map_err(|source| JournalError::Io {
+            path: evidence_dir.clone(),
+            what: "cannot create the evidence folder",
+            source,
+        })?;
         Ok(Self {
             conn,
             path: path.to_path_buf(),
             evidence_dir,
             robot_id: robot_id.to_string(),
             last,
+            fault: StorageFault::default(),
+            appended: 0,
+            stored: 0,
         })
+    }
+
+    /// The journal file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Injects a storage fault (counted from now): the test double of a disk
+    /// that fills up, for proving that no write failure goes unnoticed.
+    pub fn inject_fault(&mut self, fault: StorageFault) {
+        self.fault = fault;
+        self.appended = 0;
+        self.stored = 0;
     }
 
     /// The evidence folder.
@@ -192,7 +295,7 @@ impl Journal {
     /// Stores evidence bytes as `<sha256>.<ext>` (written to a temporary
     /// name, synced, then renamed, so a file under its final name is always complete).
     pub fn store_evidence(
-        &self,
+        &mut self,
         bytes: &[u8],
         ext: &str,
         role: &str,
@@ -200,6 +303,17 @@ impl Journal {
         let sha = sha256_hex(bytes);
         let file = format!("{sha}.{ext}");
         let dest = self.evidence_dir.join(&file);
+        if let Some(n) = self
+            .fault
+            .evidence_before_failure
+            .filter(|&n| self.stored >= n)
+        {
+            return Err(JournalError::Io {
+                path: dest,
+                what: "cannot store evidence",
+                source: injected("evidence files", n),
+            });
+        }
         if !dest.exists() {
             let tmp = self.evidence_dir.join(format!(".{file}.tmp"));
             let write = || -> std::io::Result<()> {
@@ -208,8 +322,13 @@ impl Journal {
                 f.sync_all()?;
                 std::fs::rename(&tmp, &dest)
             };
-            write().map_err(|x| JournalError(format!("{}: {x}", dest.display())))?;
+            write().map_err(|source| JournalError::Io {
+                path: dest.clone(),
+                what: "cannot store evidence",
+                source,
+            })?;
         }
+        self.stored += 1;
         Ok(EvidenceRef {
             sha256: sha,
             file,
@@ -223,10 +342,25 @@ impl Journal {
             Some((s, h)) => (s + 1, h.clone()),
             None => (1, GENESIS.to_string()),
         };
+        if let Some(n) = self
+            .fault
+            .records_before_failure
+            .filter(|&n| self.appended >= n)
+        {
+            return Err(JournalError::Io {
+                path: self.path.clone(),
+                what: "cannot append a record",
+                source: injected("records", n),
+            });
+        }
         let ts = humantime::format_rfc3339_micros(std::time::SystemTime::now()).to_string();
-        let payload = serde_json::to_string(&r.payload).map_err(|x| JournalError(x.to_string()))?;
+        // A `Value` always serializes (its map keys are strings).
+        let payload = r.payload.to_string();
         let evidence =
-            serde_json::to_string(&r.evidence).map_err(|x| JournalError(x.to_string()))?;
+            serde_json::to_string(&r.evidence).map_err(|source| JournalError::Encode {
+                path: self.path.clone(),
+                source,
+            })?;
         let hash = record_hash(
             &prev,
             seq,
@@ -243,7 +377,12 @@ impl Journal {
                 "INSERT INTO records (seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
                 params![seq, ts, self.robot_id, r.order_id, r.line, r.kind, payload, evidence, prev, hash],
             )
-            .map_err(|x| JournalError(format!("{}: cannot append: {x}", self.path.display())))?;
+            .map_err(|source| JournalError::Database {
+                path: self.path.clone(),
+                what: "cannot append a record",
+                source,
+            })?;
+        self.appended += 1;
         self.last = Some((seq, hash.clone()));
         Ok(Record {
             seq,
@@ -269,17 +408,18 @@ impl Journal {
         corrected: Value,
     ) -> Result<Record, JournalError> {
         if reason.trim().is_empty() {
-            return Err(JournalError("a correction needs a reason".into()));
+            return Err(JournalError::Refused {
+                path: self.path.clone(),
+                why: "a correction needs a reason".into(),
+            });
         }
         let target = self
             .records(None)?
             .into_iter()
             .find(|r| r.seq == seq)
-            .ok_or_else(|| {
-                JournalError(format!(
-                    "{}: no record {seq} to correct",
-                    self.path.display()
-                ))
+            .ok_or_else(|| JournalError::Refused {
+                path: self.path.clone(),
+                why: format!("no record {seq} to correct"),
             })?;
         self.append(NewRecord {
             order_id: target.order_id,
@@ -292,8 +432,11 @@ impl Journal {
 
     /// All records (of one order when given), in sequence.
     pub fn records(&self, order: Option<&str>) -> Result<Vec<Record>, JournalError> {
-        read_records(&self.conn, order)
-            .map_err(|x| JournalError(format!("{}: {x}", self.path.display())))
+        read_records(&self.conn, order).map_err(|source| JournalError::Database {
+            path: self.path.clone(),
+            what: "cannot read records",
+            source,
+        })
     }
 }
 
@@ -331,15 +474,17 @@ pub struct VerifyReport {
 
 /// Checks the hash chain, the sequence and every evidence file's hash.
 pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
-    let e = |m: String| JournalError(format!("{}: {m}", path.display()));
-    if !path.is_file() {
-        return Err(e("no such journal file".into()));
-    }
-    let conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-        .map_err(|x| e(x.to_string()))?;
+    let conn = open_read_only(path)?;
+    let db = |what: &'static str| {
+        move |source| JournalError::Database {
+            path: path.to_path_buf(),
+            what,
+            source,
+        }
+    };
     let mut st = conn
         .prepare("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash FROM records ORDER BY seq")
-        .map_err(|x| e(format!("not a kitpick journal: {x}")))?;
+        .map_err(db("not a kitpick journal"))?;
     type Row = (
         i64,
         String,
@@ -368,7 +513,7 @@ pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
             ))
         })
         .and_then(|it| it.collect())
-        .map_err(|x| e(x.to_string()))?;
+        .map_err(db("cannot read records"))?;
     let evidence_dir = path.parent().unwrap_or(Path::new(".")).join("evidence");
     let mut prev = GENESIS.to_string();
     let mut files = 0;
@@ -438,13 +583,28 @@ pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
 
 /// Reads all records of a journal file (read-only).
 pub fn read(path: &Path, order: Option<&str>) -> Result<Vec<Record>, JournalError> {
-    let e = |m: String| JournalError(format!("{}: {m}", path.display()));
+    let conn = open_read_only(path)?;
+    read_records(&conn, order).map_err(|source| JournalError::Database {
+        path: path.to_path_buf(),
+        what: "not a kitpick journal",
+        source,
+    })
+}
+
+/// Opens an existing journal read-only (never creating one).
+fn open_read_only(path: &Path) -> Result<Connection, JournalError> {
     if !path.is_file() {
-        return Err(e("no such journal file".into()));
+        return Err(JournalError::NotFound {
+            path: path.to_path_buf(),
+        });
     }
-    let conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-        .map_err(|x| e(x.to_string()))?;
-    read_records(&conn, order).map_err(|x| e(format!("not a kitpick journal: {x}")))
+    Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY).map_err(
+        |source| JournalError::Database {
+            path: path.to_path_buf(),
+            what: "cannot open",
+            source,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -570,5 +730,35 @@ mod tests {
         std::fs::write(d2.join("evidence").join(&ev.file), b"other").unwrap();
         let v = verify(&p2).unwrap();
         assert!(v.first_bad.unwrap().1.contains("SHA-256"));
+    }
+
+    #[test]
+    fn an_injected_storage_fault_fails_every_write_after_n_and_loses_nothing_before() {
+        let d = tmpdir("fault");
+        let p = d.join("journal.sqlite");
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        j.append(rec("step", Some(1))).unwrap();
+        j.inject_fault(StorageFault {
+            records_before_failure: Some(2),
+            evidence_before_failure: Some(1),
+        });
+        j.append(rec("step", Some(1))).unwrap();
+        j.append(rec("step", Some(1))).unwrap();
+        for _ in 0..2 {
+            let e = j.append(rec("step", Some(2))).unwrap_err();
+            assert_eq!(e.path(), p.as_path());
+            assert!(e.to_string().contains("no space left"), "{e}");
+        }
+        j.store_evidence(b"one", "png", "x").unwrap();
+        let e = j.store_evidence(b"two", "png", "x").unwrap_err();
+        assert!(e.to_string().contains("evidence"), "{e}");
+        assert!(e.path().starts_with(d.join("evidence")), "{e}");
+        drop(j);
+        let v = verify(&p).unwrap();
+        assert_eq!((v.records, v.first_bad), (3, None));
+        // Opened again (space freed), the chain goes on from the last record.
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        assert_eq!(j.append(rec("step", Some(2))).unwrap().seq, 4);
+        assert!(verify(&p).unwrap().first_bad.is_none());
     }
 }

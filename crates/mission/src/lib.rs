@@ -10,7 +10,7 @@ pub mod site;
 
 pub use mission::{
     progress_from_journal, KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig,
-    OnFailure, Reason,
+    MissionError, OnFailure, Reason, StepError, StorageError,
 };
 pub use order::{Order, OrderLine};
 pub use site::SiteMap;

@@ -9,7 +9,7 @@ use crate::order::{Order, OrderLine};
 use crate::plan::Planner;
 use crate::site::{SiteMap, SiteRack};
 use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
-use kitpick_journal::{EvidenceRef, Journal, NewRecord};
+use kitpick_journal::{EvidenceRef, Journal, JournalError, NewRecord};
 use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector};
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
@@ -77,12 +77,75 @@ pub struct Failure {
     pub detail: String,
 }
 
-fn fail<T>(step: &'static str, reason: Reason, detail: impl Into<String>) -> Result<T, Failure> {
-    Err(Failure {
+/// A failure to keep the record: the journal or an evidence file could not
+/// be written. The robot is stopped at once and the mission ends, because a
+/// GMP run must never go on unrecorded.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    /// The journal refused a record or an evidence file.
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+    /// An evidence picture could not be encoded.
+    #[error("cannot encode the {role} evidence picture: {source}")]
+    Encode {
+        /// What the picture shows.
+        role: String,
+        /// The encoder's error.
+        #[source]
+        source: image::ImageError,
+    },
+}
+
+impl StorageError {
+    /// The file that could not be written, when the failure concerns one.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        match self {
+            StorageError::Journal(e) => Some(e.path()),
+            StorageError::Encode { .. } => None,
+        }
+    }
+}
+
+/// Why a behaviour stopped: its objective failed (retried, then given a
+/// reason code), or the record could not be kept (everything stops).
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// The objective failed.
+    #[error("{}: {} ({})", .0.step, .0.reason.code(), .0.detail)]
+    Failed(Failure),
+    /// The journal or an evidence file could not be written.
+    #[error("storage failure, robot stopped: {0}")]
+    Storage(#[from] StorageError),
+}
+
+impl From<Failure> for StepError {
+    fn from(f: Failure) -> Self {
+        StepError::Failed(f)
+    }
+}
+
+/// Why a mission did not run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// The site names a marker dictionary that does not exist.
+    #[error("unknown marker dictionary {0:?}")]
+    UnknownDictionary(String),
+    /// The order cannot be done at this site (nothing moved).
+    #[error("{}", .0.join("; "))]
+    InvalidOrder(Vec<String>),
+    /// The journal or an evidence file could not be written: the robot was
+    /// stopped at once (a held container stays in the gripper) and the order
+    /// can be continued with its journal once the storage works again.
+    #[error("storage failure, robot stopped: {0}")]
+    Storage(#[from] StorageError),
+}
+
+fn fail<T>(step: &'static str, reason: Reason, detail: impl Into<String>) -> Result<T, StepError> {
+    Err(StepError::Failed(Failure {
         step,
         reason,
         detail: detail.into(),
-    })
+    }))
 }
 
 /// What to do after a line failed twice.
@@ -334,9 +397,9 @@ impl<'a> Mission<'a> {
         cfg: MissionConfig,
         journal: Option<&'a mut Journal>,
         safety: SafetyMonitor,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, MissionError> {
         let dict = Dictionary::by_name(&site.dictionary)
-            .ok_or_else(|| format!("unknown marker dictionary {:?}", site.dictionary))?;
+            .ok_or_else(|| MissionError::UnknownDictionary(site.dictionary.clone()))?;
         let planner = Planner::new(site.floor, &site.footprints, 0.62);
         let footprints = site
             .footprints
@@ -378,24 +441,29 @@ impl<'a> Mission<'a> {
         }
     }
 
+    /// Appends a record; when that fails, the robot is stopped at once (the
+    /// hand held still, a held container kept) before the error is returned.
     fn record(
         &mut self,
         kind: &str,
         payload: Value,
         evidence: Vec<EvidenceRef>,
-    ) -> Result<(), String> {
+    ) -> Result<(), StorageError> {
         let (order, line) = (self.order_id.clone(), self.line);
         if let Some(j) = self.journal.as_deref_mut() {
             let mut payload = payload;
             payload["robot_time_s"] = json!(self.robot.now());
-            j.append(NewRecord {
+            let r = j.append(NewRecord {
                 order_id: Some(order),
                 line,
                 kind: kind.into(),
                 payload,
                 evidence,
-            })
-            .map_err(|e| e.to_string())?;
+            });
+            if let Err(e) = r {
+                self.robot.stop();
+                return Err(e.into());
+            }
         }
         Ok(())
     }
@@ -406,40 +474,62 @@ impl<'a> Mission<'a> {
     }
 
     /// Stores evidence bytes, remembering the file for the line's report.
-    fn evidence(&mut self, bytes: &[u8], ext: &str, role: &str) -> Vec<EvidenceRef> {
-        let Some(j) = self.journal.as_deref().filter(|_| self.cfg.evidence) else {
-            return vec![];
+    /// Like [`Mission::record`], a failure stops the robot at once.
+    fn evidence(
+        &mut self,
+        bytes: &[u8],
+        ext: &str,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError> {
+        let keep = self.cfg.evidence;
+        let Some(j) = self.journal.as_deref_mut().filter(|_| keep) else {
+            return Ok(vec![]);
         };
         match j.store_evidence(bytes, ext, role) {
             Ok(e) => {
                 self.line_evidence.push(e.file.clone());
-                vec![e]
+                Ok(vec![e])
             }
-            Err(_) => vec![],
+            Err(e) => {
+                self.robot.stop();
+                Err(e.into())
+            }
         }
     }
 
     /// An image (greyscale or colour) as PNG evidence.
-    fn evidence_png<P, C>(&mut self, img: &image::ImageBuffer<P, C>, role: &str) -> Vec<EvidenceRef>
+    fn evidence_png<P, C>(
+        &mut self,
+        img: &image::ImageBuffer<P, C>,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError>
     where
         P: image::PixelWithColorType,
         [P::Subpixel]: image::EncodableLayout,
         C: std::ops::Deref<Target = [P::Subpixel]>,
     {
         if !self.keeps_evidence() {
-            return vec![];
+            return Ok(vec![]);
         }
         let mut buf = std::io::Cursor::new(Vec::new());
-        if img.write_to(&mut buf, image::ImageFormat::Png).is_err() {
-            return vec![];
+        if let Err(source) = img.write_to(&mut buf, image::ImageFormat::Png) {
+            self.robot.stop();
+            return Err(StorageError::Encode {
+                role: role.to_string(),
+                source,
+            });
         }
         self.evidence(buf.get_ref(), "png", role)
     }
 
     /// A depth frame as PCD evidence.
-    fn evidence_pcd(&mut self, cloud: &kitpick_cloud::PointCloud, role: &str) -> Vec<EvidenceRef> {
+    fn evidence_pcd(
+        &mut self,
+        cloud: &kitpick_cloud::PointCloud,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError> {
         if !self.keeps_evidence() {
-            return vec![];
+            return Ok(vec![]);
         }
         let pcd = kitpick_cloud::write_pcd(cloud, kitpick_cloud::PcdEncoding::BinaryCompressed);
         self.evidence(&pcd, "pcd", role)
@@ -474,7 +564,7 @@ impl<'a> Mission<'a> {
 
     /// Lets time pass for one control tick and runs the safety check when due.
     /// Returns `Ok(true)` when a protective stop happened (the caller re-commands).
-    fn tick(&mut self, dt: f64) -> Result<bool, Failure> {
+    fn tick(&mut self, dt: f64) -> Result<bool, StepError> {
         self.robot.wait(dt);
         if let Some(f) = self.robot.state().fault {
             return fail("drive", Reason::Collision, f);
@@ -494,7 +584,7 @@ impl<'a> Mission<'a> {
         self.safety_stops += 1;
         let stopped_at = now;
         self.say(&format!("  ⛔ safety stop: {}", r.reason));
-        let _ = self.record("safety_stop", json!({"camera": r.camera, "distance_m": r.nearest, "reason": r.reason, "protective_distance_m": self.safety.config.protective_distance}), vec![]);
+        self.record("safety_stop", json!({"camera": r.camera, "distance_m": r.nearest, "reason": r.reason, "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
         let mut clear_since: Option<f64> = None;
         loop {
             self.robot.wait(self.safety.config.check_period);
@@ -507,11 +597,11 @@ impl<'a> Mission<'a> {
                 break;
             }
             if t - stopped_at > self.cfg.max_stop {
-                let _ = self.record(
+                self.record(
                     "safety_timeout",
                     json!({"stopped_for_s": t - stopped_at, "reason": r2.reason}),
                     vec![],
-                );
+                )?;
                 return fail(
                     "safety",
                     Reason::SafetyTimeout,
@@ -523,11 +613,11 @@ impl<'a> Mission<'a> {
         let stopped_for = self.robot.now() - stopped_at;
         self.stopped_time += stopped_for;
         self.say(&format!("  ▶ resumed after {stopped_for:.1} s"));
-        let _ = self.record(
+        self.record(
             "safety_resume",
             json!({"stopped_for_s": stopped_for}),
             vec![],
-        );
+        )?;
         Ok(true)
     }
 
@@ -541,7 +631,7 @@ impl<'a> Mission<'a> {
     }
 
     /// Drives the base to (x, y, yaw) in the odometry frame.
-    fn drive_to(&mut self, goal: [f64; 3], tol: f64, max_speed: f64) -> Result<(), Failure> {
+    fn drive_to(&mut self, goal: [f64; 3], tol: f64, max_speed: f64) -> Result<(), StepError> {
         let t0 = self.robot.now() - self.stopped_time;
         loop {
             let o = self.odom();
@@ -580,7 +670,7 @@ impl<'a> Mission<'a> {
     }
 
     /// Follows a planned path to `goal`, heading along the path, arriving with the goal yaw.
-    fn go_to(&mut self, goal: [f64; 3]) -> Result<(), Failure> {
+    fn go_to(&mut self, goal: [f64; 3]) -> Result<(), StepError> {
         let o = self.odom();
         let path = self
             .planner
@@ -589,7 +679,8 @@ impl<'a> Mission<'a> {
                 step: "drive",
                 reason: Reason::NoPath,
                 detail: format!("no path to ({:.2}, {:.2})", goal[0], goal[1]),
-            })?;
+            })
+            .map_err(StepError::Failed)?;
         for w in path.iter().skip(1).take(path.len().saturating_sub(2)) {
             let o = self.odom();
             let heading = (w[1] - o[1]).atan2(w[0] - o[0]);
@@ -605,11 +696,13 @@ impl<'a> Mission<'a> {
     }
 
     /// Moves the hand along a straight line (re-commanding after a protective stop).
-    fn move_hand(&mut self, target: Pose) -> Result<(), Failure> {
-        self.robot.command_hand(target, 0.02).map_err(|e| Failure {
-            step: "arm",
-            reason: Reason::OutOfReach,
-            detail: e.to_string(),
+    fn move_hand(&mut self, target: Pose) -> Result<(), StepError> {
+        self.robot.command_hand(target, 0.02).map_err(|e| {
+            StepError::Failed(Failure {
+                step: "arm",
+                reason: Reason::OutOfReach,
+                detail: e.to_string(),
+            })
         })?;
         let t0 = self.robot.now() - self.stopped_time;
         loop {
@@ -620,10 +713,12 @@ impl<'a> Mission<'a> {
                 return Ok(());
             }
             if self.tick(self.cfg.tick)? || (!self.robot.arm_moving() && !reached) {
-                self.robot.command_hand(target, 0.02).map_err(|e| Failure {
-                    step: "arm",
-                    reason: Reason::OutOfReach,
-                    detail: e.to_string(),
+                self.robot.command_hand(target, 0.02).map_err(|e| {
+                    StepError::Failed(Failure {
+                        step: "arm",
+                        reason: Reason::OutOfReach,
+                        detail: e.to_string(),
+                    })
                 })?;
             }
             if self.robot.now() - self.stopped_time - t0 > 30.0 {
@@ -636,7 +731,7 @@ impl<'a> Mission<'a> {
         }
     }
 
-    fn hand_camera(&mut self) -> Result<Pose, Failure> {
+    fn hand_camera(&mut self) -> Result<Pose, StepError> {
         if let Some(t) = self.t_hand_camera {
             return Ok(t);
         }
@@ -659,7 +754,7 @@ impl<'a> Mission<'a> {
     }
 
     /// Hand pose (base frame) putting the hand camera at `p_odom` looking along `fwd_odom` (pitched by its z).
-    fn hand_for_camera(&mut self, p_odom: Vec3, fwd_odom: Vec3) -> Result<Pose, Failure> {
+    fn hand_for_camera(&mut self, p_odom: Vec3, fwd_odom: Vec3) -> Result<Pose, StepError> {
         let t_hand_camera = self.hand_camera()?;
         let t_base_odom = self.t_odom_base().inverse();
         let p = t_base_odom * nalgebra::Point3::from(p_odom);
@@ -722,7 +817,7 @@ impl<'a> Mission<'a> {
         side: f64,
         normal: Vec3,
         missing: &str,
-    ) -> Result<(Pose, GreyFrame), Failure> {
+    ) -> Result<(Pose, GreyFrame), StepError> {
         match self.observe(&[CameraId::Hand], id, side, Some(normal)) {
             Some((t, _, img)) => Ok((t, img)),
             None => fail(
@@ -755,7 +850,7 @@ impl<'a> Mission<'a> {
         side: f64,
         prior: MarkerFix,
         standoff: f64,
-    ) -> Result<MarkerFix, Failure> {
+    ) -> Result<MarkerFix, StepError> {
         let front = [CameraId::FrontLeft, CameraId::FrontRight];
         // Approach point 2.2 m out, 30° off the marker's axis (on the side we come from).
         let o = self.odom();
@@ -792,8 +887,8 @@ impl<'a> Mission<'a> {
         if amb > 0.5 {
             fix.normal = prior.normal;
         }
-        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"));
-        let _ = self.record("step", json!({"step": format!("{step}_marker_seen"), "ok": true, "marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z], "ambiguity": amb}), ev);
+        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"))?;
+        self.record("step", json!({"step": format!("{step}_marker_seen"), "ok": true, "marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z], "ambiguity": amb}), ev)?;
         // Refine on the way in: halfway at 15°, then head-on.
         let mid_dir = rot(side_sign * 15f64.to_radians()) * fix.normal;
         let mid = fix.pos + mid_dir * (standoff + 0.6);
@@ -822,8 +917,8 @@ impl<'a> Mission<'a> {
             let lateral = p.y;
             fix.pos = t.translation.vector;
             if (dist - standoff).abs() < 0.03 && lateral.abs() < 0.03 {
-                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"));
-                let _ = self.record("step", json!({"step": step, "ok": true, "marker_id": id, "distance_m": dist, "lateral_m": lateral}), ev);
+                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"))?;
+                self.record("step", json!({"step": step, "ok": true, "marker_id": id, "distance_m": dist, "lateral_m": lateral}), ev)?;
                 return Ok(fix);
             }
         }
@@ -851,7 +946,7 @@ impl<'a> Mission<'a> {
         rack_fix: &MarkerFix,
         row: usize,
         column: usize,
-    ) -> Result<MarkerFix, Failure> {
+    ) -> Result<MarkerFix, StepError> {
         let id = rack.location_marker(row, column);
         let inner = rack.columns as f64 * rack.location_width;
         let x_loc = -inner / 2.0 + (column as f64 - 0.5) * rack.location_width;
@@ -870,12 +965,12 @@ impl<'a> Mission<'a> {
             rack_fix.normal,
             "not in the overview",
         )?;
-        let ev = self.evidence_png(&img.image, "overview");
+        let ev = self.evidence_png(&img.image, "overview")?;
         let mut fix = MarkerFix {
             pos: t.translation.vector,
             normal: rack_fix.normal,
         };
-        let _ = self.record("step", json!({"step": "overview", "ok": true, "location_marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z]}), ev);
+        self.record("step", json!({"step": "overview", "ok": true, "location_marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z]}), ev)?;
         // Base in front of the location marker.
         let g = fix.pos + fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
@@ -893,8 +988,8 @@ impl<'a> Mission<'a> {
             let err = (t.translation.vector - fix.pos).norm();
             fix.pos = t.translation.vector;
             if err < 0.004 && k > 0 {
-                let ev = self.evidence_png(&img.image, "location_marker");
-                let _ = self.record("step", json!({"step": "align_location", "ok": true, "location_marker_id": id, "correction_mm": err * 1e3}), ev);
+                let ev = self.evidence_png(&img.image, "location_marker")?;
+                self.record("step", json!({"step": "align_location", "ok": true, "location_marker_id": id, "correction_mm": err * 1e3}), ev)?;
                 return Ok(fix);
             }
         }
@@ -913,7 +1008,7 @@ impl<'a> Mission<'a> {
         label: &str,
         size: [f64; 3],
         rack: &SiteRack,
-    ) -> Result<(Pose, f64, f64), Failure> {
+    ) -> Result<(Pose, f64, f64), StepError> {
         // Camera at the expected container's mid-height (so the shelf front
         // stays in view below it); a retry looks from a little farther back.
         let retry = self.attempt_no > 0;
@@ -939,19 +1034,19 @@ impl<'a> Mission<'a> {
             Ok(l) => l,
             Err(e) => return fail("localize", Reason::LocalizationFailed, e.to_string()),
         };
-        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth");
+        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth")?;
         if self.keeps_evidence() {
             ev.extend(self.evidence_png(
                 &kitpick_perception::debug::render(&loc),
                 "localization_debug",
-            ));
+            )?);
         }
         let Some(c) = loc.container else {
-            let _ = self.record(
+            self.record(
                 "step",
                 json!({"step": "localize", "ok": false, "reason": loc.reason}),
                 ev,
-            );
+            )?;
             return fail(
                 "localize",
                 Reason::LocalizationFailed,
@@ -973,7 +1068,7 @@ impl<'a> Mission<'a> {
             "grasp_base": pose_json(&t_base_grasp), "lateral_offset_m": lateral,
             "translation_error_mm": te.map(|v| v * 1e3), "orientation_error_deg": re.map(f64::to_degrees)});
         if c.confidence < self.cfg.min_confidence {
-            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev);
+            self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev)?;
             return fail(
                 "localize",
                 Reason::LocalizationLowConfidence,
@@ -984,19 +1079,15 @@ impl<'a> Mission<'a> {
             || (c.height - size[2]).abs() > 0.04
             || lateral.abs() > rack.location_width / 2.0
         {
-            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "implausible", "width_m": c.width, "height_m": c.height, "lateral_offset_m": lateral}), ev);
+            self.record("step", json!({"step": "localize", "ok": false, "reason": "implausible", "width_m": c.width, "height_m": c.height, "lateral_offset_m": lateral}), ev)?;
             return fail("localize", Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
         }
-        self.record("step", payload, ev).map_err(|e| Failure {
-            step: "journal",
-            reason: Reason::LocalizationFailed,
-            detail: e,
-        })?;
+        self.record("step", payload, ev)?;
         Ok((t_base_grasp, te.unwrap_or(f64::NAN), re.unwrap_or(f64::NAN)))
     }
 
     /// Picks the container at `t_base_grasp` (base frame at the time of localization; the base has not moved since).
-    fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, Failure> {
+    fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, StepError> {
         let grasp = hand_at_grasp(t_base_grasp);
         let back = |d: f64| grasp * Pose::translation(-d, 0.0, 0.0);
         self.robot.open_gripper();
@@ -1006,21 +1097,21 @@ impl<'a> Mission<'a> {
         if !g.holding {
             self.robot.open_gripper();
             self.move_hand(back(0.12))?;
-            let _ = self.record(
+            self.record(
                 "step",
                 json!({"step": "pick", "ok": false, "reason": "grasp_missed", "force_n": g.force}),
                 vec![],
-            );
+            )?;
             return fail("pick", Reason::GraspMissed, "the jaws closed on nothing");
         }
         if g.force < 0.8 * self.cfg.grasp_force {
             self.robot.open_gripper();
             self.move_hand(back(0.12))?;
-            let _ = self.record(
+            self.record(
                 "step",
                 json!({"step": "pick", "ok": false, "reason": "grasp_weak", "force_n": g.force}),
                 vec![],
-            );
+            )?;
             return fail(
                 "pick",
                 Reason::GraspWeak,
@@ -1035,11 +1126,11 @@ impl<'a> Mission<'a> {
         if !self.robot.gripper().holding {
             self.robot.open_gripper();
             self.move_hand(Pose::translation(0.0, 0.0, 0.04) * back(0.12))?;
-            let _ = self.record(
+            self.record(
                 "step",
                 json!({"step": "pick", "ok": false, "reason": "grasp_slipped"}),
                 vec![],
-            );
+            )?;
             return fail(
                 "pick",
                 Reason::GraspSlipped,
@@ -1047,7 +1138,7 @@ impl<'a> Mission<'a> {
             );
         }
         self.move_hand(lifted * Pose::translation(-0.3, 0.0, 0.0))?;
-        self.move_hand(level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x()))?;
+        self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(
                 "pick",
@@ -1055,17 +1146,19 @@ impl<'a> Mission<'a> {
                 "the container slipped out while retracting",
             );
         }
-        let _ = self.record(
+        self.record(
             "step",
             json!({"step": "pick", "ok": true, "force_n": g.force, "opening_m": g.opening}),
             vec![],
-        );
+        )?;
         Ok(g.force)
     }
 
-    /// Places the held container on the trolley slot, verified from the hand depth camera.
-    fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), Failure> {
-        let t = self.site.trolley.clone();
+    /// Navigates to the trolley marker, then closer for the reach,
+    /// re-measuring the trolley frame there.
+    fn approach_trolley(&mut self) -> Result<MarkerFix, StepError> {
+        let t = &self.site.trolley;
+        let (marker_id, marker_size) = (t.marker_id, t.marker_size);
         let prior = {
             let [x, y, yaw] = t.pose;
             MarkerFix {
@@ -1075,56 +1168,51 @@ impl<'a> Mission<'a> {
         };
         let fix = self.navigate_to_marker(
             "navigate_trolley",
-            t.marker_id,
-            t.marker_size,
+            marker_id,
+            marker_size,
             prior,
             self.cfg.standoff,
         )?;
-        // Closer for the reach, re-measuring the trolley frame there.
         let g = fix.pos + fix.normal * 0.66;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
-        let fix = match self.observe(
-            &[CameraId::FrontLeft, CameraId::FrontRight],
-            t.marker_id,
-            t.marker_size,
-            Some(fix.normal),
-        ) {
-            Some((tm, amb, _)) => {
-                let mut f = Self::fix_from(&tm);
-                if amb > 0.5 {
-                    f.normal = fix.normal;
+        Ok(
+            match self.observe(
+                &[CameraId::FrontLeft, CameraId::FrontRight],
+                marker_id,
+                marker_size,
+                Some(fix.normal),
+            ) {
+                Some((tm, amb, _)) => {
+                    let mut f = Self::fix_from(&tm);
+                    if amb > 0.5 {
+                        f.normal = fix.normal;
+                    }
+                    f
                 }
-                f
-            }
-            None => fix,
-        };
-        if !self.robot.gripper().holding {
-            return fail(
-                "place",
-                Reason::ContainerLost,
-                "nothing in the gripper at the trolley",
-            );
-        }
+                None => fix,
+            },
+        )
+    }
+
+    /// The centre of a slot's floor on the trolley top (odometry frame).
+    fn slot_point(&self, fix: &MarkerFix, slot: [usize; 2]) -> Vec3 {
+        let t = &self.site.trolley;
         let into = -fix.normal;
         let origin = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
         let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
         let [sx, sy] = t.slots[k];
-        let p_slot = origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height);
-        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
-        let t_base_odom = self.t_odom_base().inverse();
-        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
-        let fwd_base = t_base_odom.rotation * into;
-        self.move_hand(level_hand(
-            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
-            fwd_base,
-        ))?;
-        self.move_hand(level_hand(to_base(lip), fwd_base))?;
-        self.robot.open_gripper();
-        self.move_hand(level_hand(
-            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
-            fwd_base,
-        ))?;
-        // Verify from above: the slot must show a container-high surface.
+        origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height)
+    }
+
+    /// Looks at the slot from above with the hand depth camera: the number of
+    /// depth points on a container-high surface over the slot, and the frame.
+    fn look_at_slot(
+        &mut self,
+        fix: &MarkerFix,
+        p_slot: Vec3,
+        size: [f64; 3],
+    ) -> Result<(usize, kitpick_cloud::PointCloud), StepError> {
+        let into = -fix.normal;
         let cam = p_slot - into * 0.35 + Vec3::new(0.0, 0.0, size[2] + 0.35);
         let target = p_slot + Vec3::new(0.0, 0.0, size[2] / 2.0);
         let hand = self.hand_for_camera(cam, target - cam)?;
@@ -1156,23 +1244,77 @@ impl<'a> Mission<'a> {
                 inside += 1;
             }
         }
-        let ok = inside >= 150;
-        let ev = self.evidence_pcd(&d.cloud, "place_verification_depth");
+        Ok((inside, d.cloud))
+    }
+
+    /// Places the held container on the trolley slot, verified from the hand depth camera.
+    fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), StepError> {
+        let fix = self.approach_trolley()?;
+        if !self.robot.gripper().holding {
+            return fail(
+                "place",
+                Reason::ContainerLost,
+                "nothing in the gripper at the trolley",
+            );
+        }
+        let into = -fix.normal;
+        let p_slot = self.slot_point(&fix, slot);
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let t_base_odom = self.t_odom_base().inverse();
+        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
+        let fwd_base = t_base_odom.rotation * into;
+        self.move_hand(level_hand(
+            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
+            fwd_base,
+        ))?;
+        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        self.robot.open_gripper();
+        self.move_hand(level_hand(
+            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
+            fwd_base,
+        ))?;
+        // Verify from above: the slot must show a container-high surface.
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ok = inside >= PLACE_MIN_POINTS;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         if !ok {
-            let _ = self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev);
+            self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev)?;
             return fail(
                 "place",
                 Reason::PlaceNotVerified,
                 format!("{inside} depth points on the slot"),
             );
         }
-        self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": t.marker_id, "points_in_slot": inside}), ev).map_err(|e| Failure { step: "journal", reason: Reason::PlaceNotVerified, detail: e })?;
+        let marker_id = self.site.trolley.marker_id;
+        self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": marker_id, "points_in_slot": inside}), ev)?;
+        Ok(())
+    }
+
+    /// After a restart with the line picked but the gripper empty, the place
+    /// may have happened without its record: looks at the slot and, when the
+    /// container stands there, journals the place as recovered.
+    fn recover_place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), StepError> {
+        self.say("  → gripper empty after the restart: look at the trolley slot");
+        let fix = self.approach_trolley()?;
+        let p_slot = self.slot_point(&fix, slot);
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
+        self.move_hand(stow_pose())?;
+        if inside < PLACE_MIN_POINTS {
+            return fail(
+                "place",
+                Reason::ContainerLost,
+                format!("neither in the gripper nor on its slot after the restart ({inside} depth points on the slot)"),
+            );
+        }
+        let marker_id = self.site.trolley.marker_id;
+        self.record("step", json!({"step": "place", "ok": true, "recovered": true, "how": "found on its slot by the hand depth camera after a restart", "slot": slot, "trolley_marker_id": marker_id, "points_in_slot": inside}), ev)?;
         Ok(())
     }
 
     /// Objective 1: stow the hand and navigate to the rack's marker.
-    fn reach_rack(&mut self, rack: &SiteRack) -> Result<MarkerFix, Failure> {
+    fn reach_rack(&mut self, rack: &SiteRack) -> Result<MarkerFix, StepError> {
         self.move_hand(stow_pose())?;
         let prior = self.rack_prior(rack);
         self.navigate_to_marker(
@@ -1193,7 +1335,7 @@ impl<'a> Mission<'a> {
         rack_fix: &MarkerFix,
         line: &OrderLine,
         size: [f64; 3],
-    ) -> Result<(Pose, f64, f64), Failure> {
+    ) -> Result<(Pose, f64, f64), StepError> {
         let g = rack_fix.pos + rack_fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(rack_fix)], 0.01, 0.3)?;
         let loc_fix = self.align_location(rack, rack_fix, line.row, line.column)?;
@@ -1202,45 +1344,86 @@ impl<'a> Mission<'a> {
     }
 
     /// Runs `f` up to `attempts` times; failures are journaled and collected.
+    /// A storage failure ends the attempts at once (nothing more may move).
     fn attempt<T>(
         &mut self,
         out: &mut LineOutcome,
-        mut f: impl FnMut(&mut Self) -> Result<T, Failure>,
-    ) -> Result<T, Failure> {
+        mut f: impl FnMut(&mut Self) -> Result<T, StepError>,
+    ) -> Result<T, StepError> {
         let mut last = None;
         for k in 0..self.cfg.attempts {
             self.attempt_no = k;
             let r = f(self);
             self.attempt_no = 0;
-            match r {
+            let e = match r {
                 Ok(v) => return Ok(v),
-                Err(e) => {
-                    self.say(&format!(
-                        "  ✗ {} failed: {} ({})",
-                        e.step,
-                        e.reason.code(),
-                        e.detail
-                    ));
-                    let _ = self.record("step_failed", json!({"step": e.step, "reason": e.reason.code(), "detail": e.detail, "attempt": k + 1}), vec![]);
-                    out.failures.push((e.step.to_string(), e.reason.code()));
-                    if k + 1 < self.cfg.attempts {
-                        out.retries += 1;
-                        // Back to a known state before the retry: hand stowed unless holding.
-                        if !self.robot.gripper().holding {
-                            let _ = self.move_hand(stow_pose());
-                        }
-                    }
-                    last = Some(e);
-                    if matches!(last.as_ref().map(|e| e.reason), Some(Reason::SafetyTimeout)) {
-                        break;
+                Err(StepError::Storage(e)) => return Err(StepError::Storage(e)),
+                Err(StepError::Failed(e)) => e,
+            };
+            self.say(&format!(
+                "  ✗ {} failed: {} ({})",
+                e.step,
+                e.reason.code(),
+                e.detail
+            ));
+            self.record("step_failed", json!({"step": e.step, "reason": e.reason.code(), "detail": e.detail, "attempt": k + 1}), vec![])?;
+            out.failures.push((e.step.to_string(), e.reason.code()));
+            if k + 1 < self.cfg.attempts {
+                out.retries += 1;
+                // Back to a known state before the retry: hand stowed unless holding.
+                if !self.robot.gripper().holding {
+                    if let Err(StepError::Storage(s)) = self.move_hand(stow_pose()) {
+                        return Err(StepError::Storage(s));
                     }
                 }
             }
+            let timed_out = e.reason == Reason::SafetyTimeout;
+            last = Some(e);
+            if timed_out {
+                break;
+            }
         }
-        Err(last.expect("at least one attempt"))
+        Err(StepError::Failed(last.expect("at least one attempt")))
     }
 
-    fn run_line(&mut self, n: u32, line: &OrderLine, progress: LineProgress) -> LineOutcome {
+    /// After a restart, what the robot itself shows about the line, for the
+    /// records a storage failure may have kept from the journal: a container
+    /// in the gripper of a line not yet picked was picked (its `pick` record
+    /// was lost); an empty gripper on a picked line may mean the container
+    /// is already on its slot (its `place` record was lost), so the slot is
+    /// looked at. Either is journaled as recovered.
+    fn reobserve(
+        &mut self,
+        line: &OrderLine,
+        progress: LineProgress,
+        size: [f64; 3],
+        out: &mut LineOutcome,
+    ) -> Result<LineProgress, StepError> {
+        let g = self.robot.gripper();
+        match progress {
+            LineProgress::NotStarted if g.holding => {
+                self.say("  → container in the gripper after the restart: picked before");
+                self.record("step", json!({"step": "pick", "ok": true, "recovered": true, "how": "held in the gripper after a restart (gripper holding)", "force_n": g.force, "opening_m": g.opening}), vec![])?;
+                out.grasp_force = Some(g.force);
+                // The hand may have stopped anywhere between grasp and carry: into the carry pose first.
+                self.attempt(out, |m| m.move_hand(carry_pose()))?;
+                Ok(LineProgress::Picked)
+            }
+            LineProgress::Picked if !g.holding => {
+                self.attempt(out, |m| m.recover_place(line.slot, size))?;
+                Ok(LineProgress::Placed)
+            }
+            p => Ok(p),
+        }
+    }
+
+    fn run_line(
+        &mut self,
+        n: u32,
+        line: &OrderLine,
+        progress: LineProgress,
+        resuming: bool,
+    ) -> Result<LineOutcome, StorageError> {
         let t0 = self.robot.now();
         let stops0 = self.safety_stops;
         self.line = Some(n);
@@ -1250,13 +1433,18 @@ impl<'a> Mission<'a> {
         let rack = site.rack(&line.rack).expect("order validated");
         let size = expected_size(site, line);
         self.carrying = Some(size);
-        let result: Result<(), Failure> = (|| {
+        let result: Result<(), StepError> = (|| {
+            let progress = if resuming {
+                self.reobserve(line, progress, size, &mut out)?
+            } else {
+                progress
+            };
             if progress == LineProgress::NotStarted {
                 self.say(&format!(
                     "line {n}: {} from rack {} row {} column {} → slot {:?}",
                     line.container, line.rack, line.row, line.column, line.slot
                 ));
-                let _ = self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![]);
+                self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![])?;
                 let rack_fix = self.attempt(&mut out, |m| {
                     m.say("  → navigate to rack");
                     m.reach_rack(rack)
@@ -1295,14 +1483,18 @@ impl<'a> Mission<'a> {
         })();
         match result {
             Ok(()) => out.ok = true,
-            Err(e) => {
+            // Stopped where it stands, a held container kept: nothing more is done unrecorded.
+            Err(StepError::Storage(e)) => return Err(e),
+            Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step.to_string());
                 out.reason = Some(e.reason.code());
                 // Never drive on with a container hanging in the gripper.
                 if self.robot.gripper().holding {
                     self.robot.open_gripper();
                 }
-                let _ = self.move_hand(stow_pose());
+                if let Err(StepError::Storage(e)) = self.move_hand(stow_pose()) {
+                    return Err(e);
+                }
             }
         }
         out.safety_stops = self.safety_stops - stops0;
@@ -1313,13 +1505,13 @@ impl<'a> Mission<'a> {
             if out.ok { "✓ placed" } else { "✗ failed" },
             out.reason.clone().unwrap_or_default()
         ));
-        let _ = self.record(
+        self.record(
             "line_outcome",
             serde_json::to_value(&out).unwrap_or(Value::Null),
             vec![],
-        );
+        )?;
         self.line = None;
-        out
+        Ok(out)
     }
 
     /// The study's Table I protocol for one approach: navigate to the rack,
@@ -1332,15 +1524,15 @@ impl<'a> Mission<'a> {
         order_id: &str,
         n: u32,
         line: &OrderLine,
-    ) -> Result<(f64, f64, u32), Failure> {
+    ) -> Result<(f64, f64, u32), StepError> {
         self.order_id = order_id.to_string();
         self.line = Some(n);
         let site = self.site;
-        let rack = site.rack(&line.rack).ok_or(Failure {
+        let rack = site.rack(&line.rack).ok_or(StepError::Failed(Failure {
             step: "order",
             reason: Reason::MarkerNotFound,
             detail: format!("unknown rack {}", line.rack),
-        })?;
+        }))?;
         let size = expected_size(site, line);
         let mut out = LineOutcome::new(n, &line.container);
         let rack_fix = self.attempt(&mut out, |m| m.reach_rack(rack))?;
@@ -1352,15 +1544,22 @@ impl<'a> Mission<'a> {
     }
 
     /// Runs the order (validated first). With `progress` from a journal, lines
-    /// already done are skipped and a picked or placed line continues.
+    /// already done are skipped and a picked or placed line continues, after
+    /// re-observing the gripper (and the slot) for records a storage failure
+    /// kept from the journal.
+    ///
+    /// A record or evidence file that cannot be written stops the robot at
+    /// once and ends the run with [`MissionError::Storage`].
     pub fn run(
         &mut self,
         order: &Order,
         journal_records: Option<&[kitpick_journal::Record]>,
-    ) -> Result<KitOutcome, String> {
+    ) -> Result<KitOutcome, MissionError> {
         let resume_map = journal_records.map(progress_from_journal);
         let resume = resume_map.as_ref();
-        order.validate(self.site).map_err(|e| e.join("; "))?;
+        order
+            .validate(self.site)
+            .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
         if resume.is_none() {
             self.record("order_received", json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
@@ -1386,7 +1585,7 @@ impl<'a> Mission<'a> {
                 }
                 continue;
             }
-            let out = self.run_line(n, l, p);
+            let out = self.run_line(n, l, p, resume.is_some())?;
             let failed = !out.ok;
             lines.push(out);
             if failed && self.cfg.on_failure == OnFailure::Stop {
@@ -1404,6 +1603,14 @@ impl<'a> Mission<'a> {
         self.record("order_finished", json!({"lines_run": kit.lines.len(), "lines_ok": kit.lines.iter().filter(|l| l.ok).count(), "safety_stops": kit.safety_stops}), vec![])?;
         Ok(kit)
     }
+}
+
+/// Depth points on a container-high surface over the slot that verify a place.
+const PLACE_MIN_POINTS: usize = 150;
+
+/// The hand level in front of the body, holding a container for the drive (base frame).
+fn carry_pose() -> Pose {
+    level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x())
 }
 
 /// The hand folded over the body (base frame).
