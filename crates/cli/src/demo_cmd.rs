@@ -6,7 +6,7 @@ use clap::Args;
 use kitpick_journal::{Journal, Record, StorageFault};
 use kitpick_mission::site::{Footprint, SiteContainer, SiteRack, SiteTrolley};
 use kitpick_mission::{
-    KitOutcome, LineProgress, Mission, MissionConfig, MissionError, Order, SiteMap,
+    KitOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure, Order, SiteMap,
 };
 use kitpick_robot::CameraId;
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
@@ -35,7 +35,8 @@ pub struct DemoArgs {
     /// Protective distance of the safety layer, metres.
     #[arg(long, default_value_t = 2.0)]
     pub protective_distance: f64,
-    /// Inject faults (repeatable): slip, hide-marker, localization, person,
+    /// Inject faults (repeatable): slip, hide-marker, localization (one
+    /// broken hand depth frame; localization:N for N in a row), person,
     /// stale-camera; storage:N (every journal record after the N-th of this
     /// run fails, as on a full disk), evidence-storage:N (the same for
     /// evidence files).
@@ -52,6 +53,18 @@ pub struct DemoArgs {
     /// Do not store evidence files (faster; the journal still records every step).
     #[arg(long)]
     pub no_evidence: bool,
+    /// After a line failed (after its retry): go on with the next line, or stop the order.
+    #[arg(long, value_enum, value_name = "WHAT", default_value = "continue")]
+    pub on_failure: OnFailureArg,
+}
+
+/// `--on-failure`: what the mission does after a line failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnFailureArg {
+    /// Go on with the next line (the kit is reported incomplete, exit 1).
+    Continue,
+    /// Stop the order after the failed line (exit 1).
+    Stop,
 }
 
 /// The site map the robot is given: the scenario's layout (not the seeded
@@ -159,6 +172,12 @@ pub fn apply_faults(
                 driver.faults.hidden_markers.push((id, 1));
             }
             "localization" => driver.faults.corrupt_hand_depth = 1,
+            // N broken hand depth frames in a row (2: the line's localization fails with its retry).
+            n if n.starts_with("localization:") => {
+                driver.faults.corrupt_hand_depth = n["localization:".len()..]
+                    .parse()
+                    .map_err(|_| format!("--fault {n}: the number of broken frames must be a whole number"))?;
+            }
             "person" => {
                 // Someone stands 1.2 m in front of the first rack for 30 s, from 5 s on.
                 let r = &site.racks[0];
@@ -174,7 +193,7 @@ pub fn apply_faults(
             "stale-camera" => driver.faults.stale_camera = Some((CameraId::Back, 10.0, 14.0)),
             other => {
                 return Err(format!(
-                "unknown fault {other:?} (slip, hide-marker, localization, person, stale-camera)"
+                "unknown fault {other:?} (slip, hide-marker, localization, localization:N, person, stale-camera, storage:N, evidence-storage:N)"
             ))
             }
         }
@@ -347,6 +366,16 @@ fn storage_faults(faults: &[String]) -> Result<(StorageFault, Vec<String>), CliE
     Ok((storage, rest))
 }
 
+/// `kitpick run`: as `demo`, with the scenario and the order required.
+pub fn run_given(a: DemoArgs) -> Result<ExitCode, CliError> {
+    if a.scenario.is_none() || a.order.is_none() {
+        return Err(CliError::BadInput(
+            "--scenario FILE and --order FILE are required (kitpick demo runs the defaults)".into(),
+        ));
+    }
+    run(a)
+}
+
 /// `kitpick demo` / `kitpick run`.
 pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     let scenario =
@@ -444,6 +473,10 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     };
     let cfg = MissionConfig {
         evidence: !a.no_evidence,
+        on_failure: match a.on_failure {
+            OnFailureArg::Continue => OnFailure::Continue,
+            OnFailureArg::Stop => OnFailure::Stop,
+        },
         ..MissionConfig::default()
     };
     let safety = SafetyConfig {

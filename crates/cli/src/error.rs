@@ -7,6 +7,8 @@ use std::process::ExitCode;
 pub const EXIT_FAILED: u8 = 1;
 /// Exit code: bad input or usage (nothing moved, nothing was written).
 pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code: the robot (or the perception) refused: `locate` found no container.
+pub const EXIT_REFUSED: u8 = 3;
 /// Exit code: the journal or an evidence file could not be written; the robot was stopped.
 pub const EXIT_STORAGE: u8 = 4;
 

@@ -10,6 +10,7 @@
 //!   lighting, people and marker wear vary with each kit's seed.
 
 use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
+use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
 use kitpick_mission::{Mission, MissionConfig, Order};
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
@@ -140,17 +141,10 @@ fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, String> {
 }
 
 /// Runs the command.
-pub fn run(a: EvalArgs) -> ExitCode {
-    let r = match a.what {
+pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
+    match a.what {
         EvalCommand::Localization(l) => localization(l),
         EvalCommand::Kitting(k) => kitting(k),
-    };
-    match r {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("kitpick eval: {e}");
-            ExitCode::from(2)
-        }
     }
 }
 
@@ -164,16 +158,16 @@ struct LocRow {
     failure: Option<String>,
 }
 
-fn localization(a: LocArgs) -> Result<ExitCode, String> {
+fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
     let base = Scenario::default_scenario();
     // Table I: three placements of the container of row 1, column 2, five approaches each.
     let runs: Vec<(usize, usize)> = match a.trials {
-        Some(0) => return Err("--trials must be at least 1".into()),
+        Some(0) => return Err(CliError::BadInput("--trials must be at least 1".into())),
         Some(n) => (0..n).map(|i| (i, 0)).collect(),
         None => (0..3).flat_map(|p| (0..5).map(move |k| (p, k))).collect(),
     };
     let t0 = std::time::Instant::now();
-    let rows: Vec<LocRow> = pool(a.jobs)?.install(|| {
+    let rows: Vec<LocRow> = pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
         runs.par_iter()
             .map(|&(p, k)| {
                 let world_seed = a.seed.wrapping_mul(1000).wrapping_add(p as u64);
@@ -209,24 +203,27 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
                 };
                 // With a report folder, each run keeps a journal with its
                 // evidence, so the report can show the worst cases' pictures.
-                let mut journal = a.out.as_ref().and_then(|o| {
+                // A journal that cannot be kept ends the evaluation (exit 4), as in a kit.
+                let mut journal = match a.out.as_ref().map(|o| {
                     kitpick_journal::Journal::open(
                         &o.join(format!("run_{}_{}", p + 1, k + 1))
                             .join("journal.sqlite"),
                         "spot-01",
                     )
-                    .ok()
-                });
-                let res = match Mission::new(&mut driver, &site, cfg, journal.as_mut(), monitor) {
-                    Ok(mut m) => m.localize_line("TABLE-I", 1, &line).map_err(|e| match e {
-                        kitpick_mission::StepError::Failed(f) => {
-                            format!("{}: {}", f.step, f.reason.code())
-                        }
-                        e => e.to_string(),
-                    }),
-                    Err(e) => Err(e.to_string()),
+                }) {
+                    Some(Err(e)) => return Err(CliError::from(e)),
+                    Some(Ok(j)) => Some(j),
+                    None => None,
                 };
-                match res {
+                let mut m = Mission::new(&mut driver, &site, cfg, journal.as_mut(), monitor)?;
+                let res = match m.localize_line("TABLE-I", 1, &line) {
+                    Ok(v) => Ok(v),
+                    Err(kitpick_mission::StepError::Failed(f)) => {
+                        Err(format!("{}: {}", f.step, f.reason.code()))
+                    }
+                    Err(kitpick_mission::StepError::Storage(e)) => return Err(e.into()),
+                };
+                Ok(match res {
                     Ok((te, re, retries)) => LocRow {
                         placement: p + 1,
                         approach: k + 1,
@@ -245,10 +242,10 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
                         retries: 1,
                         failure: Some(e),
                     },
-                }
+                })
             })
-            .collect()
-    });
+            .collect::<Result<Vec<LocRow>, CliError>>()
+    })?;
     let te: Vec<f64> = rows.iter().filter_map(|r| r.te).map(|v| v * 1e3).collect();
     let re: Vec<f64> = rows
         .iter()
@@ -290,9 +287,12 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
         println!("mean: {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs; study: 6 mm / 1.6°; {:.1} s", te.len(), rows.len(), t0.elapsed().as_secs_f64());
     }
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)?;
+        std::fs::create_dir_all(out)
+            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
+            .map_err(CliError::Output)?;
+        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
+            .map_err(CliError::Output)?;
         let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table I</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Localization in the full loop (Table I protocol)</h1><p>mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}</p><table><tr><th>placement</th><th>approach</th><th>container</th><th>translation error</th><th>orientation error</th><th></th></tr>", te.len(), rows.len(), if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" });
         for r in &rows {
             h += &format!(
@@ -344,41 +344,42 @@ fn localization(a: LocArgs) -> Result<ExitCode, String> {
         }
         h += "</body></html>\n";
         std::fs::write(out.join("report.html"), h)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
+            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn kitting(a: KitArgs) -> Result<ExitCode, String> {
+fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     if a.kits == 0 {
-        return Err("--kits must be at least 1".into());
+        return Err(CliError::BadInput("--kits must be at least 1".into()));
     }
     let base = Scenario::default_scenario();
     let t0 = std::time::Instant::now();
-    let kits: Vec<Result<kitpick_mission::KitOutcome, String>> = pool(a.jobs)?.install(|| {
-        (0..a.kits)
-            .into_par_iter()
-            .map(|k| {
-                let seed = a.seed.wrapping_add(k as u64);
-                let sc = varied_scenario(&base, seed);
-                let spec = KitSpec {
-                    scenario: &sc,
-                    order: None,
-                    seed,
-                    faults: &[],
-                    mission: MissionConfig {
-                        evidence: false,
-                        ..MissionConfig::default()
-                    },
-                    safety: SafetyConfig::default(),
-                    person_model: None,
-                };
-                run_kit(spec, None, None, None)
-                    .map(|r| r.outcome)
-                    .map_err(|e| e.to_string())
-            })
-            .collect()
-    });
+    let kits: Vec<Result<kitpick_mission::KitOutcome, String>> =
+        pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
+            (0..a.kits)
+                .into_par_iter()
+                .map(|k| {
+                    let seed = a.seed.wrapping_add(k as u64);
+                    let sc = varied_scenario(&base, seed);
+                    let spec = KitSpec {
+                        scenario: &sc,
+                        order: None,
+                        seed,
+                        faults: &[],
+                        mission: MissionConfig {
+                            evidence: false,
+                            ..MissionConfig::default()
+                        },
+                        safety: SafetyConfig::default(),
+                        person_model: None,
+                    };
+                    run_kit(spec, None, None, None)
+                        .map(|r| r.outcome)
+                        .map_err(|e| e.to_string())
+                })
+                .collect()
+        });
     let wall = t0.elapsed().as_secs_f64();
     let mut containers = 0;
     let mut ok_containers = 0;
@@ -461,9 +462,12 @@ fn kitting(a: KitArgs) -> Result<ExitCode, String> {
         }
     }
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)?;
+        std::fs::create_dir_all(out)
+            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
+            .map_err(CliError::Output)?;
+        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
+            .map_err(CliError::Output)?;
         let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{ok_containers}/{containers} containers ({:.2} %, study 96.66 %) · {ok_kits}/{n} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>", csr * 100.0, ksr * 100.0, serde_json::to_string_pretty(&j).unwrap_or_default());
         for r in &per_kit {
             h += &format!(
@@ -479,12 +483,12 @@ fn kitting(a: KitArgs) -> Result<ExitCode, String> {
         }
         h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
         std::fs::write(out.join("report.html"), h)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
+            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
     }
     Ok(if ok_kits == n {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(1)
+        ExitCode::from(EXIT_FAILED)
     })
 }
 

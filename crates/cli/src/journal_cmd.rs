@@ -1,6 +1,7 @@
 //! `kitpick journal verify|show`: check a journal's hash chain and evidence,
 //! print the record of a kit.
 
+use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,30 +35,29 @@ enum JournalCommand {
 }
 
 /// Runs the command.
-pub fn run(a: JournalArgs) -> ExitCode {
+pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
+    // The journal is this command's input: a file that is missing or not a journal is bad input.
+    let bad = |e: kitpick_journal::JournalError| CliError::BadInput(e.to_string());
     match a.what {
         JournalCommand::Verify { file } => {
-            match kitpick_journal::verify(&file) {
-                Ok(r) => {
-                    match r.first_bad {
-                        None => {
-                            println!("{}: OK — {} records, hash chain intact, {} evidence files match their SHA-256", file.display(), r.records, r.evidence_files);
-                            ExitCode::SUCCESS
-                        }
-                        Some((seq, why)) => {
-                            eprintln!("{}: TAMPERED — record {seq}: {why} ({} records before it verified)", file.display(), r.records);
-                            ExitCode::from(1)
-                        }
-                    }
+            let r = kitpick_journal::verify(&file).map_err(bad)?;
+            match r.first_bad {
+                None => {
+                    println!("{}: OK — {} records, hash chain intact, {} evidence files match their SHA-256", file.display(), r.records, r.evidence_files);
+                    Ok(ExitCode::SUCCESS)
                 }
-                Err(e) => {
-                    eprintln!("kitpick journal verify: {e}");
-                    ExitCode::from(2)
+                Some((seq, why)) => {
+                    eprintln!(
+                        "{}: TAMPERED — record {seq}: {why} ({} records before it verified)",
+                        file.display(),
+                        r.records
+                    );
+                    Ok(ExitCode::from(EXIT_FAILED))
                 }
             }
         }
         JournalCommand::Show { file, order, json } => {
-            match kitpick_journal::read(&file, order.as_deref()) {
+            match kitpick_journal::read(&file, order.as_deref()).map_err(bad) {
                 Ok(records) => {
                     for r in &records {
                         if json {
@@ -105,12 +105,9 @@ pub fn run(a: JournalArgs) -> ExitCode {
                             order.map(|o| format!(" for order {o}")).unwrap_or_default()
                         );
                     }
-                    ExitCode::SUCCESS
+                    Ok(ExitCode::SUCCESS)
                 }
-                Err(e) => {
-                    eprintln!("kitpick journal show: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => Err(e),
             }
         }
     }

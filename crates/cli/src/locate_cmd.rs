@@ -1,6 +1,7 @@
 //! `kitpick locate`.
 
 use crate::args::parse_floats;
+use crate::error::{CliError, EXIT_REFUSED};
 use clap::Args;
 use kitpick_cloud::{
     depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud,
@@ -57,37 +58,37 @@ pub struct LocateArgs {
     debug_image: Option<PathBuf>,
 }
 
-fn fail(msg: impl std::fmt::Display) -> ExitCode {
-    eprintln!("kitpick locate: {msg}");
-    ExitCode::from(2)
+/// Bad input or usage (exit 2).
+fn bad(msg: impl std::fmt::Display) -> CliError {
+    CliError::BadInput(msg.to_string())
 }
 
 /// Runs the command.
-pub fn run(a: LocateArgs) -> ExitCode {
+pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
     let mut truth: Option<Pose> = None;
     let mut up_default = Vec3::new(0.0, -1.0, 0.0);
     let cloud: PointCloud = if let Some(p) = &a.cloud {
         match read_cloud(p) {
             Ok(c) => c,
-            Err(e) => return fail(e),
+            Err(e) => return Err(bad(e)),
         }
     } else if let Some(p) = &a.depth {
         let Some(ks) = a.intrinsics.as_deref() else {
-            return fail("--depth needs --intrinsics FX,FY,CX,CY");
+            return Err(bad("--depth needs --intrinsics FX,FY,CX,CY"));
         };
         let k = match parse_floats(ks, 4, "--intrinsics") {
             Ok(v) => v,
-            Err(e) => return fail(e),
+            Err(e) => return Err(bad(e)),
         };
         if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
-            return fail(format!(
+            return Err(bad(format!(
                 "--depth-scale must be a positive number, got {}",
                 a.depth_scale
-            ));
+            )));
         }
         let img = match read_depth_png(p) {
             Ok(i) => i,
-            Err(e) => return fail(e),
+            Err(e) => return Err(bad(e)),
         };
         let k = PinholeIntrinsics {
             fx: k[0],
@@ -98,7 +99,7 @@ pub fn run(a: LocateArgs) -> ExitCode {
             height: img.height,
         };
         if let Err(e) = k.validate() {
-            return fail(format!("--intrinsics: {e}"));
+            return Err(bad(format!("--intrinsics: {e}")));
         }
         depth_to_cloud(&img, &k, a.depth_scale)
     } else {
@@ -113,7 +114,7 @@ pub fn run(a: LocateArgs) -> ExitCode {
         up_default = scene.up_in_camera();
         if let Some(p) = &a.save_cloud {
             if let Err(e) = write_pcd_file(p, &frame.cloud, PcdEncoding::BinaryCompressed) {
-                return fail(e);
+                return Err(bad(e));
             }
         }
         frame.cloud
@@ -121,7 +122,7 @@ pub fn run(a: LocateArgs) -> ExitCode {
     let up = match a.up.as_deref() {
         Some(s) => match parse_floats(s, 3, "--up") {
             Ok(v) => Vec3::new(v[0], v[1], v[2]),
-            Err(e) => return fail(e),
+            Err(e) => return Err(bad(e)),
         },
         None => up_default,
     };
@@ -148,12 +149,15 @@ pub fn run(a: LocateArgs) -> ExitCode {
                 .or(a.depth.as_ref())
                 .map(|p| p.display().to_string())
                 .unwrap_or_else(|| "demo scene".into());
-            return fail(format!("{name}: {e}"));
+            return Err(bad(format!("{name}: {e}")));
         }
     };
     if let Some(p) = &a.debug_image {
         if let Err(e) = debug::render(&loc).save(p) {
-            return fail(format!("{}: cannot write debug image: {e}", p.display()));
+            return Err(bad(format!(
+                "{}: cannot write debug image: {e}",
+                p.display()
+            )));
         }
     }
     if a.json {
@@ -161,11 +165,11 @@ pub fn run(a: LocateArgs) -> ExitCode {
     } else {
         print_summary(&loc, truth.as_ref(), cloud.len());
     }
-    if loc.container.is_some() {
+    Ok(if loc.container.is_some() {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(3)
-    }
+        ExitCode::from(EXIT_REFUSED)
+    })
 }
 
 fn v3(v: &Vec3) -> Value {

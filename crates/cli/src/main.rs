@@ -25,7 +25,7 @@ use std::process::ExitCode;
     version,
     about = "kitpick — container kitting for a mobile manipulator (simulated by default)",
     long_about = None,
-    after_help = "Try:\n  kitpick demo                          a whole simulated kitting run (journal, evidence, report)\n  kitpick journal verify kitpick-demo/journal.sqlite\n  kitpick sim render --out DIR          renders of the simulated warehouse with ground truth\n  kitpick locate --demo                 localize a container in a simulated shelf scene\n  kitpick locate --cloud scan.pcd --json\n  kitpick markers --image shelf.png --dictionary aruco_6x6_250\n  kitpick sim markers --out DIR         write synthetic marker images with ground truth\n\nCoordinates are metres in the camera optical frame (x right, y down, z forward)."
+    after_help = "Try:\n  kitpick demo                          a whole simulated kitting run (journal, evidence, report)\n  kitpick journal verify kitpick-demo/journal.sqlite\n  kitpick sim render --out DIR          renders of the simulated warehouse with ground truth\n  kitpick locate --demo                 localize a container in a simulated shelf scene\n  kitpick locate --cloud scan.pcd --json\n  kitpick markers --image shelf.png --dictionary aruco_6x6_250\n  kitpick sim markers --out DIR         write synthetic marker images with ground truth\n\nCoordinates are metres in the camera optical frame (x right, y down, z forward).\n\nExit codes: 0 kit complete (or the command did its work), 1 a line failed (journal verify: a bad record), 2 bad input or usage, 3 robot refused (locate: no container found), 4 storage failure (journal or evidence not written; the robot was stopped), 130 interrupted."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -55,11 +55,14 @@ enum Command {
     /// place, with retries, the safety layer and the journal.
     ///
     /// Writes DIR/journal.sqlite, DIR/evidence/ and DIR/report.html. Exit
-    /// codes: 0 the kit is complete, 1 a line failed twice, 2 bad input.
+    /// codes: 0 the kit is complete, 1 a line failed (after its retry),
+    /// 2 bad input (nothing moved), 4 storage failure (a journal record or
+    /// evidence file could not be written: the robot was stopped at once;
+    /// continue with --resume once the storage works), 130 interrupted.
     Demo(demo_cmd::DemoArgs),
-    /// As `demo`, for a given scenario and order.
+    /// As `demo`, for a given scenario and order (same exit codes).
     Run(demo_cmd::DemoArgs),
-    /// Verify or show a journal.
+    /// Verify or show a journal (exit codes: 0 verified, 1 a bad record, 2 bad input).
     Journal(journal_cmd::JournalArgs),
     /// Reproduce the study's experiments in the simulator: `localization`
     /// (Table I) and `kitting` (Table II).
@@ -76,19 +79,16 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    match cli.command {
-        Command::Locate(args) => locate_cmd::run(args),
-        Command::Markers(args) => markers_cmd::run(args),
-        Command::Sim(args) => sim_cmd::run(args),
-        Command::Demo(args) => error::exit("demo", demo_cmd::run(args)),
-        Command::Run(args) => {
-            if args.scenario.is_none() || args.order.is_none() {
-                eprintln!("kitpick run: --scenario FILE and --order FILE are required (kitpick demo runs the defaults)");
-                return ExitCode::from(error::EXIT_BAD_INPUT);
-            }
-            error::exit("run", demo_cmd::run(args))
-        }
-        Command::Journal(args) => journal_cmd::run(args),
-        Command::Eval(args) => eval_cmd::run(args),
-    }
+    // Every command's error becomes its exit code here, and only here.
+    let (name, result) = match cli.command {
+        Command::Locate(args) => ("locate", locate_cmd::run(args)),
+        Command::Markers(args) => ("markers", markers_cmd::run(args)),
+        // `sim` prints its own one-line errors and exit codes (2 bad input).
+        Command::Sim(args) => ("sim", Ok(sim_cmd::run(args))),
+        Command::Demo(args) => ("demo", demo_cmd::run(args)),
+        Command::Run(args) => ("run", demo_cmd::run_given(args)),
+        Command::Journal(args) => ("journal", journal_cmd::run(args)),
+        Command::Eval(args) => ("eval", eval_cmd::run(args)),
+    };
+    error::exit(name, result)
 }

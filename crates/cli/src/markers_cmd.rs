@@ -1,6 +1,7 @@
 //! `kitpick markers`.
 
 use crate::args::parse_floats;
+use crate::error::CliError;
 use clap::Args;
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_filled_circle_mut, draw_line_segment_mut};
@@ -62,37 +63,37 @@ fn dictionary_help() -> String {
     format!("Marker dictionary, one of: {}", names.join(", "))
 }
 
-fn fail(msg: impl std::fmt::Display) -> ExitCode {
-    eprintln!("kitpick markers: {msg}");
-    ExitCode::from(2)
+/// Bad input or usage (exit 2).
+fn bad(msg: impl std::fmt::Display) -> CliError {
+    CliError::BadInput(msg.to_string())
 }
 
 /// Runs the command.
-pub fn run(a: MarkersArgs) -> ExitCode {
+pub fn run(a: MarkersArgs) -> Result<ExitCode, CliError> {
     let t0 = Instant::now();
     let Some(dict) = Dictionary::by_name(&a.dictionary) else {
-        return fail(format!(
+        return Err(bad(format!(
             "unknown dictionary '{}' (see --help for the list)",
             a.dictionary
-        ));
+        )));
     };
     let camera = match (a.marker_size, a.intrinsics.as_deref()) {
         (Some(side), Some(k)) => {
             if !(side.is_finite() && side > 0.0) {
-                return fail(format!(
+                return Err(bad(format!(
                     "--marker-size must be a positive length in metres, got {side}"
-                ));
+                )));
             }
             let k = match parse_floats(k, 4, "--intrinsics") {
                 Ok(v) => v,
-                Err(e) => return fail(e),
+                Err(e) => return Err(bad(e)),
             };
             let dist = match a
                 .distortion
                 .as_deref()
                 .map(|d| parse_floats(d, 5, "--distortion"))
             {
-                Some(Err(e)) => return fail(e),
+                Some(Err(e)) => return Err(bad(e)),
                 Some(Ok(d)) => Some(Distortion {
                     k1: d[0],
                     k2: d[1],
@@ -109,9 +110,14 @@ pub fn run(a: MarkersArgs) -> ExitCode {
     let img = match image::ImageReader::open(&a.image).and_then(|r| r.with_guessed_format()) {
         Ok(r) => match r.decode() {
             Ok(i) => i.to_luma8(),
-            Err(e) => return fail(format!("{}: not a readable image: {e}", a.image.display())),
+            Err(e) => {
+                return Err(bad(format!(
+                    "{}: not a readable image: {e}",
+                    a.image.display()
+                )))
+            }
         },
-        Err(e) => return fail(format!("{}: {e}", a.image.display())),
+        Err(e) => return Err(bad(format!("{}: {e}", a.image.display()))),
     };
     let intrinsics = camera.as_ref().map(|(_, k, _)| PinholeIntrinsics {
         fx: k[0],
@@ -122,7 +128,7 @@ pub fn run(a: MarkersArgs) -> ExitCode {
         height: img.height(),
     });
     if let Some(Err(e)) = intrinsics.map(|k| k.validate()) {
-        return fail(format!("--intrinsics: {e}"));
+        return Err(bad(format!("--intrinsics: {e}")));
     }
     let mut markers = Vec::new();
     let mut detect_ms = f64::MAX;
@@ -141,7 +147,10 @@ pub fn run(a: MarkersArgs) -> ExitCode {
         .collect();
     if let Some(p) = &a.debug_image {
         if let Err(e) = draw(&img, &markers).save(p) {
-            return fail(format!("{}: cannot write debug image: {e}", p.display()));
+            return Err(bad(format!(
+                "{}: cannot write debug image: {e}",
+                p.display()
+            )));
         }
     }
     let total_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -191,7 +200,7 @@ pub fn run(a: MarkersArgs) -> ExitCode {
         }
         println!("  detection {detect_ms:.2} ms");
     }
-    ExitCode::SUCCESS
+    Ok(ExitCode::SUCCESS)
 }
 
 fn draw(img: &image::GrayImage, markers: &[Marker]) -> RgbImage {

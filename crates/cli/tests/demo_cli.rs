@@ -219,6 +219,117 @@ fn orders_that_cannot_be_done_are_refused_before_the_robot_moves() {
     assert_bad_input(&o, &["no such journal"]);
 }
 
+/// A line that fails with its retry: exit 1; `--on-failure stop` ends the
+/// order there, `continue` (the default) goes on with the next line.
+#[test]
+fn on_failure_stop_ends_the_order_at_the_failed_line_and_continue_goes_on() {
+    let order = tmp("two-lines.toml");
+    std::fs::write(
+        &order,
+        "order_id = \"K-2\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 1\ncontainer = \"C-1001\"\nslot = [1, 1]\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 2]\n",
+    )
+    .unwrap();
+    for (mode, lines_run) in [("stop", 1), ("continue", 2)] {
+        let out = tmp(&format!("on-failure-{mode}"));
+        let _ = std::fs::remove_dir_all(&out);
+        let o = kitpick(&[
+            "demo",
+            "--order",
+            order.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--no-evidence",
+            "--fault",
+            "localization:2",
+            "--on-failure",
+            mode,
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{mode}: {}", common::stderr(&o));
+        let recs = records(&out.join("journal.sqlite"));
+        let outcomes: Vec<&serde_json::Value> = recs
+            .iter()
+            .filter(|r| r["kind"] == "line_outcome")
+            .collect();
+        assert_eq!(outcomes.len(), lines_run, "{mode}");
+        assert_eq!(outcomes[0]["payload"]["ok"], false, "{mode}");
+        assert_eq!(
+            outcomes[0]["payload"]["reason"], "localization_failed",
+            "{mode}"
+        );
+        if lines_run == 2 {
+            assert_eq!(outcomes[1]["payload"]["ok"], true, "{mode}");
+        }
+        let finished = recs.iter().find(|r| r["kind"] == "order_finished").unwrap();
+        assert_eq!(finished["payload"]["lines_run"], lines_run, "{mode}");
+    }
+}
+
+/// A journal (or evidence) write that fails stops the run with exit 4 and a
+/// one-line message naming the file; the journal verifies, and `--resume`
+/// completes the kit with each line picked and placed once.
+#[test]
+fn a_storage_failure_exits_4_naming_the_file_and_resume_completes_the_kit() {
+    for (fault, file) in [
+        ("storage:40", "journal.sqlite".to_string()),
+        ("evidence-storage:12", "evidence/".to_string()),
+    ] {
+        let out = tmp(&format!("storage-{}", fault.replace(':', "-")));
+        let _ = std::fs::remove_dir_all(&out);
+        let j = out.join("journal.sqlite");
+        let o = kitpick(&[
+            "demo",
+            "--seed",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--fault",
+            fault,
+        ]);
+        let e = common::stderr(&o);
+        assert_eq!(o.status.code(), Some(4), "{fault}: {e}");
+        assert_eq!(e.trim().lines().count(), 1, "{fault}: one line: {e}");
+        assert!(
+            e.contains(&out.join(&file).display().to_string()) && e.contains("no space left"),
+            "{fault}: names the file and the cause: {e}"
+        );
+        let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+        assert!(v.status.success(), "{fault}: {}", common::stderr(&v));
+        let written = records(&j).len();
+        if fault.starts_with("storage:") {
+            assert_eq!(written, 40, "{fault}: every record before the failure kept");
+        }
+        let o = kitpick(&[
+            "demo",
+            "--seed",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--resume",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{fault}: {}", common::stderr(&o));
+        let recs = records(&j);
+        assert!(recs.iter().any(|r| r["kind"] == "order_resumed"));
+        for line in 1..=6 {
+            assert_eq!(
+                count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
+                1,
+                "{fault}: line {line} picked once"
+            );
+            assert_eq!(
+                count(&recs, |r| r["line"] == line && step_ok(r, "place")),
+                1,
+                "{fault}: line {line} placed once"
+            );
+        }
+        assert!(kitpick(&["journal", "verify", j.to_str().unwrap()])
+            .status
+            .success());
+    }
+}
+
 #[test]
 fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() {
     let bin = env!("CARGO_BIN_EXE_kitpick");
