@@ -8,6 +8,16 @@
 //! the records. Each append is its own durable transaction (WAL, synchronous
 //! FULL), and evidence files are written and synced before the record that
 //! names them, so a crash at any point loses nothing that was committed.
+//!
+//! The chain alone is unkeyed: anyone who can drop the triggers can rewrite
+//! a record and recompute every hash after it. So each record's hash is also
+//! signed with the robot's Ed25519 key ([`RobotKey`], kept outside the
+//! journal's folder), and [`verify_with`] checks every signature against a
+//! trusted public key. Journals written before signing verify as unsigned.
+
+pub mod signing;
+
+pub use signing::{KeyError, PublicKey, RobotKey};
 
 use rusqlite::{params, Connection, OptionalExtension};
 use serde::Serialize;
@@ -149,6 +159,9 @@ pub struct Record {
     pub prev_hash: String,
     /// This record's hash.
     pub hash: String,
+    /// Ed25519 signature of the hash by the robot's key, hex (None in
+    /// journals written before signing).
+    pub signature: Option<String>,
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -198,6 +211,7 @@ pub struct Journal {
     robot_id: String,
     last: Option<(i64, String)>,
     fault: StorageFault,
+    signer: Option<RobotKey>,
     /// Records appended and evidence files stored since opening (for the fault).
     appended: u64,
     stored: u64,
@@ -214,7 +228,8 @@ CREATE TABLE IF NOT EXISTS records (
     payload TEXT NOT NULL,
     evidence TEXT NOT NULL,
     prev_hash TEXT NOT NULL,
-    hash TEXT NOT NULL
+    hash TEXT NOT NULL,
+    signature TEXT
 );
 CREATE TRIGGER IF NOT EXISTS records_append_only_update BEFORE UPDATE ON records
     BEGIN SELECT RAISE(ABORT, 'the journal is append-only: records cannot be changed'); END;
@@ -248,6 +263,11 @@ impl Journal {
             .map_err(db("cannot make writes durable"))?;
         conn.execute_batch(SCHEMA)
             .map_err(db("not a kitpick journal or unwritable"))?;
+        // Journals from before signing get the column (their records stay unsigned).
+        if !has_signature_column(&conn).map_err(db("not a kitpick journal"))? {
+            conn.execute_batch("ALTER TABLE records ADD COLUMN signature TEXT")
+                .map_err(db("cannot add the signature column"))?;
+        }
         let last = conn
             .query_row(
                 "SELECT seq, hash FROM records ORDER BY seq DESC LIMIT 1",
@@ -269,6 +289,7 @@ impl Journal {
             robot_id: robot_id.to_string(),
             last,
             fault: StorageFault::default(),
+            signer: None,
             appended: 0,
             stored: 0,
         })
@@ -277,6 +298,16 @@ impl Journal {
     /// The journal file.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Signs every record appended from now on with `key`.
+    pub fn sign_with(&mut self, key: RobotKey) {
+        self.signer = Some(key);
+    }
+
+    /// The public key records are signed with, if any.
+    pub fn public_key(&self) -> Option<PublicKey> {
+        self.signer.as_ref().map(RobotKey::public)
     }
 
     /// Injects a storage fault (counted from now): the test double of a disk
@@ -372,10 +403,11 @@ impl Journal {
             &payload,
             &evidence,
         );
+        let signature = self.signer.as_ref().map(|k| k.sign(&hash));
         self.conn
             .execute(
-                "INSERT INTO records (seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-                params![seq, ts, self.robot_id, r.order_id, r.line, r.kind, payload, evidence, prev, hash],
+                "INSERT INTO records (seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash, signature) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                params![seq, ts, self.robot_id, r.order_id, r.line, r.kind, payload, evidence, prev, hash, signature],
             )
             .map_err(|source| JournalError::Database {
                 path: self.path.clone(),
@@ -395,6 +427,7 @@ impl Journal {
             evidence: r.evidence,
             prev_hash: prev,
             hash,
+            signature,
         })
     }
 
@@ -440,8 +473,27 @@ impl Journal {
     }
 }
 
+fn has_signature_column(conn: &Connection) -> rusqlite::Result<bool> {
+    let mut st = conn.prepare("SELECT name FROM pragma_table_info('records')")?;
+    let names: Vec<String> = st.query_map([], |r| r.get(0))?.collect::<Result<_, _>>()?;
+    Ok(names.iter().any(|n| n == "signature"))
+}
+
+/// The columns of a record, `signature` as NULL in journals from before signing.
+fn select_records(conn: &Connection, filter: &str) -> rusqlite::Result<String> {
+    let sig = if has_signature_column(conn)? {
+        "signature"
+    } else {
+        "NULL"
+    };
+    Ok(format!("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash, {sig} FROM records {filter} ORDER BY seq"))
+}
+
 fn read_records(conn: &Connection, order: Option<&str>) -> rusqlite::Result<Vec<Record>> {
-    let mut st = conn.prepare("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash FROM records WHERE (?1 IS NULL OR order_id = ?1) ORDER BY seq")?;
+    let mut st = conn.prepare(&select_records(
+        conn,
+        "WHERE (?1 IS NULL OR order_id = ?1)",
+    )?)?;
     let rows = st.query_map(params![order], |r| {
         let payload: String = r.get(6)?;
         let evidence: String = r.get(7)?;
@@ -456,9 +508,26 @@ fn read_records(conn: &Connection, order: Option<&str>) -> rusqlite::Result<Vec<
             evidence: serde_json::from_str(&evidence).unwrap_or_default(),
             prev_hash: r.get(8)?,
             hash: r.get(9)?,
+            signature: r.get(10)?,
         })
     })?;
     rows.collect()
+}
+
+/// The record kind that closes an order: its last record, written when
+/// the order finished (a journal whose order lacks it was interrupted, or
+/// had its end cut off: compare the head hash the kit report printed).
+pub const ORDER_FINISHED: &str = "order_finished";
+
+/// What to check a journal against.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VerifyOptions<'a> {
+    /// The trusted public key every signature must verify against (None:
+    /// signatures are not checked, only the chain and the evidence).
+    pub key: Option<&'a PublicKey>,
+    /// The head hash a kit report printed: the record with this hash must
+    /// be in the journal (records cut off the end are found by it).
+    pub head: Option<&'a str>,
 }
 
 /// What a verification found.
@@ -470,10 +539,41 @@ pub struct VerifyReport {
     pub evidence_files: usize,
     /// The first bad record and why, if any.
     pub first_bad: Option<(i64, String)>,
+    /// Records whose signature verified against the trusted key.
+    pub signed: usize,
+    /// Records without a signature (written before signing).
+    pub unsigned: usize,
+    /// Hash of the last record (the journal's head).
+    pub head: Option<String>,
+    /// Orders with records but without their closing [`ORDER_FINISHED`] record.
+    pub unfinished_orders: Vec<String>,
 }
 
-/// Checks the hash chain, the sequence and every evidence file's hash.
+/// Checks the hash chain, the sequence and every evidence file's hash (no
+/// signatures: see [`verify_with`]).
 pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
+    verify_with(path, &VerifyOptions::default())
+}
+
+type Row = (
+    i64,
+    String,
+    String,
+    Option<String>,
+    Option<u32>,
+    String,
+    String,
+    String,
+    String,
+    String,
+    Option<String>,
+);
+
+/// Checks the hash chain, the sequence, every evidence file's hash, every
+/// signature against the trusted key (when given; a journal whose records
+/// are all unsigned is reported as such, and unsigned records after signed
+/// ones are bad), and that the head hash (when given) is in the journal.
+pub fn verify_with(path: &Path, opts: &VerifyOptions) -> Result<VerifyReport, JournalError> {
     let conn = open_read_only(path)?;
     let db = |what: &'static str| {
         move |source| JournalError::Database {
@@ -482,21 +582,8 @@ pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
             source,
         }
     };
-    let mut st = conn
-        .prepare("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash FROM records ORDER BY seq")
-        .map_err(db("not a kitpick journal"))?;
-    type Row = (
-        i64,
-        String,
-        String,
-        Option<String>,
-        Option<u32>,
-        String,
-        String,
-        String,
-        String,
-        String,
-    );
+    let sql = select_records(&conn, "").map_err(db("not a kitpick journal"))?;
+    let mut st = conn.prepare(&sql).map_err(db("not a kitpick journal"))?;
     let rows: Vec<Row> = st
         .query_map([], |r| {
             Ok((
@@ -510,33 +597,40 @@ pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
                 r.get(7)?,
                 r.get(8)?,
                 r.get(9)?,
+                r.get(10)?,
             ))
         })
         .and_then(|it| it.collect())
         .map_err(db("cannot read records"))?;
     let evidence_dir = path.parent().unwrap_or(Path::new(".")).join("evidence");
+    let mut report = VerifyReport {
+        records: 0,
+        evidence_files: 0,
+        first_bad: None,
+        signed: 0,
+        unsigned: 0,
+        head: None,
+        unfinished_orders: vec![],
+    };
     let mut prev = GENESIS.to_string();
-    let mut files = 0;
-    for (k, (seq, ts, robot, order, line, kind, payload, evidence, prev_hash, hash)) in
+    let mut open_orders: Vec<String> = Vec::new();
+    for (k, (seq, ts, robot, order, line, kind, payload, evidence, prev_hash, hash, sig)) in
         rows.iter().enumerate()
     {
-        let bad = |why: String, files: usize| {
-            Ok(VerifyReport {
-                records: k,
-                evidence_files: files,
-                first_bad: Some((*seq, why)),
-            })
+        let bad = |mut report: VerifyReport, why: String| {
+            report.first_bad = Some((*seq, why));
+            Ok(report)
         };
         if *seq != k as i64 + 1 {
             return bad(
+                report,
                 format!("sequence gap: expected record {}, found {seq}", k + 1),
-                files,
             );
         }
         if *prev_hash != prev {
             return bad(
+                report,
                 "its previous-hash does not match the record before it".into(),
-                files,
             );
         }
         let h = record_hash(
@@ -552,33 +646,70 @@ pub fn verify(path: &Path) -> Result<VerifyReport, JournalError> {
         );
         if h != *hash {
             return bad(
+                report,
                 "its content does not match its hash (changed after writing)".into(),
-                files,
             );
+        }
+        if let Some(key) = opts.key {
+            match sig {
+                Some(sig) if key.verifies(hash, sig) => report.signed += 1,
+                Some(_) => {
+                    return bad(
+                        report,
+                        format!(
+                            "its signature is not by the trusted key {} (rewritten, or signed with another key)",
+                            key.fingerprint()
+                        ),
+                    )
+                }
+                None if report.signed > 0 => {
+                    return bad(report, "unsigned, after signed records".into())
+                }
+                None => report.unsigned += 1,
+            }
+        } else if sig.is_none() {
+            report.unsigned += 1;
         }
         let refs: Vec<EvidenceRef> = match serde_json::from_str(evidence) {
             Ok(r) => r,
-            Err(x) => return bad(format!("unreadable evidence list: {x}"), files),
+            Err(x) => return bad(report, format!("unreadable evidence list: {x}")),
         };
         for r in refs {
             match std::fs::read(evidence_dir.join(&r.file)) {
-                Ok(bytes) if sha256_hex(&bytes) == r.sha256 => files += 1,
+                Ok(bytes) if sha256_hex(&bytes) == r.sha256 => report.evidence_files += 1,
                 Ok(_) => {
                     return bad(
+                        report,
                         format!("evidence {} does not match its SHA-256", r.file),
-                        files,
                     )
                 }
-                Err(x) => return bad(format!("evidence {} is missing: {x}", r.file), files),
+                Err(x) => return bad(report, format!("evidence {} is missing: {x}", r.file)),
             }
         }
+        if let Some(o) = order {
+            if kind == ORDER_FINISHED {
+                open_orders.retain(|x| x != o);
+            } else if !open_orders.contains(o) && kind != "correction" {
+                open_orders.push(o.clone());
+            }
+        }
+        report.records = k + 1;
+        report.head = Some(hash.clone());
         prev = hash.clone();
     }
-    Ok(VerifyReport {
-        records: rows.len(),
-        evidence_files: files,
-        first_bad: None,
-    })
+    report.unfinished_orders = open_orders;
+    if let Some(head) = opts.head {
+        if !rows.iter().any(|r| r.9 == head) {
+            report.first_bad = Some((
+                rows.len() as i64 + 1,
+                format!(
+                    "missing: the journal ends at record {} but the head {head} is not in it (records cut off the end)",
+                    rows.len()
+                ),
+            ));
+        }
+    }
+    Ok(report)
 }
 
 /// Reads all records of a journal file (read-only).
@@ -649,13 +780,10 @@ mod tests {
         assert_eq!(r.seq, 3);
         let v = verify(&p).unwrap();
         assert_eq!(
-            v,
-            VerifyReport {
-                records: 3,
-                evidence_files: 1,
-                first_bad: None
-            }
+            (v.records, v.evidence_files, v.first_bad, v.unsigned),
+            (3, 1, None, 3)
         );
+        assert_eq!(v.head.as_deref(), Some(r.hash.as_str()));
         assert_eq!(j.records(Some("K1")).unwrap().len(), 3);
         assert_eq!(j.records(Some("other")).unwrap().len(), 0);
     }
@@ -760,5 +888,256 @@ mod tests {
         let mut j = Journal::open(&p, "spot-01").unwrap();
         assert_eq!(j.append(rec("step", Some(2))).unwrap().seq, 4);
         assert!(verify(&p).unwrap().first_bad.is_none());
+    }
+
+    /// A signed journal of one finished order (journal in `d/kit/`, key in `d/keys/`).
+    fn signed_journal(name: &str) -> (PathBuf, RobotKey, Vec<Record>) {
+        let d = tmpdir(name);
+        let key = RobotKey::load_or_create(&d.join("keys").join("robot.key")).unwrap();
+        let p = d.join("kit").join("journal.sqlite");
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        j.sign_with(RobotKey::load(key.path()).unwrap());
+        j.append(rec("order_received", None)).unwrap();
+        let ev = j
+            .store_evidence(b"hand depth", "pcd", "hand_depth")
+            .unwrap();
+        j.append(NewRecord {
+            evidence: vec![ev],
+            ..rec("step", Some(1))
+        })
+        .unwrap();
+        j.append(NewRecord {
+            payload: serde_json::json!({"step": "localize", "translation_error_mm": 1.21}),
+            ..rec("step", Some(1))
+        })
+        .unwrap();
+        j.append(rec("line_outcome", Some(1))).unwrap();
+        j.append(rec(ORDER_FINISHED, None)).unwrap();
+        let recs = j.records(None).unwrap();
+        (p, key, recs)
+    }
+
+    /// The forgery an auditor fears: triggers dropped, `change` applied to
+    /// record `from`, the chain recomputed from there with the documented
+    /// scheme, and (optionally) every record from there re-signed with `key`.
+    fn forge(p: &Path, from: i64, change: &str, key: Option<&RobotKey>) {
+        let c = Connection::open(p).unwrap();
+        c.execute_batch(
+            "DROP TRIGGER IF EXISTS records_append_only_update; DROP TRIGGER IF EXISTS records_append_only_delete;",
+        )
+        .unwrap();
+        c.execute_batch(change).unwrap();
+        type Fields = (
+            i64,
+            String,
+            String,
+            Option<String>,
+            Option<u32>,
+            String,
+            String,
+            String,
+        );
+        let rows: Vec<Fields> = c
+            .prepare("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence FROM records ORDER BY seq")
+            .unwrap()
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?)))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let mut prev = GENESIS.to_string();
+        for (seq, ts, robot, order, line, kind, payload, evidence) in rows {
+            let h = record_hash(
+                &prev,
+                seq,
+                &ts,
+                &robot,
+                order.as_deref(),
+                line,
+                &kind,
+                &payload,
+                &evidence,
+            );
+            if seq >= from {
+                c.execute(
+                    "UPDATE records SET prev_hash = ?1, hash = ?2 WHERE seq = ?3",
+                    params![prev, h, seq],
+                )
+                .unwrap();
+                if let Some(k) = key {
+                    c.execute(
+                        "UPDATE records SET signature = ?1 WHERE seq = ?2",
+                        params![k.sign(&h), seq],
+                    )
+                    .unwrap();
+                }
+            }
+            prev = h;
+        }
+    }
+
+    fn check(p: &Path, key: &RobotKey) -> VerifyReport {
+        verify_with(
+            p,
+            &VerifyOptions {
+                key: Some(&key.public()),
+                head: None,
+            },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn every_record_is_signed_and_verifies_against_the_robot_key_only() {
+        let (p, key, recs) = signed_journal("signed");
+        assert!(recs.iter().all(|r| r.signature.is_some()));
+        let v = check(&p, &key);
+        assert_eq!(
+            (v.first_bad.clone(), v.signed, v.unsigned),
+            (None, 5, 0),
+            "{v:?}"
+        );
+        assert_eq!(v.head.as_deref(), Some(recs[4].hash.as_str()));
+        assert!(v.unfinished_orders.is_empty());
+        let other =
+            RobotKey::load_or_create(&p.parent().unwrap().join("../keys/other.key")).unwrap();
+        let v = check(&p, &other);
+        assert_eq!(
+            v.first_bad.map(|b| b.0),
+            Some(1),
+            "another key is not trusted"
+        );
+    }
+
+    #[test]
+    fn a_rechained_forgery_with_the_triggers_dropped_fails_at_the_changed_record() {
+        let (p, key, _) = signed_journal("forged");
+        // Without signatures the forgery passes: the chain is unkeyed.
+        forge(&p, 3, "UPDATE records SET payload = '{\"step\":\"localize\",\"translation_error_mm\":0.1}' WHERE seq = 3", None);
+        assert_eq!(verify(&p).unwrap().first_bad, None);
+        let v = check(&p, &key);
+        let (seq, why) = v.first_bad.unwrap();
+        assert_eq!(seq, 3);
+        assert!(why.contains("signature"), "{why}");
+    }
+
+    #[test]
+    fn a_forgery_re_signed_with_another_key_fails_at_the_first_record_it_signed() {
+        let (p, key, _) = signed_journal("resigned");
+        let other =
+            RobotKey::load_or_create(&p.parent().unwrap().join("../keys/other.key")).unwrap();
+        forge(&p, 3, "UPDATE records SET payload = '{\"step\":\"localize\",\"translation_error_mm\":0.1}' WHERE seq = 3", Some(&other));
+        assert_eq!(check(&p, &key).first_bad.map(|b| b.0), Some(3));
+        // All of it re-signed: the very first record is not the robot's.
+        forge(&p, 1, "SELECT 1", Some(&other));
+        assert_eq!(check(&p, &key).first_bad.map(|b| b.0), Some(1));
+        assert_eq!(
+            check(&p, &other).first_bad,
+            None,
+            "it is other's journal now"
+        );
+    }
+
+    #[test]
+    fn an_evidence_file_swapped_along_with_its_hash_fails_at_its_record() {
+        let (p, key, recs) = signed_journal("evidence-swap");
+        let old = &recs[1].evidence[0];
+        let bytes = b"another depth frame";
+        let sha = sha256_hex(bytes);
+        let ev_dir = p.parent().unwrap().join("evidence");
+        std::fs::write(ev_dir.join(format!("{sha}.pcd")), bytes).unwrap();
+        std::fs::remove_file(ev_dir.join(&old.file)).unwrap();
+        let list = serde_json::to_string(&vec![EvidenceRef {
+            sha256: sha.clone(),
+            file: format!("{sha}.pcd"),
+            role: old.role.clone(),
+        }])
+        .unwrap();
+        forge(
+            &p,
+            2,
+            &format!("UPDATE records SET evidence = '{list}' WHERE seq = 2"),
+            None,
+        );
+        assert_eq!(
+            verify(&p).unwrap().first_bad,
+            None,
+            "the unkeyed chain is fooled"
+        );
+        assert_eq!(check(&p, &key).first_bad.map(|b| b.0), Some(2));
+    }
+
+    #[test]
+    fn records_cut_off_the_end_are_found_by_the_head_hash() {
+        let (p, key, recs) = signed_journal("tail-cut");
+        let head = recs.last().unwrap().hash.clone();
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch(
+            "DROP TRIGGER records_append_only_delete; DELETE FROM records WHERE seq >= 4;",
+        )
+        .unwrap();
+        let public = key.public();
+        let v = verify_with(
+            &p,
+            &VerifyOptions {
+                key: Some(&public),
+                head: Some(&head),
+            },
+        )
+        .unwrap();
+        let (seq, why) = v.first_bad.unwrap();
+        assert_eq!(seq, 4, "{why}");
+        assert!(why.contains("cut off"), "{why}");
+        // Without the head the order shows as not finished.
+        let v = check(&p, &key);
+        assert_eq!(
+            (v.first_bad, v.unfinished_orders),
+            (None, vec!["K1".to_string()])
+        );
+    }
+
+    #[test]
+    fn an_old_unsigned_journal_verifies_as_unsigned_and_goes_on_signed() {
+        let d = tmpdir("old-unsigned");
+        let p = d.join("journal.sqlite");
+        // The schema and records of a journal from before signing.
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch(&SCHEMA.replace(",\n    signature TEXT", ""))
+            .unwrap();
+        let mut prev = GENESIS.to_string();
+        for seq in 1..=3i64 {
+            let (ts, payload) = ("2026-01-01T00:00:00Z", "{\"x\":1}");
+            let h = record_hash(
+                &prev,
+                seq,
+                ts,
+                "spot-01",
+                Some("K1"),
+                Some(1),
+                "step",
+                payload,
+                "[]",
+            );
+            c.execute(
+                "INSERT INTO records (seq, ts_utc, robot_id, order_id, line, kind, payload, evidence, prev_hash, hash) VALUES (?1, ?2, 'spot-01', 'K1', 1, 'step', ?3, '[]', ?4, ?5)",
+                params![seq, ts, payload, prev, h],
+            )
+            .unwrap();
+            prev = h;
+        }
+        drop(c);
+        let key = RobotKey::load_or_create(&d.join("keys").join("robot.key")).unwrap();
+        let v = check(&p, &key);
+        assert_eq!((v.first_bad, v.signed, v.unsigned), (None, 0, 3));
+        assert_eq!(read(&p, None).unwrap()[0].signature, None);
+        // Continued by a signing robot: the old records stay unsigned, the new ones are signed.
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        j.sign_with(RobotKey::load(key.path()).unwrap());
+        j.append(rec("step", Some(2))).unwrap();
+        let v = check(&p, &key);
+        assert_eq!((v.first_bad, v.signed, v.unsigned), (None, 1, 3));
+        // But an unsigned record after signed ones is bad.
+        let mut j = Journal::open(&p, "spot-01").unwrap();
+        j.append(rec("step", Some(3))).unwrap();
+        assert_eq!(check(&p, &key).first_bad.map(|b| b.0), Some(5));
     }
 }
