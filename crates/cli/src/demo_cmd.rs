@@ -53,6 +53,12 @@ pub struct DemoArgs {
     /// Do not store evidence files (faster; the journal still records every step).
     #[arg(long)]
     pub no_evidence: bool,
+    /// The robot's Ed25519 signing key (32-byte file, created with mode 0600
+    /// on first use), kept outside the output folder; every record is
+    /// signed with it. Default: $XDG_CONFIG_HOME/kitpick/robot.key or
+    /// ~/.config/kitpick/robot.key.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
     /// After a line failed (after its retry): go on with the next line, or stop the order.
     #[arg(long, value_enum, value_name = "WHAT", default_value = "continue")]
     pub on_failure: OnFailureArg,
@@ -415,10 +421,12 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         }
     }
     person_detector(a.person_model.as_deref()).map_err(CliError::BadInput)?;
+    let key = crate::keys::signing_key(a.signing_key.as_deref(), &a.out)?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| CliError::Output(format!("{}: {e}", a.out.display())))?;
     let jpath = a.out.join("journal.sqlite");
     let mut journal = Journal::open(&jpath, &scenario.robot.id)?;
+    journal.sign_with(key);
     let previous = journal.records(Some(&order_id))?;
     let resume = match (a.resume, previous.is_empty()) {
         (false, false) => {
@@ -535,9 +543,10 @@ fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode,
     crate::report::write_kit_report(&out.join("report.html"), order_id, &records, &outcomes)
         .map_err(CliError::Output)?;
     println!(
-        "journal {}  report {}",
+        "journal {}  report {}  head {}",
         jpath.display(),
-        out.join("report.html").display()
+        out.join("report.html").display(),
+        records.last().map(|r| r.hash.as_str()).unwrap_or("-")
     );
     Ok(if complete {
         ExitCode::SUCCESS

@@ -23,6 +23,9 @@ pub enum CliError {
     /// stopped at once and the run ended (continue it with `--resume`).
     #[error("storage failure, robot stopped: {0}")]
     Storage(#[from] StorageError),
+    /// A signing or trusted key file that cannot be read, created or understood.
+    #[error("{0}")]
+    Key(kitpick_journal::KeyError),
     /// A file the command writes (report, renders) could not be written.
     #[error("{0}")]
     Output(String),
@@ -32,7 +35,7 @@ impl CliError {
     /// The process exit code of this error.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CliError::BadInput(_) => EXIT_BAD_INPUT,
+            CliError::BadInput(_) | CliError::Key(_) => EXIT_BAD_INPUT,
             CliError::Storage(_) | CliError::Output(_) => EXIT_STORAGE,
         }
     }

@@ -5,6 +5,7 @@ mod demo_cmd;
 mod error;
 mod eval_cmd;
 mod journal_cmd;
+mod keys;
 mod locate_cmd;
 mod markers_cmd;
 mod report;

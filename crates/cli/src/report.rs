@@ -61,6 +61,31 @@ body{{font-family:sans-serif;margin:2em;max-width:70em}} table{{border-collapse:
         );
     }
     h.push_str("</table>");
+    // What an auditor needs to check the journal: the key it is signed with
+    // and the hash of its last record (records cut off after it are found).
+    let key = records
+        .iter()
+        .find(|r| r.kind == "order_received")
+        .map(|r| &r.payload["signing_key"]);
+    let _ = match key.and_then(|k| k["fingerprint"].as_str().zip(k["public_key"].as_str())) {
+        Some((fp, public)) => write!(
+            h,
+            "<p>Records signed (Ed25519) by the robot key <b>{}</b> (public key <code>{}</code>).</p>",
+            esc(fp),
+            esc(public)
+        ),
+        None => write!(h, "<p>Records <b>not signed</b>.</p>"),
+    };
+    if let Some(last) = records.last() {
+        let _ = write!(
+            h,
+            "<p>Journal head: record {} ({}), hash <code>{}</code> — <code>kitpick journal verify journal.sqlite --head {}</code></p>",
+            last.seq,
+            esc(&last.kind),
+            esc(&last.hash),
+            esc(&last.hash)
+        );
+    }
     if !stops.is_empty() {
         h.push_str("<h2>Safety stops</h2><ul>");
         for r in &stops {

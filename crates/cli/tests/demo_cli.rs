@@ -219,6 +219,212 @@ fn orders_that_cannot_be_done_are_refused_before_the_robot_moves() {
     assert_bad_input(&o, &["no such journal"]);
 }
 
+/// The chain rewritten by an auditor's nightmare (a localization error set
+/// to 0.1 mm, the triggers dropped, every hash from there recomputed with the
+/// documented scheme) and a journal checked against another key fail
+/// `journal verify`, naming the first bad record.
+#[test]
+fn signed_records_expose_a_rechained_forgery_and_another_key() {
+    let out = tmp("signed");
+    let _ = std::fs::remove_dir_all(&out);
+    let j = out.join("journal.sqlite");
+    let js = j.to_str().unwrap();
+    // A key inside the journal's folder is refused.
+    let o = kitpick(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--signing-key",
+        out.join("robot.key").to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, &["outside the journal's folder"]);
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--no-evidence",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    // The robot's public key, as an auditor is given it.
+    let pk = kitpick(&["journal", "public-key"]);
+    assert!(pk.status.success());
+    let public = String::from_utf8_lossy(&pk.stdout).trim().to_string();
+    let pub_file = tmp("robot.pub");
+    std::fs::write(&pub_file, &public).unwrap();
+    let recs = records(&j);
+    let fp = recs[0]["payload"]["signing_key"]["fingerprint"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert_eq!(recs[0]["payload"]["signing_key"]["public_key"], public);
+    let head = recs.last().unwrap()["hash"].as_str().unwrap().to_string();
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains(&fp) && report.contains(&head),
+        "key and head in the report"
+    );
+    for key in [None, Some(pub_file.to_str().unwrap())] {
+        let mut args = vec!["journal", "verify", js];
+        if let Some(k) = key {
+            args.extend(["--key", k]);
+        }
+        let v = kitpick(&args);
+        let text = String::from_utf8_lossy(&v.stdout);
+        assert!(v.status.success(), "{}", common::stderr(&v));
+        assert!(
+            text.contains(&format!(
+                "all {} signed by the trusted key {fp}",
+                recs.len()
+            )),
+            "{text}"
+        );
+    }
+    // Another key is not trusted: the first record is already bad.
+    let other = tmp("other.key");
+    let pk = kitpick(&[
+        "journal",
+        "public-key",
+        "--signing-key",
+        other.to_str().unwrap(),
+    ]);
+    assert!(pk.status.success());
+    let v = kitpick(&["journal", "verify", js, "--key", other.to_str().unwrap()]);
+    assert_eq!(v.status.code(), Some(1));
+    assert!(
+        common::stderr(&v).contains("record 1:"),
+        "{}",
+        common::stderr(&v)
+    );
+
+    // The forgery: a localization record's error set to 0.1 mm, re-chained.
+    let loc = recs.iter().find(|r| step_ok(r, "localize")).unwrap()["seq"]
+        .as_i64()
+        .unwrap();
+    {
+        use sha2::Digest;
+        let c = rusqlite::Connection::open(&j).unwrap();
+        c.execute_batch("DROP TRIGGER records_append_only_update;")
+            .unwrap();
+        let payload: String = c
+            .query_row("SELECT payload FROM records WHERE seq = ?1", [loc], |r| {
+                r.get(0)
+            })
+            .unwrap();
+        let mut p: serde_json::Value = serde_json::from_str(&payload).unwrap();
+        p["translation_error_mm"] = serde_json::json!(0.1);
+        c.execute(
+            "UPDATE records SET payload = ?1 WHERE seq = ?2",
+            rusqlite::params![p.to_string(), loc],
+        )
+        .unwrap();
+        type Fields = (
+            i64,
+            String,
+            String,
+            Option<String>,
+            Option<i64>,
+            String,
+            String,
+            String,
+        );
+        let rows: Vec<Fields> = c
+            .prepare("SELECT seq, ts_utc, robot_id, order_id, line, kind, payload, evidence FROM records ORDER BY seq")
+            .unwrap()
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?)))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let mut prev = "0".repeat(64);
+        for (seq, ts, robot, order, line, kind, payload, evidence) in rows {
+            let mut h = sha2::Sha256::new();
+            for part in [
+                prev.clone(),
+                seq.to_string(),
+                ts,
+                robot,
+                order.unwrap_or_default(),
+                line.map(|l| l.to_string()).unwrap_or_default(),
+                kind,
+                payload,
+                evidence,
+            ] {
+                h.update(part.as_bytes());
+                h.update([0x1f]);
+            }
+            let hash: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+            if seq >= loc {
+                c.execute(
+                    "UPDATE records SET prev_hash = ?1, hash = ?2 WHERE seq = ?3",
+                    rusqlite::params![prev, hash, seq],
+                )
+                .unwrap();
+            }
+            prev = hash;
+        }
+    }
+    let v = kitpick(&["journal", "verify", js]);
+    assert_eq!(
+        v.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&v.stdout)
+    );
+    assert!(
+        common::stderr(&v).contains(&format!("record {loc}: its signature")),
+        "{}",
+        common::stderr(&v)
+    );
+}
+
+/// Records cut off the end of a finished order: found with the head hash its report printed.
+#[test]
+fn records_cut_off_the_end_fail_verification_against_the_reported_head() {
+    let out = tmp("tail-cut");
+    let _ = std::fs::remove_dir_all(&out);
+    let j = out.join("journal.sqlite");
+    let order = tmp("one-line.toml");
+    std::fs::write(
+        &order,
+        "order_id = \"K-1\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 1]\n",
+    )
+    .unwrap();
+    let o = kitpick(&[
+        "demo",
+        "--order",
+        order.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--no-evidence",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let recs = records(&j);
+    let n = recs.len() as i64;
+    assert_eq!(recs.last().unwrap()["kind"], "order_finished");
+    let head = recs.last().unwrap()["hash"].as_str().unwrap().to_string();
+    let c = rusqlite::Connection::open(&j).unwrap();
+    c.execute_batch(&format!(
+        "DROP TRIGGER records_append_only_delete; DELETE FROM records WHERE seq >= {};",
+        n - 2
+    ))
+    .unwrap();
+    drop(c);
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap(), "--head", &head]);
+    assert_eq!(v.status.code(), Some(1));
+    assert!(
+        common::stderr(&v).contains(&format!("record {}: missing", n - 2)),
+        "{}",
+        common::stderr(&v)
+    );
+    // Without the head the chain is intact, but the order is shown as not finished.
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert!(v.status.success());
+    assert!(String::from_utf8_lossy(&v.stdout).contains("order K-1 has no order_finished record"));
+}
+
 /// A line that fails with its retry: exit 1; `--on-failure stop` ends the
 /// order there, `continue` (the default) goes on with the next line.
 #[test]
@@ -360,6 +566,7 @@ fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() 
             }
             let mut child = Command::new(bin)
                 .args(&args)
+                .env("XDG_CONFIG_HOME", common::config_home())
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()

@@ -1562,7 +1562,12 @@ impl<'a> Mission<'a> {
             .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
         if resume.is_none() {
-            self.record("order_received", json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
+            let mut payload = json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance});
+            // The key the records are signed with, so a reader knows which public key to ask the robot's owner for.
+            if let Some(k) = self.journal.as_deref().and_then(Journal::public_key) {
+                payload["signing_key"] = json!({"algorithm": "ed25519", "public_key": k.hex(), "fingerprint": k.fingerprint()});
+            }
+            self.record("order_received", payload, vec![])?;
         } else {
             self.record("order_resumed", json!({"robot_time_s": self.robot.now(), "gripper_holding": self.robot.gripper().holding}), vec![])?;
         }

@@ -8,8 +8,15 @@ use std::process::{Command, Output};
 pub fn kitpick(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_kitpick"))
         .args(args)
+        .env("XDG_CONFIG_HOME", config_home())
         .output()
         .expect("run kitpick")
+}
+
+/// The tests' own config folder (the robot's signing key is created there,
+/// never in the user's).
+pub fn config_home() -> PathBuf {
+    tmp("config")
 }
 
 /// A path in this test process's own temporary folder.
