@@ -6,7 +6,8 @@ use clap::Args;
 use kitpick_journal::{Journal, Record, StorageFault};
 use kitpick_mission::site::{Footprint, SiteContainer, SiteRack, SiteTrolley};
 use kitpick_mission::{
-    KitOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure, Order, SiteMap,
+    Event, KitOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure, Order,
+    OrderProgress, SiteMap,
 };
 use kitpick_robot::CameraId;
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
@@ -275,23 +276,17 @@ pub fn kit_world(spec: &KitSpec, resume: Option<&[Record]>) -> Result<KitWorld, 
     let mut driver = SimDriver::new(world, spec.seed);
     apply_faults(&mut driver, spec.faults, &order, &site).map_err(CliError::BadInput)?;
     if let Some(records) = resume {
-        let prog = kitpick_mission::progress_from_journal(records);
+        let prog = OrderProgress::from_records(records);
         for (i, l) in order.lines.iter().enumerate() {
-            match prog.get(&(i as u32 + 1)) {
-                Some(LineProgress::Placed) => {
+            let n = i as u32 + 1;
+            match prog.line(n) {
+                LineProgress::Placed => {
                     driver.restore_placed(&l.container, l.slot[0], l.slot[1]);
                 }
-                Some(LineProgress::Done) => {
-                    let ok = records
-                        .iter()
-                        .rev()
-                        .find(|r| r.kind == "line_outcome" && r.line == Some(i as u32 + 1))
-                        .is_some_and(|r| r.payload["ok"] == true);
-                    if ok {
-                        driver.restore_placed(&l.container, l.slot[0], l.slot[1]);
-                    }
+                LineProgress::Done if prog.outcome(n).is_some_and(|o| o.ok) => {
+                    driver.restore_placed(&l.container, l.slot[0], l.slot[1]);
                 }
-                Some(LineProgress::Picked) => {
+                LineProgress::Picked => {
                     driver.restore_held(&l.container);
                 }
                 _ => {}
@@ -441,7 +436,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     };
     if resume
         .as_ref()
-        .is_some_and(|r| r.iter().any(|x| x.kind == "order_finished"))
+        .is_some_and(|r| OrderProgress::from_records(r).finished())
     {
         println!(
             "order {order_id} is already finished in {}",
@@ -522,23 +517,20 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
 
 fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode, CliError> {
     let records = kitpick_journal::read(jpath, Some(order_id))?;
-    let outcomes: Vec<kitpick_mission::LineOutcome> = {
-        let mut by_line = std::collections::BTreeMap::new();
-        for r in records.iter().filter(|r| r.kind == "line_outcome") {
-            if let (Some(l), Ok(o)) = (
-                r.line,
-                serde_json::from_value::<kitpick_mission::LineOutcome>(r.payload.clone()),
-            ) {
-                by_line.insert(l, o);
+    let mut by_line = std::collections::BTreeMap::new();
+    let mut order_lines = None;
+    for (_, e) in kitpick_mission::event::events(&records) {
+        match e.event {
+            // The last outcome of a line counts (a line is only redone after a restart).
+            Event::LineOutcome(o) => {
+                by_line.insert(o.line, *o);
             }
+            Event::OrderReceived(o) => order_lines = Some(o.order.lines.len()),
+            _ => {}
         }
-        by_line.into_values().collect()
-    };
-    let order_lines = records
-        .iter()
-        .find(|r| r.kind == "order_received")
-        .and_then(|r| r.payload["order"]["lines"].as_array().map(|a| a.len()))
-        .unwrap_or(outcomes.len());
+    }
+    let outcomes: Vec<kitpick_mission::LineOutcome> = by_line.into_values().collect();
+    let order_lines = order_lines.unwrap_or(outcomes.len());
     let complete = outcomes.len() == order_lines && outcomes.iter().all(|o| o.ok);
     crate::report::write_kit_report(&out.join("report.html"), order_id, &records, &outcomes)
         .map_err(CliError::Output)?;
@@ -563,6 +555,7 @@ mod tests {
     //! picked and placed once.
 
     use super::*;
+    use kitpick_mission::{Step, StepDetail, StepRecord};
     use kitpick_robot::Robot;
     use kitpick_sim::world::ContainerState;
     use std::sync::OnceLock;
@@ -622,8 +615,27 @@ mod tests {
         })
     }
 
-    fn step_is(r: &Record, step: &str) -> bool {
-        r.kind == "step" && r.payload["step"] == step && r.payload["ok"] == true
+    fn event(r: &Record) -> Event {
+        Event::from_record(r).unwrap().event
+    }
+
+    /// A successful step record of `step` (`pick` or `place`), and whether it was recovered.
+    fn done(r: &Record, step: Step) -> Option<bool> {
+        match event(r) {
+            Event::Step(StepRecord {
+                ok: true,
+                detail: StepDetail::Pick(p),
+            }) if step == Step::Pick => Some(p.recovered),
+            Event::Step(StepRecord {
+                ok: true,
+                detail: StepDetail::Place(p),
+            }) if step == Step::Place => Some(p.recovered),
+            _ => None,
+        }
+    }
+
+    fn step_is(r: &Record, step: Step) -> bool {
+        done(r, step).is_some()
     }
 
     /// Runs the kit with `fault` until it stops, checks the stop, resumes on
@@ -654,13 +666,13 @@ mod tests {
             let n = r.line.unwrap() as usize;
             kit.order.lines[n - 1].container.clone()
         };
-        if step_is(failing, "pick") {
+        if step_is(failing, Step::Pick) {
             assert!(
                 kit.driver.gripper().holding,
                 "{name}: the picked container is kept"
             );
         }
-        if step_is(failing, "place") {
+        if step_is(failing, Step::Place) {
             assert!(!kit.driver.gripper().holding, "{name}");
             let c = kit
                 .driver
@@ -686,19 +698,19 @@ mod tests {
             let count =
                 |f: &dyn Fn(&Record) -> bool| recs.iter().filter(|r| r.line == n && f(r)).count();
             assert_eq!(
-                count(&|r| step_is(r, "pick")),
+                count(&|r| step_is(r, Step::Pick)),
                 1,
                 "{name}: line {} picked once",
                 i + 1
             );
             assert_eq!(
-                count(&|r| step_is(r, "place")),
+                count(&|r| step_is(r, Step::Place)),
                 1,
                 "{name}: line {} placed once",
                 i + 1
             );
             assert_eq!(
-                count(&|r| r.kind == "line_outcome" && r.payload["ok"] == true),
+                count(&|r| matches!(event(r), Event::LineOutcome(o) if o.ok)),
                 1,
                 "{name}: line {} done once",
                 i + 1
@@ -721,12 +733,11 @@ mod tests {
                 off.x.hypot(off.y)
             );
         }
-        if step_is(failing, "pick") || step_is(failing, "place") {
+        if step_is(failing, Step::Pick) || step_is(failing, Step::Place) {
             assert!(
-                recs.iter()
-                    .any(|r| r.line == failing.line && r.payload["recovered"] == true),
-                "{name}: the lost {} is journaled as recovered",
-                failing.payload["step"]
+                recs.iter().any(|r| r.line == failing.line
+                    && (done(r, Step::Pick) == Some(true) || done(r, Step::Place) == Some(true))),
+                "{name}: the lost pick or place is journaled as recovered"
             );
         }
     }
@@ -741,7 +752,7 @@ mod tests {
         let refs = reference();
         let picks: Vec<&Record> = refs
             .iter()
-            .filter(|r| step_is(r, "pick") || step_is(r, "place"))
+            .filter(|r| step_is(r, Step::Pick) || step_is(r, Step::Place))
             .collect();
         assert_eq!(picks.len(), 12);
         for r in picks {
@@ -764,14 +775,17 @@ mod tests {
             let mut kinds = std::collections::BTreeSet::new();
             let mut s: Vec<&Record> = refs
                 .iter()
-                .filter(|r| !step_is(r, "pick") && !step_is(r, "place"))
-                .filter(|r| kinds.insert((r.kind.clone(), r.payload["step"].to_string())))
+                .filter(|r| !step_is(r, Step::Pick) && !step_is(r, Step::Place))
+                .filter(|r| {
+                    let e = event(r);
+                    kinds.insert((r.kind.clone(), e.headline().step))
+                })
                 .collect();
             s.push(refs.last().unwrap());
             let held = refs
                 .iter()
-                .skip_while(|r| !step_is(r, "pick"))
-                .find(|r| r.kind == "safety_stop")
+                .skip_while(|r| !step_is(r, Step::Pick))
+                .find(|r| matches!(event(r), Event::SafetyStop { .. }))
                 .unwrap();
             s.push(held);
             s

@@ -124,23 +124,16 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                         if json {
                             println!("{}", serde_json::to_string(r).unwrap_or_default());
                         } else {
-                            let what = r
-                                .payload
-                                .get("step")
-                                .and_then(|s| s.as_str())
-                                .map(|s| format!(" {s}"))
+                            let h = kitpick_mission::Event::from_record(r)
+                                .map(|e| e.event.headline())
                                 .unwrap_or_default();
-                            let ok = match r.payload.get("ok").and_then(|v| v.as_bool()) {
+                            let what = h.step.map(|s| format!(" {s}")).unwrap_or_default();
+                            let ok = match h.ok {
                                 Some(true) => " ✓",
                                 Some(false) => " ✗",
                                 None => "",
                             };
-                            let reason = r
-                                .payload
-                                .get("reason")
-                                .and_then(|v| v.as_str())
-                                .map(|s| format!(" ({s})"))
-                                .unwrap_or_default();
+                            let reason = h.reason.map(|s| format!(" ({s})")).unwrap_or_default();
                             println!(
                                 "{:>5} {} {} {}{}{}{}{}{}",
                                 r.seq,

@@ -2,7 +2,8 @@
 //! container, retries, safety stops, localization errors against the
 //! simulator's ground truth, and the evidence pictures.
 
-use kitpick_mission::LineOutcome;
+use kitpick_mission::event::events;
+use kitpick_mission::{Event, LineOutcome, TimedEvent};
 use std::fmt::Write;
 use std::path::Path;
 
@@ -22,8 +23,19 @@ pub fn write_kit_report(
 ) -> Result<(), String> {
     let mut h = String::new();
     let ok = lines.iter().filter(|l| l.ok).count();
-    let stops: Vec<&kitpick_journal::Record> =
-        records.iter().filter(|r| r.kind == "safety_stop").collect();
+    let events: Vec<(&kitpick_journal::Record, TimedEvent)> = events(records).collect();
+    // Protective stops: when (UTC, robot time) and why.
+    let stops: Vec<(&str, f64, &str)> = events
+        .iter()
+        .filter_map(|(r, e)| match &e.event {
+            Event::SafetyStop { reason, .. } => Some((
+                r.ts_utc.as_str(),
+                e.robot_time_s.unwrap_or(0.0),
+                reason.as_str(),
+            )),
+            _ => None,
+        })
+        .collect();
     let _ = write!(
         h,
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick kit {id}</title><style>
@@ -63,16 +75,16 @@ body{{font-family:sans-serif;margin:2em;max-width:70em}} table{{border-collapse:
     h.push_str("</table>");
     // What an auditor needs to check the journal: the key it is signed with
     // and the hash of its last record (records cut off after it are found).
-    let key = records
-        .iter()
-        .find(|r| r.kind == "order_received")
-        .map(|r| &r.payload["signing_key"]);
-    let _ = match key.and_then(|k| k["fingerprint"].as_str().zip(k["public_key"].as_str())) {
-        Some((fp, public)) => write!(
+    let key = events.iter().find_map(|(_, e)| match &e.event {
+        Event::OrderReceived(o) => o.signing_key.as_ref(),
+        _ => None,
+    });
+    let _ = match key {
+        Some(k) => write!(
             h,
             "<p>Records signed (Ed25519) by the robot key <b>{}</b> (public key <code>{}</code>).</p>",
-            esc(fp),
-            esc(public)
+            esc(&k.fingerprint),
+            esc(&k.public_key)
         ),
         None => write!(h, "<p>Records <b>not signed</b>.</p>"),
     };
@@ -88,13 +100,12 @@ body{{font-family:sans-serif;margin:2em;max-width:70em}} table{{border-collapse:
     }
     if !stops.is_empty() {
         h.push_str("<h2>Safety stops</h2><ul>");
-        for r in &stops {
+        for (ts, t, reason) in &stops {
             let _ = write!(
                 h,
-                "<li>{} (robot time {:.1} s): {}</li>",
-                esc(&r.ts_utc),
-                r.payload["robot_time_s"].as_f64().unwrap_or(0.0),
-                esc(r.payload["reason"].as_str().unwrap_or(""))
+                "<li>{} (robot time {t:.1} s): {}</li>",
+                esc(ts),
+                esc(reason)
             );
         }
         h.push_str("</ul>");

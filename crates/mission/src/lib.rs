@@ -3,14 +3,16 @@
 //! study's behaviours with one retry each, the safety layer alongside every
 //! motion, and a GMP journal record for every step.
 
+pub mod event;
 pub mod mission;
 pub mod order;
 pub mod plan;
 pub mod site;
 
+pub use event::{Event, Step, StepDetail, StepRecord, TimedEvent};
 pub use mission::{
-    progress_from_journal, KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig,
-    MissionError, OnFailure, Reason, StepError, StorageError,
+    KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure,
+    OrderProgress, Reason, StepError, StorageError,
 };
 pub use order::{Order, OrderLine};
 pub use site::SiteMap;

@@ -5,6 +5,10 @@
 //! reason code on the second failure, the safety layer running alongside
 //! every motion, and a journal record for every step.
 
+use crate::event::{
+    Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
+    PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
+};
 use crate::order::{Order, OrderLine};
 use crate::plan::Planner;
 use crate::site::{SiteMap, SiteRack};
@@ -15,11 +19,11 @@ use kitpick_perception::{locate, LocateConfig};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
 use kitpick_safety::{SafetyMonitor, SceneContext};
 use nalgebra::{Translation3, UnitQuaternion};
-use serde::Serialize;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
 
 /// Why an objective failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum Reason {
     /// No path to the goal around the known obstacles.
@@ -66,11 +70,17 @@ impl Reason {
     }
 }
 
+impl std::fmt::Display for Reason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.code())
+    }
+}
+
 /// A failed objective.
 #[derive(Debug, Clone)]
 pub struct Failure {
     /// Step that failed.
-    pub step: &'static str,
+    pub step: Step,
     /// Reason code.
     pub reason: Reason,
     /// Details for people.
@@ -140,7 +150,7 @@ pub enum MissionError {
     Storage(#[from] StorageError),
 }
 
-fn fail<T>(step: &'static str, reason: Reason, detail: impl Into<String>) -> Result<T, StepError> {
+fn fail<T>(step: Step, reason: Reason, detail: impl Into<String>) -> Result<T, StepError> {
     Err(StepError::Failed(Failure {
         step,
         reason,
@@ -203,7 +213,7 @@ impl Default for MissionConfig {
 }
 
 /// The outcome of one order line.
-#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LineOutcome {
     /// Line number, 1-based.
     pub line: u32,
@@ -212,9 +222,9 @@ pub struct LineOutcome {
     /// Placed and verified.
     pub ok: bool,
     /// Step that failed twice.
-    pub failed_step: Option<String>,
+    pub failed_step: Option<Step>,
     /// Reason code of the failure.
-    pub reason: Option<String>,
+    pub reason: Option<Reason>,
     /// Retries used.
     pub retries: u32,
     /// Protective stops during the line.
@@ -226,7 +236,7 @@ pub struct LineOutcome {
     /// Gripper force at the grasp, newtons.
     pub grasp_force: Option<f64>,
     /// Failures on the way (step, reason), also those that a retry fixed.
-    pub failures: Vec<(String, String)>,
+    pub failures: Vec<(Step, Reason)>,
     /// Simulated time the line took, seconds.
     pub duration_s: f64,
     /// Evidence files (names in the evidence folder).
@@ -282,25 +292,60 @@ pub enum LineProgress {
     Done,
 }
 
-/// Line progress per line number from an order's journal records.
-pub fn progress_from_journal(
-    records: &[kitpick_journal::Record],
-) -> std::collections::HashMap<u32, LineProgress> {
-    let mut m = std::collections::HashMap::new();
-    for r in records {
-        let Some(l) = r.line else { continue };
-        let e = m.entry(l).or_insert(LineProgress::NotStarted);
-        match r.kind.as_str() {
-            "line_outcome" => *e = LineProgress::Done,
-            "step" if r.payload["ok"] == true => match r.payload["step"].as_str() {
-                Some("pick") if *e == LineProgress::NotStarted => *e = LineProgress::Picked,
-                Some("place") if *e != LineProgress::Done => *e = LineProgress::Placed,
+/// What an order's journal records say about it, for resuming it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OrderProgress {
+    lines: std::collections::HashMap<u32, LineProgress>,
+    outcomes: std::collections::HashMap<u32, LineOutcome>,
+    finished: bool,
+}
+
+impl OrderProgress {
+    /// Reads the order's records (records that are not mission events are skipped).
+    pub fn from_records(records: &[kitpick_journal::Record]) -> Self {
+        let mut p = Self::default();
+        for (r, e) in crate::event::events(records) {
+            if let Event::OrderFinished { .. } = e.event {
+                p.finished = true;
+            }
+            let Some(l) = r.line else { continue };
+            let state = p.lines.entry(l).or_insert(LineProgress::NotStarted);
+            match e.event {
+                Event::LineOutcome(o) => {
+                    *state = LineProgress::Done;
+                    p.outcomes.insert(l, *o);
+                }
+                Event::Step(StepRecord {
+                    ok: true,
+                    detail: StepDetail::Pick(_),
+                }) if *state == LineProgress::NotStarted => *state = LineProgress::Picked,
+                Event::Step(StepRecord {
+                    ok: true,
+                    detail: StepDetail::Place(_),
+                }) if *state != LineProgress::Done => *state = LineProgress::Placed,
                 _ => {}
-            },
-            _ => {}
+            }
         }
+        p
     }
-    m
+
+    /// How far line `n` (1-based) got.
+    pub fn line(&self, n: u32) -> LineProgress {
+        self.lines
+            .get(&n)
+            .copied()
+            .unwrap_or(LineProgress::NotStarted)
+    }
+
+    /// Line `n`'s outcome, when it has one.
+    pub fn outcome(&self, n: u32) -> Option<&LineOutcome> {
+        self.outcomes.get(&n)
+    }
+
+    /// The order has its `order_finished` record.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
 }
 
 /// The registered size of the line's container (a typical one when the
@@ -443,20 +488,15 @@ impl<'a> Mission<'a> {
 
     /// Appends a record; when that fails, the robot is stopped at once (the
     /// hand held still, a held container kept) before the error is returned.
-    fn record(
-        &mut self,
-        kind: &str,
-        payload: Value,
-        evidence: Vec<EvidenceRef>,
-    ) -> Result<(), StorageError> {
+    fn record(&mut self, event: Event, evidence: Vec<EvidenceRef>) -> Result<(), StorageError> {
         let (order, line) = (self.order_id.clone(), self.line);
         if let Some(j) = self.journal.as_deref_mut() {
-            let mut payload = payload;
+            let (kind, mut payload) = event.to_kind_and_payload();
             payload["robot_time_s"] = json!(self.robot.now());
             let r = j.append(NewRecord {
                 order_id: Some(order),
                 line,
-                kind: kind.into(),
+                kind,
                 payload,
                 evidence,
             });
@@ -567,7 +607,7 @@ impl<'a> Mission<'a> {
     fn tick(&mut self, dt: f64) -> Result<bool, StepError> {
         self.robot.wait(dt);
         if let Some(f) = self.robot.state().fault {
-            return fail("drive", Reason::Collision, f);
+            return fail(Step::Drive, Reason::Collision, f);
         }
         let now = self.robot.now();
         if now - self.last_check < self.safety.config.check_period - 1e-9 {
@@ -584,7 +624,15 @@ impl<'a> Mission<'a> {
         self.safety_stops += 1;
         let stopped_at = now;
         self.say(&format!("  ⛔ safety stop: {}", r.reason));
-        self.record("safety_stop", json!({"camera": r.camera, "distance_m": r.nearest, "reason": r.reason, "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
+        self.record(
+            Event::SafetyStop {
+                camera: r.camera,
+                distance_m: r.nearest,
+                reason: r.reason.clone(),
+                protective_distance_m: self.safety.config.protective_distance,
+            },
+            vec![],
+        )?;
         let mut clear_since: Option<f64> = None;
         loop {
             self.robot.wait(self.safety.config.check_period);
@@ -598,12 +646,14 @@ impl<'a> Mission<'a> {
             }
             if t - stopped_at > self.cfg.max_stop {
                 self.record(
-                    "safety_timeout",
-                    json!({"stopped_for_s": t - stopped_at, "reason": r2.reason}),
+                    Event::SafetyTimeout {
+                        stopped_for_s: t - stopped_at,
+                        reason: r2.reason.clone(),
+                    },
                     vec![],
                 )?;
                 return fail(
-                    "safety",
+                    Step::Safety,
                     Reason::SafetyTimeout,
                     format!("stopped {:.0} s: {}", t - stopped_at, r2.reason),
                 );
@@ -614,8 +664,9 @@ impl<'a> Mission<'a> {
         self.stopped_time += stopped_for;
         self.say(&format!("  ▶ resumed after {stopped_for:.1} s"));
         self.record(
-            "safety_resume",
-            json!({"stopped_for_s": stopped_for}),
+            Event::SafetyResume {
+                stopped_for_s: stopped_for,
+            },
             vec![],
         )?;
         Ok(true)
@@ -661,7 +712,7 @@ impl<'a> Mission<'a> {
             if self.robot.now() - self.stopped_time - t0 > 90.0 {
                 self.robot.command_base_velocity(0.0, 0.0, 0.0);
                 return fail(
-                    "drive",
+                    Step::Drive,
                     Reason::NavigationTimeout,
                     format!("{dist:.2} m short of the goal after 90 s"),
                 );
@@ -676,7 +727,7 @@ impl<'a> Mission<'a> {
             .planner
             .plan([o[0], o[1]], [goal[0], goal[1]])
             .ok_or(Failure {
-                step: "drive",
+                step: Step::Drive,
                 reason: Reason::NoPath,
                 detail: format!("no path to ({:.2}, {:.2})", goal[0], goal[1]),
             })
@@ -699,7 +750,7 @@ impl<'a> Mission<'a> {
     fn move_hand(&mut self, target: Pose) -> Result<(), StepError> {
         self.robot.command_hand(target, 0.02).map_err(|e| {
             StepError::Failed(Failure {
-                step: "arm",
+                step: Step::Arm,
                 reason: Reason::OutOfReach,
                 detail: e.to_string(),
             })
@@ -715,7 +766,7 @@ impl<'a> Mission<'a> {
             if self.tick(self.cfg.tick)? || (!self.robot.arm_moving() && !reached) {
                 self.robot.command_hand(target, 0.02).map_err(|e| {
                     StepError::Failed(Failure {
-                        step: "arm",
+                        step: Step::Arm,
                         reason: Reason::OutOfReach,
                         detail: e.to_string(),
                     })
@@ -723,7 +774,7 @@ impl<'a> Mission<'a> {
             }
             if self.robot.now() - self.stopped_time - t0 > 30.0 {
                 return fail(
-                    "arm",
+                    Step::Arm,
                     Reason::OutOfReach,
                     "hand did not reach its target in 30 s",
                 );
@@ -746,7 +797,7 @@ impl<'a> Mission<'a> {
                 Ok(t)
             }
             _ => fail(
-                "arm",
+                Step::Arm,
                 Reason::LocalizationFailed,
                 "hand camera gives no frames",
             ),
@@ -821,7 +872,7 @@ impl<'a> Mission<'a> {
         match self.observe(&[CameraId::Hand], id, side, Some(normal)) {
             Some((t, _, img)) => Ok((t, img)),
             None => fail(
-                "align_location",
+                Step::AlignLocation,
                 Reason::LocationMarkerNotFound,
                 format!("location marker {id} {missing}"),
             ),
@@ -845,7 +896,7 @@ impl<'a> Mission<'a> {
     /// rough pose the site map gives: angled approach, refined estimates.
     fn navigate_to_marker(
         &mut self,
-        step: &'static str,
+        step: Step,
         id: u32,
         side: f64,
         prior: MarkerFix,
@@ -888,7 +939,17 @@ impl<'a> Mission<'a> {
             fix.normal = prior.normal;
         }
         let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"))?;
-        self.record("step", json!({"step": format!("{step}_marker_seen"), "ok": true, "marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z], "ambiguity": amb}), ev)?;
+        let seen = MarkerSeen {
+            marker_id: id,
+            marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
+            ambiguity: amb,
+        };
+        let detail = if step == Step::NavigateTrolley {
+            StepDetail::NavigateTrolleyMarkerSeen(seen)
+        } else {
+            StepDetail::NavigateRackMarkerSeen(seen)
+        };
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         // Refine on the way in: halfway at 15°, then head-on.
         let mid_dir = rot(side_sign * 15f64.to_radians()) * fix.normal;
         let mid = fix.pos + mid_dir * (standoff + 0.6);
@@ -918,7 +979,17 @@ impl<'a> Mission<'a> {
             fix.pos = t.translation.vector;
             if (dist - standoff).abs() < 0.03 && lateral.abs() < 0.03 {
                 let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"))?;
-                self.record("step", json!({"step": step, "ok": true, "marker_id": id, "distance_m": dist, "lateral_m": lateral}), ev)?;
+                let reached = MarkerReached {
+                    marker_id: id,
+                    distance_m: dist,
+                    lateral_m: lateral,
+                };
+                let detail = if step == Step::NavigateTrolley {
+                    StepDetail::NavigateTrolley(reached)
+                } else {
+                    StepDetail::NavigateRack(reached)
+                };
+                self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
                 return Ok(fix);
             }
         }
@@ -970,7 +1041,11 @@ impl<'a> Mission<'a> {
             pos: t.translation.vector,
             normal: rack_fix.normal,
         };
-        self.record("step", json!({"step": "overview", "ok": true, "location_marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z]}), ev)?;
+        let detail = StepDetail::Overview {
+            location_marker_id: id,
+            marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
+        };
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         // Base in front of the location marker.
         let g = fix.pos + fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
@@ -989,12 +1064,16 @@ impl<'a> Mission<'a> {
             fix.pos = t.translation.vector;
             if err < 0.004 && k > 0 {
                 let ev = self.evidence_png(&img.image, "location_marker")?;
-                self.record("step", json!({"step": "align_location", "ok": true, "location_marker_id": id, "correction_mm": err * 1e3}), ev)?;
+                let detail = StepDetail::AlignLocation {
+                    location_marker_id: id,
+                    correction_mm: err * 1e3,
+                };
+                self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
                 return Ok(fix);
             }
         }
         fail(
-            "align_location",
+            Step::AlignLocation,
             Reason::AlignmentOutOfTolerance,
             format!("hand did not settle in front of marker {id}"),
         )
@@ -1023,7 +1102,7 @@ impl<'a> Mission<'a> {
             Ok(Frame::Depth(d)) => d,
             _ => {
                 return fail(
-                    "localize",
+                    Step::Localize,
                     Reason::LocalizationFailed,
                     "no hand depth frame",
                 )
@@ -1032,7 +1111,7 @@ impl<'a> Mission<'a> {
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
         let loc = match locate(&d.cloud, up, &self.locate_cfg) {
             Ok(l) => l,
-            Err(e) => return fail("localize", Reason::LocalizationFailed, e.to_string()),
+            Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
         };
         let mut ev = self.evidence_pcd(&d.cloud, "hand_depth")?;
         if self.keeps_evidence() {
@@ -1042,13 +1121,14 @@ impl<'a> Mission<'a> {
             )?);
         }
         let Some(c) = loc.container else {
-            self.record(
-                "step",
-                json!({"step": "localize", "ok": false, "reason": loc.reason}),
-                ev,
-            )?;
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationFailed),
+                detail: loc.reason.clone(),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "localize",
+                Step::Localize,
                 Reason::LocalizationFailed,
                 loc.reason.unwrap_or_default(),
             );
@@ -1064,13 +1144,25 @@ impl<'a> Mission<'a> {
             ),
             None => (None, None),
         };
-        let payload = json!({"step": "localize", "ok": true, "confidence": c.confidence, "width_m": c.width, "height_m": c.height,
-            "grasp_base": pose_json(&t_base_grasp), "lateral_offset_m": lateral,
-            "translation_error_mm": te.map(|v| v * 1e3), "orientation_error_deg": re.map(f64::to_degrees)});
+        let found = LocalizeRecord {
+            confidence: Some(c.confidence),
+            width_m: Some(c.width),
+            height_m: Some(c.height),
+            grasp_base: Some(pose_record(&t_base_grasp)),
+            lateral_offset_m: Some(lateral),
+            translation_error_mm: te.map(|v| v * 1e3),
+            orientation_error_deg: re.map(f64::to_degrees),
+            ..Default::default()
+        };
         if c.confidence < self.cfg.min_confidence {
-            self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev)?;
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationLowConfidence),
+                confidence: Some(c.confidence),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "localize",
+                Step::Localize,
                 Reason::LocalizationLowConfidence,
                 format!("confidence {:.2}", c.confidence),
             );
@@ -1079,10 +1171,18 @@ impl<'a> Mission<'a> {
             || (c.height - size[2]).abs() > 0.04
             || lateral.abs() > rack.location_width / 2.0
         {
-            self.record("step", json!({"step": "localize", "ok": false, "reason": "implausible", "width_m": c.width, "height_m": c.height, "lateral_offset_m": lateral}), ev)?;
-            return fail("localize", Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationImplausible),
+                width_m: Some(c.width),
+                height_m: Some(c.height),
+                lateral_offset_m: Some(lateral),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(Step::Localize, Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
         }
-        self.record("step", payload, ev)?;
+        let detail = StepDetail::Localize(found);
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok((t_base_grasp, te.unwrap_or(f64::NAN), re.unwrap_or(f64::NAN)))
     }
 
@@ -1097,23 +1197,29 @@ impl<'a> Mission<'a> {
         if !g.holding {
             self.robot.open_gripper();
             self.move_hand(back(0.12))?;
-            self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_missed", "force_n": g.force}),
-                vec![],
-            )?;
-            return fail("pick", Reason::GraspMissed, "the jaws closed on nothing");
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspMissed),
+                force_n: Some(g.force),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
+            return fail(
+                Step::Pick,
+                Reason::GraspMissed,
+                "the jaws closed on nothing",
+            );
         }
         if g.force < 0.8 * self.cfg.grasp_force {
             self.robot.open_gripper();
             self.move_hand(back(0.12))?;
-            self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_weak", "force_n": g.force}),
-                vec![],
-            )?;
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspWeak),
+                force_n: Some(g.force),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
             return fail(
-                "pick",
+                Step::Pick,
                 Reason::GraspWeak,
                 format!(
                     "grip force {:.0} N of {:.0} N",
@@ -1126,13 +1232,13 @@ impl<'a> Mission<'a> {
         if !self.robot.gripper().holding {
             self.robot.open_gripper();
             self.move_hand(Pose::translation(0.0, 0.0, 0.04) * back(0.12))?;
-            self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_slipped"}),
-                vec![],
-            )?;
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspSlipped),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
             return fail(
-                "pick",
+                Step::Pick,
                 Reason::GraspSlipped,
                 "the container slipped out on the lift",
             );
@@ -1141,16 +1247,17 @@ impl<'a> Mission<'a> {
         self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(
-                "pick",
+                Step::Pick,
                 Reason::GraspSlipped,
                 "the container slipped out while retracting",
             );
         }
-        self.record(
-            "step",
-            json!({"step": "pick", "ok": true, "force_n": g.force, "opening_m": g.opening}),
-            vec![],
-        )?;
+        let detail = StepDetail::Pick(PickRecord {
+            force_n: Some(g.force),
+            opening_m: Some(g.opening),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), vec![])?;
         Ok(g.force)
     }
 
@@ -1167,7 +1274,7 @@ impl<'a> Mission<'a> {
             }
         };
         let fix = self.navigate_to_marker(
-            "navigate_trolley",
+            Step::NavigateTrolley,
             marker_id,
             marker_size,
             prior,
@@ -1221,7 +1328,7 @@ impl<'a> Mission<'a> {
             Ok(Frame::Depth(d)) => d,
             _ => {
                 return fail(
-                    "place",
+                    Step::Place,
                     Reason::PlaceNotVerified,
                     "no hand depth frame to verify",
                 )
@@ -1252,7 +1359,7 @@ impl<'a> Mission<'a> {
         let fix = self.approach_trolley()?;
         if !self.robot.gripper().holding {
             return fail(
-                "place",
+                Step::Place,
                 Reason::ContainerLost,
                 "nothing in the gripper at the trolley",
             );
@@ -1279,15 +1386,26 @@ impl<'a> Mission<'a> {
         let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         if !ok {
-            self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev)?;
+            let detail = StepDetail::Place(PlaceRecord {
+                reason: Some(Reason::PlaceNotVerified),
+                points_in_slot: inside,
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "place",
+                Step::Place,
                 Reason::PlaceNotVerified,
                 format!("{inside} depth points on the slot"),
             );
         }
         let marker_id = self.site.trolley.marker_id;
-        self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": marker_id, "points_in_slot": inside}), ev)?;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok(())
     }
 
@@ -1302,14 +1420,21 @@ impl<'a> Mission<'a> {
         let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         if inside < PLACE_MIN_POINTS {
-            return fail(
-                "place",
+            return fail(Step::Place,
                 Reason::ContainerLost,
                 format!("neither in the gripper nor on its slot after the restart ({inside} depth points on the slot)"),
             );
         }
         let marker_id = self.site.trolley.marker_id;
-        self.record("step", json!({"step": "place", "ok": true, "recovered": true, "how": "found on its slot by the hand depth camera after a restart", "slot": slot, "trolley_marker_id": marker_id, "points_in_slot": inside}), ev)?;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            recovered: true,
+            how: Some("found on its slot by the hand depth camera after a restart".into()),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok(())
     }
 
@@ -1318,7 +1443,7 @@ impl<'a> Mission<'a> {
         self.move_hand(stow_pose())?;
         let prior = self.rack_prior(rack);
         self.navigate_to_marker(
-            "navigate_rack",
+            Step::NavigateRack,
             rack.marker_id,
             rack.marker_size,
             prior,
@@ -1366,8 +1491,16 @@ impl<'a> Mission<'a> {
                 e.reason.code(),
                 e.detail
             ));
-            self.record("step_failed", json!({"step": e.step, "reason": e.reason.code(), "detail": e.detail, "attempt": k + 1}), vec![])?;
-            out.failures.push((e.step.to_string(), e.reason.code()));
+            self.record(
+                Event::StepFailed {
+                    step: e.step,
+                    reason: e.reason,
+                    detail: e.detail.clone(),
+                    attempt: k + 1,
+                },
+                vec![],
+            )?;
+            out.failures.push((e.step, e.reason));
             if k + 1 < self.cfg.attempts {
                 out.retries += 1;
                 // Back to a known state before the retry: hand stowed unless holding.
@@ -1403,7 +1536,14 @@ impl<'a> Mission<'a> {
         match progress {
             LineProgress::NotStarted if g.holding => {
                 self.say("  → container in the gripper after the restart: picked before");
-                self.record("step", json!({"step": "pick", "ok": true, "recovered": true, "how": "held in the gripper after a restart (gripper holding)", "force_n": g.force, "opening_m": g.opening}), vec![])?;
+                let detail = StepDetail::Pick(PickRecord {
+                    force_n: Some(g.force),
+                    opening_m: Some(g.opening),
+                    recovered: true,
+                    how: Some("held in the gripper after a restart (gripper holding)".into()),
+                    ..Default::default()
+                });
+                self.record(Event::Step(StepRecord { ok: true, detail }), vec![])?;
                 out.grasp_force = Some(g.force);
                 // The hand may have stopped anywhere between grasp and carry: into the carry pose first.
                 self.attempt(out, |m| m.move_hand(carry_pose()))?;
@@ -1444,7 +1584,16 @@ impl<'a> Mission<'a> {
                     "line {n}: {} from rack {} row {} column {} → slot {:?}",
                     line.container, line.rack, line.row, line.column, line.slot
                 ));
-                self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![])?;
+                self.record(
+                    Event::LineStarted {
+                        container: line.container.clone(),
+                        rack: line.rack.clone(),
+                        row: line.row,
+                        column: line.column,
+                        slot: line.slot,
+                    },
+                    vec![],
+                )?;
                 let rack_fix = self.attempt(&mut out, |m| {
                     m.say("  → navigate to rack");
                     m.reach_rack(rack)
@@ -1462,7 +1611,7 @@ impl<'a> Mission<'a> {
             if progress != LineProgress::Placed {
                 if !self.robot.gripper().holding {
                     return fail(
-                        "place",
+                        Step::Place,
                         Reason::ContainerLost,
                         "the container is not in the gripper (restart after the pick)",
                     );
@@ -1471,7 +1620,7 @@ impl<'a> Mission<'a> {
                     m.say("  → navigate to the trolley and place");
                     if !m.robot.gripper().holding {
                         return fail(
-                            "place",
+                            Step::Place,
                             Reason::ContainerLost,
                             "the container fell out of the gripper",
                         );
@@ -1486,8 +1635,8 @@ impl<'a> Mission<'a> {
             // Stopped where it stands, a held container kept: nothing more is done unrecorded.
             Err(StepError::Storage(e)) => return Err(e),
             Err(StepError::Failed(e)) => {
-                out.failed_step = Some(e.step.to_string());
-                out.reason = Some(e.reason.code());
+                out.failed_step = Some(e.step);
+                out.reason = Some(e.reason);
                 // Never drive on with a container hanging in the gripper.
                 if self.robot.gripper().holding {
                     self.robot.open_gripper();
@@ -1503,13 +1652,9 @@ impl<'a> Mission<'a> {
         self.say(&format!(
             "line {n}: {} {}",
             if out.ok { "✓ placed" } else { "✗ failed" },
-            out.reason.clone().unwrap_or_default()
+            out.reason.map(Reason::code).unwrap_or_default()
         ));
-        self.record(
-            "line_outcome",
-            serde_json::to_value(&out).unwrap_or(Value::Null),
-            vec![],
-        )?;
+        self.record(Event::LineOutcome(Box::new(out.clone())), vec![])?;
         self.line = None;
         Ok(out)
     }
@@ -1529,7 +1674,7 @@ impl<'a> Mission<'a> {
         self.line = Some(n);
         let site = self.site;
         let rack = site.rack(&line.rack).ok_or(StepError::Failed(Failure {
-            step: "order",
+            step: Step::Order,
             reason: Reason::MarkerNotFound,
             detail: format!("unknown rack {}", line.rack),
         }))?;
@@ -1555,38 +1700,43 @@ impl<'a> Mission<'a> {
         order: &Order,
         journal_records: Option<&[kitpick_journal::Record]>,
     ) -> Result<KitOutcome, MissionError> {
-        let resume_map = journal_records.map(progress_from_journal);
-        let resume = resume_map.as_ref();
+        let resume = journal_records.map(OrderProgress::from_records);
+        let resume = resume.as_ref();
         order
             .validate(self.site)
             .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
         if resume.is_none() {
-            let mut payload = json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance});
             // The key the records are signed with, so a reader knows which public key to ask the robot's owner for.
-            if let Some(k) = self.journal.as_deref().and_then(Journal::public_key) {
-                payload["signing_key"] = json!({"algorithm": "ed25519", "public_key": k.hex(), "fingerprint": k.fingerprint()});
-            }
-            self.record("order_received", payload, vec![])?;
+            let signing_key = self
+                .journal
+                .as_deref()
+                .and_then(Journal::public_key)
+                .map(|k| SigningKeyRecord {
+                    algorithm: "ed25519".into(),
+                    public_key: k.hex(),
+                    fingerprint: k.fingerprint(),
+                });
+            let received = OrderReceived {
+                order: order.clone(),
+                robot: self.robot.id(),
+                safety_detector: self.safety.detector_name().to_string(),
+                protective_distance_m: self.safety.config.protective_distance,
+                signing_key,
+            };
+            self.record(Event::OrderReceived(Box::new(received)), vec![])?;
         } else {
-            self.record("order_resumed", json!({"robot_time_s": self.robot.now(), "gripper_holding": self.robot.gripper().holding}), vec![])?;
+            let gripper_holding = self.robot.gripper().holding;
+            self.record(Event::OrderResumed { gripper_holding }, vec![])?;
         }
         let mut lines = Vec::new();
         for (i, l) in order.lines.iter().enumerate() {
             let n = i as u32 + 1;
-            let p = resume
-                .and_then(|m| m.get(&n).copied())
-                .unwrap_or(LineProgress::NotStarted);
+            let p = resume.map_or(LineProgress::NotStarted, |m| m.line(n));
             if p == LineProgress::Done {
                 // Done before the restart: its outcome is in the journal.
-                let prev = journal_records
-                    .into_iter()
-                    .flatten()
-                    .rev()
-                    .find(|r| r.kind == "line_outcome" && r.line == Some(n))
-                    .and_then(|r| serde_json::from_value::<LineOutcome>(r.payload.clone()).ok());
-                if let Some(o) = prev {
-                    lines.push(o);
+                if let Some(o) = resume.and_then(|m| m.outcome(n)) {
+                    lines.push(o.clone());
                 }
                 continue;
             }
@@ -1605,7 +1755,14 @@ impl<'a> Mission<'a> {
             end_time_s: self.robot.now(),
             lines,
         };
-        self.record("order_finished", json!({"lines_run": kit.lines.len(), "lines_ok": kit.lines.iter().filter(|l| l.ok).count(), "safety_stops": kit.safety_stops}), vec![])?;
+        self.record(
+            Event::OrderFinished {
+                lines_run: kit.lines.len(),
+                lines_ok: kit.lines.iter().filter(|l| l.ok).count(),
+                safety_stops: kit.safety_stops,
+            },
+            vec![],
+        )?;
         Ok(kit)
     }
 }
@@ -1624,8 +1781,11 @@ fn stow_pose() -> Pose {
 }
 
 /// A pose as the journal writes it.
-fn pose_json(p: &Pose) -> Value {
+fn pose_record(p: &Pose) -> PoseRecord {
     let t = p.translation.vector;
     let q = p.rotation.coords;
-    json!({"position": [t.x, t.y, t.z], "orientation_xyzw": [q.x, q.y, q.z, q.w]})
+    PoseRecord {
+        position: [t.x, t.y, t.z],
+        orientation_xyzw: [q.x, q.y, q.z, q.w],
+    }
 }
