@@ -300,6 +300,15 @@ pub fn kit_world(spec: &KitSpec, resume: Option<&[Record]>) -> Result<KitWorld, 
     })
 }
 
+/// What a run reports to and listens to besides the journal.
+#[derive(Default)]
+pub struct RunHooks<'a> {
+    /// Called with a one-line description of every step.
+    pub progress: Option<&'a mut dyn FnMut(&str)>,
+    /// Set (by the SIGINT handler) to stop the run.
+    pub interrupt: Option<&'a std::sync::atomic::AtomicBool>,
+}
+
 /// Runs (or, with `resume`, continues) the order on a world as it stands.
 pub fn run_mission(
     kit: &mut KitWorld,
@@ -308,12 +317,19 @@ pub fn run_mission(
     detector: Box<dyn kitpick_safety::PersonDetector>,
     journal: Option<&mut Journal>,
     resume: Option<&[Record]>,
-    mut progress: Option<&mut dyn FnMut(&str)>,
+    hooks: RunHooks,
 ) -> Result<KitOutcome, MissionError> {
+    let RunHooks {
+        mut progress,
+        interrupt,
+    } = hooks;
     let monitor = SafetyMonitor::new(safety, detector);
     let mut m = Mission::new(&mut kit.driver, &kit.site, mission, journal, monitor)?;
     if let Some(p) = progress.as_mut() {
         m.on_progress(|s| p(s));
+    }
+    if let Some(flag) = interrupt {
+        m.on_interrupt(flag);
     }
     m.run(&kit.order, resume)
 }
@@ -324,7 +340,7 @@ pub fn run_kit(
     spec: KitSpec,
     journal: Option<&mut Journal>,
     resume: Option<&[Record]>,
-    progress: Option<&mut dyn FnMut(&str)>,
+    hooks: RunHooks,
 ) -> Result<KitRun, CliError> {
     let detector = person_detector(spec.person_model).map_err(CliError::BadInput)?;
     let mut kit = kit_world(&spec, resume)?;
@@ -335,7 +351,7 @@ pub fn run_kit(
         detector,
         journal,
         resume,
-        progress,
+        hooks,
     )?;
     Ok(KitRun {
         outcome,
@@ -496,7 +512,16 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         person_model: a.person_model.as_deref(),
     };
     journal.inject_fault(storage_fault);
-    let run = run_kit(spec, Some(&mut journal), resume.as_deref(), Some(&mut say));
+    let interrupt = crate::interrupt::install();
+    let run = run_kit(
+        spec,
+        Some(&mut journal),
+        resume.as_deref(),
+        RunHooks {
+            progress: Some(&mut say),
+            interrupt: Some(interrupt),
+        },
+    );
     bar.finish_and_clear();
     let run = run?;
     let wall = t0.elapsed().as_secs_f64();
@@ -598,7 +623,7 @@ mod tests {
             Box::new(DepthPersonDetector::default()),
             Some(journal),
             resume,
-            None,
+            RunHooks::default(),
         )
     }
 

@@ -11,6 +11,8 @@ pub const EXIT_BAD_INPUT: u8 = 2;
 pub const EXIT_REFUSED: u8 = 3;
 /// Exit code: the journal or an evidence file could not be written; the robot was stopped.
 pub const EXIT_STORAGE: u8 = 4;
+/// Exit code: interrupted (Ctrl-C; 128 + SIGINT as shells report it).
+pub const EXIT_INTERRUPTED: u8 = 130;
 
 /// Why a command could not do its work.
 #[derive(Debug, thiserror::Error)]
@@ -26,6 +28,10 @@ pub enum CliError {
     /// A signing or trusted key file that cannot be read, created or understood.
     #[error("{0}")]
     Key(kitpick_journal::KeyError),
+    /// The operator interrupted the run; the robot was stopped and the
+    /// interruption journaled (continue with `--resume`).
+    #[error("interrupted: robot stopped; continue with --resume")]
+    Interrupted,
     /// A file the command writes (report, renders) could not be written.
     #[error("{0}")]
     Output(String),
@@ -37,6 +43,7 @@ impl CliError {
         match self {
             CliError::BadInput(_) | CliError::Key(_) => EXIT_BAD_INPUT,
             CliError::Storage(_) | CliError::Output(_) => EXIT_STORAGE,
+            CliError::Interrupted => EXIT_INTERRUPTED,
         }
     }
 }
@@ -45,6 +52,7 @@ impl From<MissionError> for CliError {
     fn from(e: MissionError) -> Self {
         match e {
             MissionError::Storage(s) => CliError::Storage(s),
+            MissionError::Interrupted => CliError::Interrupted,
             e @ (MissionError::UnknownDictionary(_) | MissionError::InvalidOrder(_)) => {
                 CliError::BadInput(e.to_string())
             }

@@ -222,6 +222,9 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
                         Err(format!("{}: {}", f.step, f.reason.code()))
                     }
                     Err(kitpick_mission::StepError::Storage(e)) => return Err(e.into()),
+                    Err(kitpick_mission::StepError::Interrupted) => {
+                        return Err(CliError::Interrupted)
+                    }
                 };
                 Ok(match res {
                     Ok((te, re, retries)) => LocRow {
@@ -374,7 +377,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
                         safety: SafetyConfig::default(),
                         person_model: None,
                     };
-                    run_kit(spec, None, None, None)
+                    run_kit(spec, None, None, Default::default())
                         .map(|r| r.outcome)
                         .map_err(|e| e.to_string())
                 })

@@ -4,6 +4,7 @@ mod args;
 mod demo_cmd;
 mod error;
 mod eval_cmd;
+mod interrupt;
 mod journal_cmd;
 mod keys;
 mod locate_cmd;

@@ -425,6 +425,77 @@ fn records_cut_off_the_end_fail_verification_against_the_reported_head() {
     assert!(String::from_utf8_lossy(&v.stdout).contains("order K-1 has no order_finished record"));
 }
 
+/// Ctrl-C during a run: the robot stops, the interruption is journaled,
+/// exit 130; `--resume` completes the kit with each line picked and placed once.
+#[cfg(unix)]
+#[test]
+fn ctrl_c_stops_the_run_with_exit_130_and_resume_completes_the_kit() {
+    let out = tmp("interrupted");
+    let _ = std::fs::remove_dir_all(&out);
+    let j = out.join("journal.sqlite");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kitpick"))
+        .args([
+            "demo",
+            "--seed",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ])
+        .env("XDG_CONFIG_HOME", common::config_home())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Interrupt once the first line is under way (its pick recorded).
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            panic!("the kit finished before it could be interrupted");
+        }
+        if j.exists() && records(&j).iter().any(|r| step_ok(r, "pick")) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // SAFETY: signalling our own child process.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+    let o = child.wait_with_output().unwrap();
+    let e = common::stderr(&o);
+    assert_eq!(o.status.code(), Some(130), "{e}");
+    assert!(
+        e.contains("interrupted") && e.trim().lines().count() == 1,
+        "{e}"
+    );
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert!(v.status.success(), "{}", common::stderr(&v));
+    assert_eq!(records(&j).last().unwrap()["kind"], "order_interrupted");
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--resume",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let recs = records(&j);
+    for line in 1..=6 {
+        assert_eq!(
+            count(&recs, |r| r["line"] == line && step_ok(r, "pick")),
+            1,
+            "line {line} picked once"
+        );
+        assert_eq!(
+            count(&recs, |r| r["line"] == line && step_ok(r, "place")),
+            1,
+            "line {line} placed once"
+        );
+    }
+}
+
 /// A line that fails with its retry: exit 1; `--on-failure stop` ends the
 /// order there, `continue` (the default) goes on with the next line.
 #[test]

@@ -7,7 +7,7 @@
 //! payload the variant's fields, plus `robot_time_s` (the robot clock when
 //! it was written).
 
-use crate::mission::{LineOutcome, Reason};
+use crate::mission::{LineOutcome, MissionConfig, Reason};
 use crate::order::Order;
 use kitpick_journal::Record;
 use kitpick_robot::CameraId;
@@ -238,6 +238,10 @@ pub struct OrderReceived {
     /// The key the records are signed with (None: unsigned journal).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub signing_key: Option<SigningKeyRecord>,
+    /// Every setting of the mission, so the run can be reproduced (None in
+    /// journals from before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mission_config: Option<MissionConfig>,
 }
 
 /// A journal event.
@@ -299,6 +303,11 @@ pub enum Event {
         stopped_for_s: f64,
         /// Why it was still stopped.
         reason: String,
+    },
+    /// The operator interrupted the run: the robot was stopped where it stood.
+    OrderInterrupted {
+        /// The gripper held a container when it stopped (kept in it).
+        gripper_holding: bool,
     },
     /// A line's outcome.
     LineOutcome(Box<LineOutcome>),

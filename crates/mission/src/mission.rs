@@ -126,6 +126,16 @@ pub enum StepError {
     /// The journal or an evidence file could not be written.
     #[error("storage failure, robot stopped: {0}")]
     Storage(#[from] StorageError),
+    /// The operator interrupted the run (the robot is stopped, the interruption journaled).
+    #[error("interrupted, robot stopped")]
+    Interrupted,
+}
+
+impl StepError {
+    /// Whether the whole run ends here (no retry, nothing more moves).
+    fn halts(&self) -> bool {
+        !matches!(self, StepError::Failed(_))
+    }
 }
 
 impl From<Failure> for StepError {
@@ -148,6 +158,10 @@ pub enum MissionError {
     /// can be continued with its journal once the storage works again.
     #[error("storage failure, robot stopped: {0}")]
     Storage(#[from] StorageError),
+    /// The run was interrupted by its operator: the robot was stopped (a held
+    /// container kept) and the interruption journaled; continue with the journal.
+    #[error("interrupted: robot stopped, order can be resumed")]
+    Interrupted,
 }
 
 fn fail<T>(step: Step, reason: Reason, detail: impl Into<String>) -> Result<T, StepError> {
@@ -159,7 +173,8 @@ fn fail<T>(step: Step, reason: Reason, detail: impl Into<String>) -> Result<T, S
 }
 
 /// What to do after a line failed twice.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum OnFailure {
     /// Go on with the next line (the kit is marked incomplete).
     Continue,
@@ -167,8 +182,10 @@ pub enum OnFailure {
     Stop,
 }
 
-/// Mission settings.
-#[derive(Debug, Clone)]
+/// Mission settings (written into each order's `order_received` record, so
+/// a run can be reproduced; loadable from TOML, every field defaulted).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct MissionConfig {
     /// Control and safety tick, seconds.
     pub tick: f64,
@@ -192,6 +209,98 @@ pub struct MissionConfig {
     pub max_stop: f64,
     /// Store evidence images and frames in the journal.
     pub evidence: bool,
+    /// The behaviours' tolerances, distances, timeouts and thresholds.
+    pub behaviour: BehaviourConfig,
+}
+
+/// The tolerances, distances, timeouts and thresholds of the behaviours,
+/// each with its unit and why it has its value (the defaults are the
+/// values the simulator's evaluation was measured with).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BehaviourConfig {
+    /// Longest drive to one goal, seconds of motion (protective stops not
+    /// counted): a base that has not arrived by then is stuck.
+    pub navigation_timeout_s: f64,
+    /// Longest hand motion to one target, seconds (stops not counted).
+    pub arm_timeout_s: f64,
+    /// Clearance of the base's centre from known obstacles in the planner,
+    /// metres: half the base's diagonal plus a margin.
+    pub planner_clearance_m: f64,
+    /// Approach point's distance out from a rack or trolley marker, metres:
+    /// far enough that the whole marker is in the front cameras' view.
+    pub approach_distance_m: f64,
+    /// Approach point's angle off the marker's axis, degrees: seen at an
+    /// angle, the marker's pose has no planar ambiguity.
+    pub approach_angle_deg: f64,
+    /// Angle of the refinement stop on the way in, degrees.
+    pub refine_angle_deg: f64,
+    /// Refinement stop's distance beyond the stand-off, metres.
+    pub refine_extra_m: f64,
+    /// How far the base turns each way to look for a marker not seen from
+    /// the approach point, radians.
+    pub look_around_rad: f64,
+    /// Ambiguity ratio (IPPE) above which a marker pose's normal is not
+    /// trusted (the prior's is used).
+    pub ambiguity_limit: f64,
+    /// Accepted distance and lateral error in front of a marker, metres.
+    pub settle_tolerance_m: f64,
+    /// Drive-and-measure rounds to settle in front of a marker.
+    pub settle_tries: u32,
+    /// Accepted change of the location marker's position between two hand
+    /// views for the alignment to count as settled, metres.
+    pub align_settle_m: f64,
+    /// Hand-view rounds to settle in front of the location marker.
+    pub align_tries: u32,
+    /// How much farther back the hand camera looks on a localization retry, metres.
+    pub localize_retry_back_m: f64,
+    /// Accepted difference of the found container's width from the registered one, metres.
+    pub width_tolerance_m: f64,
+    /// Accepted difference of its height, metres (the lip makes it vary more).
+    pub height_tolerance_m: f64,
+    /// Pre-grasp pose's distance back from the grasp along the approach, metres.
+    pub pregrasp_back_m: f64,
+    /// Lowest grip force accepted, as a share of the commanded force: less
+    /// means the lip sits on the jaw tips.
+    pub min_grip_ratio: f64,
+    /// Lift after the grasp, metres: clears the lip of the shelf.
+    pub lift_m: f64,
+    /// Retraction out of the shelf after the lift, metres.
+    pub retract_m: f64,
+    /// Base's distance in front of the trolley marker for the place, metres
+    /// (closer than the stand-off: the far slots must be in reach).
+    pub trolley_reach_m: f64,
+    /// Depth points on a container-high surface over the slot that verify a place.
+    pub place_min_points: usize,
+}
+
+impl Default for BehaviourConfig {
+    fn default() -> Self {
+        Self {
+            navigation_timeout_s: 90.0,
+            arm_timeout_s: 30.0,
+            planner_clearance_m: 0.62,
+            approach_distance_m: 2.2,
+            approach_angle_deg: 30.0,
+            refine_angle_deg: 15.0,
+            refine_extra_m: 0.6,
+            look_around_rad: 0.35,
+            ambiguity_limit: 0.5,
+            settle_tolerance_m: 0.03,
+            settle_tries: 3,
+            align_settle_m: 0.004,
+            align_tries: 3,
+            localize_retry_back_m: 0.05,
+            width_tolerance_m: 0.03,
+            height_tolerance_m: 0.04,
+            pregrasp_back_m: 0.12,
+            min_grip_ratio: 0.8,
+            lift_m: 0.04,
+            retract_m: 0.3,
+            trolley_reach_m: 0.66,
+            place_min_points: 150,
+        }
+    }
 }
 
 impl Default for MissionConfig {
@@ -208,6 +317,7 @@ impl Default for MissionConfig {
             cruise_speed: 0.8,
             max_stop: 300.0,
             evidence: true,
+            behaviour: BehaviourConfig::default(),
         }
     }
 }
@@ -431,6 +541,7 @@ pub struct Mission<'a> {
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
+    interrupt: Option<&'a std::sync::atomic::AtomicBool>,
     line_evidence: Vec<String>,
 }
 
@@ -445,7 +556,11 @@ impl<'a> Mission<'a> {
     ) -> Result<Self, MissionError> {
         let dict = Dictionary::by_name(&site.dictionary)
             .ok_or_else(|| MissionError::UnknownDictionary(site.dictionary.clone()))?;
-        let planner = Planner::new(site.floor, &site.footprints, 0.62);
+        let planner = Planner::new(
+            site.floor,
+            &site.footprints,
+            cfg.behaviour.planner_clearance_m,
+        );
         let footprints = site
             .footprints
             .iter()
@@ -471,8 +586,16 @@ impl<'a> Mission<'a> {
             t_hand_camera: None,
             carrying: None,
             progress: None,
+            interrupt: None,
             line_evidence: Vec::new(),
         })
+    }
+
+    /// Stops the run at the next control tick once `flag` is set (by a
+    /// signal handler): the robot stops, an `order_interrupted` record is
+    /// written and [`Mission::run`] returns [`MissionError::Interrupted`].
+    pub fn on_interrupt(&mut self, flag: &'a std::sync::atomic::AtomicBool) {
+        self.interrupt = Some(flag);
     }
 
     /// Calls `f` with a one-line description of every step as it happens.
@@ -605,6 +728,15 @@ impl<'a> Mission<'a> {
     /// Lets time pass for one control tick and runs the safety check when due.
     /// Returns `Ok(true)` when a protective stop happened (the caller re-commands).
     fn tick(&mut self, dt: f64) -> Result<bool, StepError> {
+        if self
+            .interrupt
+            .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+        {
+            self.robot.stop();
+            let gripper_holding = self.robot.gripper().holding;
+            self.record(Event::OrderInterrupted { gripper_holding }, vec![])?;
+            return Err(StepError::Interrupted);
+        }
         self.robot.wait(dt);
         if let Some(f) = self.robot.state().fault {
             return fail(Step::Drive, Reason::Collision, f);
@@ -709,12 +841,13 @@ impl<'a> Mission<'a> {
             let wz = (2.0 * eyaw).clamp(-0.8, 0.8);
             self.robot.command_base_velocity(ex * k, ey * k, wz);
             self.tick(self.cfg.tick)?;
-            if self.robot.now() - self.stopped_time - t0 > 90.0 {
+            let timeout = self.cfg.behaviour.navigation_timeout_s;
+            if self.robot.now() - self.stopped_time - t0 > timeout {
                 self.robot.command_base_velocity(0.0, 0.0, 0.0);
                 return fail(
                     Step::Drive,
                     Reason::NavigationTimeout,
-                    format!("{dist:.2} m short of the goal after 90 s"),
+                    format!("{dist:.2} m short of the goal after {timeout} s"),
                 );
             }
         }
@@ -772,11 +905,12 @@ impl<'a> Mission<'a> {
                     })
                 })?;
             }
-            if self.robot.now() - self.stopped_time - t0 > 30.0 {
+            let timeout = self.cfg.behaviour.arm_timeout_s;
+            if self.robot.now() - self.stopped_time - t0 > timeout {
                 return fail(
                     Step::Arm,
                     Reason::OutOfReach,
-                    "hand did not reach its target in 30 s",
+                    format!("hand did not reach its target in {timeout} s"),
                 );
             }
         }
@@ -848,7 +982,7 @@ impl<'a> Mission<'a> {
             // corners equally well: take the one that agrees with what we know.
             let mut sol = p.best.t_camera_marker;
             if let Some(n) = prior_normal {
-                if p.ambiguity > 0.5 {
+                if p.ambiguity > self.cfg.behaviour.ambiguity_limit {
                     let na = (t_odom_camera * p.best.t_camera_marker).rotation * Vec3::z();
                     let nb = (t_odom_camera * p.alternative.t_camera_marker).rotation * Vec3::z();
                     if nb.dot(&n) > na.dot(&n) {
@@ -903,7 +1037,8 @@ impl<'a> Mission<'a> {
         standoff: f64,
     ) -> Result<MarkerFix, StepError> {
         let front = [CameraId::FrontLeft, CameraId::FrontRight];
-        // Approach point 2.2 m out, 30° off the marker's axis (on the side we come from).
+        let b = self.cfg.behaviour.clone();
+        // Approach point out from the marker, off its axis (on the side we come from).
         let o = self.odom();
         let side_sign = {
             let to_robot = Vec3::new(o[0], o[1], 0.0) - Vec3::new(prior.pos.x, prior.pos.y, 0.0);
@@ -914,12 +1049,12 @@ impl<'a> Mission<'a> {
             }
         };
         let rot = |a: f64| UnitQuaternion::from_axis_angle(&Vec3::z_axis(), a);
-        let dir = rot(side_sign * 30f64.to_radians()) * prior.normal;
-        let a = prior.pos + dir * 2.2;
+        let dir = rot(side_sign * b.approach_angle_deg.to_radians()) * prior.normal;
+        let a = prior.pos + dir * b.approach_distance_m;
         self.go_to([a.x, a.y, (-dir.y).atan2(-dir.x)])?;
         let mut seen = self.observe(&front, id, side, Some(prior.normal));
         // Not seen: look around a little.
-        for turn in [0.35, -0.35] {
+        for turn in [b.look_around_rad, -b.look_around_rad] {
             if seen.is_some() {
                 break;
             }
@@ -935,7 +1070,7 @@ impl<'a> Mission<'a> {
             );
         };
         let mut fix = Self::fix_from(&t);
-        if amb > 0.5 {
+        if amb > b.ambiguity_limit {
             fix.normal = prior.normal;
         }
         let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"))?;
@@ -951,17 +1086,17 @@ impl<'a> Mission<'a> {
         };
         self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         // Refine on the way in: halfway at 15°, then head-on.
-        let mid_dir = rot(side_sign * 15f64.to_radians()) * fix.normal;
-        let mid = fix.pos + mid_dir * (standoff + 0.6);
+        let mid_dir = rot(side_sign * b.refine_angle_deg.to_radians()) * fix.normal;
+        let mid = fix.pos + mid_dir * (standoff + b.refine_extra_m);
         self.drive_to([mid.x, mid.y, (-mid_dir.y).atan2(-mid_dir.x)], 0.03, 0.5)?;
         if let Some((t, amb, _)) = self.observe(&front, id, side, Some(fix.normal)) {
             let f2 = Self::fix_from(&t);
             fix.pos = f2.pos;
-            if amb < 0.5 {
+            if amb < b.ambiguity_limit {
                 fix.normal = f2.normal;
             }
         }
-        for _ in 0..3 {
+        for _ in 0..b.settle_tries {
             let g = fix.pos + fix.normal * standoff;
             self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.4)?;
             let Some((t, _, img)) = self.observe(&front, id, side, Some(fix.normal)) else {
@@ -977,7 +1112,9 @@ impl<'a> Mission<'a> {
             let dist = p.x.hypot(p.y);
             let lateral = p.y;
             fix.pos = t.translation.vector;
-            if (dist - standoff).abs() < 0.03 && lateral.abs() < 0.03 {
+            if (dist - standoff).abs() < b.settle_tolerance_m
+                && lateral.abs() < b.settle_tolerance_m
+            {
                 let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"))?;
                 let reached = MarkerReached {
                     marker_id: id,
@@ -1050,7 +1187,7 @@ impl<'a> Mission<'a> {
         let g = fix.pos + fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
         // Hand camera 0.3 m in front of the marker, at its height; refine twice.
-        for k in 0..3 {
+        for k in 0..self.cfg.behaviour.align_tries {
             let cam = fix.pos + fix.normal * self.cfg.hand_standoff;
             let hand = self.hand_for_camera(cam, -fix.normal)?;
             self.move_hand(hand)?;
@@ -1062,7 +1199,7 @@ impl<'a> Mission<'a> {
             )?;
             let err = (t.translation.vector - fix.pos).norm();
             fix.pos = t.translation.vector;
-            if err < 0.004 && k > 0 {
+            if err < self.cfg.behaviour.align_settle_m && k > 0 {
                 let ev = self.evidence_png(&img.image, "location_marker")?;
                 let detail = StepDetail::AlignLocation {
                     location_marker_id: id,
@@ -1091,7 +1228,11 @@ impl<'a> Mission<'a> {
         // Camera at the expected container's mid-height (so the shelf front
         // stays in view below it); a retry looks from a little farther back.
         let retry = self.attempt_no > 0;
-        let back = if retry { 0.05 } else { 0.0 };
+        let back = if retry {
+            self.cfg.behaviour.localize_retry_back_m
+        } else {
+            0.0
+        };
         let lift = (size[2] / 2.0 + 0.02).clamp(0.08, self.cfg.localize_lift + 0.02)
             - if retry { 0.01 } else { 0.0 };
         let cam = loc_fix.pos + loc_fix.normal * (self.cfg.hand_standoff + back);
@@ -1167,8 +1308,8 @@ impl<'a> Mission<'a> {
                 format!("confidence {:.2}", c.confidence),
             );
         }
-        if (c.width - size[0]).abs() > 0.03
-            || (c.height - size[2]).abs() > 0.04
+        if (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
+            || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
             || lateral.abs() > rack.location_width / 2.0
         {
             let detail = StepDetail::Localize(LocalizeRecord {
@@ -1190,13 +1331,16 @@ impl<'a> Mission<'a> {
     fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, StepError> {
         let grasp = hand_at_grasp(t_base_grasp);
         let back = |d: f64| grasp * Pose::translation(-d, 0.0, 0.0);
+        let b = &self.cfg.behaviour;
+        let (pregrasp, lift, retract) = (b.pregrasp_back_m, b.lift_m, b.retract_m);
+        let min_force = b.min_grip_ratio * self.cfg.grasp_force;
         self.robot.open_gripper();
-        self.move_hand(back(0.12))?;
+        self.move_hand(back(pregrasp))?;
         self.move_hand(grasp)?;
         let g = self.robot.close_gripper(self.cfg.grasp_force);
         if !g.holding {
             self.robot.open_gripper();
-            self.move_hand(back(0.12))?;
+            self.move_hand(back(pregrasp))?;
             let detail = StepDetail::Pick(PickRecord {
                 reason: Some(Reason::GraspMissed),
                 force_n: Some(g.force),
@@ -1209,9 +1353,9 @@ impl<'a> Mission<'a> {
                 "the jaws closed on nothing",
             );
         }
-        if g.force < 0.8 * self.cfg.grasp_force {
+        if g.force < min_force {
             self.robot.open_gripper();
-            self.move_hand(back(0.12))?;
+            self.move_hand(back(pregrasp))?;
             let detail = StepDetail::Pick(PickRecord {
                 reason: Some(Reason::GraspWeak),
                 force_n: Some(g.force),
@@ -1227,11 +1371,11 @@ impl<'a> Mission<'a> {
                 ),
             );
         }
-        let lifted = Pose::translation(0.0, 0.0, 0.04) * grasp;
+        let lifted = Pose::translation(0.0, 0.0, lift) * grasp;
         self.move_hand(lifted)?;
         if !self.robot.gripper().holding {
             self.robot.open_gripper();
-            self.move_hand(Pose::translation(0.0, 0.0, 0.04) * back(0.12))?;
+            self.move_hand(Pose::translation(0.0, 0.0, lift) * back(pregrasp))?;
             let detail = StepDetail::Pick(PickRecord {
                 reason: Some(Reason::GraspSlipped),
                 ..Default::default()
@@ -1243,7 +1387,7 @@ impl<'a> Mission<'a> {
                 "the container slipped out on the lift",
             );
         }
-        self.move_hand(lifted * Pose::translation(-0.3, 0.0, 0.0))?;
+        self.move_hand(lifted * Pose::translation(-retract, 0.0, 0.0))?;
         self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(
@@ -1280,7 +1424,7 @@ impl<'a> Mission<'a> {
             prior,
             self.cfg.standoff,
         )?;
-        let g = fix.pos + fix.normal * 0.66;
+        let g = fix.pos + fix.normal * self.cfg.behaviour.trolley_reach_m;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
         Ok(
             match self.observe(
@@ -1291,7 +1435,7 @@ impl<'a> Mission<'a> {
             ) {
                 Some((tm, amb, _)) => {
                     let mut f = Self::fix_from(&tm);
-                    if amb > 0.5 {
+                    if amb > self.cfg.behaviour.ambiguity_limit {
                         f.normal = fix.normal;
                     }
                     f
@@ -1382,7 +1526,7 @@ impl<'a> Mission<'a> {
         ))?;
         // Verify from above: the slot must show a container-high surface.
         let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
-        let ok = inside >= PLACE_MIN_POINTS;
+        let ok = inside >= self.cfg.behaviour.place_min_points;
         let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         if !ok {
@@ -1419,7 +1563,7 @@ impl<'a> Mission<'a> {
         let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
         let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
-        if inside < PLACE_MIN_POINTS {
+        if inside < self.cfg.behaviour.place_min_points {
             return fail(Step::Place,
                 Reason::ContainerLost,
                 format!("neither in the gripper nor on its slot after the restart ({inside} depth points on the slot)"),
@@ -1482,7 +1626,7 @@ impl<'a> Mission<'a> {
             self.attempt_no = 0;
             let e = match r {
                 Ok(v) => return Ok(v),
-                Err(StepError::Storage(e)) => return Err(StepError::Storage(e)),
+                Err(e @ (StepError::Storage(_) | StepError::Interrupted)) => return Err(e),
                 Err(StepError::Failed(e)) => e,
             };
             self.say(&format!(
@@ -1505,8 +1649,9 @@ impl<'a> Mission<'a> {
                 out.retries += 1;
                 // Back to a known state before the retry: hand stowed unless holding.
                 if !self.robot.gripper().holding {
-                    if let Err(StepError::Storage(s)) = self.move_hand(stow_pose()) {
-                        return Err(StepError::Storage(s));
+                    match self.move_hand(stow_pose()) {
+                        Err(e) if e.halts() => return Err(e),
+                        _ => {}
                     }
                 }
             }
@@ -1563,7 +1708,7 @@ impl<'a> Mission<'a> {
         line: &OrderLine,
         progress: LineProgress,
         resuming: bool,
-    ) -> Result<LineOutcome, StorageError> {
+    ) -> Result<LineOutcome, MissionError> {
         let t0 = self.robot.now();
         let stops0 = self.safety_stops;
         self.line = Some(n);
@@ -1633,7 +1778,8 @@ impl<'a> Mission<'a> {
         match result {
             Ok(()) => out.ok = true,
             // Stopped where it stands, a held container kept: nothing more is done unrecorded.
-            Err(StepError::Storage(e)) => return Err(e),
+            Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+            Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
             Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step);
                 out.reason = Some(e.reason);
@@ -1641,8 +1787,10 @@ impl<'a> Mission<'a> {
                 if self.robot.gripper().holding {
                     self.robot.open_gripper();
                 }
-                if let Err(StepError::Storage(e)) = self.move_hand(stow_pose()) {
-                    return Err(e);
+                match self.move_hand(stow_pose()) {
+                    Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+                    Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+                    Err(StepError::Failed(_)) | Ok(()) => {}
                 }
             }
         }
@@ -1723,6 +1871,7 @@ impl<'a> Mission<'a> {
                 safety_detector: self.safety.detector_name().to_string(),
                 protective_distance_m: self.safety.config.protective_distance,
                 signing_key,
+                mission_config: Some(self.cfg.clone()),
             };
             self.record(Event::OrderReceived(Box::new(received)), vec![])?;
         } else {
@@ -1766,9 +1915,6 @@ impl<'a> Mission<'a> {
         Ok(kit)
     }
 }
-
-/// Depth points on a container-high surface over the slot that verify a place.
-const PLACE_MIN_POINTS: usize = 150;
 
 /// The hand level in front of the body, holding a container for the drive (base frame).
 fn carry_pose() -> Pose {
