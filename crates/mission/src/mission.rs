@@ -5,21 +5,25 @@
 //! reason code on the second failure, the safety layer running alongside
 //! every motion, and a journal record for every step.
 
+use crate::event::{
+    Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
+    PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
+};
 use crate::order::{Order, OrderLine};
 use crate::plan::Planner;
 use crate::site::{SiteMap, SiteRack};
 use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
-use kitpick_journal::{EvidenceRef, Journal, NewRecord};
+use kitpick_journal::{EvidenceRef, Journal, JournalError, NewRecord};
 use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector};
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
 use kitpick_safety::{SafetyMonitor, SceneContext};
 use nalgebra::{Translation3, UnitQuaternion};
-use serde::Serialize;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
 
 /// Why an objective failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum Reason {
     /// No path to the goal around the known obstacles.
@@ -66,27 +70,111 @@ impl Reason {
     }
 }
 
+impl std::fmt::Display for Reason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.code())
+    }
+}
+
 /// A failed objective.
 #[derive(Debug, Clone)]
 pub struct Failure {
     /// Step that failed.
-    pub step: &'static str,
+    pub step: Step,
     /// Reason code.
     pub reason: Reason,
     /// Details for people.
     pub detail: String,
 }
 
-fn fail<T>(step: &'static str, reason: Reason, detail: impl Into<String>) -> Result<T, Failure> {
-    Err(Failure {
+/// A failure to keep the record: the journal or an evidence file could not
+/// be written. The robot is stopped at once and the mission ends, because a
+/// GMP run must never go on unrecorded.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    /// The journal refused a record or an evidence file.
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+    /// An evidence picture could not be encoded.
+    #[error("cannot encode the {role} evidence picture: {source}")]
+    Encode {
+        /// What the picture shows.
+        role: String,
+        /// The encoder's error.
+        #[source]
+        source: image::ImageError,
+    },
+}
+
+impl StorageError {
+    /// The file that could not be written, when the failure concerns one.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        match self {
+            StorageError::Journal(e) => Some(e.path()),
+            StorageError::Encode { .. } => None,
+        }
+    }
+}
+
+/// Why a behaviour stopped: its objective failed (retried, then given a
+/// reason code), or the record could not be kept (everything stops).
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// The objective failed.
+    #[error("{}: {} ({})", .0.step, .0.reason.code(), .0.detail)]
+    Failed(Failure),
+    /// The journal or an evidence file could not be written.
+    #[error("storage failure, robot stopped: {0}")]
+    Storage(#[from] StorageError),
+    /// The operator interrupted the run (the robot is stopped, the interruption journaled).
+    #[error("interrupted, robot stopped")]
+    Interrupted,
+}
+
+impl StepError {
+    /// Whether the whole run ends here (no retry, nothing more moves).
+    fn halts(&self) -> bool {
+        !matches!(self, StepError::Failed(_))
+    }
+}
+
+impl From<Failure> for StepError {
+    fn from(f: Failure) -> Self {
+        StepError::Failed(f)
+    }
+}
+
+/// Why a mission did not run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// The site names a marker dictionary that does not exist.
+    #[error("unknown marker dictionary {0:?}")]
+    UnknownDictionary(String),
+    /// The order cannot be done at this site (nothing moved).
+    #[error("{}", .0.join("; "))]
+    InvalidOrder(Vec<String>),
+    /// The journal or an evidence file could not be written: the robot was
+    /// stopped at once (a held container stays in the gripper) and the order
+    /// can be continued with its journal once the storage works again.
+    #[error("storage failure, robot stopped: {0}")]
+    Storage(#[from] StorageError),
+    /// The run was interrupted by its operator: the robot was stopped (a held
+    /// container kept) and the interruption journaled; continue with the journal.
+    #[error("interrupted: robot stopped, order can be resumed")]
+    Interrupted,
+}
+
+fn fail<T>(step: Step, reason: Reason, detail: impl Into<String>) -> Result<T, StepError> {
+    Err(StepError::Failed(Failure {
         step,
         reason,
         detail: detail.into(),
-    })
+    }))
 }
 
 /// What to do after a line failed twice.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum OnFailure {
     /// Go on with the next line (the kit is marked incomplete).
     Continue,
@@ -94,8 +182,10 @@ pub enum OnFailure {
     Stop,
 }
 
-/// Mission settings.
-#[derive(Debug, Clone)]
+/// Mission settings (written into each order's `order_received` record, so
+/// a run can be reproduced; loadable from TOML, every field defaulted).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct MissionConfig {
     /// Control and safety tick, seconds.
     pub tick: f64,
@@ -119,6 +209,98 @@ pub struct MissionConfig {
     pub max_stop: f64,
     /// Store evidence images and frames in the journal.
     pub evidence: bool,
+    /// The behaviours' tolerances, distances, timeouts and thresholds.
+    pub behaviour: BehaviourConfig,
+}
+
+/// The tolerances, distances, timeouts and thresholds of the behaviours,
+/// each with its unit and why it has its value (the defaults are the
+/// values the simulator's evaluation was measured with).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BehaviourConfig {
+    /// Longest drive to one goal, seconds of motion (protective stops not
+    /// counted): a base that has not arrived by then is stuck.
+    pub navigation_timeout_s: f64,
+    /// Longest hand motion to one target, seconds (stops not counted).
+    pub arm_timeout_s: f64,
+    /// Clearance of the base's centre from known obstacles in the planner,
+    /// metres: half the base's diagonal plus a margin.
+    pub planner_clearance_m: f64,
+    /// Approach point's distance out from a rack or trolley marker, metres:
+    /// far enough that the whole marker is in the front cameras' view.
+    pub approach_distance_m: f64,
+    /// Approach point's angle off the marker's axis, degrees: seen at an
+    /// angle, the marker's pose has no planar ambiguity.
+    pub approach_angle_deg: f64,
+    /// Angle of the refinement stop on the way in, degrees.
+    pub refine_angle_deg: f64,
+    /// Refinement stop's distance beyond the stand-off, metres.
+    pub refine_extra_m: f64,
+    /// How far the base turns each way to look for a marker not seen from
+    /// the approach point, radians.
+    pub look_around_rad: f64,
+    /// Ambiguity ratio (IPPE) above which a marker pose's normal is not
+    /// trusted (the prior's is used).
+    pub ambiguity_limit: f64,
+    /// Accepted distance and lateral error in front of a marker, metres.
+    pub settle_tolerance_m: f64,
+    /// Drive-and-measure rounds to settle in front of a marker.
+    pub settle_tries: u32,
+    /// Accepted change of the location marker's position between two hand
+    /// views for the alignment to count as settled, metres.
+    pub align_settle_m: f64,
+    /// Hand-view rounds to settle in front of the location marker.
+    pub align_tries: u32,
+    /// How much farther back the hand camera looks on a localization retry, metres.
+    pub localize_retry_back_m: f64,
+    /// Accepted difference of the found container's width from the registered one, metres.
+    pub width_tolerance_m: f64,
+    /// Accepted difference of its height, metres (the lip makes it vary more).
+    pub height_tolerance_m: f64,
+    /// Pre-grasp pose's distance back from the grasp along the approach, metres.
+    pub pregrasp_back_m: f64,
+    /// Lowest grip force accepted, as a share of the commanded force: less
+    /// means the lip sits on the jaw tips.
+    pub min_grip_ratio: f64,
+    /// Lift after the grasp, metres: clears the lip of the shelf.
+    pub lift_m: f64,
+    /// Retraction out of the shelf after the lift, metres.
+    pub retract_m: f64,
+    /// Base's distance in front of the trolley marker for the place, metres
+    /// (closer than the stand-off: the far slots must be in reach).
+    pub trolley_reach_m: f64,
+    /// Depth points on a container-high surface over the slot that verify a place.
+    pub place_min_points: usize,
+}
+
+impl Default for BehaviourConfig {
+    fn default() -> Self {
+        Self {
+            navigation_timeout_s: 90.0,
+            arm_timeout_s: 30.0,
+            planner_clearance_m: 0.62,
+            approach_distance_m: 2.2,
+            approach_angle_deg: 30.0,
+            refine_angle_deg: 15.0,
+            refine_extra_m: 0.6,
+            look_around_rad: 0.35,
+            ambiguity_limit: 0.5,
+            settle_tolerance_m: 0.03,
+            settle_tries: 3,
+            align_settle_m: 0.004,
+            align_tries: 3,
+            localize_retry_back_m: 0.05,
+            width_tolerance_m: 0.03,
+            height_tolerance_m: 0.04,
+            pregrasp_back_m: 0.12,
+            min_grip_ratio: 0.8,
+            lift_m: 0.04,
+            retract_m: 0.3,
+            trolley_reach_m: 0.66,
+            place_min_points: 150,
+        }
+    }
 }
 
 impl Default for MissionConfig {
@@ -135,12 +317,13 @@ impl Default for MissionConfig {
             cruise_speed: 0.8,
             max_stop: 300.0,
             evidence: true,
+            behaviour: BehaviourConfig::default(),
         }
     }
 }
 
 /// The outcome of one order line.
-#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LineOutcome {
     /// Line number, 1-based.
     pub line: u32,
@@ -149,9 +332,9 @@ pub struct LineOutcome {
     /// Placed and verified.
     pub ok: bool,
     /// Step that failed twice.
-    pub failed_step: Option<String>,
+    pub failed_step: Option<Step>,
     /// Reason code of the failure.
-    pub reason: Option<String>,
+    pub reason: Option<Reason>,
     /// Retries used.
     pub retries: u32,
     /// Protective stops during the line.
@@ -163,7 +346,7 @@ pub struct LineOutcome {
     /// Gripper force at the grasp, newtons.
     pub grasp_force: Option<f64>,
     /// Failures on the way (step, reason), also those that a retry fixed.
-    pub failures: Vec<(String, String)>,
+    pub failures: Vec<(Step, Reason)>,
     /// Simulated time the line took, seconds.
     pub duration_s: f64,
     /// Evidence files (names in the evidence folder).
@@ -219,25 +402,60 @@ pub enum LineProgress {
     Done,
 }
 
-/// Line progress per line number from an order's journal records.
-pub fn progress_from_journal(
-    records: &[kitpick_journal::Record],
-) -> std::collections::HashMap<u32, LineProgress> {
-    let mut m = std::collections::HashMap::new();
-    for r in records {
-        let Some(l) = r.line else { continue };
-        let e = m.entry(l).or_insert(LineProgress::NotStarted);
-        match r.kind.as_str() {
-            "line_outcome" => *e = LineProgress::Done,
-            "step" if r.payload["ok"] == true => match r.payload["step"].as_str() {
-                Some("pick") if *e == LineProgress::NotStarted => *e = LineProgress::Picked,
-                Some("place") if *e != LineProgress::Done => *e = LineProgress::Placed,
+/// What an order's journal records say about it, for resuming it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OrderProgress {
+    lines: std::collections::HashMap<u32, LineProgress>,
+    outcomes: std::collections::HashMap<u32, LineOutcome>,
+    finished: bool,
+}
+
+impl OrderProgress {
+    /// Reads the order's records (records that are not mission events are skipped).
+    pub fn from_records(records: &[kitpick_journal::Record]) -> Self {
+        let mut p = Self::default();
+        for (r, e) in crate::event::events(records) {
+            if let Event::OrderFinished { .. } = e.event {
+                p.finished = true;
+            }
+            let Some(l) = r.line else { continue };
+            let state = p.lines.entry(l).or_insert(LineProgress::NotStarted);
+            match e.event {
+                Event::LineOutcome(o) => {
+                    *state = LineProgress::Done;
+                    p.outcomes.insert(l, *o);
+                }
+                Event::Step(StepRecord {
+                    ok: true,
+                    detail: StepDetail::Pick(_),
+                }) if *state == LineProgress::NotStarted => *state = LineProgress::Picked,
+                Event::Step(StepRecord {
+                    ok: true,
+                    detail: StepDetail::Place(_),
+                }) if *state != LineProgress::Done => *state = LineProgress::Placed,
                 _ => {}
-            },
-            _ => {}
+            }
         }
+        p
     }
-    m
+
+    /// How far line `n` (1-based) got.
+    pub fn line(&self, n: u32) -> LineProgress {
+        self.lines
+            .get(&n)
+            .copied()
+            .unwrap_or(LineProgress::NotStarted)
+    }
+
+    /// Line `n`'s outcome, when it has one.
+    pub fn outcome(&self, n: u32) -> Option<&LineOutcome> {
+        self.outcomes.get(&n)
+    }
+
+    /// The order has its `order_finished` record.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
 }
 
 /// The registered size of the line's container (a typical one when the
@@ -323,6 +541,7 @@ pub struct Mission<'a> {
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
+    interrupt: Option<&'a std::sync::atomic::AtomicBool>,
     line_evidence: Vec<String>,
 }
 
@@ -334,10 +553,14 @@ impl<'a> Mission<'a> {
         cfg: MissionConfig,
         journal: Option<&'a mut Journal>,
         safety: SafetyMonitor,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, MissionError> {
         let dict = Dictionary::by_name(&site.dictionary)
-            .ok_or_else(|| format!("unknown marker dictionary {:?}", site.dictionary))?;
-        let planner = Planner::new(site.floor, &site.footprints, 0.62);
+            .ok_or_else(|| MissionError::UnknownDictionary(site.dictionary.clone()))?;
+        let planner = Planner::new(
+            site.floor,
+            &site.footprints,
+            cfg.behaviour.planner_clearance_m,
+        );
         let footprints = site
             .footprints
             .iter()
@@ -363,8 +586,16 @@ impl<'a> Mission<'a> {
             t_hand_camera: None,
             carrying: None,
             progress: None,
+            interrupt: None,
             line_evidence: Vec::new(),
         })
+    }
+
+    /// Stops the run at the next control tick once `flag` is set (by a
+    /// signal handler): the robot stops, an `order_interrupted` record is
+    /// written and [`Mission::run`] returns [`MissionError::Interrupted`].
+    pub fn on_interrupt(&mut self, flag: &'a std::sync::atomic::AtomicBool) {
+        self.interrupt = Some(flag);
     }
 
     /// Calls `f` with a one-line description of every step as it happens.
@@ -378,24 +609,24 @@ impl<'a> Mission<'a> {
         }
     }
 
-    fn record(
-        &mut self,
-        kind: &str,
-        payload: Value,
-        evidence: Vec<EvidenceRef>,
-    ) -> Result<(), String> {
+    /// Appends a record; when that fails, the robot is stopped at once (the
+    /// hand held still, a held container kept) before the error is returned.
+    fn record(&mut self, event: Event, evidence: Vec<EvidenceRef>) -> Result<(), StorageError> {
         let (order, line) = (self.order_id.clone(), self.line);
         if let Some(j) = self.journal.as_deref_mut() {
-            let mut payload = payload;
+            let (kind, mut payload) = event.to_kind_and_payload();
             payload["robot_time_s"] = json!(self.robot.now());
-            j.append(NewRecord {
+            let r = j.append(NewRecord {
                 order_id: Some(order),
                 line,
-                kind: kind.into(),
+                kind,
                 payload,
                 evidence,
-            })
-            .map_err(|e| e.to_string())?;
+            });
+            if let Err(e) = r {
+                self.robot.stop();
+                return Err(e.into());
+            }
         }
         Ok(())
     }
@@ -406,40 +637,62 @@ impl<'a> Mission<'a> {
     }
 
     /// Stores evidence bytes, remembering the file for the line's report.
-    fn evidence(&mut self, bytes: &[u8], ext: &str, role: &str) -> Vec<EvidenceRef> {
-        let Some(j) = self.journal.as_deref().filter(|_| self.cfg.evidence) else {
-            return vec![];
+    /// Like [`Mission::record`], a failure stops the robot at once.
+    fn evidence(
+        &mut self,
+        bytes: &[u8],
+        ext: &str,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError> {
+        let keep = self.cfg.evidence;
+        let Some(j) = self.journal.as_deref_mut().filter(|_| keep) else {
+            return Ok(vec![]);
         };
         match j.store_evidence(bytes, ext, role) {
             Ok(e) => {
                 self.line_evidence.push(e.file.clone());
-                vec![e]
+                Ok(vec![e])
             }
-            Err(_) => vec![],
+            Err(e) => {
+                self.robot.stop();
+                Err(e.into())
+            }
         }
     }
 
     /// An image (greyscale or colour) as PNG evidence.
-    fn evidence_png<P, C>(&mut self, img: &image::ImageBuffer<P, C>, role: &str) -> Vec<EvidenceRef>
+    fn evidence_png<P, C>(
+        &mut self,
+        img: &image::ImageBuffer<P, C>,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError>
     where
         P: image::PixelWithColorType,
         [P::Subpixel]: image::EncodableLayout,
         C: std::ops::Deref<Target = [P::Subpixel]>,
     {
         if !self.keeps_evidence() {
-            return vec![];
+            return Ok(vec![]);
         }
         let mut buf = std::io::Cursor::new(Vec::new());
-        if img.write_to(&mut buf, image::ImageFormat::Png).is_err() {
-            return vec![];
+        if let Err(source) = img.write_to(&mut buf, image::ImageFormat::Png) {
+            self.robot.stop();
+            return Err(StorageError::Encode {
+                role: role.to_string(),
+                source,
+            });
         }
         self.evidence(buf.get_ref(), "png", role)
     }
 
     /// A depth frame as PCD evidence.
-    fn evidence_pcd(&mut self, cloud: &kitpick_cloud::PointCloud, role: &str) -> Vec<EvidenceRef> {
+    fn evidence_pcd(
+        &mut self,
+        cloud: &kitpick_cloud::PointCloud,
+        role: &str,
+    ) -> Result<Vec<EvidenceRef>, StorageError> {
         if !self.keeps_evidence() {
-            return vec![];
+            return Ok(vec![]);
         }
         let pcd = kitpick_cloud::write_pcd(cloud, kitpick_cloud::PcdEncoding::BinaryCompressed);
         self.evidence(&pcd, "pcd", role)
@@ -474,10 +727,19 @@ impl<'a> Mission<'a> {
 
     /// Lets time pass for one control tick and runs the safety check when due.
     /// Returns `Ok(true)` when a protective stop happened (the caller re-commands).
-    fn tick(&mut self, dt: f64) -> Result<bool, Failure> {
+    fn tick(&mut self, dt: f64) -> Result<bool, StepError> {
+        if self
+            .interrupt
+            .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+        {
+            self.robot.stop();
+            let gripper_holding = self.robot.gripper().holding;
+            self.record(Event::OrderInterrupted { gripper_holding }, vec![])?;
+            return Err(StepError::Interrupted);
+        }
         self.robot.wait(dt);
         if let Some(f) = self.robot.state().fault {
-            return fail("drive", Reason::Collision, f);
+            return fail(Step::Drive, Reason::Collision, f);
         }
         let now = self.robot.now();
         if now - self.last_check < self.safety.config.check_period - 1e-9 {
@@ -494,7 +756,15 @@ impl<'a> Mission<'a> {
         self.safety_stops += 1;
         let stopped_at = now;
         self.say(&format!("  ⛔ safety stop: {}", r.reason));
-        let _ = self.record("safety_stop", json!({"camera": r.camera, "distance_m": r.nearest, "reason": r.reason, "protective_distance_m": self.safety.config.protective_distance}), vec![]);
+        self.record(
+            Event::SafetyStop {
+                camera: r.camera,
+                distance_m: r.nearest,
+                reason: r.reason.clone(),
+                protective_distance_m: self.safety.config.protective_distance,
+            },
+            vec![],
+        )?;
         let mut clear_since: Option<f64> = None;
         loop {
             self.robot.wait(self.safety.config.check_period);
@@ -507,13 +777,15 @@ impl<'a> Mission<'a> {
                 break;
             }
             if t - stopped_at > self.cfg.max_stop {
-                let _ = self.record(
-                    "safety_timeout",
-                    json!({"stopped_for_s": t - stopped_at, "reason": r2.reason}),
+                self.record(
+                    Event::SafetyTimeout {
+                        stopped_for_s: t - stopped_at,
+                        reason: r2.reason.clone(),
+                    },
                     vec![],
-                );
+                )?;
                 return fail(
-                    "safety",
+                    Step::Safety,
                     Reason::SafetyTimeout,
                     format!("stopped {:.0} s: {}", t - stopped_at, r2.reason),
                 );
@@ -523,11 +795,12 @@ impl<'a> Mission<'a> {
         let stopped_for = self.robot.now() - stopped_at;
         self.stopped_time += stopped_for;
         self.say(&format!("  ▶ resumed after {stopped_for:.1} s"));
-        let _ = self.record(
-            "safety_resume",
-            json!({"stopped_for_s": stopped_for}),
+        self.record(
+            Event::SafetyResume {
+                stopped_for_s: stopped_for,
+            },
             vec![],
-        );
+        )?;
         Ok(true)
     }
 
@@ -541,7 +814,7 @@ impl<'a> Mission<'a> {
     }
 
     /// Drives the base to (x, y, yaw) in the odometry frame.
-    fn drive_to(&mut self, goal: [f64; 3], tol: f64, max_speed: f64) -> Result<(), Failure> {
+    fn drive_to(&mut self, goal: [f64; 3], tol: f64, max_speed: f64) -> Result<(), StepError> {
         let t0 = self.robot.now() - self.stopped_time;
         loop {
             let o = self.odom();
@@ -568,28 +841,30 @@ impl<'a> Mission<'a> {
             let wz = (2.0 * eyaw).clamp(-0.8, 0.8);
             self.robot.command_base_velocity(ex * k, ey * k, wz);
             self.tick(self.cfg.tick)?;
-            if self.robot.now() - self.stopped_time - t0 > 90.0 {
+            let timeout = self.cfg.behaviour.navigation_timeout_s;
+            if self.robot.now() - self.stopped_time - t0 > timeout {
                 self.robot.command_base_velocity(0.0, 0.0, 0.0);
                 return fail(
-                    "drive",
+                    Step::Drive,
                     Reason::NavigationTimeout,
-                    format!("{dist:.2} m short of the goal after 90 s"),
+                    format!("{dist:.2} m short of the goal after {timeout} s"),
                 );
             }
         }
     }
 
     /// Follows a planned path to `goal`, heading along the path, arriving with the goal yaw.
-    fn go_to(&mut self, goal: [f64; 3]) -> Result<(), Failure> {
+    fn go_to(&mut self, goal: [f64; 3]) -> Result<(), StepError> {
         let o = self.odom();
         let path = self
             .planner
             .plan([o[0], o[1]], [goal[0], goal[1]])
             .ok_or(Failure {
-                step: "drive",
+                step: Step::Drive,
                 reason: Reason::NoPath,
                 detail: format!("no path to ({:.2}, {:.2})", goal[0], goal[1]),
-            })?;
+            })
+            .map_err(StepError::Failed)?;
         for w in path.iter().skip(1).take(path.len().saturating_sub(2)) {
             let o = self.odom();
             let heading = (w[1] - o[1]).atan2(w[0] - o[0]);
@@ -605,11 +880,13 @@ impl<'a> Mission<'a> {
     }
 
     /// Moves the hand along a straight line (re-commanding after a protective stop).
-    fn move_hand(&mut self, target: Pose) -> Result<(), Failure> {
-        self.robot.command_hand(target, 0.02).map_err(|e| Failure {
-            step: "arm",
-            reason: Reason::OutOfReach,
-            detail: e.to_string(),
+    fn move_hand(&mut self, target: Pose) -> Result<(), StepError> {
+        self.robot.command_hand(target, 0.02).map_err(|e| {
+            StepError::Failed(Failure {
+                step: Step::Arm,
+                reason: Reason::OutOfReach,
+                detail: e.to_string(),
+            })
         })?;
         let t0 = self.robot.now() - self.stopped_time;
         loop {
@@ -620,23 +897,26 @@ impl<'a> Mission<'a> {
                 return Ok(());
             }
             if self.tick(self.cfg.tick)? || (!self.robot.arm_moving() && !reached) {
-                self.robot.command_hand(target, 0.02).map_err(|e| Failure {
-                    step: "arm",
-                    reason: Reason::OutOfReach,
-                    detail: e.to_string(),
+                self.robot.command_hand(target, 0.02).map_err(|e| {
+                    StepError::Failed(Failure {
+                        step: Step::Arm,
+                        reason: Reason::OutOfReach,
+                        detail: e.to_string(),
+                    })
                 })?;
             }
-            if self.robot.now() - self.stopped_time - t0 > 30.0 {
+            let timeout = self.cfg.behaviour.arm_timeout_s;
+            if self.robot.now() - self.stopped_time - t0 > timeout {
                 return fail(
-                    "arm",
+                    Step::Arm,
                     Reason::OutOfReach,
-                    "hand did not reach its target in 30 s",
+                    format!("hand did not reach its target in {timeout} s"),
                 );
             }
         }
     }
 
-    fn hand_camera(&mut self) -> Result<Pose, Failure> {
+    fn hand_camera(&mut self) -> Result<Pose, StepError> {
         if let Some(t) = self.t_hand_camera {
             return Ok(t);
         }
@@ -651,7 +931,7 @@ impl<'a> Mission<'a> {
                 Ok(t)
             }
             _ => fail(
-                "arm",
+                Step::Arm,
                 Reason::LocalizationFailed,
                 "hand camera gives no frames",
             ),
@@ -659,7 +939,7 @@ impl<'a> Mission<'a> {
     }
 
     /// Hand pose (base frame) putting the hand camera at `p_odom` looking along `fwd_odom` (pitched by its z).
-    fn hand_for_camera(&mut self, p_odom: Vec3, fwd_odom: Vec3) -> Result<Pose, Failure> {
+    fn hand_for_camera(&mut self, p_odom: Vec3, fwd_odom: Vec3) -> Result<Pose, StepError> {
         let t_hand_camera = self.hand_camera()?;
         let t_base_odom = self.t_odom_base().inverse();
         let p = t_base_odom * nalgebra::Point3::from(p_odom);
@@ -702,7 +982,7 @@ impl<'a> Mission<'a> {
             // corners equally well: take the one that agrees with what we know.
             let mut sol = p.best.t_camera_marker;
             if let Some(n) = prior_normal {
-                if p.ambiguity > 0.5 {
+                if p.ambiguity > self.cfg.behaviour.ambiguity_limit {
                     let na = (t_odom_camera * p.best.t_camera_marker).rotation * Vec3::z();
                     let nb = (t_odom_camera * p.alternative.t_camera_marker).rotation * Vec3::z();
                     if nb.dot(&n) > na.dot(&n) {
@@ -722,11 +1002,11 @@ impl<'a> Mission<'a> {
         side: f64,
         normal: Vec3,
         missing: &str,
-    ) -> Result<(Pose, GreyFrame), Failure> {
+    ) -> Result<(Pose, GreyFrame), StepError> {
         match self.observe(&[CameraId::Hand], id, side, Some(normal)) {
             Some((t, _, img)) => Ok((t, img)),
             None => fail(
-                "align_location",
+                Step::AlignLocation,
                 Reason::LocationMarkerNotFound,
                 format!("location marker {id} {missing}"),
             ),
@@ -750,14 +1030,15 @@ impl<'a> Mission<'a> {
     /// rough pose the site map gives: angled approach, refined estimates.
     fn navigate_to_marker(
         &mut self,
-        step: &'static str,
+        step: Step,
         id: u32,
         side: f64,
         prior: MarkerFix,
         standoff: f64,
-    ) -> Result<MarkerFix, Failure> {
+    ) -> Result<MarkerFix, StepError> {
         let front = [CameraId::FrontLeft, CameraId::FrontRight];
-        // Approach point 2.2 m out, 30° off the marker's axis (on the side we come from).
+        let b = self.cfg.behaviour.clone();
+        // Approach point out from the marker, off its axis (on the side we come from).
         let o = self.odom();
         let side_sign = {
             let to_robot = Vec3::new(o[0], o[1], 0.0) - Vec3::new(prior.pos.x, prior.pos.y, 0.0);
@@ -768,12 +1049,12 @@ impl<'a> Mission<'a> {
             }
         };
         let rot = |a: f64| UnitQuaternion::from_axis_angle(&Vec3::z_axis(), a);
-        let dir = rot(side_sign * 30f64.to_radians()) * prior.normal;
-        let a = prior.pos + dir * 2.2;
+        let dir = rot(side_sign * b.approach_angle_deg.to_radians()) * prior.normal;
+        let a = prior.pos + dir * b.approach_distance_m;
         self.go_to([a.x, a.y, (-dir.y).atan2(-dir.x)])?;
         let mut seen = self.observe(&front, id, side, Some(prior.normal));
         // Not seen: look around a little.
-        for turn in [0.35, -0.35] {
+        for turn in [b.look_around_rad, -b.look_around_rad] {
             if seen.is_some() {
                 break;
             }
@@ -789,23 +1070,33 @@ impl<'a> Mission<'a> {
             );
         };
         let mut fix = Self::fix_from(&t);
-        if amb > 0.5 {
+        if amb > b.ambiguity_limit {
             fix.normal = prior.normal;
         }
-        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"));
-        let _ = self.record("step", json!({"step": format!("{step}_marker_seen"), "ok": true, "marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z], "ambiguity": amb}), ev);
+        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"))?;
+        let seen = MarkerSeen {
+            marker_id: id,
+            marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
+            ambiguity: amb,
+        };
+        let detail = if step == Step::NavigateTrolley {
+            StepDetail::NavigateTrolleyMarkerSeen(seen)
+        } else {
+            StepDetail::NavigateRackMarkerSeen(seen)
+        };
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         // Refine on the way in: halfway at 15°, then head-on.
-        let mid_dir = rot(side_sign * 15f64.to_radians()) * fix.normal;
-        let mid = fix.pos + mid_dir * (standoff + 0.6);
+        let mid_dir = rot(side_sign * b.refine_angle_deg.to_radians()) * fix.normal;
+        let mid = fix.pos + mid_dir * (standoff + b.refine_extra_m);
         self.drive_to([mid.x, mid.y, (-mid_dir.y).atan2(-mid_dir.x)], 0.03, 0.5)?;
         if let Some((t, amb, _)) = self.observe(&front, id, side, Some(fix.normal)) {
             let f2 = Self::fix_from(&t);
             fix.pos = f2.pos;
-            if amb < 0.5 {
+            if amb < b.ambiguity_limit {
                 fix.normal = f2.normal;
             }
         }
-        for _ in 0..3 {
+        for _ in 0..b.settle_tries {
             let g = fix.pos + fix.normal * standoff;
             self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.4)?;
             let Some((t, _, img)) = self.observe(&front, id, side, Some(fix.normal)) else {
@@ -821,9 +1112,21 @@ impl<'a> Mission<'a> {
             let dist = p.x.hypot(p.y);
             let lateral = p.y;
             fix.pos = t.translation.vector;
-            if (dist - standoff).abs() < 0.03 && lateral.abs() < 0.03 {
-                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"));
-                let _ = self.record("step", json!({"step": step, "ok": true, "marker_id": id, "distance_m": dist, "lateral_m": lateral}), ev);
+            if (dist - standoff).abs() < b.settle_tolerance_m
+                && lateral.abs() < b.settle_tolerance_m
+            {
+                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"))?;
+                let reached = MarkerReached {
+                    marker_id: id,
+                    distance_m: dist,
+                    lateral_m: lateral,
+                };
+                let detail = if step == Step::NavigateTrolley {
+                    StepDetail::NavigateTrolley(reached)
+                } else {
+                    StepDetail::NavigateRack(reached)
+                };
+                self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
                 return Ok(fix);
             }
         }
@@ -851,7 +1154,7 @@ impl<'a> Mission<'a> {
         rack_fix: &MarkerFix,
         row: usize,
         column: usize,
-    ) -> Result<MarkerFix, Failure> {
+    ) -> Result<MarkerFix, StepError> {
         let id = rack.location_marker(row, column);
         let inner = rack.columns as f64 * rack.location_width;
         let x_loc = -inner / 2.0 + (column as f64 - 0.5) * rack.location_width;
@@ -870,17 +1173,21 @@ impl<'a> Mission<'a> {
             rack_fix.normal,
             "not in the overview",
         )?;
-        let ev = self.evidence_png(&img.image, "overview");
+        let ev = self.evidence_png(&img.image, "overview")?;
         let mut fix = MarkerFix {
             pos: t.translation.vector,
             normal: rack_fix.normal,
         };
-        let _ = self.record("step", json!({"step": "overview", "ok": true, "location_marker_id": id, "marker_position_odom": [fix.pos.x, fix.pos.y, fix.pos.z]}), ev);
+        let detail = StepDetail::Overview {
+            location_marker_id: id,
+            marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
+        };
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         // Base in front of the location marker.
         let g = fix.pos + fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
         // Hand camera 0.3 m in front of the marker, at its height; refine twice.
-        for k in 0..3 {
+        for k in 0..self.cfg.behaviour.align_tries {
             let cam = fix.pos + fix.normal * self.cfg.hand_standoff;
             let hand = self.hand_for_camera(cam, -fix.normal)?;
             self.move_hand(hand)?;
@@ -892,14 +1199,18 @@ impl<'a> Mission<'a> {
             )?;
             let err = (t.translation.vector - fix.pos).norm();
             fix.pos = t.translation.vector;
-            if err < 0.004 && k > 0 {
-                let ev = self.evidence_png(&img.image, "location_marker");
-                let _ = self.record("step", json!({"step": "align_location", "ok": true, "location_marker_id": id, "correction_mm": err * 1e3}), ev);
+            if err < self.cfg.behaviour.align_settle_m && k > 0 {
+                let ev = self.evidence_png(&img.image, "location_marker")?;
+                let detail = StepDetail::AlignLocation {
+                    location_marker_id: id,
+                    correction_mm: err * 1e3,
+                };
+                self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
                 return Ok(fix);
             }
         }
         fail(
-            "align_location",
+            Step::AlignLocation,
             Reason::AlignmentOutOfTolerance,
             format!("hand did not settle in front of marker {id}"),
         )
@@ -913,11 +1224,15 @@ impl<'a> Mission<'a> {
         label: &str,
         size: [f64; 3],
         rack: &SiteRack,
-    ) -> Result<(Pose, f64, f64), Failure> {
+    ) -> Result<(Pose, f64, f64), StepError> {
         // Camera at the expected container's mid-height (so the shelf front
         // stays in view below it); a retry looks from a little farther back.
         let retry = self.attempt_no > 0;
-        let back = if retry { 0.05 } else { 0.0 };
+        let back = if retry {
+            self.cfg.behaviour.localize_retry_back_m
+        } else {
+            0.0
+        };
         let lift = (size[2] / 2.0 + 0.02).clamp(0.08, self.cfg.localize_lift + 0.02)
             - if retry { 0.01 } else { 0.0 };
         let cam = loc_fix.pos + loc_fix.normal * (self.cfg.hand_standoff + back);
@@ -928,7 +1243,7 @@ impl<'a> Mission<'a> {
             Ok(Frame::Depth(d)) => d,
             _ => {
                 return fail(
-                    "localize",
+                    Step::Localize,
                     Reason::LocalizationFailed,
                     "no hand depth frame",
                 )
@@ -937,23 +1252,24 @@ impl<'a> Mission<'a> {
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
         let loc = match locate(&d.cloud, up, &self.locate_cfg) {
             Ok(l) => l,
-            Err(e) => return fail("localize", Reason::LocalizationFailed, e.to_string()),
+            Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
         };
-        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth");
+        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth")?;
         if self.keeps_evidence() {
             ev.extend(self.evidence_png(
                 &kitpick_perception::debug::render(&loc),
                 "localization_debug",
-            ));
+            )?);
         }
         let Some(c) = loc.container else {
-            let _ = self.record(
-                "step",
-                json!({"step": "localize", "ok": false, "reason": loc.reason}),
-                ev,
-            );
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationFailed),
+                detail: loc.reason.clone(),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "localize",
+                Step::Localize,
                 Reason::LocalizationFailed,
                 loc.reason.unwrap_or_default(),
             );
@@ -969,60 +1285,85 @@ impl<'a> Mission<'a> {
             ),
             None => (None, None),
         };
-        let payload = json!({"step": "localize", "ok": true, "confidence": c.confidence, "width_m": c.width, "height_m": c.height,
-            "grasp_base": pose_json(&t_base_grasp), "lateral_offset_m": lateral,
-            "translation_error_mm": te.map(|v| v * 1e3), "orientation_error_deg": re.map(f64::to_degrees)});
+        let found = LocalizeRecord {
+            confidence: Some(c.confidence),
+            width_m: Some(c.width),
+            height_m: Some(c.height),
+            grasp_base: Some(pose_record(&t_base_grasp)),
+            lateral_offset_m: Some(lateral),
+            translation_error_mm: te.map(|v| v * 1e3),
+            orientation_error_deg: re.map(f64::to_degrees),
+            ..Default::default()
+        };
         if c.confidence < self.cfg.min_confidence {
-            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "low_confidence", "confidence": c.confidence}), ev);
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationLowConfidence),
+                confidence: Some(c.confidence),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "localize",
+                Step::Localize,
                 Reason::LocalizationLowConfidence,
                 format!("confidence {:.2}", c.confidence),
             );
         }
-        if (c.width - size[0]).abs() > 0.03
-            || (c.height - size[2]).abs() > 0.04
+        if (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
+            || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
             || lateral.abs() > rack.location_width / 2.0
         {
-            let _ = self.record("step", json!({"step": "localize", "ok": false, "reason": "implausible", "width_m": c.width, "height_m": c.height, "lateral_offset_m": lateral}), ev);
-            return fail("localize", Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationImplausible),
+                width_m: Some(c.width),
+                height_m: Some(c.height),
+                lateral_offset_m: Some(lateral),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(Step::Localize, Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
         }
-        self.record("step", payload, ev).map_err(|e| Failure {
-            step: "journal",
-            reason: Reason::LocalizationFailed,
-            detail: e,
-        })?;
+        let detail = StepDetail::Localize(found);
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok((t_base_grasp, te.unwrap_or(f64::NAN), re.unwrap_or(f64::NAN)))
     }
 
     /// Picks the container at `t_base_grasp` (base frame at the time of localization; the base has not moved since).
-    fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, Failure> {
+    fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, StepError> {
         let grasp = hand_at_grasp(t_base_grasp);
         let back = |d: f64| grasp * Pose::translation(-d, 0.0, 0.0);
+        let b = &self.cfg.behaviour;
+        let (pregrasp, lift, retract) = (b.pregrasp_back_m, b.lift_m, b.retract_m);
+        let min_force = b.min_grip_ratio * self.cfg.grasp_force;
         self.robot.open_gripper();
-        self.move_hand(back(0.12))?;
+        self.move_hand(back(pregrasp))?;
         self.move_hand(grasp)?;
         let g = self.robot.close_gripper(self.cfg.grasp_force);
         if !g.holding {
             self.robot.open_gripper();
-            self.move_hand(back(0.12))?;
-            let _ = self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_missed", "force_n": g.force}),
-                vec![],
-            );
-            return fail("pick", Reason::GraspMissed, "the jaws closed on nothing");
-        }
-        if g.force < 0.8 * self.cfg.grasp_force {
-            self.robot.open_gripper();
-            self.move_hand(back(0.12))?;
-            let _ = self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_weak", "force_n": g.force}),
-                vec![],
-            );
+            self.move_hand(back(pregrasp))?;
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspMissed),
+                force_n: Some(g.force),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
             return fail(
-                "pick",
+                Step::Pick,
+                Reason::GraspMissed,
+                "the jaws closed on nothing",
+            );
+        }
+        if g.force < min_force {
+            self.robot.open_gripper();
+            self.move_hand(back(pregrasp))?;
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspWeak),
+                force_n: Some(g.force),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
+            return fail(
+                Step::Pick,
                 Reason::GraspWeak,
                 format!(
                     "grip force {:.0} N of {:.0} N",
@@ -1030,42 +1371,45 @@ impl<'a> Mission<'a> {
                 ),
             );
         }
-        let lifted = Pose::translation(0.0, 0.0, 0.04) * grasp;
+        let lifted = Pose::translation(0.0, 0.0, lift) * grasp;
         self.move_hand(lifted)?;
         if !self.robot.gripper().holding {
             self.robot.open_gripper();
-            self.move_hand(Pose::translation(0.0, 0.0, 0.04) * back(0.12))?;
-            let _ = self.record(
-                "step",
-                json!({"step": "pick", "ok": false, "reason": "grasp_slipped"}),
-                vec![],
-            );
+            self.move_hand(Pose::translation(0.0, 0.0, lift) * back(pregrasp))?;
+            let detail = StepDetail::Pick(PickRecord {
+                reason: Some(Reason::GraspSlipped),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
             return fail(
-                "pick",
+                Step::Pick,
                 Reason::GraspSlipped,
                 "the container slipped out on the lift",
             );
         }
-        self.move_hand(lifted * Pose::translation(-0.3, 0.0, 0.0))?;
-        self.move_hand(level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x()))?;
+        self.move_hand(lifted * Pose::translation(-retract, 0.0, 0.0))?;
+        self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(
-                "pick",
+                Step::Pick,
                 Reason::GraspSlipped,
                 "the container slipped out while retracting",
             );
         }
-        let _ = self.record(
-            "step",
-            json!({"step": "pick", "ok": true, "force_n": g.force, "opening_m": g.opening}),
-            vec![],
-        );
+        let detail = StepDetail::Pick(PickRecord {
+            force_n: Some(g.force),
+            opening_m: Some(g.opening),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), vec![])?;
         Ok(g.force)
     }
 
-    /// Places the held container on the trolley slot, verified from the hand depth camera.
-    fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), Failure> {
-        let t = self.site.trolley.clone();
+    /// Navigates to the trolley marker, then closer for the reach,
+    /// re-measuring the trolley frame there.
+    fn approach_trolley(&mut self) -> Result<MarkerFix, StepError> {
+        let t = &self.site.trolley;
+        let (marker_id, marker_size) = (t.marker_id, t.marker_size);
         let prior = {
             let [x, y, yaw] = t.pose;
             MarkerFix {
@@ -1074,57 +1418,52 @@ impl<'a> Mission<'a> {
             }
         };
         let fix = self.navigate_to_marker(
-            "navigate_trolley",
-            t.marker_id,
-            t.marker_size,
+            Step::NavigateTrolley,
+            marker_id,
+            marker_size,
             prior,
             self.cfg.standoff,
         )?;
-        // Closer for the reach, re-measuring the trolley frame there.
-        let g = fix.pos + fix.normal * 0.66;
+        let g = fix.pos + fix.normal * self.cfg.behaviour.trolley_reach_m;
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
-        let fix = match self.observe(
-            &[CameraId::FrontLeft, CameraId::FrontRight],
-            t.marker_id,
-            t.marker_size,
-            Some(fix.normal),
-        ) {
-            Some((tm, amb, _)) => {
-                let mut f = Self::fix_from(&tm);
-                if amb > 0.5 {
-                    f.normal = fix.normal;
+        Ok(
+            match self.observe(
+                &[CameraId::FrontLeft, CameraId::FrontRight],
+                marker_id,
+                marker_size,
+                Some(fix.normal),
+            ) {
+                Some((tm, amb, _)) => {
+                    let mut f = Self::fix_from(&tm);
+                    if amb > self.cfg.behaviour.ambiguity_limit {
+                        f.normal = fix.normal;
+                    }
+                    f
                 }
-                f
-            }
-            None => fix,
-        };
-        if !self.robot.gripper().holding {
-            return fail(
-                "place",
-                Reason::ContainerLost,
-                "nothing in the gripper at the trolley",
-            );
-        }
+                None => fix,
+            },
+        )
+    }
+
+    /// The centre of a slot's floor on the trolley top (odometry frame).
+    fn slot_point(&self, fix: &MarkerFix, slot: [usize; 2]) -> Vec3 {
+        let t = &self.site.trolley;
         let into = -fix.normal;
         let origin = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
         let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
         let [sx, sy] = t.slots[k];
-        let p_slot = origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height);
-        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
-        let t_base_odom = self.t_odom_base().inverse();
-        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
-        let fwd_base = t_base_odom.rotation * into;
-        self.move_hand(level_hand(
-            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
-            fwd_base,
-        ))?;
-        self.move_hand(level_hand(to_base(lip), fwd_base))?;
-        self.robot.open_gripper();
-        self.move_hand(level_hand(
-            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
-            fwd_base,
-        ))?;
-        // Verify from above: the slot must show a container-high surface.
+        origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height)
+    }
+
+    /// Looks at the slot from above with the hand depth camera: the number of
+    /// depth points on a container-high surface over the slot, and the frame.
+    fn look_at_slot(
+        &mut self,
+        fix: &MarkerFix,
+        p_slot: Vec3,
+        size: [f64; 3],
+    ) -> Result<(usize, kitpick_cloud::PointCloud), StepError> {
+        let into = -fix.normal;
         let cam = p_slot - into * 0.35 + Vec3::new(0.0, 0.0, size[2] + 0.35);
         let target = p_slot + Vec3::new(0.0, 0.0, size[2] / 2.0);
         let hand = self.hand_for_camera(cam, target - cam)?;
@@ -1133,7 +1472,7 @@ impl<'a> Mission<'a> {
             Ok(Frame::Depth(d)) => d,
             _ => {
                 return fail(
-                    "place",
+                    Step::Place,
                     Reason::PlaceNotVerified,
                     "no hand depth frame to verify",
                 )
@@ -1156,27 +1495,99 @@ impl<'a> Mission<'a> {
                 inside += 1;
             }
         }
-        let ok = inside >= 150;
-        let ev = self.evidence_pcd(&d.cloud, "place_verification_depth");
+        Ok((inside, d.cloud))
+    }
+
+    /// Places the held container on the trolley slot, verified from the hand depth camera.
+    fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), StepError> {
+        let fix = self.approach_trolley()?;
+        if !self.robot.gripper().holding {
+            return fail(
+                Step::Place,
+                Reason::ContainerLost,
+                "nothing in the gripper at the trolley",
+            );
+        }
+        let into = -fix.normal;
+        let p_slot = self.slot_point(&fix, slot);
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let t_base_odom = self.t_odom_base().inverse();
+        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
+        let fwd_base = t_base_odom.rotation * into;
+        self.move_hand(level_hand(
+            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
+            fwd_base,
+        ))?;
+        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        self.robot.open_gripper();
+        self.move_hand(level_hand(
+            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
+            fwd_base,
+        ))?;
+        // Verify from above: the slot must show a container-high surface.
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ok = inside >= self.cfg.behaviour.place_min_points;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         if !ok {
-            let _ = self.record("step", json!({"step": "place", "ok": false, "reason": "place_not_verified", "points_in_slot": inside}), ev);
+            let detail = StepDetail::Place(PlaceRecord {
+                reason: Some(Reason::PlaceNotVerified),
+                points_in_slot: inside,
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
-                "place",
+                Step::Place,
                 Reason::PlaceNotVerified,
                 format!("{inside} depth points on the slot"),
             );
         }
-        self.record("step", json!({"step": "place", "ok": true, "slot": slot, "trolley_marker_id": t.marker_id, "points_in_slot": inside}), ev).map_err(|e| Failure { step: "journal", reason: Reason::PlaceNotVerified, detail: e })?;
+        let marker_id = self.site.trolley.marker_id;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
+        Ok(())
+    }
+
+    /// After a restart with the line picked but the gripper empty, the place
+    /// may have happened without its record: looks at the slot and, when the
+    /// container stands there, journals the place as recovered.
+    fn recover_place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), StepError> {
+        self.say("  → gripper empty after the restart: look at the trolley slot");
+        let fix = self.approach_trolley()?;
+        let p_slot = self.slot_point(&fix, slot);
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
+        self.move_hand(stow_pose())?;
+        if inside < self.cfg.behaviour.place_min_points {
+            return fail(Step::Place,
+                Reason::ContainerLost,
+                format!("neither in the gripper nor on its slot after the restart ({inside} depth points on the slot)"),
+            );
+        }
+        let marker_id = self.site.trolley.marker_id;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            recovered: true,
+            how: Some("found on its slot by the hand depth camera after a restart".into()),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok(())
     }
 
     /// Objective 1: stow the hand and navigate to the rack's marker.
-    fn reach_rack(&mut self, rack: &SiteRack) -> Result<MarkerFix, Failure> {
+    fn reach_rack(&mut self, rack: &SiteRack) -> Result<MarkerFix, StepError> {
         self.move_hand(stow_pose())?;
         let prior = self.rack_prior(rack);
         self.navigate_to_marker(
-            "navigate_rack",
+            Step::NavigateRack,
             rack.marker_id,
             rack.marker_size,
             prior,
@@ -1193,7 +1604,7 @@ impl<'a> Mission<'a> {
         rack_fix: &MarkerFix,
         line: &OrderLine,
         size: [f64; 3],
-    ) -> Result<(Pose, f64, f64), Failure> {
+    ) -> Result<(Pose, f64, f64), StepError> {
         let g = rack_fix.pos + rack_fix.normal * self.cfg.standoff;
         self.drive_to([g.x, g.y, Self::facing(rack_fix)], 0.01, 0.3)?;
         let loc_fix = self.align_location(rack, rack_fix, line.row, line.column)?;
@@ -1202,45 +1613,102 @@ impl<'a> Mission<'a> {
     }
 
     /// Runs `f` up to `attempts` times; failures are journaled and collected.
+    /// A storage failure ends the attempts at once (nothing more may move).
     fn attempt<T>(
         &mut self,
         out: &mut LineOutcome,
-        mut f: impl FnMut(&mut Self) -> Result<T, Failure>,
-    ) -> Result<T, Failure> {
+        mut f: impl FnMut(&mut Self) -> Result<T, StepError>,
+    ) -> Result<T, StepError> {
         let mut last = None;
         for k in 0..self.cfg.attempts {
             self.attempt_no = k;
             let r = f(self);
             self.attempt_no = 0;
-            match r {
+            let e = match r {
                 Ok(v) => return Ok(v),
-                Err(e) => {
-                    self.say(&format!(
-                        "  ✗ {} failed: {} ({})",
-                        e.step,
-                        e.reason.code(),
-                        e.detail
-                    ));
-                    let _ = self.record("step_failed", json!({"step": e.step, "reason": e.reason.code(), "detail": e.detail, "attempt": k + 1}), vec![]);
-                    out.failures.push((e.step.to_string(), e.reason.code()));
-                    if k + 1 < self.cfg.attempts {
-                        out.retries += 1;
-                        // Back to a known state before the retry: hand stowed unless holding.
-                        if !self.robot.gripper().holding {
-                            let _ = self.move_hand(stow_pose());
-                        }
-                    }
-                    last = Some(e);
-                    if matches!(last.as_ref().map(|e| e.reason), Some(Reason::SafetyTimeout)) {
-                        break;
+                Err(e @ (StepError::Storage(_) | StepError::Interrupted)) => return Err(e),
+                Err(StepError::Failed(e)) => e,
+            };
+            self.say(&format!(
+                "  ✗ {} failed: {} ({})",
+                e.step,
+                e.reason.code(),
+                e.detail
+            ));
+            self.record(
+                Event::StepFailed {
+                    step: e.step,
+                    reason: e.reason,
+                    detail: e.detail.clone(),
+                    attempt: k + 1,
+                },
+                vec![],
+            )?;
+            out.failures.push((e.step, e.reason));
+            if k + 1 < self.cfg.attempts {
+                out.retries += 1;
+                // Back to a known state before the retry: hand stowed unless holding.
+                if !self.robot.gripper().holding {
+                    match self.move_hand(stow_pose()) {
+                        Err(e) if e.halts() => return Err(e),
+                        _ => {}
                     }
                 }
             }
+            let timed_out = e.reason == Reason::SafetyTimeout;
+            last = Some(e);
+            if timed_out {
+                break;
+            }
         }
-        Err(last.expect("at least one attempt"))
+        Err(StepError::Failed(last.expect("at least one attempt")))
     }
 
-    fn run_line(&mut self, n: u32, line: &OrderLine, progress: LineProgress) -> LineOutcome {
+    /// After a restart, what the robot itself shows about the line, for the
+    /// records a storage failure may have kept from the journal: a container
+    /// in the gripper of a line not yet picked was picked (its `pick` record
+    /// was lost); an empty gripper on a picked line may mean the container
+    /// is already on its slot (its `place` record was lost), so the slot is
+    /// looked at. Either is journaled as recovered.
+    fn reobserve(
+        &mut self,
+        line: &OrderLine,
+        progress: LineProgress,
+        size: [f64; 3],
+        out: &mut LineOutcome,
+    ) -> Result<LineProgress, StepError> {
+        let g = self.robot.gripper();
+        match progress {
+            LineProgress::NotStarted if g.holding => {
+                self.say("  → container in the gripper after the restart: picked before");
+                let detail = StepDetail::Pick(PickRecord {
+                    force_n: Some(g.force),
+                    opening_m: Some(g.opening),
+                    recovered: true,
+                    how: Some("held in the gripper after a restart (gripper holding)".into()),
+                    ..Default::default()
+                });
+                self.record(Event::Step(StepRecord { ok: true, detail }), vec![])?;
+                out.grasp_force = Some(g.force);
+                // The hand may have stopped anywhere between grasp and carry: into the carry pose first.
+                self.attempt(out, |m| m.move_hand(carry_pose()))?;
+                Ok(LineProgress::Picked)
+            }
+            LineProgress::Picked if !g.holding => {
+                self.attempt(out, |m| m.recover_place(line.slot, size))?;
+                Ok(LineProgress::Placed)
+            }
+            p => Ok(p),
+        }
+    }
+
+    fn run_line(
+        &mut self,
+        n: u32,
+        line: &OrderLine,
+        progress: LineProgress,
+        resuming: bool,
+    ) -> Result<LineOutcome, MissionError> {
         let t0 = self.robot.now();
         let stops0 = self.safety_stops;
         self.line = Some(n);
@@ -1250,13 +1718,27 @@ impl<'a> Mission<'a> {
         let rack = site.rack(&line.rack).expect("order validated");
         let size = expected_size(site, line);
         self.carrying = Some(size);
-        let result: Result<(), Failure> = (|| {
+        let result: Result<(), StepError> = (|| {
+            let progress = if resuming {
+                self.reobserve(line, progress, size, &mut out)?
+            } else {
+                progress
+            };
             if progress == LineProgress::NotStarted {
                 self.say(&format!(
                     "line {n}: {} from rack {} row {} column {} → slot {:?}",
                     line.container, line.rack, line.row, line.column, line.slot
                 ));
-                let _ = self.record("line_started", json!({"container": line.container, "rack": line.rack, "row": line.row, "column": line.column, "slot": line.slot}), vec![]);
+                self.record(
+                    Event::LineStarted {
+                        container: line.container.clone(),
+                        rack: line.rack.clone(),
+                        row: line.row,
+                        column: line.column,
+                        slot: line.slot,
+                    },
+                    vec![],
+                )?;
                 let rack_fix = self.attempt(&mut out, |m| {
                     m.say("  → navigate to rack");
                     m.reach_rack(rack)
@@ -1274,7 +1756,7 @@ impl<'a> Mission<'a> {
             if progress != LineProgress::Placed {
                 if !self.robot.gripper().holding {
                     return fail(
-                        "place",
+                        Step::Place,
                         Reason::ContainerLost,
                         "the container is not in the gripper (restart after the pick)",
                     );
@@ -1283,7 +1765,7 @@ impl<'a> Mission<'a> {
                     m.say("  → navigate to the trolley and place");
                     if !m.robot.gripper().holding {
                         return fail(
-                            "place",
+                            Step::Place,
                             Reason::ContainerLost,
                             "the container fell out of the gripper",
                         );
@@ -1295,14 +1777,21 @@ impl<'a> Mission<'a> {
         })();
         match result {
             Ok(()) => out.ok = true,
-            Err(e) => {
-                out.failed_step = Some(e.step.to_string());
-                out.reason = Some(e.reason.code());
+            // Stopped where it stands, a held container kept: nothing more is done unrecorded.
+            Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+            Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+            Err(StepError::Failed(e)) => {
+                out.failed_step = Some(e.step);
+                out.reason = Some(e.reason);
                 // Never drive on with a container hanging in the gripper.
                 if self.robot.gripper().holding {
                     self.robot.open_gripper();
                 }
-                let _ = self.move_hand(stow_pose());
+                match self.move_hand(stow_pose()) {
+                    Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+                    Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+                    Err(StepError::Failed(_)) | Ok(()) => {}
+                }
             }
         }
         out.safety_stops = self.safety_stops - stops0;
@@ -1311,15 +1800,11 @@ impl<'a> Mission<'a> {
         self.say(&format!(
             "line {n}: {} {}",
             if out.ok { "✓ placed" } else { "✗ failed" },
-            out.reason.clone().unwrap_or_default()
+            out.reason.map(Reason::code).unwrap_or_default()
         ));
-        let _ = self.record(
-            "line_outcome",
-            serde_json::to_value(&out).unwrap_or(Value::Null),
-            vec![],
-        );
+        self.record(Event::LineOutcome(Box::new(out.clone())), vec![])?;
         self.line = None;
-        out
+        Ok(out)
     }
 
     /// The study's Table I protocol for one approach: navigate to the rack,
@@ -1332,15 +1817,15 @@ impl<'a> Mission<'a> {
         order_id: &str,
         n: u32,
         line: &OrderLine,
-    ) -> Result<(f64, f64, u32), Failure> {
+    ) -> Result<(f64, f64, u32), StepError> {
         self.order_id = order_id.to_string();
         self.line = Some(n);
         let site = self.site;
-        let rack = site.rack(&line.rack).ok_or(Failure {
-            step: "order",
+        let rack = site.rack(&line.rack).ok_or(StepError::Failed(Failure {
+            step: Step::Order,
             reason: Reason::MarkerNotFound,
             detail: format!("unknown rack {}", line.rack),
-        })?;
+        }))?;
         let size = expected_size(site, line);
         let mut out = LineOutcome::new(n, &line.container);
         let rack_fix = self.attempt(&mut out, |m| m.reach_rack(rack))?;
@@ -1352,41 +1837,59 @@ impl<'a> Mission<'a> {
     }
 
     /// Runs the order (validated first). With `progress` from a journal, lines
-    /// already done are skipped and a picked or placed line continues.
+    /// already done are skipped and a picked or placed line continues, after
+    /// re-observing the gripper (and the slot) for records a storage failure
+    /// kept from the journal.
+    ///
+    /// A record or evidence file that cannot be written stops the robot at
+    /// once and ends the run with [`MissionError::Storage`].
     pub fn run(
         &mut self,
         order: &Order,
         journal_records: Option<&[kitpick_journal::Record]>,
-    ) -> Result<KitOutcome, String> {
-        let resume_map = journal_records.map(progress_from_journal);
-        let resume = resume_map.as_ref();
-        order.validate(self.site).map_err(|e| e.join("; "))?;
+    ) -> Result<KitOutcome, MissionError> {
+        let resume = journal_records.map(OrderProgress::from_records);
+        let resume = resume.as_ref();
+        order
+            .validate(self.site)
+            .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
         if resume.is_none() {
-            self.record("order_received", json!({"order": order, "robot": self.robot.id(), "safety_detector": self.safety.detector_name(), "protective_distance_m": self.safety.config.protective_distance}), vec![])?;
+            // The key the records are signed with, so a reader knows which public key to ask the robot's owner for.
+            let signing_key = self
+                .journal
+                .as_deref()
+                .and_then(Journal::public_key)
+                .map(|k| SigningKeyRecord {
+                    algorithm: "ed25519".into(),
+                    public_key: k.hex(),
+                    fingerprint: k.fingerprint(),
+                });
+            let received = OrderReceived {
+                order: order.clone(),
+                robot: self.robot.id(),
+                safety_detector: self.safety.detector_name().to_string(),
+                protective_distance_m: self.safety.config.protective_distance,
+                signing_key,
+                mission_config: Some(self.cfg.clone()),
+            };
+            self.record(Event::OrderReceived(Box::new(received)), vec![])?;
         } else {
-            self.record("order_resumed", json!({"robot_time_s": self.robot.now(), "gripper_holding": self.robot.gripper().holding}), vec![])?;
+            let gripper_holding = self.robot.gripper().holding;
+            self.record(Event::OrderResumed { gripper_holding }, vec![])?;
         }
         let mut lines = Vec::new();
         for (i, l) in order.lines.iter().enumerate() {
             let n = i as u32 + 1;
-            let p = resume
-                .and_then(|m| m.get(&n).copied())
-                .unwrap_or(LineProgress::NotStarted);
+            let p = resume.map_or(LineProgress::NotStarted, |m| m.line(n));
             if p == LineProgress::Done {
                 // Done before the restart: its outcome is in the journal.
-                let prev = journal_records
-                    .into_iter()
-                    .flatten()
-                    .rev()
-                    .find(|r| r.kind == "line_outcome" && r.line == Some(n))
-                    .and_then(|r| serde_json::from_value::<LineOutcome>(r.payload.clone()).ok());
-                if let Some(o) = prev {
-                    lines.push(o);
+                if let Some(o) = resume.and_then(|m| m.outcome(n)) {
+                    lines.push(o.clone());
                 }
                 continue;
             }
-            let out = self.run_line(n, l, p);
+            let out = self.run_line(n, l, p, resume.is_some())?;
             let failed = !out.ok;
             lines.push(out);
             if failed && self.cfg.on_failure == OnFailure::Stop {
@@ -1401,9 +1904,21 @@ impl<'a> Mission<'a> {
             end_time_s: self.robot.now(),
             lines,
         };
-        self.record("order_finished", json!({"lines_run": kit.lines.len(), "lines_ok": kit.lines.iter().filter(|l| l.ok).count(), "safety_stops": kit.safety_stops}), vec![])?;
+        self.record(
+            Event::OrderFinished {
+                lines_run: kit.lines.len(),
+                lines_ok: kit.lines.iter().filter(|l| l.ok).count(),
+                safety_stops: kit.safety_stops,
+            },
+            vec![],
+        )?;
         Ok(kit)
     }
+}
+
+/// The hand level in front of the body, holding a container for the drive (base frame).
+fn carry_pose() -> Pose {
+    level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x())
 }
 
 /// The hand folded over the body (base frame).
@@ -1412,8 +1927,11 @@ fn stow_pose() -> Pose {
 }
 
 /// A pose as the journal writes it.
-fn pose_json(p: &Pose) -> Value {
+fn pose_record(p: &Pose) -> PoseRecord {
     let t = p.translation.vector;
     let q = p.rotation.coords;
-    json!({"position": [t.x, t.y, t.z], "orientation_xyzw": [q.x, q.y, q.z, q.w]})
+    PoseRecord {
+        position: [t.x, t.y, t.z],
+        orientation_xyzw: [q.x, q.y, q.z, q.w],
+    }
 }
