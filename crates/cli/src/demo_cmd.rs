@@ -63,6 +63,18 @@ pub struct DemoArgs {
     /// After a line failed (after its retry): go on with the next line, or stop the order.
     #[arg(long, value_enum, value_name = "WHAT", default_value = "continue")]
     pub on_failure: OnFailureArg,
+    /// The robot: `sim` (the built-in simulator, the default) or a Spot,
+    /// spot://HOST[:PORT] (then --site, --order and --ca are needed).
+    #[arg(long, value_name = "ROBOT", default_value = "sim")]
+    pub robot: String,
+    /// Site file (TOML) for a robot without a simulated world; `kitpick sim
+    /// scenario --site-of SCENARIO` writes the one a scenario implies.
+    #[arg(long, value_name = "FILE")]
+    pub site: Option<PathBuf>,
+    /// How to log in to a Spot.
+    #[cfg(feature = "spot")]
+    #[command(flatten)]
+    pub spot: crate::robot_cmd::SpotArgs,
 }
 
 /// `--on-failure`: what the mission does after a line failed.
@@ -385,7 +397,7 @@ fn storage_faults(faults: &[String]) -> Result<(StorageFault, Vec<String>), CliE
 
 /// `kitpick run`: as `demo`, with the scenario and the order required.
 pub fn run_given(a: DemoArgs) -> Result<ExitCode, CliError> {
-    if a.scenario.is_none() || a.order.is_none() {
+    if a.robot == "sim" && (a.scenario.is_none() || a.order.is_none()) {
         return Err(CliError::BadInput(
             "--scenario FILE and --order FILE are required (kitpick demo runs the defaults)".into(),
         ));
@@ -395,6 +407,23 @@ pub fn run_given(a: DemoArgs) -> Result<ExitCode, CliError> {
 
 /// `kitpick demo` / `kitpick run`.
 pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
+    if a.robot != "sim" {
+        #[cfg(feature = "spot")]
+        {
+            let url = a.robot.clone();
+            return crate::spot_run::run(a, &url);
+        }
+        #[cfg(not(feature = "spot"))]
+        return Err(CliError::BadInput(format!(
+            "--robot {}: this kitpick was built without the `spot` feature",
+            a.robot
+        )));
+    }
+    if a.site.is_some() {
+        return Err(CliError::BadInput(
+            "--site is for a robot without a simulated world (--robot spot://…); the simulator takes --scenario".into(),
+        ));
+    }
     let scenario =
         crate::sim_cmd::load_scenario(a.scenario.as_deref()).map_err(CliError::BadInput)?;
     let order = match &a.order {
@@ -540,7 +569,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     report_and_exit(&a.out, &jpath, &order_id)
 }
 
-fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode, CliError> {
+pub fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode, CliError> {
     let records = kitpick_journal::read(jpath, Some(order_id))?;
     let mut by_line = std::collections::BTreeMap::new();
     let mut order_lines = None;

@@ -35,6 +35,9 @@ pub enum CliError {
     /// A file the command writes (report, renders) could not be written.
     #[error("{0}")]
     Output(String),
+    /// The robot refused (a login, the lease, the E-Stop, power) or could not be reached.
+    #[error("{0}")]
+    Robot(String),
 }
 
 impl CliError {
@@ -44,6 +47,7 @@ impl CliError {
             CliError::BadInput(_) | CliError::Key(_) => EXIT_BAD_INPUT,
             CliError::Storage(_) | CliError::Output(_) => EXIT_STORAGE,
             CliError::Interrupted => EXIT_INTERRUPTED,
+            CliError::Robot(_) => EXIT_REFUSED,
         }
     }
 }

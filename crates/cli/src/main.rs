@@ -11,8 +11,12 @@ mod locate_cmd;
 mod markers_cmd;
 mod report;
 #[cfg(feature = "spot")]
+mod robot_cmd;
+#[cfg(feature = "spot")]
 mod serve_cmd;
 mod sim_cmd;
+#[cfg(feature = "spot")]
+mod spot_run;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -71,6 +75,9 @@ enum Command {
     /// Reproduce the study's experiments in the simulator: `localization`
     /// (Table I) and `kitting` (Table II).
     Eval(eval_cmd::EvalArgs),
+    /// A real robot: `robot check spot://HOST` reads what it offers (moves nothing).
+    #[cfg(feature = "spot")]
+    Robot(robot_cmd::RobotArgs),
 }
 
 fn main() -> ExitCode {
@@ -93,6 +100,8 @@ fn main() -> ExitCode {
         Command::Run(args) => ("run", demo_cmd::run_given(args)),
         Command::Journal(args) => ("journal", journal_cmd::run(args)),
         Command::Eval(args) => ("eval", eval_cmd::run(args)),
+        #[cfg(feature = "spot")]
+        Command::Robot(args) => ("robot", robot_cmd::run(args)),
     };
     error::exit(name, result)
 }

@@ -59,6 +59,10 @@ struct ScenarioArgs {
     /// Check a scenario file and print what it describes.
     #[arg(long, value_name = "FILE")]
     check: Option<PathBuf>,
+    /// Print the site file (TOML) a scenario implies ("default" for the
+    /// built-in one): what `kitpick run --robot spot://… --site FILE` reads.
+    #[arg(long, value_name = "SCENARIO")]
+    site_of: Option<PathBuf>,
 }
 
 /// Reads and validates a scenario file, or the default; errors name the file and line.
@@ -145,8 +149,22 @@ fn scenario(a: ScenarioArgs) -> ExitCode {
         print!("{}", kitpick_sim::DEFAULT_SCENARIO);
         return ExitCode::SUCCESS;
     }
+    if let Some(p) = a.site_of {
+        let path = (p.as_os_str() != "default").then_some(p.as_path());
+        return match load_scenario(path) {
+            Ok(s) => {
+                let site = crate::demo_cmd::site_from_world(&kitpick_sim::World::new(&s, 0));
+                print!("{}", site.to_toml());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("kitpick sim scenario: {e}");
+                ExitCode::from(2)
+            }
+        };
+    }
     let Some(path) = a.check else {
-        eprintln!("kitpick sim scenario: give --print-default or --check FILE");
+        eprintln!("kitpick sim scenario: give --print-default, --check FILE or --site-of SCENARIO");
         return ExitCode::from(2);
     };
     match load_scenario(Some(&path)) {

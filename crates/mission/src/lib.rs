@@ -8,6 +8,7 @@ pub mod mission;
 pub mod order;
 pub mod plan;
 pub mod site;
+pub mod site_file;
 
 pub use event::{Event, Step, StepDetail, StepRecord, TimedEvent};
 pub use mission::{
@@ -16,3 +17,4 @@ pub use mission::{
 };
 pub use order::{Order, OrderLine};
 pub use site::SiteMap;
+pub use site_file::SiteError;

@@ -137,8 +137,25 @@ impl LeaseState {
         Status::Ok
     }
 
-    /// Checks a lease sent with a command (or a retain) and records its use.
+    /// Checks a lease sent with a command and records its use.
     pub fn check(&mut self, lease: Option<&api::Lease>, now: Instant) -> api::LeaseUseResult {
+        self.check_use(lease, now, true)
+    }
+
+    /// Checks a retained lease: the holder's current sub-lease, which may
+    /// be older than a command it sent at the same time (the SDK's keep-alive
+    /// retains the wallet's lease while commands advance it), so only the
+    /// holder's root lease is checked.
+    pub fn retain(&mut self, lease: Option<&api::Lease>, now: Instant) -> api::LeaseUseResult {
+        self.check_use(lease, now, false)
+    }
+
+    fn check_use(
+        &mut self,
+        lease: Option<&api::Lease>,
+        now: Instant,
+        replay: bool,
+    ) -> api::LeaseUseResult {
         let mut r = api::LeaseUseResult {
             attempted_lease: lease.cloned(),
             latest_known_lease: self.active(),
@@ -153,9 +170,11 @@ impl LeaseState {
             Some(l) if l.sequence[0] > self.root => UseStatus::InvalidLease,
             Some(_) if self.owner.is_none() => UseStatus::Revoked,
             // A sub-lease older than one already used (a replayed command).
-            Some(l) if l.sequence < self.latest => UseStatus::Older,
+            Some(l) if replay && l.sequence < self.latest => UseStatus::Older,
             Some(l) => {
-                self.latest = l.sequence.clone();
+                if l.sequence > self.latest {
+                    self.latest = l.sequence.clone();
+                }
                 self.last_use = now;
                 UseStatus::Ok
             }
@@ -221,6 +240,11 @@ mod tests {
             UseStatus::Older as i32
         );
         assert_eq!(s.check(None, t0).status, UseStatus::InvalidLease as i32);
+        // A retain of the holder's sub-lease racing a newer command is fine.
+        assert_eq!(
+            s.retain(Some(&sub(&lease, &[1, 1])), t0).status,
+            UseStatus::Ok as i32
+        );
         let mut wrong = sub(&lease, &[1, 3]);
         wrong.epoch = "other".into();
         assert_eq!(

@@ -795,7 +795,7 @@ impl api::lease_service_server::LeaseService for Spot {
             .shared
             .model()
             .lease
-            .check(r.lease.as_ref(), Instant::now());
+            .retain(r.lease.as_ref(), Instant::now());
         Ok(Response::new(api::RetainLeaseResponse {
             header: Some(header),
             lease_use_result: Some(result),
