@@ -60,9 +60,15 @@ pub struct DemoArgs {
     /// ~/.config/kitpick/robot.key.
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
-    /// After a line failed (after its retry): go on with the next line, or stop the order.
-    #[arg(long, value_enum, value_name = "WHAT", default_value = "continue")]
-    pub on_failure: OnFailureArg,
+    /// After a line failed (after its retry): go on with the next line, or
+    /// stop the order [default: continue, or the mission config's].
+    #[arg(long, value_enum, value_name = "WHAT")]
+    pub on_failure: Option<OnFailureArg>,
+    /// Mission settings (TOML: the fields of `order_received`'s
+    /// `mission_config`, e.g. `attempts = 2` and `[behaviour]`
+    /// `navigation_timeout_s = 90.0`; every field defaulted).
+    #[arg(long, value_name = "FILE")]
+    pub mission_config: Option<PathBuf>,
 }
 
 /// `--on-failure`: what the mission does after a line failed.
@@ -413,6 +419,15 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         )));
     }
     let (storage_fault, sim_faults) = storage_faults(&a.fault)?;
+    let mission_config = match &a.mission_config {
+        None => MissionConfig::default(),
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|e| e.to_string())
+            .and_then(|t| toml::from_str::<MissionConfig>(&t).map_err(|e| e.to_string()))
+            .map_err(|e| {
+                CliError::BadInput(format!("{}: {}", p.display(), e.replace('\n', " ")))
+            })?,
+    };
     // Validate before anything moves or is written.
     let site = site_from_world(&World::new(&scenario, a.seed));
     let order_id = order
@@ -490,14 +505,16 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             bar.inc(1);
         }
     };
-    let cfg = MissionConfig {
-        evidence: !a.no_evidence,
-        on_failure: match a.on_failure {
+    let mut cfg = mission_config;
+    if a.no_evidence {
+        cfg.evidence = false;
+    }
+    if let Some(f) = a.on_failure {
+        cfg.on_failure = match f {
             OnFailureArg::Continue => OnFailure::Continue,
             OnFailureArg::Stop => OnFailure::Stop,
-        },
-        ..MissionConfig::default()
-    };
+        };
+    }
     let safety = SafetyConfig {
         protective_distance: a.protective_distance,
         ..SafetyConfig::default()

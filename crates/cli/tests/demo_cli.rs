@@ -425,6 +425,53 @@ fn records_cut_off_the_end_fail_verification_against_the_reported_head() {
     assert!(String::from_utf8_lossy(&v.stdout).contains("order K-1 has no order_finished record"));
 }
 
+/// `--mission-config`: the settings are used and written into `order_received`; a bad file is refused.
+#[test]
+fn a_mission_config_file_sets_the_run_and_is_journaled() {
+    let cfg = tmp("mission.toml");
+    std::fs::write(
+        &cfg,
+        "attempts = 1\non_failure = \"stop\"\n[behaviour]\nnavigation_timeout_s = 120.0\n",
+    )
+    .unwrap();
+    let out = tmp("mission-config");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = kitpick(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--no-evidence",
+        "--fault",
+        "localization",
+        "--mission-config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", common::stderr(&o));
+    let recs = records(&out.join("journal.sqlite"));
+    let c = &recs[0]["payload"]["mission_config"];
+    assert_eq!(
+        (c["attempts"].as_u64(), c["on_failure"].as_str()),
+        (Some(1), Some("stop"))
+    );
+    assert_eq!(c["behaviour"]["navigation_timeout_s"], 120.0);
+    assert_eq!(
+        c["behaviour"]["approach_distance_m"], 2.2,
+        "the rest defaulted"
+    );
+    // One attempt only: the broken frame fails the line, and the order stops there.
+    assert_eq!(count(&recs, |r| r["kind"] == "line_outcome"), 1);
+    std::fs::write(&cfg, "attempts = \"two\"\n").unwrap();
+    let o = kitpick(&[
+        "demo",
+        "--out",
+        tmp("mission-config-bad").to_str().unwrap(),
+        "--mission-config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, &["mission.toml", "attempts"]);
+}
+
 /// Ctrl-C during a run: the robot stops, the interruption is journaled,
 /// exit 130; `--resume` completes the kit with each line picked and placed once.
 #[cfg(unix)]

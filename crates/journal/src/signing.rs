@@ -86,17 +86,35 @@ impl RobotKey {
         }
         let mut seed = [0u8; 32];
         rand::RngCore::fill_bytes(&mut rand::rngs::OsRng, &mut seed);
+        // Written complete under a temporary name, then linked into place:
+        // a robot started twice at once ends up with one key, never half a file.
+        let nonce = rand::RngCore::next_u64(&mut rand::rngs::OsRng);
+        let tmp = path.with_extension(format!("tmp-{}-{nonce:x}", std::process::id()));
         let mut o = std::fs::OpenOptions::new();
-        o.write(true).create_new(true);
+        o.write(true).create(true).truncate(true);
         #[cfg(unix)]
         std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
-        let mut f = o.open(path).map_err(io("cannot create the key"))?;
-        std::io::Write::write_all(&mut f, &seed).map_err(io("cannot write the key"))?;
-        f.sync_all().map_err(io("cannot write the key"))?;
-        Ok(Self {
-            key: SigningKey::from_bytes(&seed),
-            path: path.to_path_buf(),
-        })
+        let write = || -> std::io::Result<()> {
+            let mut f = o.open(&tmp)?;
+            std::io::Write::write_all(&mut f, &seed)?;
+            f.sync_all()
+        };
+        write().map_err(io("cannot write the key"))?;
+        let linked = std::fs::hard_link(&tmp, path);
+        let _ = std::fs::remove_file(&tmp);
+        match linked {
+            Ok(()) => Ok(Self {
+                key: SigningKey::from_bytes(&seed),
+                path: path.to_path_buf(),
+            }),
+            // Someone else created it first: theirs is the key.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Self::load(path),
+            Err(e) => Err(KeyError::Io {
+                path: path.to_path_buf(),
+                what: "cannot create the key",
+                source: e,
+            }),
+        }
     }
 
     /// Reads the secret key at `path` (32 raw bytes).
@@ -237,5 +255,22 @@ mod tests {
         std::fs::write(&pubf, "not a key").unwrap();
         assert!(PublicKey::from_file(&pubf).is_err());
         assert_eq!(k.public().fingerprint().len(), 16);
+    }
+
+    #[test]
+    fn robots_started_at_once_end_up_with_one_key() {
+        let d = std::env::temp_dir().join(format!("kitpick-key-race-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let p = d.join("robot.key");
+        let keys: Vec<PublicKey> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8)
+                .map(|_| s.spawn(|| RobotKey::load_or_create(&p).unwrap().public()))
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert!(keys.iter().all(|k| *k == keys[0]), "one key for all");
+        assert_eq!(RobotKey::load(&p).unwrap().public(), keys[0]);
+        let left: Vec<_> = std::fs::read_dir(&d).unwrap().collect();
+        assert_eq!(left.len(), 1, "no temporary files left");
     }
 }
