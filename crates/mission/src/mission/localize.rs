@@ -1,0 +1,138 @@
+//! Behaviour: localize the container from the hand depth frame, checked for
+//! confidence, registered size and place.
+
+use super::*;
+
+/// What the site map says should be found at the location.
+#[derive(Clone, Copy)]
+pub(super) struct Expected<'s> {
+    /// The container's label.
+    pub(super) label: &'s str,
+    /// Its registered size (width, depth, height), metres.
+    pub(super) size: [f64; 3],
+    /// The rack it stands in.
+    pub(super) rack: &'s SiteRack,
+}
+
+/// A pose as the journal writes it.
+fn pose_record(p: &Pose) -> PoseRecord {
+    let t = p.translation.vector;
+    let q = p.rotation.coords;
+    PoseRecord {
+        position: [t.x, t.y, t.z],
+        orientation_xyzw: [q.x, q.y, q.z, q.w],
+    }
+}
+
+impl Mission<'_> {
+    /// Localizes the container from the hand depth frame at the localization viewpoint.
+    pub(super) fn localize(
+        &mut self,
+        loc_fix: &MarkerFix,
+        board: f64,
+        expected: &Expected,
+        attempt: u32,
+    ) -> Result<(Pose, f64, f64), StepError> {
+        let Expected { label, size, rack } = *expected;
+        // Camera at the expected container's mid-height (so the shelf front
+        // stays in view below it); a retry (attempt > 0) looks from a little farther back.
+        let retry = attempt > 0;
+        let back = if retry {
+            self.cfg.behaviour.localize_retry_back_m
+        } else {
+            0.0
+        };
+        let lift = (size[2] / 2.0 + 0.02).clamp(0.08, self.cfg.localize_lift + 0.02)
+            - if retry { 0.01 } else { 0.0 };
+        let cam = loc_fix.pos + loc_fix.normal * (self.cfg.hand_standoff + back);
+        let cam = Vec3::new(cam.x, cam.y, board + lift);
+        let hand = self.hand_for_camera(cam, -loc_fix.normal)?;
+        self.move_hand(hand)?;
+        let d: DepthFrame = match self.robot.capture(CameraId::Hand, Capture::Depth) {
+            Ok(Frame::Depth(d)) => d,
+            _ => {
+                return fail(
+                    Step::Localize,
+                    Reason::LocalizationFailed,
+                    "no hand depth frame",
+                )
+            }
+        };
+        let up = d.t_base_camera.rotation.inverse() * Vec3::z();
+        let loc = match locate(&d.cloud, up, &self.locate_cfg) {
+            Ok(l) => l,
+            Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
+        };
+        let mut ev = self.evidence_pcd(&d.cloud, "hand_depth")?;
+        if self.keeps_evidence() {
+            ev.extend(self.evidence_png(
+                &kitpick_perception::debug::render(&loc),
+                "localization_debug",
+            )?);
+        }
+        let Some(c) = loc.container else {
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationFailed),
+                detail: loc.reason.clone(),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(
+                Step::Localize,
+                Reason::LocalizationFailed,
+                loc.reason.unwrap_or_default(),
+            );
+        };
+        let t_base_grasp = d.t_base_camera * c.t_camera_grasp;
+        // Plausibility: size as registered, grasp point in front of this location.
+        let g_odom = self.t_odom_base() * t_base_grasp;
+        let lateral = (g_odom.translation.vector - loc_fix.pos).dot(&loc_fix.right());
+        let (te, re) = match self.robot.ground_truth_grasp(label) {
+            Some(truth) => (
+                Some(translation_error(&truth, &t_base_grasp)),
+                Some(orientation_error(&truth, &t_base_grasp)),
+            ),
+            None => (None, None),
+        };
+        let found = LocalizeRecord {
+            confidence: Some(c.confidence),
+            width_m: Some(c.width),
+            height_m: Some(c.height),
+            grasp_base: Some(pose_record(&t_base_grasp)),
+            lateral_offset_m: Some(lateral),
+            translation_error_mm: te.map(|v| v * 1e3),
+            orientation_error_deg: re.map(f64::to_degrees),
+            ..Default::default()
+        };
+        if c.confidence < self.cfg.min_confidence {
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationLowConfidence),
+                confidence: Some(c.confidence),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(
+                Step::Localize,
+                Reason::LocalizationLowConfidence,
+                format!("confidence {:.2}", c.confidence),
+            );
+        }
+        if (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
+            || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
+            || lateral.abs() > rack.location_width / 2.0
+        {
+            let detail = StepDetail::Localize(LocalizeRecord {
+                reason: Some(Reason::LocalizationImplausible),
+                width_m: Some(c.width),
+                height_m: Some(c.height),
+                lateral_offset_m: Some(lateral),
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(Step::Localize, Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));
+        }
+        let detail = StepDetail::Localize(found);
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
+        Ok((t_base_grasp, te.unwrap_or(f64::NAN), re.unwrap_or(f64::NAN)))
+    }
+}

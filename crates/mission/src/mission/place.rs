@@ -1,0 +1,147 @@
+//! Behaviour: place on the trolley slot, verified from the hand depth camera;
+//! and the slot looked at after a restart, for a place whose record was lost.
+
+use super::*;
+
+impl Mission<'_> {
+    /// The centre of a slot's floor on the trolley top (odometry frame).
+    pub(super) fn slot_point(&self, fix: &MarkerFix, slot: [usize; 2]) -> Vec3 {
+        let t = &self.site.trolley;
+        let into = -fix.normal;
+        let origin = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
+        let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
+        let [sx, sy] = t.slots[k];
+        origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height)
+    }
+
+    /// Looks at the slot from above with the hand depth camera: the number of
+    /// depth points on a container-high surface over the slot, and the frame.
+    pub(super) fn look_at_slot(
+        &mut self,
+        fix: &MarkerFix,
+        p_slot: Vec3,
+        size: [f64; 3],
+    ) -> Result<(usize, kitpick_cloud::PointCloud), StepError> {
+        let into = -fix.normal;
+        let cam = p_slot - into * 0.35 + Vec3::new(0.0, 0.0, size[2] + 0.35);
+        let target = p_slot + Vec3::new(0.0, 0.0, size[2] / 2.0);
+        let hand = self.hand_for_camera(cam, target - cam)?;
+        self.move_hand(hand)?;
+        let d = match self.robot.capture(CameraId::Hand, Capture::Depth) {
+            Ok(Frame::Depth(d)) => d,
+            _ => {
+                return fail(
+                    Step::Place,
+                    Reason::PlaceNotVerified,
+                    "no hand depth frame to verify",
+                )
+            }
+        };
+        let t_odom_camera = self.t_odom_base() * d.t_base_camera;
+        let mut inside = 0usize;
+        for p in &d.cloud.points {
+            if !p[2].is_finite() {
+                continue;
+            }
+            let q = t_odom_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let rel = q.coords - p_slot;
+            let (x, y, z) = (rel.dot(&fix.right()), rel.dot(&into), rel.z);
+            if x.abs() < size[0] / 2.0 + 0.01
+                && y.abs() < size[1] / 2.0 + 0.01
+                && z > 0.5 * size[2]
+                && z < size[2] + 0.03
+            {
+                inside += 1;
+            }
+        }
+        Ok((inside, d.cloud))
+    }
+
+    /// Places the held container on the trolley slot, verified from the hand depth camera.
+    pub(super) fn place(&mut self, slot: [usize; 2], size: [f64; 3]) -> Result<(), StepError> {
+        let fix = self.approach_trolley()?;
+        if !self.robot.gripper().holding {
+            return fail(
+                Step::Place,
+                Reason::ContainerLost,
+                "nothing in the gripper at the trolley",
+            );
+        }
+        let into = -fix.normal;
+        let p_slot = self.slot_point(&fix, slot);
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let t_base_odom = self.t_odom_base().inverse();
+        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
+        let fwd_base = t_base_odom.rotation * into;
+        self.move_hand(level_hand(
+            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
+            fwd_base,
+        ))?;
+        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        self.robot.open_gripper();
+        self.move_hand(level_hand(
+            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
+            fwd_base,
+        ))?;
+        // Verify from above: the slot must show a container-high surface.
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ok = inside >= self.cfg.behaviour.place_min_points;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
+        self.move_hand(stow_pose())?;
+        if !ok {
+            let detail = StepDetail::Place(PlaceRecord {
+                reason: Some(Reason::PlaceNotVerified),
+                points_in_slot: inside,
+                ..Default::default()
+            });
+            self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
+            return fail(
+                Step::Place,
+                Reason::PlaceNotVerified,
+                format!("{inside} depth points on the slot"),
+            );
+        }
+        let marker_id = self.site.trolley.marker_id;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
+        Ok(())
+    }
+
+    /// After a restart with the line picked but the gripper empty, the place
+    /// may have happened without its record: looks at the slot and, when the
+    /// container stands there, journals the place as recovered.
+    pub(super) fn recover_place(
+        &mut self,
+        slot: [usize; 2],
+        size: [f64; 3],
+    ) -> Result<(), StepError> {
+        self.say("  → gripper empty after the restart: look at the trolley slot");
+        let fix = self.approach_trolley()?;
+        let p_slot = self.slot_point(&fix, slot);
+        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
+        self.move_hand(stow_pose())?;
+        if inside < self.cfg.behaviour.place_min_points {
+            return fail(Step::Place,
+                Reason::ContainerLost,
+                format!("neither in the gripper nor on its slot after the restart ({inside} depth points on the slot)"),
+            );
+        }
+        let marker_id = self.site.trolley.marker_id;
+        let detail = StepDetail::Place(PlaceRecord {
+            slot: Some(slot),
+            trolley_marker_id: Some(marker_id),
+            points_in_slot: inside,
+            recovered: true,
+            how: Some("found on its slot by the hand depth camera after a restart".into()),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
+        Ok(())
+    }
+}
