@@ -14,6 +14,8 @@ mod navigate_marker;
 mod outcome;
 mod pick;
 mod place;
+#[cfg(test)]
+mod tests;
 
 pub use config::{BehaviourConfig, MissionConfig, OnFailure};
 use localize::Expected;

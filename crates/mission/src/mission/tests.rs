@@ -1,0 +1,225 @@
+//! Each behaviour against the simulator driver: its success, checked
+//! against the simulator's ground truth, and its failure reasons.
+
+use super::*;
+use crate::sim_site::site_from_world;
+use kitpick_safety::{DepthPersonDetector, SafetyConfig};
+use kitpick_sim::world::ContainerState;
+use kitpick_sim::{Scenario, SimDriver, World};
+
+struct Fixture {
+    driver: SimDriver,
+    site: SiteMap,
+    order: Order,
+}
+
+/// The default warehouse (seed 1) with faults set by `faults`.
+fn fixture(faults: impl FnOnce(&mut SimDriver, &SiteMap, &Order)) -> Fixture {
+    let world = World::new(&Scenario::default_scenario(), 1);
+    let site = site_from_world(&world);
+    let order = Order::default_for(&site, "T-1");
+    let mut driver = SimDriver::new(world, 1);
+    faults(&mut driver, &site, &order);
+    driver.apply_faults();
+    Fixture {
+        driver,
+        site,
+        order,
+    }
+}
+
+fn no_faults(_: &mut SimDriver, _: &SiteMap, _: &Order) {}
+
+fn mission(f: &mut Fixture) -> Mission<'_> {
+    let safety = SafetyMonitor::new(
+        SafetyConfig::default(),
+        Box::new(DepthPersonDetector::default()),
+    );
+    Mission::new(
+        &mut f.driver,
+        &f.site,
+        MissionConfig::default(),
+        None,
+        safety,
+    )
+    .unwrap()
+}
+
+fn failure<T: std::fmt::Debug>(r: Result<T, StepError>) -> Failure {
+    match r {
+        Err(StepError::Failed(f)) => f,
+        other => panic!("expected an objective failure, got {other:?}"),
+    }
+}
+
+#[test]
+fn navigate_marker_settles_head_on_at_the_stand_off_or_reports_the_marker_not_found() {
+    let mut f = fixture(no_faults);
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let fix = mission(&mut f).reach_rack(rack).unwrap();
+    // In the world: the rack marker straight ahead at the stand-off.
+    let m = f
+        .driver
+        .world
+        .markers
+        .iter()
+        .find(|m| m.id == rack.marker_id)
+        .unwrap();
+    let in_base = f.driver.robot.t_world_base.inverse() * m.t_world_marker;
+    let p = in_base.translation.vector;
+    assert!(
+        (p.x.hypot(p.y) - 1.0).abs() < 0.03 && p.y.abs() < 0.03,
+        "{p:?}"
+    );
+    // And the marker's estimate agrees with the truth (odometry frame).
+    let t_odom_world = f.driver.robot.t_odom_base * f.driver.robot.t_world_base.inverse();
+    let truth = (t_odom_world * m.t_world_marker).translation.vector;
+    assert!(
+        (fix.pos - truth).norm() < 0.02,
+        "{:?} vs {truth:?}",
+        fix.pos
+    );
+
+    let mut f = fixture(|d, site, _| {
+        d.faults
+            .hidden_markers
+            .push((site.racks[0].marker_id, 1000));
+    });
+    let e = failure(mission(&mut f).reach_rack(rack));
+    assert_eq!(
+        (e.step, e.reason),
+        (Step::NavigateRack, Reason::MarkerNotFound)
+    );
+}
+
+#[test]
+fn align_puts_the_hand_camera_in_front_of_the_location_or_reports_its_marker_not_found() {
+    let mut f = fixture(no_faults);
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let loc = m
+        .align_location(rack, &rack_fix, line.row, line.column)
+        .unwrap();
+    let id = rack.location_marker(line.row, line.column);
+    drop(m);
+    let truth = f.driver.world.markers.iter().find(|m| m.id == id).unwrap();
+    let odom_err =
+        (f.driver.robot.t_odom_base * f.driver.robot.t_world_base.inverse()) * truth.t_world_marker;
+    assert!(
+        (odom_err.translation.vector - loc.pos).norm() < 0.01,
+        "location marker found within 1 cm"
+    );
+
+    let mut f = fixture(|d, site, order| {
+        let l = &order.lines[0];
+        let id = site.rack(&l.rack).unwrap().location_marker(l.row, l.column);
+        d.faults.hidden_markers.push((id, 50));
+    });
+    let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let e = failure(m.align_location(rack, &rack_fix, line.row, line.column));
+    assert_eq!(
+        (e.step, e.reason),
+        (Step::AlignLocation, Reason::LocationMarkerNotFound)
+    );
+}
+
+#[test]
+fn localize_finds_the_grasp_within_millimetres_or_reports_a_broken_frame() {
+    let mut f = fixture(no_faults);
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (_, te, re) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    assert!(te < 0.005 && re < 0.5f64.to_radians(), "{te} m, {re} rad");
+
+    let mut f = fixture(|d, _, _| d.faults.corrupt_hand_depth = 1);
+    let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let e = failure(m.align_and_localize(rack, &rack_fix, &line, size, 0));
+    assert_eq!(
+        (e.step, e.reason),
+        (Step::Localize, Reason::LocalizationFailed)
+    );
+    // The retry (attempt 1) looks from farther back and gets a good frame.
+    assert!(m
+        .align_and_localize(rack, &rack_fix, &line, size, 1)
+        .is_ok());
+}
+
+#[test]
+fn pick_holds_the_container_with_its_force_or_reports_the_slip() {
+    let mut f = fixture(no_faults);
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    let force = m.pick(&g).unwrap();
+    assert!(force >= 0.8 * 40.0, "{force} N");
+    drop(m);
+    let c = f.driver.world.container_by_label(&line.container).unwrap();
+    assert_eq!(f.driver.world.containers[c].state, ContainerState::Held);
+
+    let mut f = fixture(|d, _, _| d.robot.inject_slip = true);
+    let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    let e = failure(m.pick(&g));
+    assert_eq!(e.step, Step::Pick);
+    assert!(
+        matches!(e.reason, Reason::GraspWeak | Reason::GraspSlipped),
+        "{e:?}"
+    );
+    assert!(!m.robot.gripper().holding, "the gripper is opened again");
+}
+
+#[test]
+fn place_puts_the_container_on_its_slot_or_reports_it_lost() {
+    let mut f = fixture(no_faults);
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    m.pick(&g).unwrap();
+    m.place(line.slot, size).unwrap();
+    drop(m);
+    let w = &f.driver.world;
+    let c = w.container_by_label(&line.container).unwrap();
+    let slot = w
+        .trolley
+        .slots
+        .iter()
+        .find(|s| s.row == line.slot[0] && s.column == line.slot[1])
+        .unwrap();
+    let off = w.t_world_container(c).translation.vector - slot.t_world_slot.translation.vector;
+    assert!(off.x.hypot(off.y) < 0.03, "{off:?}");
+
+    // Nothing in the gripper at the trolley.
+    let mut f = fixture(no_faults);
+    let e = failure(mission(&mut f).place(line.slot, size));
+    assert_eq!((e.step, e.reason), (Step::Place, Reason::ContainerLost));
+}
