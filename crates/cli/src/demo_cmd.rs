@@ -4,7 +4,7 @@
 use crate::error::{CliError, EXIT_FAILED};
 use clap::Args;
 use kitpick_journal::{Journal, Record, StorageFault};
-use kitpick_mission::site::{Footprint, SiteContainer, SiteRack, SiteTrolley};
+pub use kitpick_mission::sim_site::site_from_world;
 use kitpick_mission::{
     Event, KitOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure, Order,
     OrderProgress, SiteMap,
@@ -60,9 +60,15 @@ pub struct DemoArgs {
     /// ~/.config/kitpick/robot.key.
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
-    /// After a line failed (after its retry): go on with the next line, or stop the order.
-    #[arg(long, value_enum, value_name = "WHAT", default_value = "continue")]
-    pub on_failure: OnFailureArg,
+    /// After a line failed (after its retry): go on with the next line, or
+    /// stop the order [default: continue, or the mission config's].
+    #[arg(long, value_enum, value_name = "WHAT")]
+    pub on_failure: Option<OnFailureArg>,
+    /// Mission settings (TOML: the fields of `order_received`'s
+    /// `mission_config`, e.g. `attempts = 2` and `[behaviour]`
+    /// `navigation_timeout_s = 90.0`; every field defaulted).
+    #[arg(long, value_name = "FILE")]
+    pub mission_config: Option<PathBuf>,
     /// The robot: `sim` (the built-in simulator, the default) or a Spot,
     /// spot://HOST[:PORT] (then --site, --order and --ca are needed).
     #[arg(long, value_name = "ROBOT", default_value = "sim")]
@@ -84,91 +90,6 @@ pub enum OnFailureArg {
     Continue,
     /// Stop the order after the failed line (exit 1).
     Stop,
-}
-
-/// The site map the robot is given: the scenario's layout (not the seeded
-/// container placements, which it must perceive).
-pub fn site_from_world(world: &World) -> SiteMap {
-    let sc = &world.scenario;
-    let racks = sc
-        .racks
-        .iter()
-        .zip(&world.racks)
-        .map(|(spec, r)| {
-            let s = spec.get_ref();
-            let t = r.t_world_rack.translation.vector;
-            let yaw = kitpick_sim::robot::yaw_of(&r.t_world_rack);
-            SiteRack {
-                id: s.id.clone(),
-                marker_id: s.marker_id,
-                marker_size: s.marker_size,
-                pose: [t.x, t.y, yaw],
-                board_heights: s.board_heights.clone(),
-                columns: s.columns,
-                location_width: s.location_width,
-                location_marker_size: s.location_marker_size,
-                first_location_marker_id: s.first_location_marker_id,
-            }
-        })
-        .collect();
-    let containers = sc
-        .racks
-        .iter()
-        .flat_map(|r| {
-            let r = r.get_ref();
-            r.containers.iter().map(move |c| {
-                let c = c.get_ref();
-                SiteContainer {
-                    label: c.label.clone(),
-                    rack: r.id.clone(),
-                    row: c.row,
-                    column: c.column,
-                    size: c.size,
-                }
-            })
-        })
-        .collect();
-    let t = sc.trolley.get_ref();
-    let tp = world.trolley.t_world_trolley.translation.vector;
-    let mut slots = Vec::new();
-    for row in 1..=t.rows {
-        for column in 1..=t.columns {
-            slots.push([
-                (column as f64 - (t.columns as f64 + 1.0) / 2.0) * t.slot_pitch[0],
-                t.size[1] / 2.0 + (row as f64 - (t.rows as f64 + 1.0) / 2.0) * t.slot_pitch[1],
-            ]);
-        }
-    }
-    SiteMap {
-        dictionary: sc.dictionary.get_ref().clone(),
-        floor: sc.floor.size,
-        racks,
-        trolley: SiteTrolley {
-            id: t.id.clone(),
-            marker_id: t.marker_id,
-            marker_size: t.marker_size,
-            pose: [
-                tp.x,
-                tp.y,
-                kitpick_sim::robot::yaw_of(&world.trolley.t_world_trolley),
-            ],
-            top_height: t.top_height,
-            rows: t.rows,
-            columns: t.columns,
-            slots,
-        },
-        containers,
-        footprints: world
-            .footprints
-            .iter()
-            .map(|f| Footprint {
-                center: f.center,
-                yaw: f.yaw,
-                half: f.half,
-                what: f.what.clone(),
-            })
-            .collect(),
-    }
 }
 
 /// Applies named faults to the simulator (for fault tests and demonstrations).
@@ -405,6 +326,30 @@ pub fn run_given(a: DemoArgs) -> Result<ExitCode, CliError> {
     run(a)
 }
 
+/// The mission settings: `--mission-config FILE` (or the defaults) with
+/// `--no-evidence` and `--on-failure` on top.
+pub fn mission_config(a: &DemoArgs) -> Result<MissionConfig, CliError> {
+    let mut cfg = match &a.mission_config {
+        None => MissionConfig::default(),
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|e| e.to_string())
+            .and_then(|t| toml::from_str::<MissionConfig>(&t).map_err(|e| e.to_string()))
+            .map_err(|e| {
+                CliError::BadInput(format!("{}: {}", p.display(), e.replace('\n', " ")))
+            })?,
+    };
+    if a.no_evidence {
+        cfg.evidence = false;
+    }
+    if let Some(f) = a.on_failure {
+        cfg.on_failure = match f {
+            OnFailureArg::Continue => OnFailure::Continue,
+            OnFailureArg::Stop => OnFailure::Stop,
+        };
+    }
+    Ok(cfg)
+}
+
 /// `kitpick demo` / `kitpick run`.
 pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     if a.robot != "sim" {
@@ -442,6 +387,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         )));
     }
     let (storage_fault, sim_faults) = storage_faults(&a.fault)?;
+    let mission_config = mission_config(&a)?;
     // Validate before anything moves or is written.
     let site = site_from_world(&World::new(&scenario, a.seed));
     let order_id = order
@@ -519,14 +465,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             bar.inc(1);
         }
     };
-    let cfg = MissionConfig {
-        evidence: !a.no_evidence,
-        on_failure: match a.on_failure {
-            OnFailureArg::Continue => OnFailure::Continue,
-            OnFailureArg::Stop => OnFailure::Stop,
-        },
-        ..MissionConfig::default()
-    };
+    let cfg = mission_config;
     let safety = SafetyConfig {
         protective_distance: a.protective_distance,
         ..SafetyConfig::default()

@@ -6,11 +6,11 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use kitpick_journal::Journal;
-use kitpick_mission::{Mission, MissionConfig, OnFailure, Order, OrderProgress, SiteMap};
+use kitpick_mission::{Mission, Order, OrderProgress, SiteMap};
 use kitpick_robot::Robot;
 use kitpick_safety::{SafetyConfig, SafetyMonitor};
 
-use crate::demo_cmd::{DemoArgs, OnFailureArg};
+use crate::demo_cmd::DemoArgs;
 use crate::error::CliError;
 
 fn read(path: &Path) -> Result<String, CliError> {
@@ -48,6 +48,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
     }
     let detector =
         crate::demo_cmd::person_detector(a.person_model.as_deref()).map_err(CliError::BadInput)?;
+    let cfg = crate::demo_cmd::mission_config(&a)?;
     let config = a.spot.config(url)?;
     let key = crate::keys::signing_key(a.signing_key.as_deref(), &a.out)?;
     std::fs::create_dir_all(&a.out)
@@ -87,14 +88,6 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
         );
         return crate::demo_cmd::report_and_exit(&a.out, &jpath, &order.order_id);
     }
-    let cfg = MissionConfig {
-        evidence: !a.no_evidence,
-        on_failure: match a.on_failure {
-            OnFailureArg::Continue => OnFailure::Continue,
-            OnFailureArg::Stop => OnFailure::Stop,
-        },
-        ..MissionConfig::default()
-    };
     let safety = SafetyConfig {
         protective_distance: a.protective_distance,
         ..SafetyConfig::default()
