@@ -57,6 +57,7 @@ impl From<MissionError> for CliError {
         match e {
             MissionError::Storage(s) => CliError::Storage(s),
             MissionError::Interrupted => CliError::Interrupted,
+            e @ MissionError::Robot(_) => CliError::Robot(e.to_string()),
             e @ (MissionError::UnknownDictionary(_) | MissionError::InvalidOrder(_)) => {
                 CliError::BadInput(e.to_string())
             }

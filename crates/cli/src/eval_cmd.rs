@@ -225,6 +225,7 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
                     Err(kitpick_mission::StepError::Interrupted) => {
                         return Err(CliError::Interrupted)
                     }
+                    Err(kitpick_mission::StepError::Robot(e)) => return Err(CliError::Robot(e)),
                 };
                 Ok(match res {
                     Ok((te, re, retries)) => LocRow {

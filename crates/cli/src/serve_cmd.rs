@@ -50,6 +50,10 @@ pub struct ServeArgs {
     /// A lease unused for this long (seconds, wall clock) may be acquired by another client.
     #[arg(long, default_value_t = 5.0, value_name = "S")]
     lease_timeout: f64,
+    /// Tests only: append the simulator's ground truth at every full hand
+    /// depth capture to FILE (JSON lines).
+    #[arg(long, value_name = "FILE", hide = true)]
+    truth_log: Option<PathBuf>,
     /// Lifetime of a user token, seconds (a real Spot's: 12 hours).
     #[arg(long, default_value_t = 12.0 * 3600.0, value_name = "S")]
     token_lifetime: f64,
@@ -111,6 +115,7 @@ pub fn run(a: ServeArgs) -> ExitCode {
         },
         tls_dir,
         lease_stale_after,
+        truth_log: a.truth_log,
     };
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

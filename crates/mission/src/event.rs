@@ -309,6 +309,12 @@ pub enum Event {
         /// The gripper held a container when it stopped (kept in it).
         gripper_holding: bool,
     },
+    /// The robot could not be commanded any more (its link, lease or
+    /// E-Stop was lost): the run stopped here.
+    RobotFault {
+        /// What the driver reported.
+        detail: String,
+    },
     /// A line's outcome.
     LineOutcome(Box<LineOutcome>),
     /// The order's last record.

@@ -222,6 +222,13 @@ pub trait Robot {
     fn stop(&mut self);
     /// State summary.
     fn state(&self) -> RobotState;
+    /// Whether the robot can still be commanded: `Err` once its link, its
+    /// lease or its E-Stop is lost (a real robot's driver reports it within
+    /// a second), which ends the run (it continues with the journal later).
+    /// The simulator is always reachable.
+    fn health(&self) -> Result<(), RobotError> {
+        Ok(())
+    }
     /// Simulation only: the true grasp pose of a container (by label) in the
     /// base frame, for measuring localization errors. Real robots return `None`.
     fn ground_truth_grasp(&self, _label: &str) -> Option<Pose> {

@@ -28,6 +28,7 @@ pub async fn serve() -> Served {
         },
         tls_dir: dir,
         lease_stale_after: Duration::from_secs(5),
+        truth_log: None,
     })
     .await
     .expect("serve");

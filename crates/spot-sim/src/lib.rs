@@ -64,6 +64,10 @@ pub struct ServeConfig {
     pub tls_dir: PathBuf,
     /// A lease unused for this long (wall clock) may be acquired by another client.
     pub lease_stale_after: Duration,
+    /// Tests only: append the simulator's ground truth at every full hand
+    /// depth capture to this file (JSON lines), for measuring a remote
+    /// client's localization; a real robot has no such thing.
+    pub truth_log: Option<PathBuf>,
 }
 
 /// Why serving failed.
@@ -165,7 +169,16 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServeError> {
     let epoch = host_now + config.clock_skew;
     let model = SpotModel::new(driver, epoch, config.seed, config.lease_stale_after);
     let clock = ServedClock::new(epoch, config.time_scale);
-    let shared = Arc::new(Shared::new(model, clock, config.credentials.clone()));
+    let mut shared = Shared::new(model, clock, config.credentials.clone());
+    if let Some(p) = &config.truth_log {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)
+            .map_err(|e| ServeError::Config(format!("{}: {e}", p.display())))?;
+        shared.truth_log = Some(std::sync::Mutex::new(f));
+    }
+    let shared = Arc::new(shared);
     let robot_id = shared.robot_id.clone();
 
     let stop = Arc::new(AtomicBool::new(false));

@@ -78,6 +78,8 @@ pub struct Shared {
     clocks: Mutex<HashMap<String, api::TimeSyncEstimate>>,
     /// The robot's nickname (scenario robot ID).
     pub robot_id: String,
+    /// Tests only: where the ground truth of hand depth captures goes.
+    pub truth_log: Option<Mutex<std::fs::File>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -99,6 +101,7 @@ impl Shared {
             tokens: Mutex::new(HashMap::new()),
             clocks: Mutex::new(HashMap::new()),
             robot_id,
+            truth_log: None,
         }
     }
 
@@ -1185,6 +1188,35 @@ fn render(m: &mut SpotModel, request: &api::ImageRequest) -> api::ImageResponse 
     }
 }
 
+/// One line of ground truth: the robot time and, for every container
+/// within 1.5 m of the hand, its true grasp pose in kitpick's base frame.
+fn write_truth(m: &SpotModel, log: &Mutex<std::fs::File>) {
+    use std::io::Write;
+    let r = &m.driver.robot;
+    let w = &m.driver.world;
+    let hand = r.t_world_hand().translation.vector;
+    let mut grasps = Vec::new();
+    for (i, c) in w.containers.iter().enumerate() {
+        let g = w.t_world_grasp(i);
+        if (g.translation.vector - hand).norm() > 1.5 {
+            continue;
+        }
+        let t = r.t_world_base.inverse() * g;
+        let (p, q) = (t.translation.vector, t.rotation.quaternion());
+        grasps.push(format!(
+            "{{\"label\":{:?},\"position\":[{},{},{}],\"orientation_xyzw\":[{},{},{},{}]}}",
+            c.label, p.x, p.y, p.z, q.i, q.j, q.k, q.w
+        ));
+    }
+    let line = format!(
+        "{{\"robot_time\":{},\"grasps\":[{}]}}\n",
+        m.robot_time(),
+        grasps.join(",")
+    );
+    // A test aid: a failed write loses a line of truth, never a served image.
+    let _ = lock(log).write_all(line.as_bytes());
+}
+
 #[tonic::async_trait]
 impl api::image_service_server::ImageService for Spot {
     async fn list_image_sources(
@@ -1235,10 +1267,20 @@ impl api::image_service_server::ImageService for Spot {
         let responses = tokio::task::spawn_blocking(move || {
             let mut m = shared.model();
             m.advance_to(shared.clock.sim_now(), Instant::now());
-            r.image_requests
+            let out = r
+                .image_requests
                 .iter()
                 .map(|q| render(&mut m, q))
-                .collect::<Vec<_>>()
+                .collect::<Vec<_>>();
+            if let Some(log) = &shared.truth_log {
+                for (q, resp) in r.image_requests.iter().zip(&out) {
+                    let full = q.resize_ratio == 0.0 || q.resize_ratio == 1.0;
+                    if q.image_source_name == "hand_depth" && full && resp.status == 1 {
+                        write_truth(&m, log);
+                    }
+                }
+            }
+            out
         })
         .await
         .map_err(|e| Status::internal(format!("image rendering failed: {e}")))?;

@@ -50,6 +50,7 @@ fn config(dir: &std::path::Path, skew: f64) -> kitpick_spot_sim::ServeConfig {
         },
         tls_dir: dir.to_path_buf(),
         lease_stale_after: Duration::from_secs(5),
+        truth_log: None,
     }
 }
 

@@ -980,7 +980,23 @@ impl SpotRobot {
     }
 
     /// Sends a robot command; returns its id.
+    /// Runs a call unless the link has already failed (then it fails at
+    /// once instead of waiting out its timeout); a failure is the link's fault.
+    /// While closing, calls are tried regardless.
+    fn guarded<T>(&self, f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+        if !self.closed {
+            if let Some(fault) = self.fault() {
+                return Err(fault);
+            }
+        }
+        f().inspect_err(|e| self.link.set_fault(e.clone()))
+    }
+
     fn command(&self, command: api::robot_command::Command) -> Result<u32, String> {
+        self.guarded(|| self.command_once(command))
+    }
+
+    fn command_once(&self, command: api::robot_command::Command) -> Result<u32, String> {
         let mut c = self.c.command.clone();
         let link = self.link.clone();
         let r = self.rt.block_on(rpc(
@@ -1008,6 +1024,10 @@ impl SpotRobot {
     }
 
     fn feedback(&self, id: u32) -> Result<api::synchronized_command::Feedback, String> {
+        self.guarded(|| self.feedback_once(id))
+    }
+
+    fn feedback_once(&self, id: u32) -> Result<api::synchronized_command::Feedback, String> {
         let mut c = self.c.command.clone();
         let r = self.rt.block_on(rpc(
             "RobotCommandFeedback",
@@ -1089,6 +1109,10 @@ impl SpotRobot {
     }
 
     fn state_proto(&self) -> Result<api::RobotState, String> {
+        self.guarded(|| self.state_once())
+    }
+
+    fn state_once(&self) -> Result<api::RobotState, String> {
         let mut c = self.c.state.clone();
         self.rt
             .block_on(rpc(
@@ -1678,6 +1702,27 @@ impl Robot for SpotRobot {
         }
     }
 
+    fn health(&self) -> Result<(), RobotError> {
+        if let Some(f) = self.fault() {
+            return Err(RobotError::Driver(f));
+        }
+        // Cheap enough every tick (a state read), and it catches an E-Stop
+        // another client pressed: the motors go off.
+        let s = self
+            .state_proto()
+            .map_err(|e| self.driver_error(format!("robot state: {e}")))?;
+        let power = s.power_state.unwrap_or_default();
+        if power.motor_power_state != spot::motor_power::ON {
+            let why = if power.motor_power_error_message.is_empty() {
+                "the motors are off".to_string()
+            } else {
+                format!("the motors are off: {}", power.motor_power_error_message)
+            };
+            return Err(self.driver_error(why));
+        }
+        Ok(())
+    }
+
     fn capture(&mut self, camera: CameraId, what: Capture) -> Result<Frame, RobotError> {
         if let Some(f) = self.fault() {
             return Err(RobotError::Driver(f));
@@ -1733,23 +1778,12 @@ impl Robot for SpotRobot {
         let lin = v.linear.unwrap_or_default();
         let yaw = planar(&t_odom_body)[2];
         let (sn, cs) = yaw.sin_cos();
-        let mut fault = self.fault();
-        let power = s.power_state.clone().unwrap_or_default();
-        if fault.is_none() && power.motor_power_state != spot::motor_power::ON {
-            fault = Some(format!(
-                "the motors are off{}",
-                if power.motor_power_error_message.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", power.motor_power_error_message)
-                }
-            ));
-        }
-        if fault.is_none() {
-            if let Some(f) = s.system_fault_state.as_ref().and_then(|f| f.faults.first()) {
-                fault = Some(format!("{}: {}", f.name, f.error_message));
-            }
-        }
+        // A lost link, lease or E-Stop is `health`'s; here what the robot itself reports.
+        let mut fault = s
+            .system_fault_state
+            .as_ref()
+            .and_then(|f| f.faults.first())
+            .map(|f| format!("{}: {}", f.name, f.error_message));
         if fault.is_none() {
             if let Some(f) = s
                 .behavior_fault_state

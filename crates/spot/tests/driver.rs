@@ -27,6 +27,7 @@ fn serve(rt: &tokio::runtime::Runtime, name: &str, scale: f64) -> kitpick_spot_s
         },
         tls_dir: dir,
         lease_stale_after: Duration::from_secs(5),
+        truth_log: None,
     }))
     .unwrap()
 }
@@ -155,6 +156,7 @@ fn driver_calls_match_the_simulators_ground_truth() {
     robot.open_gripper();
     assert!((robot.gripper().opening - 0.09).abs() < 1e-6);
     assert!(robot.state().fault.is_none(), "{:?}", robot.state().fault);
+    assert!(robot.health().is_ok());
 
     // Someone else takes the lease: refused without --take-lease, then taken; we see it within 1.5 s.
     let e = SpotRobot::connect(&SpotConfig {
@@ -172,14 +174,14 @@ fn driver_calls_match_the_simulators_ground_truth() {
     })
     .unwrap();
     let t0 = Instant::now();
-    while robot.state().fault.is_none() {
+    while robot.health().is_ok() {
         assert!(
             t0.elapsed() < Duration::from_millis(1500),
             "no fault after the lease was taken"
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let fault = robot.state().fault.unwrap();
+    let fault = robot.health().unwrap_err().to_string();
     assert!(fault.contains("lease"), "{fault}");
     other.close(false).unwrap();
     drop(robot);
@@ -195,8 +197,8 @@ fn a_lost_server_becomes_a_fault_within_a_second() {
     rt.block_on(served.shutdown()).unwrap();
     let t0 = Instant::now();
     let fault = loop {
-        if let Some(f) = robot.state().fault {
-            break f;
+        if let Err(f) = robot.health() {
+            break f.to_string();
         }
         assert!(
             t0.elapsed() < Duration::from_secs(1),

@@ -157,9 +157,15 @@ impl<'a> Mission<'a> {
             let r = f(self, k);
             let e = match r {
                 Ok(v) => return Ok(v),
-                Err(e @ (StepError::Storage(_) | StepError::Interrupted)) => return Err(e),
+                Err(e @ (StepError::Storage(_) | StepError::Interrupted | StepError::Robot(_))) => {
+                    return Err(e)
+                }
                 Err(StepError::Failed(e)) => e,
             };
+            // A failure because the robot stopped listening is no failure of the line.
+            if let Err(h) = self.robot.health() {
+                return Err(self.robot_fault(h)?);
+            }
             self.say(&format!(
                 "  ✗ {} failed: {} ({})",
                 e.step,
@@ -311,6 +317,7 @@ impl<'a> Mission<'a> {
             // Stopped where it stands, a held container kept: nothing more is done unrecorded.
             Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
             Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+            Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
             Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step);
                 out.reason = Some(e.reason);
@@ -321,6 +328,7 @@ impl<'a> Mission<'a> {
                 match self.move_hand(stow_pose()) {
                     Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
                     Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+                    Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
                     Err(StepError::Failed(_)) | Ok(()) => {}
                 }
             }

@@ -91,6 +91,24 @@ impl Mission<'_> {
 
     /// Lets time pass for one control tick and runs the safety check when due.
     /// Returns `Ok(true)` when a protective stop happened (the caller re-commands).
+    /// A robot that cannot be commanded: stop what still listens, journal
+    /// why, and end the run (the error to return).
+    pub(super) fn robot_fault(
+        &mut self,
+        e: kitpick_robot::RobotError,
+    ) -> Result<StepError, StepError> {
+        self.robot.stop();
+        let detail = e.to_string();
+        self.say(&format!("  ⛔ robot fault: {detail}"));
+        self.record(
+            Event::RobotFault {
+                detail: detail.clone(),
+            },
+            vec![],
+        )?;
+        Ok(StepError::Robot(detail))
+    }
+
     pub(super) fn tick(&mut self, dt: f64) -> Result<bool, StepError> {
         if self
             .interrupt
@@ -102,6 +120,9 @@ impl Mission<'_> {
             return Err(StepError::Interrupted);
         }
         self.robot.wait(dt);
+        if let Err(e) = self.robot.health() {
+            return Err(self.robot_fault(e)?);
+        }
         if let Some(f) = self.robot.state().fault {
             return fail(Step::Drive, Reason::Collision, f);
         }

@@ -111,6 +111,10 @@ pub enum StepError {
     /// The operator interrupted the run (the robot is stopped, the interruption journaled).
     #[error("interrupted, robot stopped")]
     Interrupted,
+    /// The robot cannot be commanded any more (its link, lease or E-Stop is
+    /// lost); the fault is journaled.
+    #[error("robot fault: {0}")]
+    Robot(String),
 }
 
 impl StepError {
@@ -144,6 +148,11 @@ pub enum MissionError {
     /// container kept) and the interruption journaled; continue with the journal.
     #[error("interrupted: robot stopped, order can be resumed")]
     Interrupted,
+    /// The robot could not be commanded any more (a lost link, lease or
+    /// E-Stop): the run stopped and journaled why; continue with the journal
+    /// (`--resume`) once the robot is back.
+    #[error("robot fault, run stopped: {0}; continue with --resume once the robot is back")]
+    Robot(String),
 }
 
 pub(super) fn fail<T>(
