@@ -4,6 +4,17 @@
 //! each with its own success check, one retry from the last good point, a
 //! reason code on the second failure, the safety layer running alongside
 //! every motion, and a journal record for every step.
+//!
+//! Where things are:
+//! - this file: the runner — [`Mission`], the order loop ([`Mission::run`]),
+//!   `attempt` (one retry from the last good point), `reobserve` (what the
+//!   robot shows after a restart) and `run_line`;
+//! - `outcome`: reason codes, the errors that end a run, line and kit outcomes,
+//!   and [`OrderProgress`] (how far an order got, from its journal);
+//! - `config`: [`MissionConfig`] and [`BehaviourConfig`], every tolerance named;
+//! - `journaling`: record and evidence writes, each checked (a failure stops the robot);
+//! - `motion`: driving, the hand, the 0.25 s safety tick, looking for markers;
+//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`.
 
 mod align;
 mod config;
