@@ -738,13 +738,16 @@ mod tests {
                     kinds.insert((r.kind.clone(), e.headline().step))
                 })
                 .collect();
-            s.push(refs.last().unwrap());
             let held = refs
                 .iter()
                 .skip_while(|r| !step_is(r, Step::Pick))
                 .find(|r| matches!(event(r), Event::SafetyStop { .. }))
                 .unwrap();
-            s.push(held);
+            for r in [refs.last().unwrap(), held] {
+                if !s.iter().any(|x| x.seq == r.seq) {
+                    s.push(r);
+                }
+            }
             s
         };
         for r in sample {
