@@ -109,10 +109,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
     };
     let fault = robot.fault();
     let closed = robot.close(a.spot.sit_on_exit);
-    let outcome = match outcome {
-        Ok(o) => o,
-        Err(e) => return Err(e.into()),
-    };
+    let outcome = outcome?;
     if let Some(f) = fault {
         eprintln!("kitpick run: robot fault during the run: {f}");
     }

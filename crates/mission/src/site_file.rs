@@ -154,7 +154,7 @@ impl SiteMap {
                 ),
             );
         }
-        if !(t.marker_size > 0.0 && t.top_height > 0.0) || !finite(&t.pose) {
+        if !(t.marker_size > 0.0 && t.top_height > 0.0 && finite(&t.pose)) {
             return bad(
                 tline,
                 format!(
@@ -213,5 +213,53 @@ impl SiteMap {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(all(test, feature = "sim"))]
+mod tests {
+    use super::*;
+
+    fn default_site() -> SiteMap {
+        let scenario = kitpick_sim::Scenario::default_scenario();
+        crate::sim_site::site_from_world(&kitpick_sim::World::new(&scenario, 0))
+    }
+
+    #[test]
+    fn a_site_survives_its_file() {
+        let site = default_site();
+        let text = site.to_toml();
+        let back = SiteMap::from_toml(&text).unwrap();
+        assert_eq!(back.to_toml(), text);
+        assert_eq!(back.containers.len(), site.containers.len());
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let text = default_site().to_toml();
+        // Not TOML.
+        let broken = text.replacen("columns = 3", "columns = ", 1);
+        let e = SiteMap::from_toml(&broken).unwrap_err();
+        let want = text
+            .lines()
+            .position(|l| l.starts_with("columns = 3"))
+            .unwrap()
+            + 1;
+        assert!(
+            matches!(e, SiteError::Parse { line, .. } if line == want),
+            "{e}"
+        );
+        // A location marker that is also the trolley's.
+        let clash = text.replacen("marker_id = 10", "marker_id = 3", 1);
+        let e = SiteMap::from_toml(&clash).unwrap_err().to_string();
+        assert!(e.starts_with("line ") && e.contains("marker ID 3"), "{e}");
+        // A container on a location the rack does not have.
+        let off = text.replacen("row = 1\ncolumn = 1", "row = 7\ncolumn = 1", 1);
+        let e = SiteMap::from_toml(&off).unwrap_err().to_string();
+        assert!(e.contains("has no row 7"), "{e}");
+        // Slots that do not fill the grid.
+        let rows = text.replacen("rows = 2", "rows = 3", 1);
+        let e = SiteMap::from_toml(&rows).unwrap_err().to_string();
+        assert!(e.contains("slot centres"), "{e}");
     }
 }
