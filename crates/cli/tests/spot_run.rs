@@ -357,7 +357,16 @@ fn faults_over_the_wire_end_the_run_and_resume_finishes_it() {
     let _ = server.child.wait();
     let t_kill = Instant::now();
     let o = child.wait_with_output().unwrap();
-    assert!(t_kill.elapsed() < Duration::from_secs(10));
+    println!(
+        "run ended {:.2} s after the server was killed",
+        t_kill.elapsed().as_secs_f64()
+    );
+    assert!(
+        t_kill.elapsed() < Duration::from_secs(10),
+        "{:.1} s: {}",
+        t_kill.elapsed().as_secs_f64(),
+        common::stderr(&o)
+    );
     assert_eq!(o.status.code(), Some(3), "{}", common::stderr(&o));
     let err = common::stderr(&o);
     assert!(err.contains("robot fault"), "{err}");

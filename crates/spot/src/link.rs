@@ -286,7 +286,9 @@ async fn time_sync_round(c: &mut Clients, link: &Link) -> Result<(), String> {
 
 /// The driver.
 pub struct SpotRobot {
-    rt: Runtime,
+    /// Shut down with a timeout on drop (a dropped runtime would wait for
+    /// the channels' reconnect attempts to a robot that is gone).
+    rt: std::mem::ManuallyDrop<Runtime>,
     c: Clients,
     link: Arc<Link>,
     robot_id: String,
@@ -650,7 +652,7 @@ impl SpotRobot {
             });
         }
         let mut robot = SpotRobot {
-            rt,
+            rt: std::mem::ManuallyDrop::new(rt),
             c,
             link,
             robot_id,
@@ -999,17 +1001,20 @@ impl SpotRobot {
     fn command_once(&self, command: api::robot_command::Command) -> Result<u32, String> {
         let mut c = self.c.command.clone();
         let link = self.link.clone();
-        let r = self.rt.block_on(rpc(
-            "RobotCommand",
-            c.robot_command(api::RobotCommandRequest {
-                header: link.header(),
-                lease: link.next_lease(),
-                command: Some(api::RobotCommand {
-                    command: Some(command),
-                }),
-                clock_identifier: lock(&link.clock_id).clone(),
+        // Bound before the call: a guard in the request's expression would be
+        // held until the call returns, and the time sync task waits for it.
+        let clock_identifier = lock(&link.clock_id).clone();
+        let request = api::RobotCommandRequest {
+            header: link.header(),
+            lease: link.next_lease(),
+            command: Some(api::RobotCommand {
+                command: Some(command),
             }),
-        ))?;
+            clock_identifier,
+        };
+        let r = self
+            .rt
+            .block_on(rpc("RobotCommand", c.robot_command(request)))?;
         check_lease(r.lease_use_result.as_ref())?;
         if r.status != api::robot_command_response::Status::Ok as i32 {
             let name = api::robot_command_response::Status::try_from(r.status)
@@ -1819,5 +1824,8 @@ impl Robot for SpotRobot {
 impl Drop for SpotRobot {
     fn drop(&mut self) {
         let _ = self.close(false);
+        // SAFETY: the runtime is taken once, here, and not used afterwards.
+        let rt = unsafe { std::mem::ManuallyDrop::take(&mut self.rt) };
+        rt.shutdown_timeout(Duration::from_millis(500));
     }
 }
