@@ -1524,7 +1524,8 @@ impl Robot for SpotRobot {
         let end = self.now() + dt.max(0.0);
         loop {
             let left = end - self.now();
-            if left <= 0.0 {
+            // Nothing to wait for on a link that is gone: the mission's health check follows.
+            if left <= 0.0 || self.fault().is_some() {
                 break;
             }
             // Sleep in wall seconds: the robot clock may run faster (a served simulator's time scale).

@@ -153,6 +153,10 @@ impl Mission<'_> {
         let mut clear_since: Option<f64> = None;
         loop {
             self.robot.wait(self.safety.config.check_period);
+            // A robot that stopped listening cannot be waited clear.
+            if let Err(e) = self.robot.health() {
+                return Err(self.robot_fault(e)?);
+            }
             let t = self.robot.now();
             let ctx = self.ctx();
             let r2 = self.safety.check(self.robot, &ctx);
