@@ -1131,6 +1131,18 @@ impl SpotModel {
         let [vx, vy, wz] = r.velocity();
         let yaw = motion_pose(&r.t_odom_base)[2];
         let (s, c) = yaw.sin_cos();
+        let velocity_in_odom = api::Se3Velocity {
+            linear: Some(api::Vec3 {
+                x: c * vx - s * vy,
+                y: s * vx + c * vy,
+                z: 0.0,
+            }),
+            angular: Some(api::Vec3 {
+                x: 0.0,
+                y: 0.0,
+                z: wz,
+            }),
+        };
         let grip = r.grip();
         let max_opening = r.config.max_opening.max(1e-9);
         let stowed =
@@ -1171,30 +1183,9 @@ impl SpotModel {
             kinematic_state: Some(api::KinematicState {
                 acquisition_timestamp: Some(now),
                 transforms_snapshot: Some(self.snapshot()),
-                velocity_of_body_in_odom: Some(api::Se3Velocity {
-                    linear: Some(api::Vec3 {
-                        x: c * vx - s * vy,
-                        y: s * vx + c * vy,
-                        z: 0.0,
-                    }),
-                    angular: Some(api::Vec3 {
-                        x: 0.0,
-                        y: 0.0,
-                        z: wz,
-                    }),
-                }),
-                velocity_of_body_in_vision: Some(api::Se3Velocity {
-                    linear: Some(api::Vec3 {
-                        x: c * vx - s * vy,
-                        y: s * vx + c * vy,
-                        z: 0.0,
-                    }),
-                    angular: Some(api::Vec3 {
-                        x: 0.0,
-                        y: 0.0,
-                        z: wz,
-                    }),
-                }),
+                velocity_of_body_in_odom: Some(velocity_in_odom),
+                // No visual odometry is simulated: `vision` moves with `odom`.
+                velocity_of_body_in_vision: Some(velocity_in_odom),
                 ..Default::default()
             }),
             manipulator_state: Some(api::ManipulatorState {

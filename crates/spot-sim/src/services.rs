@@ -408,10 +408,6 @@ impl api::robot_id_service_server::RobotIdService for Spot {
     }
 }
 
-fn sub(a: f64, b: f64) -> f64 {
-    a - b
-}
-
 #[tonic::async_trait]
 impl api::time_sync_service_server::TimeSyncService for Spot {
     async fn time_sync_update(
@@ -450,8 +446,8 @@ impl api::time_sync_service_server::TimeSyncService for Spot {
                 t(&rt.client_rx),
             ) {
                 (Some(ctx), Some(srx), Some(stx), Some(crx)) => Some((
-                    (sub(crx, ctx) - sub(stx, srx)).max(0.0),
-                    (sub(srx, ctx) + sub(stx, crx)) / 2.0,
+                    ((crx - ctx) - (stx - srx)).max(0.0),
+                    ((srx - ctx) + (stx - crx)) / 2.0,
                 )),
                 _ => None,
             },

@@ -1138,6 +1138,12 @@ impl SpotRobot {
         Pose::translation(0.0, 0.0, -h)
     }
 
+    /// `T_base_hand` from a frame tree snapshot.
+    fn t_base_hand(snapshot: &api::FrameTreeSnapshot) -> Option<Pose> {
+        convert::a_tform_b(snapshot, "flat_body", "hand")
+            .map(|t_flat_body_hand| Self::t_flat_body_base(snapshot).inverse() * t_flat_body_hand)
+    }
+
     fn driver_error(&self, e: String) -> RobotError {
         self.link.set_fault(e.clone());
         RobotError::Driver(e)
@@ -1505,6 +1511,18 @@ fn claw_done(f: &api::synchronized_command::Feedback) -> Option<bool> {
     }
 }
 
+/// kitpick's gripper reading from Spot's manipulator state.
+#[allow(deprecated)] // estimated_end_effector_force_in_hand: what a Spot reports
+fn gripper_state(s: &api::RobotState) -> GripperState {
+    let m = s.manipulator_state.unwrap_or_default();
+    let f = m.estimated_end_effector_force_in_hand.unwrap_or_default();
+    GripperState {
+        holding: m.is_gripper_holding_item,
+        force: (f.x * f.x + f.y * f.y + f.z * f.z).sqrt(),
+        opening: m.gripper_open_percentage / 100.0 * spot::CLAW_MAX_OPENING,
+    }
+}
+
 fn planar(p: &Pose) -> [f64; 3] {
     let t = p.translation.vector;
     let x = p.rotation * Vec3::x();
@@ -1581,8 +1599,10 @@ impl Robot for SpotRobot {
             .and_then(|k| k.transforms_snapshot)
             .unwrap_or_default();
         let t_flat_body_hand = Self::t_flat_body_base(&snapshot) * t_base_hand;
-        let distance =
-            (self.hand_pose().translation.vector - t_base_hand.translation.vector).norm();
+        // From the same state read: where the hand is now.
+        let distance = Self::t_base_hand(&snapshot)
+            .map(|t| (t.translation.vector - t_base_hand.translation.vector).norm())
+            .unwrap_or(0.0);
         let cmd = arm(api::arm_command::request::Command::ArmCartesianCommand(
             api::arm_cartesian_command::Request {
                 root_frame_name: "flat_body".into(),
@@ -1625,11 +1645,8 @@ impl Robot for SpotRobot {
             .ok()
             .and_then(|s| s.kinematic_state)
             .and_then(|k| k.transforms_snapshot);
-        match snapshot
-            .as_ref()
-            .and_then(|s| convert::a_tform_b(s, "flat_body", "hand").map(|t| (s, t)))
-        {
-            Some((s, t_flat_body_hand)) => Self::t_flat_body_base(s).inverse() * t_flat_body_hand,
+        match snapshot.as_ref().and_then(Self::t_base_hand) {
+            Some(t) => t,
             None => {
                 self.link
                     .set_fault("hand pose: the robot sent no hand frame".into());
@@ -1685,18 +1702,9 @@ impl Robot for SpotRobot {
         }
     }
 
-    #[allow(deprecated)] // estimated_end_effector_force_in_hand: what a Spot reports
     fn gripper(&self) -> GripperState {
         match self.state_proto() {
-            Ok(s) => {
-                let m = s.manipulator_state.unwrap_or_default();
-                let f = m.estimated_end_effector_force_in_hand.unwrap_or_default();
-                GripperState {
-                    holding: m.is_gripper_holding_item,
-                    force: (f.x * f.x + f.y * f.y + f.z * f.z).sqrt(),
-                    opening: m.gripper_open_percentage / 100.0 * spot::CLAW_MAX_OPENING,
-                }
-            }
+            Ok(s) => gripper_state(&s),
             Err(e) => {
                 self.link.set_fault(format!("gripper state: {e}"));
                 GripperState {
@@ -1816,7 +1824,7 @@ impl Robot for SpotRobot {
                 v.angular.unwrap_or_default().z,
             ],
             arm_moving: self.arm_moving(),
-            gripper: self.gripper(),
+            gripper: gripper_state(&s),
             fault,
         }
     }
