@@ -12,9 +12,10 @@
 use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
 use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
+use kitpick_eval::table::{KitResult, KitRow};
+use kitpick_eval::{mean_p95, varied_scenario, KitRecord, Shard, ShardFile, TableII};
 use kitpick_mission::{Mission, MissionConfig, Order};
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
-use kitpick_sim::scenario::PersonSpec;
 use kitpick_sim::{Scenario, SimDriver, World};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -36,6 +37,8 @@ enum EvalCommand {
     Localization(LocArgs),
     /// Table II: success rates over whole kits.
     Kitting(KitArgs),
+    /// Merge the shard results of `kitting --shard K/M --json` into the table of one run.
+    Merge(MergeArgs),
 }
 
 #[derive(Args)]
@@ -58,6 +61,19 @@ struct LocArgs {
 }
 
 #[derive(Args)]
+struct MergeArgs {
+    /// Shard results (`kitpick eval kitting --shard K/M --json > FILE`).
+    #[arg(required = true, value_name = "SHARD.json")]
+    files: Vec<PathBuf>,
+    /// Print JSON (the same as one run's `--json`).
+    #[arg(long)]
+    json: bool,
+    /// Report folder (report.html and plots).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct KitArgs {
     /// Number of kits.
     #[arg(long, default_value_t = 20)]
@@ -68,65 +84,16 @@ struct KitArgs {
     /// Parallel jobs (results do not depend on it).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Run only every M-th kit from the K-th (1-based), for an array job;
+    /// with --json, print the shard result that `eval merge` takes.
+    #[arg(long, value_name = "K/M")]
+    shard: Option<Shard>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
     /// Report folder (report.html and plots).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-}
-
-/// Wilson score interval (95 %) of k successes in n trials.
-pub fn wilson(k: usize, n: usize) -> [f64; 2] {
-    if n == 0 {
-        return [0.0, 1.0];
-    }
-    let z = 1.959_963_984_540_054;
-    let (n, p) = (n as f64, k as f64 / n as f64);
-    let c = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
-    let h = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
-    [(c - h).max(0.0), (c + h).min(1.0)]
-}
-
-fn mean_p95(v: &[f64]) -> (f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let p95 = s[((s.len() as f64 * 0.95).ceil() as usize).clamp(1, s.len()) - 1];
-    (s.iter().sum::<f64>() / s.len() as f64, p95)
-}
-
-/// The dynamic variation of one kit: container sizes, people walking by.
-fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
-    let mut s = base.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000E_7A11);
-    for r in s.racks.iter_mut() {
-        let r = r.get_mut();
-        let lw = r.location_width;
-        let heights = r.board_heights.clone();
-        for c in r.containers.iter_mut() {
-            let c = c.get_mut();
-            let clearance = heights[c.row] - heights[c.row - 1] - 0.025 - 0.06;
-            c.size[0] = rng.gen_range(0.20..(lw - 0.08).max(0.21));
-            c.size[2] = rng.gen_range(0.15..clearance.clamp(0.16, 0.23));
-        }
-    }
-    let [fx, _] = s.floor.size;
-    s.people.clear();
-    for _ in 0..rng.gen_range(1..=2) {
-        let y = rng.gen_range(0.6..1.4);
-        let start = rng.gen_range(0.0..200.0);
-        let spec = PersonSpec {
-            path: vec![[fx - 0.5, y], [0.6, y]],
-            speed: rng.gen_range(0.9..1.5),
-            start_s: start,
-            end_s: Some(start + rng.gen_range(40.0..120.0)),
-        };
-        s.people.push(toml::Spanned::new(0..0, spec));
-    }
-    s
 }
 
 fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, String> {
@@ -145,6 +112,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
     match a.what {
         EvalCommand::Localization(l) => localization(l),
         EvalCommand::Kitting(k) => kitting(k),
+        EvalCommand::Merge(m) => merge(m),
     }
 }
 
@@ -357,143 +325,146 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     if a.kits == 0 {
         return Err(CliError::BadInput("--kits must be at least 1".into()));
     }
+    let shard = a.shard.unwrap_or(Shard::WHOLE);
     let base = Scenario::default_scenario();
     let t0 = std::time::Instant::now();
-    let kits: Vec<Result<kitpick_mission::KitOutcome, String>> =
-        pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
-            (0..a.kits)
-                .into_par_iter()
-                .map(|k| {
-                    let seed = a.seed.wrapping_add(k as u64);
-                    let sc = varied_scenario(&base, seed);
-                    let spec = KitSpec {
-                        scenario: &sc,
-                        order: None,
-                        seed,
-                        faults: &[],
-                        mission: MissionConfig {
-                            evidence: false,
-                            ..MissionConfig::default()
-                        },
-                        safety: SafetyConfig::default(),
-                        person_model: None,
-                    };
-                    run_kit(spec, None, None, Default::default())
-                        .map(|r| r.outcome)
-                        .map_err(|e| e.to_string())
-                })
-                .collect()
-        });
-    let wall = t0.elapsed().as_secs_f64();
-    let mut containers = 0;
-    let mut ok_containers = 0;
-    let mut ok_kits = 0;
-    let mut failures: std::collections::BTreeMap<String, usize> = Default::default();
-    let mut recovered: std::collections::BTreeMap<String, usize> = Default::default();
-    let (mut retries, mut stops) = (0u32, 0u32);
-    let (mut te, mut re) = (Vec::new(), Vec::new());
-    let mut per_kit = Vec::new();
-    for (k, r) in kits.iter().enumerate() {
-        match r {
-            Ok(o) => {
-                containers += o.lines.len();
-                let ok = o.lines.iter().filter(|l| l.ok).count();
-                ok_containers += ok;
-                ok_kits += o.complete as usize;
-                stops += o.safety_stops;
-                for l in &o.lines {
-                    retries += l.retries;
-                    if let (Some(s), Some(r)) = (&l.failed_step, &l.reason) {
-                        *failures.entry(format!("{s}:{r}")).or_default() += 1;
-                    }
-                    if l.ok {
-                        for (s, r) in &l.failures {
-                            *recovered.entry(format!("{s}:{r}")).or_default() += 1;
-                        }
-                    }
-                    te.extend(l.translation_error_mm);
-                    re.extend(l.orientation_error_deg);
+    let mine: Vec<usize> = shard.kits(a.kits).collect();
+    let records: Vec<KitRecord> = pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
+        mine.par_iter()
+            .map(|&k| {
+                let seed = a.seed.wrapping_add(k as u64);
+                let sc = varied_scenario(&base, seed);
+                let spec = KitSpec {
+                    scenario: &sc,
+                    order: None,
+                    seed,
+                    faults: &[],
+                    mission: MissionConfig {
+                        evidence: false,
+                        ..MissionConfig::default()
+                    },
+                    safety: SafetyConfig::default(),
+                    person_model: None,
+                };
+                let result = match run_kit(spec, None, None, Default::default()) {
+                    Ok(r) => KitResult::Outcome(r.outcome),
+                    Err(e) => KitResult::Error(e.to_string()),
+                };
+                KitRecord {
+                    kit: k,
+                    seed,
+                    result,
                 }
-                per_kit.push(json!({"kit": k + 1, "seed": a.seed + k as u64, "placed": ok, "lines": o.lines.len(), "complete": o.complete,
-                    "retries": o.lines.iter().map(|l| l.retries).sum::<u32>(), "safety_stops": o.safety_stops, "sim_time_s": o.end_time_s}));
-            }
-            Err(e) => {
-                *failures.entry(format!("setup:{e}")).or_default() += 1;
-                per_kit.push(json!({"kit": k + 1, "error": e}));
-            }
-        }
-    }
-    let n = a.kits;
-    let (tm, tp) = mean_p95(&te);
-    let (rm, rp) = mean_p95(&re);
-    let csr = ok_containers as f64 / containers.max(1) as f64;
-    let ksr = ok_kits as f64 / n as f64;
-    let j = json!({
-        "kits": n, "containers": containers,
-        "container_success_rate": csr, "kit_success_rate": ksr,
-        "container_ci95": wilson(ok_containers, containers), "kit_ci95": wilson(ok_kits, n),
-        "localization": {"translation_error_mm": {"mean": tm, "p95": tp}, "orientation_error_deg": {"mean": rm, "p95": rp}},
-        "failures": failures,
-        "recovered_by_retry": recovered,
-        "retries_per_kit": retries as f64 / n as f64,
-        "safety_stops_per_kit": stops as f64 / n as f64,
-        "wall_time_s": wall,
+            })
+            .collect()
     });
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
+    let wall = t0.elapsed().as_secs_f64();
+    // Wall time goes to stderr: the table on stdout depends on the seeds
+    // alone, so a merged run prints the same.
+    eprintln!(
+        "kitpick eval kitting: {} kit{}{} in {wall:.1} s wall",
+        records.len(),
+        if records.len() == 1 { "" } else { "s" },
+        if a.shard.is_some() {
+            format!(" (shard {shard} of {} kits)", a.kits)
+        } else {
+            String::new()
+        }
+    );
+    let table = TableII::from_records(&records);
+    if a.shard.is_some() && a.json {
+        println!(
+            "{}",
+            ShardFile::new(a.kits, a.seed, shard, wall, records.clone()).to_json()
+        );
+    } else if a.json {
+        println!("{}", table.to_json());
     } else {
-        let ci = wilson(ok_containers, containers);
-        let kci = wilson(ok_kits, n);
-        println!("kits {n}, containers {containers}");
-        println!("per container: {ok_containers}/{containers} = {:.2} % (95 % CI {:.2}–{:.2} %); study 96.66 %", csr * 100.0, ci[0] * 100.0, ci[1] * 100.0);
-        println!(
-            "per kit:       {ok_kits}/{n} = {:.2} % (95 % CI {:.2}–{:.2} %); study 80 %",
-            ksr * 100.0,
-            kci[0] * 100.0,
-            kci[1] * 100.0
-        );
-        println!("localization:  mean {tm:.2} mm / {rm:.3}°, p95 {tp:.2} mm / {rp:.3}°");
-        println!(
-            "retries per kit {:.2}, safety stops per kit {:.2}; {wall:.1} s wall",
-            retries as f64 / n as f64,
-            stops as f64 / n as f64
-        );
-        for (k, v) in &failures {
-            println!("  failed  {k}: {v}");
-        }
-        for (k, v) in &recovered {
-            println!("  retried {k}: {v}");
-        }
+        println!("{table}");
     }
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out)
-            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
-            .map_err(CliError::Output)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
-            .map_err(CliError::Output)?;
-        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{ok_containers}/{containers} containers ({:.2} %, study 96.66 %) · {ok_kits}/{n} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>", csr * 100.0, ksr * 100.0, serde_json::to_string_pretty(&j).unwrap_or_default());
-        for r in &per_kit {
-            h += &format!(
-                "<tr><td>{}</td><td>{}</td><td>{}/{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                r["kit"],
-                r["seed"],
-                r["placed"],
-                r["lines"],
-                r["retries"],
-                r["safety_stops"],
-                if r["complete"] == true { "✓" } else { "✗" }
-            );
-        }
-        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
-        std::fs::write(out.join("report.html"), h)
-            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        kitting_report(out, &table, &records)?;
     }
-    Ok(if ok_kits == n {
+    Ok(if table.all_complete() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(EXIT_FAILED)
     })
+}
+
+/// `kitpick eval merge`: the table of shard results, as one run of all kits prints it.
+fn merge(a: MergeArgs) -> Result<ExitCode, CliError> {
+    let mut shards = Vec::with_capacity(a.files.len());
+    for f in &a.files {
+        let name = f.display().to_string();
+        let text =
+            std::fs::read_to_string(f).map_err(|e| CliError::BadInput(format!("{name}: {e}")))?;
+        let shard =
+            ShardFile::from_json(&text).map_err(|e| CliError::BadInput(format!("{name}: {e}")))?;
+        shards.push((name, shard));
+    }
+    let merged = kitpick_eval::merge(&shards).map_err(|e| CliError::BadInput(e.to_string()))?;
+    eprintln!(
+        "kitpick eval merge: {} kits from {} shards ({:.1} s wall in all)",
+        merged.kits_total,
+        shards.len(),
+        merged.wall_time_sum_s
+    );
+    let table = TableII::from_records(&merged.records);
+    if a.json {
+        println!("{}", table.to_json());
+    } else {
+        println!("{table}");
+    }
+    if let Some(out) = &a.out {
+        kitting_report(out, &table, &merged.records)?;
+    }
+    Ok(if table.all_complete() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_FAILED)
+    })
+}
+
+/// The Table II report: the table, one row per kit and the error histograms.
+fn kitting_report(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<(), CliError> {
+    let (mut te, mut re) = (Vec::new(), Vec::new());
+    let mut sorted: Vec<&KitRecord> = records.iter().collect();
+    sorted.sort_by_key(|r| r.kit);
+    for r in sorted {
+        if let KitResult::Outcome(o) = &r.result {
+            for l in &o.lines {
+                te.extend(l.translation_error_mm);
+                re.extend(l.orientation_error_deg);
+            }
+        }
+    }
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+    histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0).map_err(CliError::Output)?;
+    histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0).map_err(CliError::Output)?;
+    let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{}/{} containers ({:.2} %, study 96.66 %) · {}/{} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>",
+        table.placed_containers, table.containers, table.container_success_rate * 100.0,
+        table.complete_kits, table.kits, table.kit_success_rate * 100.0, table.to_json());
+    for r in TableII::rows(records) {
+        let KitRow {
+            kit,
+            seed,
+            placed,
+            lines,
+            complete,
+            retries,
+            safety_stops,
+            ..
+        } = r;
+        h += &format!(
+            "<tr><td>{kit}</td><td>{seed}</td><td>{placed}/{lines}</td><td>{retries}</td><td>{safety_stops}</td><td>{}</td></tr>",
+            if complete { "✓" } else { "✗" }
+        );
+    }
+    h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
+    std::fs::write(out.join("report.html"), h)
+        .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))
 }
 
 /// A bar histogram of `v` over [lo, hi] in 20 bins as a PNG (axes labelled in the HTML).

@@ -71,15 +71,57 @@ fn twenty_kits_keep_their_success_rates() {
 
 #[test]
 fn results_do_not_depend_on_the_number_of_jobs() {
-    let strip = |mut v: serde_json::Value| {
-        v.as_object_mut().unwrap().remove("wall_time_s");
-        v
-    };
-    let a = strip(json(&[
+    let a = json(&[
         "eval", "kitting", "--kits", "2", "--seed", "7", "--jobs", "1", "--json",
-    ]));
-    let b = strip(json(&[
+    ]);
+    let b = json(&[
         "eval", "kitting", "--kits", "2", "--seed", "7", "--jobs", "2", "--json",
-    ]));
+    ]);
     assert_eq!(a, b);
+}
+
+#[test]
+fn three_shards_merged_print_what_one_run_prints() {
+    let dir = tmp("eval-shards");
+    std::fs::create_dir_all(&dir).unwrap();
+    let one = kitpick(&["eval", "kitting", "--kits", "4", "--seed", "11", "--json"]);
+    assert!(one.status.code().is_some_and(|c| c <= 1));
+    let mut files = Vec::new();
+    for k in 1..=3 {
+        let shard = format!("{k}/3");
+        let o = kitpick(&[
+            "eval", "kitting", "--kits", "4", "--seed", "11", "--shard", &shard, "--json",
+        ]);
+        assert!(o.status.code().is_some_and(|c| c <= 1));
+        let f = dir.join(format!("shard-{k}.json"));
+        std::fs::write(&f, &o.stdout).unwrap();
+        files.push(f.to_str().unwrap().to_string());
+    }
+    // In another order than they were run: merging sorts the kits.
+    let out = dir.join("report");
+    let merged = kitpick(&[
+        "eval",
+        "merge",
+        &files[2],
+        &files[0],
+        &files[1],
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(merged.status.code(), one.status.code());
+    // Byte for byte: the same figures to the last bit, the same keys.
+    assert_eq!(
+        String::from_utf8_lossy(&merged.stdout),
+        String::from_utf8_lossy(&one.stdout)
+    );
+    assert!(out.join("report.html").exists());
+    // A shard missing, or given twice, is bad input (exit 2) naming it.
+    let o = kitpick(&["eval", "merge", &files[0], &files[1]]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("shards missing: 3/3"));
+    let o = kitpick(&["eval", "merge", &files[0], &files[0], &files[1]]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = kitpick(&["eval", "kitting", "--kits", "4", "--shard", "4/3"]);
+    assert_eq!(o.status.code(), Some(2));
 }

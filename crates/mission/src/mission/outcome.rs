@@ -220,7 +220,7 @@ impl LineOutcome {
 }
 
 /// The outcome of an order.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KitOutcome {
     /// Order ID.
     pub order_id: String,
