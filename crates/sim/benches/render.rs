@@ -1,5 +1,6 @@
 //! Render speed on one core: the hand ToF frame (target ≤ 2 ms), a 640 × 480
-//! greyscale frame (target ≤ 15 ms), a body stereo frame, and the same
+//! greyscale frame (target ≤ 15 ms), a body stereo frame (≤ 5 ms) and the
+//! safety layer's decimated one, and the same
 //! frames in a warehouse of 20 racks × 30 locations (cost must grow gently).
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -39,6 +40,14 @@ fn bench(c: &mut Criterion) {
         });
         c.bench_function(&format!("{name}/frontleft_stereo_424x240"), |b| {
             b.iter(|| robot.render_depth(world, "frontleft_depth").unwrap())
+        });
+        // What the safety layer asks for five times per check: 1/4 per axis.
+        c.bench_function(&format!("{name}/frontleft_stereo_decimated_106x60"), |b| {
+            b.iter(|| {
+                robot
+                    .render_depth_decimated(world, "frontleft_depth", 4)
+                    .unwrap()
+            })
         });
     }
 }

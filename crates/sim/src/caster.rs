@@ -26,6 +26,21 @@ pub struct FrameCaster<'a> {
     faces: Vec<Option<(usize, usize, f64)>>,
 }
 
+/// Lower bound of the depth (along `fwd`, the optical axis) of anything in
+/// box `b` seen from `origin`: the depth of its nearest corner, at least 0.
+fn nearest_depth(b: &Aabb, origin: &Vec3, fwd: &Vec3) -> f64 {
+    let mut lo = f64::INFINITY;
+    for k in 0..8 {
+        let p = Vec3::new(
+            if k & 1 == 0 { b.min.x } else { b.max.x },
+            if k & 2 == 0 { b.min.y } else { b.max.y },
+            if k & 4 == 0 { b.min.z } else { b.max.z },
+        );
+        lo = lo.min((p - origin).dot(fwd));
+    }
+    lo.max(0.0)
+}
+
 impl<'a> FrameCaster<'a> {
     /// Prepares the casts of camera `k` at `t_world_camera`.
     pub fn new(scene: &'a Scene, k: &PinholeIntrinsics, t_world_camera: &Pose) -> Self {
@@ -42,6 +57,8 @@ impl<'a> FrameCaster<'a> {
         let mut candidates = Vec::with_capacity(tiles_x * tiles_y);
         let mut faces = vec![None; tiles_x * tiles_y];
         let mut buf = Vec::new();
+        let fwd = r.column(2).into_owned();
+        let mut near_bound = vec![f64::NAN; aabbs.len()];
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
                 // Frustum through the tile's corners, widened by a pixel so
@@ -65,21 +82,14 @@ impl<'a> FrameCaster<'a> {
                 // Rays have camera z = 1, so a hit's t is its depth, which is at
                 // least the depth of the nearest corner of the object's box:
                 // testing nearest-bound first lets a ray stop early.
-                let fwd = r.column(2).into_owned();
+                // The bound does not depend on the tile: computed once per object.
                 let mut c: Vec<(f64, usize)> = buf
                     .iter()
                     .map(|&i| {
-                        let b = aabbs[i];
-                        let mut lo = f64::INFINITY;
-                        for k in 0..8 {
-                            let p = Vec3::new(
-                                if k & 1 == 0 { b.min.x } else { b.max.x },
-                                if k & 2 == 0 { b.min.y } else { b.max.y },
-                                if k & 4 == 0 { b.min.z } else { b.max.z },
-                            );
-                            lo = lo.min((p - origin).dot(&fwd));
+                        if near_bound[i].is_nan() {
+                            near_bound[i] = nearest_depth(&aabbs[i], &origin, &fwd);
                         }
-                        (lo.max(0.0), i)
+                        (near_bound[i], i)
                     })
                     .collect();
                 c.sort_by(|a, b| a.0.total_cmp(&b.0));
