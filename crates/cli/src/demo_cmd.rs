@@ -161,6 +161,8 @@ pub struct KitRun {
     pub outcome: KitOutcome,
     /// Frames the simulator rendered.
     pub frames: u64,
+    /// Protective stops with nobody within the protective distance (simulator ground truth).
+    pub needless_stops: u32,
 }
 
 /// What kit to run, and how.
@@ -276,6 +278,7 @@ pub fn run_kit(
     hooks: RunHooks,
 ) -> Result<KitRun, CliError> {
     let detector = person_detector(spec.person_model).map_err(CliError::BadInput)?;
+    let protective = spec.safety.protective_distance;
     let mut kit = kit_world(&spec, resume)?;
     let outcome = run_mission(
         &mut kit,
@@ -286,9 +289,15 @@ pub fn run_kit(
         resume,
         hooks,
     )?;
+    let needless_stops = kitpick_sim::driver::needless_stops(
+        &kit.driver.stop_log,
+        &outcome.stop_times_s,
+        protective,
+    );
     Ok(KitRun {
         outcome,
         frames: kit.driver.frames_rendered,
+        needless_stops,
     })
 }
 

@@ -346,14 +346,17 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
                     safety: SafetyConfig::default(),
                     person_model: None,
                 };
-                let result = match run_kit(spec, None, None, Default::default()) {
-                    Ok(r) => KitResult::Outcome(r.outcome),
-                    Err(e) => KitResult::Error(e.to_string()),
-                };
+                let (result, needless_stops, frames_rendered) =
+                    match run_kit(spec, None, None, Default::default()) {
+                        Ok(r) => (KitResult::Outcome(r.outcome), r.needless_stops, r.frames),
+                        Err(e) => (KitResult::Error(e.to_string()), 0, 0),
+                    };
                 KitRecord {
                     kit: k,
                     seed,
                     result,
+                    needless_stops,
+                    frames_rendered,
                 }
             })
             .collect()

@@ -323,6 +323,8 @@ mod tests {
                 kit: k,
                 seed: seed + k as u64,
                 result: KitResult::Error(format!("kit {k}")),
+                needless_stops: 0,
+                frames_rendered: 10,
             })
             .collect()
     }

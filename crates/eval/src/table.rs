@@ -15,6 +15,13 @@ pub struct KitRecord {
     pub seed: u64,
     /// The kit's outcome, or why it could not be set up.
     pub result: KitResult,
+    /// Protective stops with nobody within the protective distance, by the
+    /// simulator's ground truth.
+    #[serde(default)]
+    pub needless_stops: u32,
+    /// Frames the simulator rendered for the kit.
+    #[serde(default)]
+    pub frames_rendered: u64,
 }
 
 /// What running one kit gave.
@@ -74,6 +81,11 @@ pub struct TableII {
     pub retries_per_kit: f64,
     /// Protective stops per kit.
     pub safety_stops_per_kit: f64,
+    /// Protective stops per kit with nobody within the protective distance
+    /// (simulator ground truth).
+    pub needless_stops_per_kit: f64,
+    /// Frames the simulator rendered per kit (what a kit costs to simulate).
+    pub frames_per_kit: f64,
 }
 
 /// One row of the per-kit table of a report.
@@ -107,9 +119,11 @@ impl TableII {
         let (mut containers, mut placed, mut complete) = (0, 0, 0);
         let mut failures: BTreeMap<String, usize> = BTreeMap::new();
         let mut recovered: BTreeMap<String, usize> = BTreeMap::new();
-        let (mut retries, mut stops) = (0u64, 0u64);
+        let (mut retries, mut stops, mut needless, mut frames) = (0u64, 0u64, 0u64, 0u64);
         let (mut te, mut re) = (Vec::new(), Vec::new());
         for r in sorted {
+            needless += u64::from(r.needless_stops);
+            frames += r.frames_rendered;
             match &r.result {
                 KitResult::Outcome(o) => {
                     containers += o.lines.len();
@@ -153,6 +167,8 @@ impl TableII {
             recovered_by_retry: recovered,
             retries_per_kit: retries as f64 / n.max(1) as f64,
             safety_stops_per_kit: stops as f64 / n.max(1) as f64,
+            needless_stops_per_kit: needless as f64 / n.max(1) as f64,
+            frames_per_kit: frames as f64 / n.max(1) as f64,
         }
     }
 
@@ -236,8 +252,11 @@ impl std::fmt::Display for TableII {
         )?;
         write!(
             f,
-            "retries per kit {:.2}, safety stops per kit {:.2}",
-            self.retries_per_kit, self.safety_stops_per_kit
+            "retries per kit {:.2}, safety stops per kit {:.2} ({:.2} needless: nobody within the protective distance); {:.0} frames rendered per kit",
+            self.retries_per_kit,
+            self.safety_stops_per_kit,
+            self.needless_stops_per_kit,
+            self.frames_per_kit
         )?;
         for (k, v) in &self.failures {
             write!(f, "\n  failed  {k}: {v}")?;

@@ -1,6 +1,8 @@
 //! The safety layer: a person detector runs on every body camera; the
-//! distance of each person is measured from depth inside the detection box
-//! (a robust statistic over the central part of the box); when anyone is
+//! distance of each person is the person's own: of the depth points that are
+//! the person (the detector's cluster, or for an image detector the largest
+//! depth cluster in the centre of its box — never whatever else the box
+//! holds, such as a trolley in front of someone far behind it); when anyone is
 //! closer than the protective distance the robot stops at once, and it
 //! resumes only after the area has been clear for a while. Fail-safe: a
 //! missing or stale frame counts as a person at distance zero.
@@ -28,6 +30,9 @@ pub struct Detection {
     pub bbox: [f64; 4],
     /// Detector confidence in [0, 1].
     pub score: f64,
+    /// The person's own horizontal distance from the base, metres, when the
+    /// detector knows which points are the person (else measured in the box).
+    pub distance: Option<f64>,
 }
 
 /// A person detector. It sees one body camera's greyscale image (when
@@ -218,19 +223,51 @@ impl PersonDetector for DepthPersonDetector {
             }
             let score =
                 (top / 1.7).min(1.0) * (count as f64 / (self.min_points as f64 * 4.0)).min(1.0);
+            let mut ranges: Vec<f64> = members
+                .iter()
+                .flat_map(|c| cells[c].2.iter())
+                .filter_map(|&i| horizontal_range(depth, i))
+                .collect();
             out.push(Detection {
                 bbox: [u0, v0, u1, v1],
                 score,
+                distance: near_end(&mut ranges),
             });
         }
         out
     }
 }
 
-/// Distance (on the floor plan, from the base centre) of what the depth
-/// frame shows inside the central 60 % of a box: the 30th percentile, so a
-/// few background pixels in the box do not push the person away and a few
-/// flying pixels do not pull them closer.
+/// Horizontal distance from the base of point `i` of `depth`, metres (None
+/// for a point without depth).
+fn horizontal_range(depth: &DepthFrame, i: usize) -> Option<f64> {
+    let p = depth.cloud.points[i];
+    if !p[2].is_finite() {
+        return None;
+    }
+    let pb = depth.t_base_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    Some(pb.x.hypot(pb.y))
+}
+
+/// Where a set of ranges of one body begins: its 5th percentile (the
+/// nearest part of the person, robust to a stray pixel), or None when empty.
+fn near_end(ranges: &mut [f64]) -> Option<f64> {
+    if ranges.is_empty() {
+        return None;
+    }
+    ranges.sort_by(f64::total_cmp);
+    Some(ranges[ranges.len() / 20])
+}
+
+/// Gap in range, metres, that separates two bodies seen in one box (a person
+/// is at most about 0.5 m deep; a trolley or shelf in front stands apart).
+const BODY_GAP: f64 = 0.3;
+
+/// Distance of the person in a detection box (for detectors that give only
+/// a box): the points of the central 60 % of the box, split into bodies
+/// where their ranges jump by more than [`BODY_GAP`]; the person is the body
+/// with the most points (it fills the centre of its own box) and its
+/// distance is where that body begins. None when the box holds no depth.
 pub fn distance_in_box(depth: &DepthFrame, bbox: &[f64; 4]) -> Option<f64> {
     let (w, h) = (depth.cloud.width, depth.cloud.height);
     let [u0, v0, u1, v1] = *bbox;
@@ -248,22 +285,26 @@ pub fn distance_in_box(depth: &DepthFrame, bbox: &[f64; 4]) -> Option<f64> {
         ((cv - hv).floor().max(0.0)) as usize,
         ((cv + hv).ceil() as usize).min(h.saturating_sub(1)),
     );
-    let mut ds = Vec::new();
-    for v in c..=d {
-        for u in a..=b {
-            let p = depth.cloud.points[v * w + u];
-            if p[2].is_finite() {
-                let pb = depth.t_base_camera
-                    * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                ds.push(pb.x.hypot(pb.y));
-            }
-        }
-    }
+    let mut ds: Vec<f64> = (c..=d)
+        .flat_map(|v| (a..=b).map(move |u| v * w + u))
+        .filter_map(|i| horizontal_range(depth, i))
+        .collect();
     if ds.is_empty() {
         return None;
     }
     ds.sort_by(f64::total_cmp);
-    Some(ds[ds.len() * 3 / 10])
+    // Runs of ranges without a gap: the bodies in the box, nearest first.
+    let mut best = (0, 0);
+    let mut start = 0;
+    for i in 1..=ds.len() {
+        if i == ds.len() || ds[i] - ds[i - 1] > BODY_GAP {
+            if i - start > best.1 - best.0 {
+                best = (start, i);
+            }
+            start = i;
+        }
+    }
+    near_end(&mut ds[best.0..best.1])
 }
 
 /// Maps a box from a greyscale image to the depth image of the same camera
@@ -413,7 +454,7 @@ impl SafetyMonitor {
                 None
             };
             for det in self.detector.detect(grey.as_ref(), &depth, ctx) {
-                if let Some(d) = distance_in_box(&depth, &det.bbox) {
+                if let Some(d) = det.distance.or_else(|| distance_in_box(&depth, &det.bbox)) {
                     consider(
                         d,
                         cam,
@@ -441,3 +482,84 @@ impl SafetyMonitor {
 
 #[cfg(feature = "onnx")]
 pub mod onnx;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kitpick_cloud::PointCloud;
+    use kitpick_geometry::pose_from_axes;
+
+    /// A body camera at 0.5 m height looking along base x (optical z), 80 × 60
+    /// pixels, seeing a depth `z(u, v)` per pixel (NaN: none).
+    fn frame(z: impl Fn(usize, usize) -> f64) -> DepthFrame {
+        let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
+        let mut points = Vec::new();
+        for v in 0..60 {
+            for u in 0..80 {
+                let p = k.ray(u as f64, v as f64) * z(u, v);
+                points.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        }
+        DepthFrame {
+            cloud: PointCloud {
+                points,
+                width: 80,
+                height: 60,
+            },
+            intrinsics: k,
+            t_base_camera: pose_from_axes(
+                -Vec3::y(),
+                -Vec3::z(),
+                Vec3::x(),
+                Vec3::new(0.0, 0.0, 0.5),
+            ),
+            stamp: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_person_behind_a_trolley_is_as_far_as_the_person() {
+        // Two fifths of the box centre are the trolley's side at 1.2 m, the rest a
+        // person at 4 m: the old 30th percentile of the box said 1.2 m.
+        let depth = frame(|u, v| {
+            if !(30..50).contains(&u) {
+                f64::NAN
+            } else if v >= 38 {
+                1.2
+            } else {
+                4.0 + 0.002 * (u as f64 - 40.0).abs()
+            }
+        });
+        let d = distance_in_box(&depth, &[30.0, 10.0, 49.0, 59.0]).unwrap();
+        assert!((d - 4.0).abs() < 0.05, "{d}");
+        // The person alone in the box: the nearest of the person.
+        let depth = frame(|u, _| if (30..50).contains(&u) { 2.5 } else { f64::NAN });
+        let d = distance_in_box(&depth, &[30.0, 10.0, 49.0, 59.0]).unwrap();
+        assert!((d - 2.5).abs() < 0.05, "{d}");
+        assert_eq!(
+            distance_in_box(&frame(|_, _| f64::NAN), &[0.0, 0.0, 79.0, 59.0]),
+            None
+        );
+    }
+
+    #[test]
+    fn the_depth_detector_measures_its_own_cluster() {
+        // A 1.6 m tall person 3 m ahead (the camera at 0.5 m sees from 0.5 m
+        // below to 1.1 m above itself at 3 m within its 0.9 rad field), and
+        // nothing else.
+        let depth = frame(|u, v| {
+            let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
+            let r = k.ray(u as f64, v as f64);
+            let (x, y) = (r.x * 3.0, -r.y * 3.0 + 0.5);
+            if x.abs() < 0.25 && (0.0..1.7).contains(&y) {
+                3.0
+            } else {
+                f64::NAN
+            }
+        });
+        let dets = DepthPersonDetector::default().detect(None, &depth, &SceneContext::default());
+        assert_eq!(dets.len(), 1, "{dets:?}");
+        let d = dets[0].distance.unwrap();
+        assert!((d - 3.0).abs() < 0.05, "{d}");
+    }
+}

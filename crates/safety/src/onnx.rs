@@ -116,6 +116,7 @@ impl OnnxPersonDetector {
             .map(|(b, s)| Detection {
                 bbox: b.map(|v| v as f64),
                 score: s as f64,
+                distance: None,
             })
             .collect())
     }
@@ -152,6 +153,7 @@ impl PersonDetector for OnnxPersonDetector {
                     .map(|bbox| Detection {
                         bbox,
                         score: d.score,
+                        distance: None,
                     })
                 })
                 .collect(),
@@ -164,6 +166,7 @@ impl PersonDetector for OnnxPersonDetector {
                     depth.intrinsics.height as f64 - 1.0,
                 ],
                 score: 0.0,
+                distance: None,
             }],
         }
     }

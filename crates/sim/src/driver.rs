@@ -41,6 +41,34 @@ pub struct SimDriver {
     last_frames: std::collections::HashMap<(CameraId, bool), (f64, Frame)>,
     /// Frames rendered so far (for performance accounting).
     pub frames_rendered: u64,
+    /// Ground truth at every stop command, in order: what the evaluation
+    /// holds the safety layer's protective stops to.
+    pub stop_log: Vec<StopTruth>,
+}
+
+/// How many of the protective stops at `stop_times` (robot times) were
+/// needless: nobody within `protective_distance` of the base when the robot
+/// was told to stop, by the ground truth in `log`. A stop time without a
+/// log entry (another driver's stop) is not counted.
+pub fn needless_stops(log: &[StopTruth], stop_times: &[f64], protective_distance: f64) -> u32 {
+    stop_times
+        .iter()
+        .filter(|&&t| {
+            log.iter()
+                .find(|s| (s.time - t).abs() < 1e-9)
+                .is_some_and(|s| s.nearest_person_m.is_none_or(|d| d >= protective_distance))
+        })
+        .count() as u32
+}
+
+/// The world when the robot was told to stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopTruth {
+    /// Robot (simulation) time, seconds.
+    pub time: f64,
+    /// Horizontal distance from the base's origin to the nearest person
+    /// present, metres (`None`: nobody in the warehouse).
+    pub nearest_person_m: Option<f64>,
 }
 
 fn mount_names(c: CameraId) -> (&'static str, &'static str) {
@@ -73,6 +101,7 @@ impl SimDriver {
             covers: Vec::new(),
             last_frames: Default::default(),
             frames_rendered: 0,
+            stop_log: Vec::new(),
         }
     }
 
@@ -308,6 +337,11 @@ impl Robot for SimDriver {
     }
 
     fn stop(&mut self) {
+        let t = self.robot.t_world_base.translation.vector;
+        self.stop_log.push(StopTruth {
+            time: self.world.time,
+            nearest_person_m: self.world.nearest_person_distance(t.x, t.y),
+        });
         self.robot.stop();
     }
 

@@ -25,7 +25,7 @@ pub mod world;
 pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
 pub use caster::FrameCaster;
-pub use driver::{Faults, SimDriver};
+pub use driver::{Faults, SimDriver, StopTruth};
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
 pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO};

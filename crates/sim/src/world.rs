@@ -788,6 +788,23 @@ impl World {
         }
     }
 
+    /// Ground truth for the safety layer: the horizontal distance from
+    /// (x, y) to the nearest part of anyone present now (to each body part's
+    /// box, as the cameras' nearest points of a person would be), metres.
+    pub fn nearest_person_distance(&self, x: f64, y: f64) -> Option<f64> {
+        self.people
+            .iter()
+            .filter(|p| p.pose_at(self.time).is_some())
+            .flat_map(|p| p.parts.iter())
+            .map(|(i, _)| {
+                let b = self.scene.objects[*i].aabb();
+                let dx = (b.min.x - x).max(x - b.max.x).max(0.0);
+                let dy = (b.min.y - y).max(y - b.max.y).max(0.0);
+                dx.hypot(dy)
+            })
+            .min_by(f64::total_cmp)
+    }
+
     /// Positions (x, y) of the people present at the current time.
     pub fn people_positions(&self) -> Vec<[f64; 2]> {
         self.people

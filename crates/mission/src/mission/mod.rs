@@ -80,6 +80,8 @@ pub struct Mission<'a> {
     locate_cfg: LocateConfig,
     last_check: f64,
     safety_stops: u32,
+    /// Robot times of the protective stops, seconds.
+    stop_times: Vec<f64>,
     /// Time spent in protective stops (not counted against step time-outs).
     stopped_time: f64,
     order_id: String,
@@ -126,6 +128,7 @@ impl<'a> Mission<'a> {
             locate_cfg: LocateConfig::default(),
             last_check: f64::NEG_INFINITY,
             safety_stops: 0,
+            stop_times: Vec::new(),
             stopped_time: 0.0,
             order_id: String::new(),
             line: None,
@@ -451,6 +454,7 @@ impl<'a> Mission<'a> {
             order_id: order.order_id.clone(),
             complete,
             safety_stops: self.safety_stops,
+            stop_times_s: self.stop_times.clone(),
             end_time_s: self.robot.now(),
             lines,
         };

@@ -139,6 +139,7 @@ impl Mission<'_> {
         // Protective stop: at once, then wait until clear for the clear time.
         self.robot.stop();
         self.safety_stops += 1;
+        self.stop_times.push(now);
         let stopped_at = now;
         self.say(&format!("  ⛔ safety stop: {}", r.reason));
         self.record(

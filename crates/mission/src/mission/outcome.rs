@@ -230,6 +230,9 @@ pub struct KitOutcome {
     pub complete: bool,
     /// Protective stops in total.
     pub safety_stops: u32,
+    /// Robot time of each protective stop, seconds (to hold them to ground truth).
+    #[serde(default)]
+    pub stop_times_s: Vec<f64>,
     /// Robot time at the end, seconds.
     pub end_time_s: f64,
 }
