@@ -1,6 +1,7 @@
 //! `kitpick`: the command-line front end of the kitting system.
 
 mod args;
+mod bench_cmd;
 mod demo_cmd;
 mod error;
 mod eval_cmd;
@@ -75,6 +76,11 @@ enum Command {
     /// Reproduce the study's experiments in the simulator: `localization`
     /// (Table I) and `kitting` (Table II).
     Eval(eval_cmd::EvalArgs),
+    /// Perception benchmarks on several sources: `bench locate` and `bench
+    /// markers` print time (single thread and all cores), the per-stage
+    /// breakdown, and accuracy against the truth or OpenCV's detections.
+    /// Exit codes: 0 done, 2 bad input.
+    Bench(bench_cmd::BenchArgs),
     /// A real robot: `robot check spot://HOST` reads what it offers (moves nothing).
     #[cfg(feature = "spot")]
     Robot(robot_cmd::RobotArgs),
@@ -100,6 +106,7 @@ fn main() -> ExitCode {
         Command::Run(args) => ("run", demo_cmd::run_given(args)),
         Command::Journal(args) => ("journal", journal_cmd::run(args)),
         Command::Eval(args) => ("eval", eval_cmd::run(args)),
+        Command::Bench(args) => ("bench", bench_cmd::run(args)),
         #[cfg(feature = "spot")]
         Command::Robot(args) => ("robot", robot_cmd::run(args)),
     };
