@@ -5,6 +5,7 @@ use image::GrayImage;
 use imageproc::geometry::{approximate_polygon_dp, arc_length};
 use imageproc::point::Point;
 use nalgebra::{Matrix3, SMatrix, SVector};
+use rayon::prelude::*;
 
 /// Detector settings (the defaults suit 640×480 to 1280×720 warehouse images).
 #[derive(Debug, Clone)]
@@ -71,12 +72,23 @@ pub fn detect_markers(img: &GrayImage, dict: &Dictionary, cfg: &DetectorConfig) 
     MarkerDetector::default().detect(img, dict, cfg)
 }
 
-/// A detector that reuses its image-sized buffers (summed-area table, mask,
-/// labels) from frame to frame: a few MB a frame that would otherwise be
-/// page-faulted in anew each time.
+/// A detector that reuses its image-sized buffers (summed-area table, and a
+/// mask and labels per threshold window) from frame to frame: a few MB a
+/// frame that would otherwise be page-faulted in anew each time.
+///
+/// In a rayon pool of more than one thread (the global one by default) the
+/// threshold windows and the candidates are worked on in parallel; in a
+/// pool of one the same steps run in sequence, without rayon's overhead.
+/// Either way the result is the same, in the same order.
 #[derive(Debug, Default)]
 pub struct MarkerDetector {
     integral: Vec<u32>,
+    windows: Vec<WindowBuffers>,
+}
+
+/// One threshold window's mask and component labels.
+#[derive(Debug, Default)]
+struct WindowBuffers {
     bin: Vec<u8>,
     labels: Vec<u32>,
 }
@@ -93,89 +105,65 @@ impl MarkerDetector {
         if w < 8 || h < 8 {
             return Vec::new();
         }
+        let parallel = rayon::current_num_threads() > 1;
         let integral = Integral::new(img, std::mem::take(&mut self.integral));
-        let mut quads: Vec<Quad> = Vec::new();
-        self.labels.clear();
-        self.labels.resize((w * h) as usize, 0);
-        for &win in &cfg.windows {
+        self.windows
+            .resize_with(cfg.windows.len(), Default::default);
+        // The same border found at several window sizes is decoded from each
+        // (one reading may fail where another succeeds) and merged later.
+        let per_window = |(buf, &win): (&mut WindowBuffers, &u32)| -> Vec<Quad> {
             threshold(
                 img,
                 &integral,
                 win.max(3) | 1,
                 cfg.threshold_offset,
-                &mut self.bin,
+                &mut buf.bin,
+                parallel,
             );
-            // The same border found at several window sizes is decoded from each
-            // (one reading may fail where another succeeds) and merged below.
-            quads.extend(quads_in(
-                &self.bin,
-                w as usize,
-                h as usize,
-                cfg,
-                &mut self.labels,
-            ));
-        }
+            // quads_in leaves the labels all zero, so only a new size needs a fill.
+            if buf.labels.len() != (w * h) as usize {
+                buf.labels.clear();
+                buf.labels.resize((w * h) as usize, 0);
+            }
+            quads_in(&buf.bin, w as usize, h as usize, cfg, &mut buf.labels)
+        };
+        let quads: Vec<Quad> = if parallel {
+            self.windows
+                .par_iter_mut()
+                .zip(&cfg.windows)
+                .map(per_window)
+                .collect::<Vec<_>>()
+                .concat()
+        } else {
+            self.windows
+                .iter_mut()
+                .zip(&cfg.windows)
+                .flat_map(per_window)
+                .collect()
+        };
         self.integral = integral.sum;
-        decode_all(img, dict, cfg, quads)
+        decode_all(img, dict, cfg, quads, parallel)
     }
 }
 
-/// Decodes, refines and merges the candidate quadrilaterals.
+/// Decodes, refines and merges the candidate quadrilaterals (the reading of
+/// each in parallel when `parallel`, the merge in candidate order).
 fn decode_all(
     img: &GrayImage,
     dict: &Dictionary,
     cfg: &DetectorConfig,
     quads: Vec<Quad>,
+    parallel: bool,
 ) -> Vec<Marker> {
     let max_err = (dict.max_correction as f64 * cfg.error_correction_rate).floor() as u32;
+    let read = |quad: &Quad| read_candidate(img, quad, dict, cfg, max_err);
+    let readings: Vec<Option<Marker>> = if parallel {
+        quads.par_iter().map(read).collect()
+    } else {
+        quads.iter().map(read).collect()
+    };
     let mut found: Vec<Marker> = Vec::new();
-    for quad in quads {
-        // A contour's corners on a small, blurred marker are off by a pixel or
-        // two, a third of a cell: read again after refining unless the first
-        // reading shows no dark border at all (most clutter), which saves
-        // refining every speck.
-        let first = decode(img, &quad, dict, cfg, max_err);
-        let (quad, reading) = match first {
-            Reading::Border(frac) if frac > 0.5 => continue,
-            _ if cfg.refine => {
-                let (refined, support) = refine_corners(img, &quad, dict.bits + 2);
-                // A side whose edge was found along less than half of it
-                // (a corner cut, a neighbour's edge) gives a corner we cannot trust.
-                if support < 0.5 {
-                    continue;
-                }
-                // A marker that no longer reads after refinement has corners
-                // we cannot trust: a wrong pose is worse than a miss.
-                match decode(img, &refined, dict, cfg, max_err) {
-                    r @ Reading::Marker(..) => (refined, r),
-                    _ => continue,
-                }
-            }
-            _ => (quad, first),
-        };
-        let Reading::Marker(id, rot, dist) = reading else {
-            continue;
-        };
-        // Rotate so that corner 0 is the printed marker's top-left.
-        let mut corners = quad;
-        corners.rotate_left(rot);
-        let (wf, hf) = (img.width() as f64, img.height() as f64);
-        let b = cfg.min_distance_to_border;
-        if !corners.iter().all(|c| {
-            c[0].is_finite()
-                && c[1].is_finite()
-                && c[0] >= b
-                && c[1] >= b
-                && c[0] <= wf - 1.0 - b
-                && c[1] <= hf - 1.0 - b
-        }) {
-            continue;
-        }
-        let m = Marker {
-            id: id as u32,
-            corners,
-            hamming: dist,
-        };
+    for m in readings.into_iter().flatten() {
         // A marker read twice (nested contours): keep the cleaner reading.
         if let Some(prev) = found
             .iter_mut()
@@ -190,6 +178,62 @@ fn decode_all(
     }
     found.sort_by_key(|m| m.id);
     found
+}
+
+/// Decodes one candidate, refining its corners; the marker if it reads as one.
+fn read_candidate(
+    img: &GrayImage,
+    quad: &Quad,
+    dict: &Dictionary,
+    cfg: &DetectorConfig,
+    max_err: u32,
+) -> Option<Marker> {
+    // A contour's corners on a small, blurred marker are off by a pixel or
+    // two, a third of a cell: read again after refining unless the first
+    // reading shows no dark border at all (most clutter), which saves
+    // refining every speck.
+    let first = decode(img, quad, dict, cfg, max_err);
+    let (quad, reading) = match first {
+        Reading::Border(frac) if frac > 0.5 => return None,
+        _ if cfg.refine => {
+            let (refined, support) = refine_corners(img, quad, dict.bits + 2);
+            // A side whose edge was found along less than half of it
+            // (a corner cut, a neighbour's edge) gives a corner we cannot trust.
+            if support < 0.5 {
+                return None;
+            }
+            // A marker that no longer reads after refinement has corners
+            // we cannot trust: a wrong pose is worse than a miss.
+            match decode(img, &refined, dict, cfg, max_err) {
+                r @ Reading::Marker(..) => (refined, r),
+                _ => return None,
+            }
+        }
+        _ => (*quad, first),
+    };
+    let Reading::Marker(id, rot, dist) = reading else {
+        return None;
+    };
+    // Rotate so that corner 0 is the printed marker's top-left.
+    let mut corners = quad;
+    corners.rotate_left(rot);
+    let (wf, hf) = (img.width() as f64, img.height() as f64);
+    let b = cfg.min_distance_to_border;
+    corners
+        .iter()
+        .all(|c| {
+            c[0].is_finite()
+                && c[1].is_finite()
+                && c[0] >= b
+                && c[1] >= b
+                && c[0] <= wf - 1.0 - b
+                && c[1] <= hf - 1.0 - b
+        })
+        .then_some(Marker {
+            id: id as u32,
+            corners,
+            hamming: dist,
+        })
 }
 
 /// Summed-area table for O(1) window means.
@@ -217,15 +261,39 @@ impl Integral {
 }
 
 /// Dark pixels (below the window mean minus `offset`) become 1, written into `out`.
-fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Vec<u8>) {
+/// Rows are done in parallel bands when `parallel` (each row depends only on
+/// the summed-area table).
+fn threshold(
+    img: &GrayImage,
+    ii: &Integral,
+    win: u32,
+    offset: f32,
+    out: &mut Vec<u8>,
+    parallel: bool,
+) {
+    let (w, h) = (ii.w, ii.h);
+    out.clear();
+    out.resize(w * h, 0);
+    if parallel {
+        out.par_chunks_mut(w)
+            .enumerate()
+            .with_min_len(32)
+            .for_each(|(y, dst)| threshold_row(img, ii, win, offset, y, dst));
+    } else {
+        for (y, dst) in out.chunks_mut(w).enumerate() {
+            threshold_row(img, ii, win, offset, y, dst);
+        }
+    }
+}
+
+/// Row `y` of [`threshold`] into `dst`.
+fn threshold_row(img: &GrayImage, ii: &Integral, win: u32, offset: f32, y: usize, dst: &mut [u8]) {
     let (w, h) = (ii.w, ii.h);
     let r = (win / 2) as usize;
     let raw = img.as_raw();
     let off = offset.max(0.0) as i64;
-    out.clear();
-    out.resize(w * h, 0);
     let stride = w + 1;
-    for y in 0..h {
+    {
         let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
         let (top, bot) = (
             &ii.sum[y0 * stride..(y0 + 1) * stride],
@@ -233,7 +301,6 @@ fn threshold(img: &GrayImage, ii: &Integral, win: u32, offset: f32, out: &mut Ve
         );
         let dy = (y1 - y0) as i64;
         let row = &raw[y * w..(y + 1) * w];
-        let dst = &mut out[y * w..(y + 1) * w];
         // pixel < mean − off  ⇔  (pixel + off)·area < window sum, in integers.
         let at = |x: usize, x0: usize, x1: usize| -> u8 {
             let sum = (bot[x1] + top[x0]) as i64 - (top[x1] + bot[x0]) as i64;
