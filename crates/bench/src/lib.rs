@@ -139,6 +139,17 @@ impl Spread {
     }
 }
 
+/// The distinct group names in order of first appearance.
+pub fn groups_of<'a>(names: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
+    let mut out: Vec<&str> = Vec::new();
+    for n in names {
+        if !out.contains(&n) {
+            out.push(n);
+        }
+    }
+    out
+}
+
 /// Median of `v` (NaN when empty).
 pub fn median(v: &[f64]) -> f64 {
     Spread::of(v).map_or(f64::NAN, |s| s.median_ms)
@@ -161,6 +172,14 @@ mod tests {
         assert_eq!(Source::parse("sim"), Source::Sim);
         assert_eq!(Source::parse("shared"), Source::Shared);
         assert_eq!(Source::parse("a.pcd"), Source::File(PathBuf::from("a.pcd")));
+    }
+
+    #[test]
+    fn groups_keep_first_appearance_order() {
+        assert_eq!(
+            groups_of(["b", "a", "b", "c", "a"].into_iter()),
+            ["b", "a", "c"]
+        );
     }
 
     #[test]

@@ -3,10 +3,10 @@
 
 use crate::{in_pool, median, shared_data_dir, BenchError, Source, Spread, Timing};
 use kitpick_cloud::{is_finite, read_cloud, PointCloud};
-use kitpick_geometry::{orientation_error, translation_error, Pose, Vec3};
+use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// One cloud to localize in.
@@ -32,15 +32,57 @@ pub fn cases(source: &Source, count: u64) -> Result<Vec<Case>, BenchError> {
         Source::Shared => shared_cases(),
         Source::File(p) => {
             let cloud = read_cloud(p).map_err(|e| BenchError::file(p, e))?;
+            let (up, truth) = match truth_of(p)? {
+                Some((up, t)) => (up, Some(t)),
+                None => (Vec3::new(0.0, -1.0, 0.0), None),
+            };
+            // Files of one folder are reported together, per pixel grid.
+            let dir = p
+                .parent()
+                .map_or(String::new(), |d| d.display().to_string());
+            let group = if cloud.is_organized() {
+                format!("{dir} {}x{}", cloud.width, cloud.height)
+            } else {
+                // Two significant figures of the size tell the sensors apart.
+                let k = cloud.len() as f64 / 1e3;
+                let mag = 10f64.powf(k.log10().floor() - 1.0).max(1.0);
+                format!("{dir} unorganized ~{:.0}k points", (k / mag).round() * mag)
+            };
             Ok(vec![Case {
-                group: p.display().to_string(),
+                group,
                 name: p.display().to_string(),
                 cloud,
-                up: Vec3::new(0.0, -1.0, 0.0),
-                truth: None,
+                up,
+                truth,
             }])
         }
     }
+}
+
+/// The sidecar `NAME.truth.json` of `NAME.pcd` (as `bench/make_clouds.py`
+/// writes it), if there is one: gravity up and the true grasp pose, camera frame.
+pub fn truth_of(cloud: &Path) -> Result<Option<(Vec3, Pose)>, BenchError> {
+    let path = cloud.with_extension("truth.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| BenchError::file(&path, e))?;
+    let vec = |k: &str| -> Result<Vec3, BenchError> {
+        let a = v[k]
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .and_then(|a| a.iter().map(|x| x.as_f64()).collect::<Option<Vec<f64>>>())
+            .ok_or_else(|| BenchError::file(&path, format!("\"{k}\" must be 3 numbers")))?;
+        Ok(Vec3::new(a[0], a[1], a[2]))
+    };
+    let (up, p, x, z) = (
+        vec("up")?,
+        vec("grasp_position")?,
+        vec("grasp_x")?,
+        vec("grasp_z")?,
+    );
+    Ok(Some((up, pose_from_axes(x, z.cross(&x), z, p))))
 }
 
 /// The finite points of an organized cloud, in a seeded-free but scrambled
@@ -198,8 +240,7 @@ pub struct GroupReport {
 
 /// Benchmarks every group of `cases` at each thread count.
 pub fn run(cases: &[Case], timing: &Timing) -> Result<Vec<GroupReport>, BenchError> {
-    let mut groups: Vec<&str> = cases.iter().map(|c| c.group.as_str()).collect();
-    groups.dedup();
+    let groups = crate::groups_of(cases.iter().map(|c| c.group.as_str()));
     let results = in_pool(timing.threads, || {
         cases
             .iter()
@@ -289,6 +330,29 @@ mod tests {
         xs.sort();
         let want: Vec<i32> = (0..60).filter(|i| i % 7 != 0).collect();
         assert_eq!(xs, want);
+    }
+
+    #[test]
+    fn truth_sidecars_are_read_and_checked() {
+        let dir = std::env::temp_dir().join(format!("kitpick-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cloud = dir.join("a.pcd");
+        assert!(truth_of(&cloud).unwrap().is_none());
+        std::fs::write(
+            dir.join("a.truth.json"),
+            r#"{"up": [0, -1, 0], "grasp_position": [0.1, 0.2, 0.5],
+                "grasp_x": [1, 0, 0], "grasp_z": [0, 0, 1]}"#,
+        )
+        .unwrap();
+        let (up, t) = truth_of(&cloud).unwrap().unwrap();
+        assert_eq!(up, Vec3::new(0.0, -1.0, 0.0));
+        assert!((t.translation.vector - Vec3::new(0.1, 0.2, 0.5)).norm() < 1e-12);
+        // y = z × x points down, as in the camera frame.
+        assert!((t.rotation * Vec3::y() - Vec3::y()).norm() < 1e-12);
+        std::fs::write(dir.join("a.truth.json"), r#"{"up": [0, 1]}"#).unwrap();
+        let e = truth_of(&cloud).unwrap_err().to_string();
+        assert!(e.contains("\"up\" must be 3 numbers"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

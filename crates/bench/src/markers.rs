@@ -251,8 +251,7 @@ pub struct GroupReport {
 
 /// Benchmarks every group of `cases` at `timing.threads` threads.
 pub fn run(cases: &[Case], timing: &Timing) -> Result<Vec<GroupReport>, BenchError> {
-    let mut groups: Vec<&str> = cases.iter().map(|c| c.group.as_str()).collect();
-    groups.dedup();
+    let groups = crate::groups_of(cases.iter().map(|c| c.group.as_str()));
     let cfg = DetectorConfig::default();
     let results: Vec<(f64, Vec<(u32, Corners)>)> = in_pool(timing.threads, || {
         // One detector for all, as a camera stream would use it (warm buffers).
