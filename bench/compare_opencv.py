@@ -2,14 +2,25 @@
 """kitpick's marker detector side by side with OpenCV's ArucoDetector
 (CORNER_REFINE_SUBPIX, one thread) on the same seeded synthetic images.
 
-    python3 bench/compare_opencv.py [--count N]
+    python3 bench/compare_opencv.py [--count N] [--source sim opencv apriltag]
 
-It builds kitpick, writes the images with `kitpick sim markers` (640x480 and
-1280x720, six dictionaries), creates a venv with opencv-contrib-python-headless
-under target/, runs both detectors on every image and prints recall, false
+It builds kitpick, creates a venv with opencv-contrib-python-headless under
+target/, runs both detectors on every image and prints recall, false
 positives, corner RMS against ground truth and the median detection time
 (image already decoded, fastest of a few runs on both sides; kitpick's is
-its own `timing_ms.detect` with `--repeat`).
+its own `timing_ms.detect` with `--repeat`). Three sources of images with
+ground truth:
+
+- `sim`: kitpick's own generator (`kitpick sim markers`, 640x480 and
+  1280x720, six dictionaries);
+- `opencv`: markers drawn by OpenCV (`generateImageMarker`) and warped by
+  `warpPerspective` onto cluttered backgrounds with blur, noise and low
+  contrast, by the venv's Python: no kitpick code involved;
+- `apriltag`: the real AprilTag photos in ../shared/data/fiducials (their
+  published ground truth corners; KITPICK_SHARED_DATA overrides the folder).
+
+`kitpick bench markers --source shared` scores kitpick against OpenCV's
+detections on all the shared photos.
 """
 import argparse
 import json
@@ -48,6 +59,90 @@ print(json.dumps(out))
 """
 
 
+# Markers drawn and warped by OpenCV itself (an independent generator).
+OPENCV_GEN = r"""
+import sys, json, cv2, numpy as np
+A = cv2.aruco
+names = {"aruco_original": "DICT_ARUCO_ORIGINAL", "apriltag_36h11": "DICT_APRILTAG_36h11"}
+folder, dname, w, h, count, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
+d = A.getPredefinedDictionary(getattr(A, names.get(dname, "DICT_" + dname.replace("aruco_", "").upper())))
+n_ids = d.bytesList.shape[0]
+bits = d.markerSize
+rng = np.random.default_rng(seed)
+images = []
+for i in range(count):
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = 120 + 60 * np.sin(xx / rng.uniform(80, 300) + rng.uniform(0, 6)) * np.cos(yy / rng.uniform(80, 300))
+    for _ in range(30):  # clutter: rectangles and lines
+        x0, y0 = int(rng.uniform(0, w)), int(rng.uniform(0, h))
+        s = int(rng.uniform(5, 60))
+        cv2.rectangle(img, (x0, y0), (x0 + s, y0 + int(s * rng.uniform(0.3, 2))), float(rng.uniform(0, 255)), -1 if rng.random() < 0.6 else 2)
+    markers = []
+    placed = []
+    for _ in range(int(rng.integers(1, 5))):
+        side = rng.uniform(16, min(w, h) / 3)
+        cx, cy = rng.uniform(side, w - side), rng.uniform(side, h - side)
+        if any(abs(cx - px) < (side + ps) * 0.8 and abs(cy - py) < (side + ps) * 0.8 for px, py, ps in placed):
+            continue
+        placed.append((cx, cy, side))
+        mid = int(rng.integers(0, n_ids))
+        cell = 20
+        S = (bits + 2) * cell
+        m = A.generateImageMarker(d, mid, S, borderBits=1)
+        q = cell  # one cell of white quiet zone
+        src_img = np.full((S + 2 * q, S + 2 * q), 255, np.uint8)
+        src_img[q:q + S, q:q + S] = m
+        # Random perspective: corners of a square, each moved by up to 18 % of the side.
+        ang = rng.uniform(0, 2 * np.pi)
+        sq = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * side / 2
+        R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+        dst_black = sq @ R.T + [cx, cy] + rng.uniform(-0.18, 0.18, (4, 2)) * side
+        # Pixel convention: centre of the top-left pixel = (0, 0); the black square spans [q-0.5, q+S-0.5].
+        src_black = np.array([[q - 0.5, q - 0.5], [q + S - 0.5, q - 0.5], [q + S - 0.5, q + S - 0.5], [q - 0.5, q + S - 0.5]], np.float32)
+        H = cv2.getPerspectiveTransform(src_black, dst_black.astype(np.float32))
+        contrast = rng.uniform(0.35, 1.0)
+        lo = rng.uniform(0, 60)
+        warped = cv2.warpPerspective(src_img.astype(np.float32) * contrast + lo, H, (w, h), flags=cv2.INTER_AREA if side < S else cv2.INTER_LINEAR, borderValue=-1)
+        mask = cv2.warpPerspective(np.ones_like(src_img, np.float32), H, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
+        img = img * (1 - mask) + np.where(warped < 0, img, warped) * mask
+        markers.append({"id": mid, "corners": dst_black.tolist()})
+    sigma = rng.uniform(0, 1.2)
+    if sigma > 0.3:
+        img = cv2.GaussianBlur(img, (0, 0), sigma)
+    img = img + rng.normal(0, rng.uniform(0, 5), img.shape)
+    f = f"{dname}_{i:05d}.png"
+    cv2.imwrite(folder + "/" + f, np.clip(img, 0, 255).astype(np.uint8))
+    images.append({"file": f, "markers": markers})
+json.dump({"images": images}, open(folder + "/truth.json", "w"))
+"""
+
+
+def apriltag_truth(folder):
+    """The shared AprilTag photos (linked into `folder`) with their ground truth in truth.json."""
+    shared = os.environ.get("KITPICK_SHARED_DATA", os.path.join(ROOT, "..", "shared", "data"))
+    src = os.path.join(shared, "fiducials", "apriltag")
+    if not os.path.isdir(src):
+        print(f"notice: {src} not found, the apriltag source is skipped")
+        return False
+    os.makedirs(folder, exist_ok=True)
+    images = []
+    for f in sorted(os.listdir(src)):
+        if not f.endswith(".jpg"):
+            continue
+        os.symlink(os.path.join(src, f), os.path.join(folder, f))
+        markers = []
+        for line in open(os.path.join(src, f[:-4] + ".txt")):
+            if not line.strip():
+                continue
+            tid, rest = line.split(",", 1)
+            pts = [[float(v) - 0.5 for v in p.strip(" ()\n").split()] for p in rest.split("),")]
+            # apriltag corner j is OpenCV corner (1 - j) mod 4.
+            markers.append({"id": int(tid), "corners": [pts[1], pts[0], pts[3], pts[2]]})
+        images.append({"file": f, "markers": markers})
+    json.dump({"images": images}, open(os.path.join(folder, "truth.json"), "w"))
+    return True
+
+
 def ensure_opencv():
     py = os.path.join(VENV, "bin", "python")
     if not os.path.exists(py):
@@ -79,33 +174,48 @@ def score(truth, dets):
     return found / max(total, 1), fp, (sq / max(n, 1)) ** 0.5, total
 
 
+def compare(kp, py, folder, d, label):
+    truth = json.load(open(os.path.join(folder, "truth.json")))
+    ours = []
+    for im in truth["images"]:
+        # Both sides: the fastest of three runs after a warm-up.
+        o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json", "--repeat", "4"], capture_output=True, text=True, check=True)
+        v = json.loads(o.stdout)
+        ours.append({"file": im["file"], "ms": v["timing_ms"]["detect"], "markers": v["markers"]})
+    cv = json.loads(subprocess.run([py, "-c", OPENCV, folder, d], capture_output=True, text=True, check=True).stdout)
+    r1, f1, e1, total = score(truth, ours)
+    r2, f2, e2, _ = score(truth, cv)
+    t1 = statistics.median(x["ms"] for x in ours)
+    t2 = statistics.median(x["ms"] for x in cv)
+    print(f"{label:34s} {total:7d} | {r1 * 100:6.1f}% {f1:3d} {e1:7.3f} {t1:6.2f} | {r2 * 100:6.1f}% {f2:3d} {e2:7.3f} {t2:6.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--count", type=int, default=15, help="images per dictionary and size")
+    ap.add_argument("--source", nargs="+", default=["sim", "opencv", "apriltag"], choices=["sim", "opencv", "apriltag"])
     args = ap.parse_args()
     subprocess.run(["cargo", "build", "--release", "-q"], cwd=ROOT, check=True)
     kp = os.path.join(ROOT, "target", "release", "kitpick")
     py = ensure_opencv()
     tmp = tempfile.mkdtemp(prefix="kitpick-markers-")
-    print(f"{'set':28s} {'markers':>7s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s}")
-    print(f"{'':28s} {'':7s} | {'kitpick':^27s} | {'OpenCV (SUBPIX, 1 thread)':^27s}")
-    for (w, h) in [(640, 480), (1280, 720)]:
-        for d in DICTS:
-            folder = os.path.join(tmp, f"{d}_{w}x{h}")
-            subprocess.run([kp, "sim", "markers", "--out", folder, "--dictionary", d, "--count", str(args.count), "--width", str(w), "--height", str(h), "--seed", "1000"], check=True, capture_output=True)
-            truth = json.load(open(os.path.join(folder, "truth.json")))
-            ours = []
-            for im in truth["images"]:
-                # Both sides: the fastest of three runs after a warm-up.
-                o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json", "--repeat", "4"], capture_output=True, text=True, check=True)
-                v = json.loads(o.stdout)
-                ours.append({"file": im["file"], "ms": v["timing_ms"]["detect"], "markers": v["markers"]})
-            cv = json.loads(subprocess.run([py, "-c", OPENCV, folder, d], capture_output=True, text=True, check=True).stdout)
-            r1, f1, e1, total = score(truth, ours)
-            r2, f2, e2, _ = score(truth, cv)
-            t1 = statistics.median(x["ms"] for x in ours)
-            t2 = statistics.median(x["ms"] for x in cv)
-            print(f"{d + f' {w}x{h}':28s} {total:7d} | {r1 * 100:6.1f}% {f1:3d} {e1:7.3f} {t1:6.2f} | {r2 * 100:6.1f}% {f2:3d} {e2:7.3f} {t2:6.2f}")
+    print(f"{'set':34s} {'markers':>7s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s}")
+    print(f"{'':34s} {'':7s} | {'kitpick':^27s} | {'OpenCV (SUBPIX, 1 thread)':^27s}")
+    for source in args.source:
+        if source == "apriltag":
+            folder = os.path.join(tmp, "apriltag")
+            if apriltag_truth(folder):
+                compare(kp, py, folder, "apriltag_36h11", "apriltag photos (ground truth)")
+            continue
+        for (w, h) in [(640, 480), (1280, 720)]:
+            for d in DICTS:
+                folder = os.path.join(tmp, f"{source}_{d}_{w}x{h}")
+                if source == "sim":
+                    subprocess.run([kp, "sim", "markers", "--out", folder, "--dictionary", d, "--count", str(args.count), "--width", str(w), "--height", str(h), "--seed", "1000"], check=True, capture_output=True)
+                else:
+                    os.makedirs(folder)
+                    subprocess.run([py, "-c", OPENCV_GEN, folder, d, str(w), str(h), str(args.count), str(7 + DICTS.index(d))], check=True)
+                compare(kp, py, folder, d, f"{source} {d} {w}x{h}")
 
 
 if __name__ == "__main__":
