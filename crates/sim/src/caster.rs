@@ -50,8 +50,10 @@ impl<'a> FrameCaster<'a> {
         let aabbs: Vec<Aabb> = scene.objects.iter().map(|o| o.aabb()).collect();
         let (w, h) = (k.width as usize, k.height as usize);
         // Tiles of similar angular size whatever the resolution: low-resolution
-        // cameras (ToF, stereo) get 8-pixel tiles.
-        let tile = if w >= 480 { 16 } else { 8 };
+        // cameras (ToF, stereo) get 8-pixel tiles. A tiny frame (the safety
+        // layer's decimated depth, 106 × 60) gets 16: there the tiles' set-up
+        // outweighs the longer candidate lists (6 % fewer instructions).
+        let tile = if w >= 480 || w * h < 10_000 { 16 } else { 8 };
         let tiles_x = w.div_ceil(tile);
         let tiles_y = h.div_ceil(tile);
         let mut candidates = Vec::with_capacity(tiles_x * tiles_y);
