@@ -81,6 +81,10 @@ pub struct DemoArgs {
     #[cfg(feature = "spot")]
     #[command(flatten)]
     pub spot: crate::robot_cmd::SpotArgs,
+    /// Recording and live view for Foxglove.
+    #[cfg(feature = "record")]
+    #[command(flatten)]
+    pub watch: crate::watch::WatchArgs,
 }
 
 /// `--on-failure`: what the mission does after a line failed.
@@ -240,6 +244,8 @@ pub struct RunHooks<'a> {
     pub progress: Option<&'a mut dyn FnMut(&str)>,
     /// Set (by the SIGINT handler) to stop the run.
     pub interrupt: Option<&'a std::sync::atomic::AtomicBool>,
+    /// Shown what the mission does (a recording, a live view).
+    pub observer: Option<&'a mut dyn kitpick_mission::Observer>,
 }
 
 /// Runs (or, with `resume`, continues) the order on a world as it stands.
@@ -255,6 +261,7 @@ pub fn run_mission(
     let RunHooks {
         mut progress,
         interrupt,
+        observer,
     } = hooks;
     let monitor = SafetyMonitor::new(safety, detector);
     let mut m = Mission::new(&mut kit.driver, &kit.site, mission, journal, monitor)?;
@@ -263,6 +270,9 @@ pub fn run_mission(
     }
     if let Some(flag) = interrupt {
         m.on_interrupt(flag);
+    }
+    if let Some(o) = observer {
+        m.observe_with(o);
     }
     m.run(&kit.order, resume)
 }
@@ -480,6 +490,8 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         person_model: a.person_model.as_deref(),
     };
     journal.inject_fault(storage_fault);
+    #[cfg(feature = "record")]
+    let mut recorder = a.watch.open()?;
     let interrupt = crate::interrupt::install();
     let run = run_kit(
         spec,
@@ -488,9 +500,18 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         RunHooks {
             progress: Some(&mut say),
             interrupt: Some(interrupt),
+            #[cfg(feature = "record")]
+            observer: recorder
+                .as_mut()
+                .map(|r| r as &mut dyn kitpick_mission::Observer),
+            #[cfg(not(feature = "record"))]
+            observer: None,
         },
     );
     bar.finish_and_clear();
+    // The recording is finished even when the run ended early: it shows how.
+    #[cfg(feature = "record")]
+    crate::watch::close(recorder)?;
     let run = run?;
     let wall = t0.elapsed().as_secs_f64();
     let o = &run.outcome;

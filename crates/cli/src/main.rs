@@ -17,6 +17,8 @@ mod serve_cmd;
 mod sim_cmd;
 #[cfg(feature = "spot")]
 mod spot_run;
+#[cfg(feature = "record")]
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

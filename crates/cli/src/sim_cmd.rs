@@ -49,6 +49,11 @@ struct RenderArgs {
     /// Simulated time of the renders, seconds (moves the people).
     #[arg(long, default_value_t = 0.0)]
     time: f64,
+    /// Also record the views with their ground truth for Foxglove into
+    /// FILE (MCAP; README: "Watch a run").
+    #[cfg(feature = "record")]
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -127,7 +132,29 @@ fn render(a: RenderArgs) -> ExitCode {
     let mut world = kitpick_sim::World::new(&scenario, a.seed);
     world.set_time(a.time);
     let t0 = std::time::Instant::now();
-    match kitpick_sim::export::write_render_set(&world, &a.out) {
+    #[cfg(feature = "record")]
+    let written = match &a.record {
+        None => kitpick_sim::export::write_render_set(&world, &a.out),
+        Some(p) => {
+            let sinks = match kitpick_record::Sinks::open(Some(p), None) {
+                Ok(s) => s,
+                Err(e) => return fail(e.to_string()),
+            };
+            let mut rec = kitpick_record::RenderRecorder::new(sinks, &world);
+            let r = kitpick_sim::export::write_render_set_with(
+                &world,
+                &a.out,
+                &mut |view, cam, _, f| rec.on_render(&world, view, cam, f),
+            );
+            match rec.close() {
+                Ok(()) => r,
+                Err(e) => r.and(Err(e.to_string())),
+            }
+        }
+    };
+    #[cfg(not(feature = "record"))]
+    let written = kitpick_sim::export::write_render_set(&world, &a.out);
+    match written {
         Ok(views) => {
             println!(
                 "rendered {} views of \"{}\" (seed {}) to {} in {:.1} s: {}",

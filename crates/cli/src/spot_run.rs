@@ -100,16 +100,26 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
             println!("{s}");
         }
     };
+    #[cfg(feature = "record")]
+    let mut recorder = a.watch.open()?;
     let outcome = {
         let monitor = SafetyMonitor::new(safety, detector);
         let mut m = Mission::new(&mut robot, &site, cfg, Some(&mut journal), monitor)?;
         m.on_progress(say);
         m.on_interrupt(interrupt);
+        #[cfg(feature = "record")]
+        if let Some(r) = recorder.as_mut() {
+            m.observe_with(r);
+        }
         m.run(&order, resume.as_deref())
     };
+    #[cfg(feature = "record")]
+    let recorded = crate::watch::close(recorder);
     let fault = robot.fault();
     let closed = robot.close(a.spot.sit_on_exit);
     let outcome = outcome?;
+    #[cfg(feature = "record")]
+    recorded?;
     if let Some(f) = fault {
         eprintln!("kitpick run: robot fault during the run: {f}");
     }

@@ -5,6 +5,7 @@
 
 pub mod event;
 pub mod mission;
+pub mod observer;
 pub mod order;
 pub mod plan;
 #[cfg(any(test, feature = "sim"))]
@@ -17,6 +18,7 @@ pub use mission::{
     KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure,
     OrderProgress, Reason, StepError, StorageError,
 };
+pub use observer::{LocalizationSeen, Observer};
 pub use order::{Order, OrderLine};
 pub use site::SiteMap;
 pub use site_file::SiteError;

@@ -333,6 +333,8 @@ pub struct CheckResult {
     pub reason: String,
     /// Whether the robot must stop.
     pub unsafe_now: bool,
+    /// The nearest person's box in that camera's depth image, pixels (u0, v0, u1, v1).
+    pub bbox: Option<[f64; 4]>,
 }
 
 /// Runs the detector over all body cameras and decides.
@@ -340,12 +342,27 @@ pub struct SafetyMonitor {
     /// Settings.
     pub config: SafetyConfig,
     detector: Box<dyn PersonDetector>,
+    /// The depth frames of the last check, kept (moved, not copied) so an
+    /// observer can show what the check saw.
+    last_frames: Vec<(CameraId, DepthFrame)>,
 }
 
 impl SafetyMonitor {
     /// A monitor with the given detector.
     pub fn new(config: SafetyConfig, detector: Box<dyn PersonDetector>) -> Self {
-        Self { config, detector }
+        Self {
+            config,
+            detector,
+            last_frames: Vec::new(),
+        }
+    }
+
+    /// The depth frame of `camera` the last check used, if it got one.
+    pub fn last_frame(&self, camera: CameraId) -> Option<&DepthFrame> {
+        self.last_frames
+            .iter()
+            .find(|(c, _)| *c == camera)
+            .map(|(_, f)| f)
     }
 
     /// The detector's name.
@@ -360,10 +377,11 @@ impl SafetyMonitor {
         ctx: &SceneContext,
     ) -> CheckResult {
         let now = robot.now();
-        let mut nearest: Option<(f64, CameraId, String)> = None;
-        let mut consider = |d: f64, cam: CameraId, why: String| {
+        self.last_frames.clear();
+        let mut nearest: Option<(f64, CameraId, String, Option<[f64; 4]>)> = None;
+        let mut consider = |d: f64, cam: CameraId, why: String, bbox: Option<[f64; 4]>| {
             if nearest.as_ref().is_none_or(|n| d < n.0) {
-                nearest = Some((d, cam, why));
+                nearest = Some((d, cam, why, bbox));
             }
         };
         for cam in CameraId::BODY {
@@ -377,6 +395,7 @@ impl SafetyMonitor {
                         0.0,
                         cam,
                         format!("no frame from {}", cam.spot_depth_source()),
+                        None,
                     );
                     continue;
                 }
@@ -390,6 +409,7 @@ impl SafetyMonitor {
                         cam.spot_depth_source(),
                         now - depth.stamp
                     ),
+                    None,
                 );
                 continue;
             }
@@ -405,6 +425,7 @@ impl SafetyMonitor {
                             0.0,
                             cam,
                             format!("no fresh frame from {}", cam.spot_image_source()),
+                            None,
                         );
                         continue;
                     }
@@ -418,22 +439,26 @@ impl SafetyMonitor {
                         d,
                         cam,
                         format!("person at {d:.2} m ({})", self.detector.name()),
+                        Some(det.bbox),
                     );
                 }
             }
+            self.last_frames.push((cam, depth));
         }
         match nearest {
-            Some((d, cam, why)) => CheckResult {
+            Some((d, cam, why, bbox)) => CheckResult {
                 nearest: Some(d),
                 camera: Some(cam),
                 unsafe_now: d < self.config.protective_distance,
                 reason: why,
+                bbox,
             },
             None => CheckResult {
                 nearest: None,
                 camera: None,
                 reason: "clear".into(),
                 unsafe_now: false,
+                bbox: None,
             },
         }
     }

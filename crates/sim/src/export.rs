@@ -4,7 +4,7 @@
 //! object index + 1, 0 = nothing), and JSON with intrinsics, camera poses and
 //! the ground truth of every object.
 
-use crate::robot::{CameraKind, SimRobot};
+use crate::robot::{CameraKind, CameraMount, SimRobot};
 use crate::views::{standard_views, View};
 use crate::world::{PoseRecord, World};
 use kitpick_cloud::{write_depth_png, write_pcd_file, PcdEncoding};
@@ -113,12 +113,26 @@ pub fn visible_markers(
     out
 }
 
-/// Renders every camera at `view` and writes them to `dir`; returns the view's JSON summary.
+/// One camera's render at a view, as handed to a [`write_render_set_with`] callback.
+pub enum Rendered<'a> {
+    /// A greyscale camera's image.
+    Grey(&'a crate::GreyFrame),
+    /// A depth camera's frame.
+    Depth(&'a crate::DepthFrame),
+}
+
+/// Called per view and camera with the mount, the camera's pose in the
+/// world and what it rendered.
+pub type OnRender<'a> = dyn FnMut(&View, &CameraMount, &Pose, Rendered<'_>) + 'a;
+
+/// Renders every camera at `view` and writes them to `dir`, handing every
+/// render to `on_render` as well; returns the view's JSON summary.
 pub fn write_view(
     world: &World,
     robot: &mut SimRobot,
     view: &View,
     dir: &Path,
+    on_render: &mut OnRender<'_>,
 ) -> Result<Value, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     robot.t_world_base = view.t_world_base;
@@ -145,6 +159,7 @@ pub fn write_view(
                 )?;
                 entry["image"] = json!(format!("{}.png", cam.name));
                 entry["markers"] = json!(visible_markers(world, &k, &t_world_camera, &f.labels));
+                on_render(view, cam, &t_world_camera, Rendered::Grey(&f));
             }
             CameraKind::StereoDepth | CameraKind::TofDepth => {
                 let f = robot.render_depth(world, cam.name).ok_or("depth camera")?;
@@ -166,6 +181,7 @@ pub fn write_view(
                     let t_camera_grasp = t_world_camera.inverse() * world.t_world_grasp(c);
                     entry["target"] = json!({"label": world.containers[c].label, "t_camera_grasp": PoseRecord::from(&t_camera_grasp)});
                 }
+                on_render(view, cam, &t_world_camera, Rendered::Depth(&f));
             }
         }
         cams.push(entry);
@@ -182,12 +198,21 @@ pub fn write_view(
 
 /// Writes all standard views of `world` under `out`, plus `out/world.json`.
 pub fn write_render_set(world: &World, out: &Path) -> Result<Vec<String>, String> {
+    write_render_set_with(world, out, &mut |_, _, _, _| {})
+}
+
+/// [`write_render_set`], handing every render to `on_render` as well.
+pub fn write_render_set_with(
+    world: &World,
+    out: &Path,
+    on_render: &mut OnRender<'_>,
+) -> Result<Vec<String>, String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let start = world.scenario.robot.start;
     let mut robot = SimRobot::new(start[0], start[1], start[2].to_radians(), world.seed);
     let mut names = Vec::new();
     for view in standard_views(world) {
-        write_view(world, &mut robot, &view, &out.join(&view.name))?;
+        write_view(world, &mut robot, &view, &out.join(&view.name), on_render)?;
         names.push(view.name);
     }
     let p = out.join("world.json");

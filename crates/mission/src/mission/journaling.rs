@@ -14,7 +14,8 @@ impl Mission<'_> {
         let (order, line) = (self.order_id.clone(), self.line);
         if let Some(j) = self.journal.as_deref_mut() {
             let (kind, mut payload) = event.to_kind_and_payload();
-            payload["robot_time_s"] = json!(self.robot.now());
+            let now = self.robot.now();
+            payload["robot_time_s"] = json!(now);
             let r = j.append(NewRecord {
                 order_id: Some(order),
                 line,
@@ -22,9 +23,16 @@ impl Mission<'_> {
                 payload,
                 evidence,
             });
-            if let Err(e) = r {
-                self.robot.stop();
-                return Err(e.into());
+            match r {
+                Ok(rec) => {
+                    if let Some(o) = self.observer.as_deref_mut() {
+                        o.record(now, &rec);
+                    }
+                }
+                Err(e) => {
+                    self.robot.stop();
+                    return Err(e.into());
+                }
             }
         }
         Ok(())

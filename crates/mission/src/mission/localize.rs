@@ -25,6 +25,32 @@ fn pose_record(p: &Pose) -> PoseRecord {
 }
 
 impl Mission<'_> {
+    /// Shows the observer a localization (with the true grasp pose in simulation).
+    fn show_localization(
+        &mut self,
+        frame: &DepthFrame,
+        result: &kitpick_perception::Localization,
+        t_base_grasp: Option<Pose>,
+        label: &str,
+        accepted: bool,
+    ) {
+        if self.observer.is_none() {
+            return;
+        }
+        let seen = LocalizationSeen {
+            stamp: self.robot.now(),
+            line: self.line,
+            frame,
+            result,
+            t_base_grasp,
+            truth_t_base_grasp: self.robot.ground_truth_grasp(label),
+            accepted,
+        };
+        if let Some(o) = self.observer.as_deref_mut() {
+            o.localization(&seen);
+        }
+    }
+
     /// Localizes the container from the hand depth frame at the localization viewpoint.
     pub(super) fn localize(
         &mut self,
@@ -58,6 +84,9 @@ impl Mission<'_> {
                 )
             }
         };
+        if let Some(o) = self.observer.as_deref_mut() {
+            o.depth(CameraId::Hand, &d);
+        }
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
         let loc = match locate(&d.cloud, up, &self.locate_cfg) {
             Ok(l) => l,
@@ -70,7 +99,8 @@ impl Mission<'_> {
                 "localization_debug",
             )?);
         }
-        let Some(c) = loc.container else {
+        let Some(c) = loc.container.as_ref() else {
+            self.show_localization(&d, &loc, None, label, false);
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationFailed),
                 detail: loc.reason.clone(),
@@ -80,7 +110,7 @@ impl Mission<'_> {
             return fail(
                 Step::Localize,
                 Reason::LocalizationFailed,
-                loc.reason.unwrap_or_default(),
+                loc.reason.clone().unwrap_or_default(),
             );
         };
         let t_base_grasp = d.t_base_camera * c.t_camera_grasp;
@@ -104,7 +134,13 @@ impl Mission<'_> {
             orientation_error_deg: re.map(f64::to_degrees),
             ..Default::default()
         };
-        if c.confidence < self.cfg.min_confidence {
+        let low_confidence = c.confidence < self.cfg.min_confidence;
+        let implausible = (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
+            || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
+            || lateral.abs() > rack.location_width / 2.0;
+        let accepted = !low_confidence && !implausible;
+        self.show_localization(&d, &loc, Some(t_base_grasp), label, accepted);
+        if low_confidence {
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationLowConfidence),
                 confidence: Some(c.confidence),
@@ -117,10 +153,7 @@ impl Mission<'_> {
                 format!("confidence {:.2}", c.confidence),
             );
         }
-        if (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
-            || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
-            || lateral.abs() > rack.location_width / 2.0
-        {
+        if implausible {
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationImplausible),
                 width_m: Some(c.width),

@@ -41,6 +41,7 @@ use crate::event::{
     Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
     PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
 };
+use crate::observer::{LocalizationSeen, Observer};
 use crate::order::{Order, OrderLine};
 use crate::plan::Planner;
 use crate::site::{SiteMap, SiteRack};
@@ -90,6 +91,7 @@ pub struct Mission<'a> {
     progress: Option<ProgressFn<'a>>,
     interrupt: Option<&'a std::sync::atomic::AtomicBool>,
     line_evidence: Vec<String>,
+    observer: Option<&'a mut dyn Observer>,
 }
 
 impl<'a> Mission<'a> {
@@ -134,6 +136,7 @@ impl<'a> Mission<'a> {
             progress: None,
             interrupt: None,
             line_evidence: Vec::new(),
+            observer: None,
         })
     }
 
@@ -142,6 +145,12 @@ impl<'a> Mission<'a> {
     /// written and [`Mission::run`] returns [`MissionError::Interrupted`].
     pub fn on_interrupt(&mut self, flag: &'a std::sync::atomic::AtomicBool) {
         self.interrupt = Some(flag);
+    }
+
+    /// Shows `observer` what the mission does as it works (a recording, a
+    /// live view); without one nothing is spent on it.
+    pub fn observe_with(&mut self, observer: &'a mut dyn Observer) {
+        self.observer = Some(observer);
     }
 
     /// Calls `f` with a one-line description of every step as it happens.
@@ -404,6 +413,16 @@ impl<'a> Mission<'a> {
             .validate(self.site)
             .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
+        if let Some(o) = self.observer.as_deref_mut() {
+            let now = self.robot.now();
+            o.site(now, self.site);
+            let b = self.robot.odometry();
+            o.robot_state(
+                now,
+                &motion::planar(b[0], b[1], b[2]),
+                &self.robot.hand_pose(),
+            );
+        }
         if resume.is_none() {
             // The key the records are signed with, so a reader knows which public key to ask the robot's owner for.
             let signing_key = self

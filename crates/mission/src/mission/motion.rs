@@ -123,6 +123,15 @@ impl Mission<'_> {
         if let Err(e) = self.robot.health() {
             return Err(self.robot_fault(e)?);
         }
+        if let Some(o) = self.observer.as_deref_mut() {
+            let o_base = self.robot.odometry();
+            let hand = self.robot.hand_pose();
+            o.robot_state(
+                self.robot.now(),
+                &planar(o_base[0], o_base[1], o_base[2]),
+                &hand,
+            );
+        }
         if let Some(f) = self.robot.state().fault {
             return fail(Step::Drive, Reason::Collision, f);
         }
@@ -133,6 +142,7 @@ impl Mission<'_> {
         self.last_check = now;
         let ctx = self.ctx();
         let r = self.safety.check(self.robot, &ctx);
+        self.show_safety(now, &r);
         if !r.unsafe_now {
             return Ok(false);
         }
@@ -160,6 +170,7 @@ impl Mission<'_> {
             let t = self.robot.now();
             let ctx = self.ctx();
             let r2 = self.safety.check(self.robot, &ctx);
+            self.show_safety(t, &r2);
             if r2.unsafe_now {
                 clear_since = None;
             } else if t - *clear_since.get_or_insert(t) >= self.safety.config.clear_time {
@@ -191,6 +202,14 @@ impl Mission<'_> {
             vec![],
         )?;
         Ok(true)
+    }
+
+    /// Shows the observer a safety check with the frame that saw the nearest person.
+    fn show_safety(&mut self, stamp: f64, r: &kitpick_safety::CheckResult) {
+        if let Some(o) = self.observer.as_deref_mut() {
+            let frame = r.camera.and_then(|c| self.safety.last_frame(c));
+            o.safety(stamp, r, frame);
+        }
     }
 
     pub(super) fn odom(&self) -> [f64; 3] {
@@ -259,6 +278,9 @@ impl Mission<'_> {
                 detail: format!("no path to ({:.2}, {:.2})", goal[0], goal[1]),
             })
             .map_err(StepError::Failed)?;
+        if let Some(obs) = self.observer.as_deref_mut() {
+            obs.plan(self.robot.now(), &path);
+        }
         for w in path.iter().skip(1).take(path.len().saturating_sub(2)) {
             let o = self.odom();
             let heading = (w[1] - o[1]).atan2(w[0] - o[0]);
@@ -350,7 +372,12 @@ impl Mission<'_> {
 
     pub(super) fn grey(&mut self, cam: CameraId) -> Option<GreyFrame> {
         match self.robot.capture(cam, Capture::Grey) {
-            Ok(Frame::Grey(g)) => Some(g),
+            Ok(Frame::Grey(g)) => {
+                if let Some(o) = self.observer.as_deref_mut() {
+                    o.grey(cam, &g);
+                }
+                Some(g)
+            }
             _ => None,
         }
     }
@@ -388,7 +415,11 @@ impl Mission<'_> {
                     }
                 }
             }
-            return Some((t_odom_camera * sol, p.ambiguity, g));
+            let t_odom_marker = t_odom_camera * sol;
+            if let Some(o) = self.observer.as_deref_mut() {
+                o.marker(g.stamp, id, &t_odom_marker);
+            }
+            return Some((t_odom_marker, p.ambiguity, g));
         }
         None
     }
