@@ -3,7 +3,7 @@
 
 use crate::error::CliError;
 use clap::Args;
-use kitpick_record::{MissionRecorder, Sinks};
+use kitpick_record::{MissionRecorder, RecordError, Sinks};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
@@ -36,8 +36,13 @@ impl WatchArgs {
                 )));
             }
         }
-        let sinks = Sinks::open(self.record.as_deref(), self.live)
-            .map_err(|e| CliError::BadInput(e.to_string()))?;
+        let sinks = Sinks::open(self.record.as_deref(), self.live).map_err(|e| {
+            let option = match e {
+                RecordError::Serve { .. } => "--live",
+                _ => "--record",
+            };
+            CliError::BadInput(format!("{option}: {e}"))
+        })?;
         if let (Some(addr), Some(port)) = (self.live, sinks.live_port()) {
             // On stderr so scripts (and the live test) find the port chosen for port 0.
             eprintln!("kitpick: live view on ws://{}:{port}", addr.ip());

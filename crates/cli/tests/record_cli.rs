@@ -140,6 +140,7 @@ fn a_recorded_kit_reads_back_with_every_topic_a_connected_frame_tree_and_the_jou
         "{report}\n{}",
         String::from_utf8_lossy(&c.stderr)
     );
+    println!("{report}");
     assert!(report.contains("all checks passed"), "{report}");
 }
 
@@ -160,17 +161,17 @@ fn a_bad_record_path_is_refused_before_the_robot_moves() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
 }
 
-/// Sends a Foxglove `subscribe` for the advertised channels of `topics`.
+/// Subscriptions (id, channel id, topic) for the advertised channels of `topics`.
 fn subscriptions(
     advertise: &serde_json::Value,
     topics: &[&str],
     next_id: &mut u32,
-) -> Vec<(u32, String)> {
+) -> Vec<(u32, u64, String)> {
     let mut subs = Vec::new();
     for ch in advertise["channels"].as_array().into_iter().flatten() {
         let topic = ch["topic"].as_str().unwrap_or_default();
-        if topics.contains(&topic) {
-            subs.push((*next_id, ch["id"].to_string()));
+        if let (true, Some(id)) = (topics.contains(&topic), ch["id"].as_u64()) {
+            subs.push((*next_id, id, topic.to_string()));
             *next_id += 1;
         }
     }
@@ -211,7 +212,7 @@ fn a_foxglove_client_subscribed_to_a_live_run_receives_the_hand_camera_and_the_f
         let mut rest = String::new();
         while err.read_line(&mut rest).is_ok_and(|n| n > 0) {}
     });
-    let rt = tokio_test_rt::runtime::Builder::new_current_thread()
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
@@ -219,23 +220,23 @@ fn a_foxglove_client_subscribed_to_a_live_run_receives_the_hand_camera_and_the_f
         let mut req = url.as_str().into_client_request().unwrap();
         req.headers_mut().insert(
             "sec-websocket-protocol",
-            "foxglove.websocket.v1".parse().unwrap(),
+            "foxglove.sdk.v1".parse().unwrap(),
         );
         let (mut ws, resp) = tokio_tungstenite::connect_async(req).await.expect("connect");
         assert_eq!(
             resp.headers()
                 .get("sec-websocket-protocol")
                 .and_then(|v| v.to_str().ok()),
-            Some("foxglove.websocket.v1")
+            Some("foxglove.sdk.v1")
         );
         let want = ["/camera/hand/image", "/tf"];
         let mut next_id = 1;
-        let mut subscribed: Vec<(u32, String, String)> = Vec::new();
+        let mut subscribed: Vec<(u32, u64, String)> = Vec::new();
         let mut received: std::collections::HashMap<String, usize> = Default::default();
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(300) {
             let Ok(Some(Ok(msg))) =
-                tokio_test_rt::time::timeout(Duration::from_secs(30), ws.next()).await
+                tokio::time::timeout(Duration::from_secs(30), ws.next()).await
             else {
                 break;
             };
@@ -247,32 +248,19 @@ fn a_foxglove_client_subscribed_to_a_live_run_receives_the_hand_camera_and_the_f
                         if subs.is_empty() {
                             continue;
                         }
-                        for (id, ch) in &subs {
-                            let topic = v["channels"]
-                                .as_array()
-                                .unwrap()
-                                .iter()
-                                .find(|c| c["id"].to_string() == *ch)
-                                .unwrap()["topic"]
-                                .as_str()
-                                .unwrap()
-                                .to_string();
-                            subscribed.push((*id, ch.clone(), topic));
-                        }
                         let body = serde_json::json!({
                             "op": "subscribe",
-                            "subscriptions": subs.iter().map(|(id, ch)| serde_json::json!({"id": id, "channelId": ch.parse::<u64>().unwrap()})).collect::<Vec<_>>(),
+                            "subscriptions": subs.iter().map(|(id, ch, _)| serde_json::json!({"id": id, "channelId": ch})).collect::<Vec<_>>(),
                         });
+                        subscribed.extend(subs);
                         ws.send(Message::Text(body.to_string().into())).await.unwrap();
                     }
                 }
-                Message::Binary(b) => {
-                    // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
-                    if b.len() > 13 && b[0] == 1 {
-                        let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
-                        if let Some((_, _, topic)) = subscribed.iter().find(|s| s.0 == sub) {
-                            *received.entry(topic.clone()).or_default() += 1;
-                        }
+                // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
+                Message::Binary(b) if b.len() > 13 && b[0] == 1 => {
+                    let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+                    if let Some((_, _, topic)) = subscribed.iter().find(|s| s.0 == sub) {
+                        *received.entry(topic.clone()).or_default() += 1;
                     }
                 }
                 _ => {}

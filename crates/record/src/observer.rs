@@ -188,9 +188,9 @@ impl MissionRecorder {
                 pose: Some(pose_msg(t_base_grasp)),
                 thickness: 0.006,
                 points: vec![
-                    o.clone(),
+                    o,
                     axis(0.1, 0.0, 0.0),
-                    o.clone(),
+                    o,
                     axis(0.0, 0.1, 0.0),
                     o,
                     axis(0.0, 0.0, 0.1),
@@ -467,7 +467,7 @@ impl Observer for MissionRecorder {
                     pose: Some(pose_msg(&Pose::identity())),
                     thickness: 0.004,
                     points: c.corners.iter().map(p3).collect(),
-                    color: Some(ok_colour.clone()),
+                    color: Some(ok_colour),
                     ..Default::default()
                 }],
                 spheres: c
@@ -480,7 +480,7 @@ impl Observer for MissionRecorder {
                             y: 0.015,
                             z: 0.015,
                         }),
-                        color: Some(ok_colour.clone()),
+                        color: Some(ok_colour),
                     })
                     .collect(),
                 ..Default::default()
@@ -578,7 +578,7 @@ impl Observer for MissionRecorder {
                     corner(b[2], b[3]),
                     corner(b[0], b[3]),
                 ],
-                outline_color: Some(red.clone()),
+                outline_color: Some(red),
                 thickness: 2.0,
                 ..Default::default()
             }],
