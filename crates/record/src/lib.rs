@@ -17,7 +17,7 @@
 //! | `/localization/grasp` | `foxglove.PoseInFrame` | the estimated grasp pose, in `base` |
 //! | `/localization/error` | JSON | translation (mm) and orientation (°) error against ground truth (simulation) |
 //! | `/truth/grasp` | `foxglove.PoseInFrame` | the true grasp pose, in `base` (simulation) |
-//! | `/base/path` | `foxglove.PosesInFrame` | the path the base drove, in `odom` |
+//! | `/base/path` | `foxglove.PosesInFrame` | the path the base drove since the last plan, in `odom` (every second and at each plan) |
 //! | `/base/plan` | `foxglove.PosesInFrame` | the planned path, in `odom` |
 //! | `/site` | `foxglove.SceneUpdate` | racks, trolley and slots from the site map |
 //! | `/safety/<camera>/depth` | `foxglove.RawImage` (`16UC1`, mm) | the depth image in which a person was seen |

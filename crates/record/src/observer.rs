@@ -56,7 +56,7 @@ pub struct MissionRecorder {
     journal: Channel<Log>,
     /// The hand in the base frame at the last control tick (the hand cameras hang on it).
     t_base_hand: Pose,
-    /// The base path so far (odometry frame) and when it was last published.
+    /// The base path since the last plan (odometry frame) and when it was last published.
     driven: Vec<Pose>,
     path_published: f64,
 }
@@ -371,8 +371,11 @@ impl Observer for MissionRecorder {
                 .map(|w| pose_msg(&Pose::translation(w[0], w[1], 0.0)))
                 .collect(),
         };
-        self.sinks.log(&self.plan, &msg, stamp);
+        // The leg driven so far ends here; the path starts anew with this plan
+        // (one whole-run path, republished every second, would grow quadratically).
         self.publish_path(stamp);
+        self.driven.drain(..self.driven.len().saturating_sub(1));
+        self.sinks.log(&self.plan, &msg, stamp);
     }
 
     fn localization(&mut self, seen: &LocalizationSeen<'_>) {
