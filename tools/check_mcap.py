@@ -2,6 +2,7 @@
 """Checks a kitpick recording (MCAP) with an independent reader.
 
     check_mcap.py RUN.mcap --journal JOURNAL.jsonl [--cameras CAMERAS.json] [--expect-person]
+    check_mcap.py VIEWS.mcap --render [--cameras CAMERAS.json]      (kitpick sim render --record)
 
 JOURNAL.jsonl is `kitpick journal show --json` of the run; CAMERAS.json maps
 camera frame ids to the expected intrinsics ({"hand_camera": {"width": ..,
@@ -51,6 +52,15 @@ PATTERNS = {
     ("/safety/", "/calibration"): "foxglove.CameraCalibration",
     ("/safety/", "/person"): "foxglove.ImageAnnotations",
 }
+# `kitpick sim render --record`: the views with their ground truth, rooted at `world`.
+REQUIRED_RENDER = {
+    "/tf": "foxglove.FrameTransforms",
+    "/render/hand_grey/image": "foxglove.RawImage",
+    "/render/hand_grey/calibration": "foxglove.CameraCalibration",
+    "/render/hand_depth/depth": "foxglove.PointCloud",
+    "/truth/grasp": "foxglove.PoseInFrame",
+    "/truth/scene": "foxglove.SceneUpdate",
+}
 BYTES_PER_PIXEL = {"mono8": 1, "16UC1": 2}
 
 
@@ -83,10 +93,15 @@ def find_key(v, key):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("mcap")
-    ap.add_argument("--journal", required=True)
+    ap.add_argument("--journal")
+    ap.add_argument("--render", action="store_true")
     ap.add_argument("--cameras")
     ap.add_argument("--expect-person", action="store_true")
     a = ap.parse_args()
+    if not a.render and not a.journal:
+        ap.error("--journal is needed for a run's recording")
+    required = REQUIRED_RENDER if a.render else REQUIRED
+    root_frame = "world" if a.render else "odom"
 
     decoders = DecoderFactory()
     with open(a.mcap, "rb") as f:
@@ -103,7 +118,7 @@ def main():
         for ch in summary.channels.values():
             sch = summary.schemas.get(ch.schema_id)
             topics[ch.topic] = (sch.name if sch else "", ch.message_encoding)
-        for t, s in REQUIRED.items():
+        for t, s in required.items():
             if t not in topics:
                 fail(f"topic {t} missing (have {sorted(topics)})")
             if topics[t][0] != s:
@@ -196,9 +211,10 @@ def main():
         return fr
     frames = set(parents) | set(parents.values())
     roots = {root(fr) for fr in frames}
-    if roots != {"odom"}:
-        fail(f"frame tree has roots {roots}, not just odom")
-    for need in ["base", "hand", "hand_camera", "hand_depth"]:
+    if roots != {root_frame}:
+        fail(f"frame tree has roots {roots}, not just {root_frame}")
+    needed = ["base", "hand", "hand_grey", "hand_depth"] if a.render else ["base", "hand", "hand_camera", "hand_depth"]
+    for need in needed:
         if need not in frames:
             fail(f"frame {need} not in the tree")
     missing = used_frames - frames
@@ -208,7 +224,7 @@ def main():
     markers = sorted(fr for fr in frames if fr.startswith("marker_"))
     if not racks or not markers or not any(fr.startswith("trolley_") for fr in frames):
         fail(f"racks {racks}, markers {markers} or the trolley missing from the tree")
-    ok(f"frame tree of {len(frames)} frames rooted at odom ({len(racks)} racks, {len(markers)} markers); every frame used is in it")
+    ok(f"frame tree of {len(frames)} frames rooted at {root_frame} ({len(racks)} racks, {len(markers)} markers); every frame used is in it")
 
     # Images: sizes against their calibration and the cameras.
     cams = json.load(open(a.cameras)) if a.cameras else {}
@@ -231,9 +247,13 @@ def main():
                 if abs(got[key] - v) > 1e-9:
                     fail(f"{t}: {key} {got[key]} but the camera has {v}")
     checked = sorted({fid for (_, fid, *_rest) in images if fid in cams})
-    if cams and "hand_camera" not in checked:
+    hand = "hand_grey" if a.render else "hand_camera"
+    if cams and hand not in checked:
         fail("no hand camera image checked against the camera")
     ok(f"{len(images)} images match their calibrations; intrinsics of {checked} match the cameras")
+    if a.render:
+        print("all checks passed")
+        return
 
     # Journal: every grasp pose equals the published one at its time.
     records = [json.loads(line) for line in open(a.journal) if line.strip()]

@@ -21,8 +21,14 @@ const PACKAGES: [&str; 2] = ["mcap==1.6.0", "mcap-protobuf-support==0.6.0"];
 
 const ONE_LINE: &str = "order_id = \"K-1\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 1]\n";
 
-/// A Python with the MCAP reader, or `None` (with the reason printed).
+/// A Python with the MCAP reader, or `None` (with the reason printed); made
+/// once for the tests of this file (they run in parallel).
 fn mcap_python() -> Option<PathBuf> {
+    static PYTHON: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
+    PYTHON.get_or_init(make_mcap_python).clone()
+}
+
+fn make_mcap_python() -> Option<PathBuf> {
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("mcap-venv");
     let python = venv.join("bin/python");
     let has = |p: &Path| {
@@ -62,25 +68,46 @@ fn mcap_python() -> Option<PathBuf> {
     Some(python)
 }
 
-/// The simulated robot's grey cameras' intrinsics by the recording's frame ids.
-fn cameras_json() -> serde_json::Value {
+/// The simulated robot's grey cameras' intrinsics by frame id: the mission's
+/// (`front_left_camera`, …) or, with `mounts`, the render's (`frontleft_grey`, …).
+fn cameras_json(mounts: bool) -> serde_json::Value {
     let mut m = serde_json::Map::new();
     for c in kitpick_sim::robot::spot_cameras() {
         let Some(stem) = c.name.strip_suffix("_grey") else {
             continue;
         };
-        let stem = match stem {
-            "frontleft" => "front_left",
-            "frontright" => "front_right",
-            s => s,
+        let frame = match (mounts, stem) {
+            (true, _) => c.name.to_string(),
+            (false, "frontleft") => "front_left_camera".into(),
+            (false, "frontright") => "front_right_camera".into(),
+            (false, s) => format!("{s}_camera"),
         };
         let k = c.intrinsics;
         m.insert(
-            format!("{stem}_camera"),
+            frame,
             serde_json::json!({"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}),
         );
     }
     serde_json::Value::Object(m)
+}
+
+/// Runs `tools/check_mcap.py` on `mcap` with `args`; its report.
+fn check(python: &Path, mcap: &Path, args: &[&std::ffi::OsStr]) -> String {
+    let checker = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/check_mcap.py");
+    let c = Command::new(python)
+        .arg(&checker)
+        .arg(mcap)
+        .args(args)
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&c.stdout).to_string();
+    println!("{report}");
+    assert!(
+        c.status.success() && report.contains("all checks passed"),
+        "{report}\n{}",
+        String::from_utf8_lossy(&c.stderr)
+    );
+    report
 }
 
 #[test]
@@ -122,26 +149,51 @@ fn a_recorded_kit_reads_back_with_every_topic_a_connected_frame_tree_and_the_jou
     let journal = dir.join("journal.jsonl");
     std::fs::write(&journal, &j.stdout).unwrap();
     let cameras = dir.join("cameras.json");
-    std::fs::write(&cameras, cameras_json().to_string()).unwrap();
-    let checker = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/check_mcap.py");
-    let c = Command::new(&python)
-        .arg(&checker)
-        .arg(&mcap)
-        .arg("--journal")
-        .arg(&journal)
-        .arg("--cameras")
-        .arg(&cameras)
-        .arg("--expect-person")
-        .output()
-        .unwrap();
-    let report = String::from_utf8_lossy(&c.stdout);
-    assert!(
-        c.status.success(),
-        "{report}\n{}",
-        String::from_utf8_lossy(&c.stderr)
+    std::fs::write(&cameras, cameras_json(false).to_string()).unwrap();
+    let report = check(
+        &python,
+        &mcap,
+        &[
+            "--journal".as_ref(),
+            journal.as_os_str(),
+            "--cameras".as_ref(),
+            cameras.as_os_str(),
+            "--expect-person".as_ref(),
+        ],
     );
-    println!("{report}");
-    assert!(report.contains("all checks passed"), "{report}");
+    assert!(
+        report.contains("grasp poses equal the journal's"),
+        "{report}"
+    );
+}
+
+#[test]
+fn rendered_views_are_recorded_with_their_ground_truth() {
+    let dir = tmp("render-record");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mcap = dir.join("views.mcap");
+    let o = kitpick(&[
+        "sim",
+        "render",
+        "--out",
+        dir.join("out").to_str().unwrap(),
+        "--record",
+        mcap.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let Some(python) = mcap_python() else { return };
+    let cameras = dir.join("cameras.json");
+    std::fs::write(&cameras, cameras_json(true).to_string()).unwrap();
+    check(
+        &python,
+        &mcap,
+        &[
+            "--render".as_ref(),
+            "--cameras".as_ref(),
+            cameras.as_os_str(),
+        ],
+    );
 }
 
 #[test]
