@@ -137,6 +137,37 @@ fn a_recorded_kit_reads_back_with_every_topic_a_connected_frame_tree_and_the_jou
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let size = std::fs::metadata(&mcap).expect("the recording").len();
     assert!(size > 100_000, "recording of {size} bytes");
+    // The recorder only reads: the same kit without it simulates the same
+    // seconds and renders the same frames.
+    let plain = kitpick(&[
+        "demo",
+        "--seed",
+        "2",
+        "--order",
+        order.to_str().unwrap(),
+        "--fault",
+        "person",
+        "--no-evidence",
+        "--quiet",
+        "--out",
+        dir.join("plain").to_str().unwrap(),
+    ]);
+    assert_eq!(plain.status.code(), Some(0), "{}", stderr(&plain));
+    let summary = |o: &std::process::Output| {
+        let s = String::from_utf8_lossy(&o.stdout).to_string();
+        let line = s
+            .lines()
+            .find(|l| l.starts_with("order "))
+            .unwrap_or_default()
+            .to_string();
+        // Without the wall time: "… placed, … stops; N s simulated" and "(M frames rendered)".
+        let (head, rest) = line.split_once(" in ").unwrap_or((&line, ""));
+        (
+            head.to_string(),
+            rest.split_once('(').map(|r| r.1.to_string()),
+        )
+    };
+    assert_eq!(summary(&o), summary(&plain));
 
     let Some(python) = mcap_python() else { return };
     let j = kitpick(&[
