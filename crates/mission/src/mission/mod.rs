@@ -14,7 +14,10 @@
 //! - `config`: [`MissionConfig`] and [`BehaviourConfig`], every tolerance named;
 //! - `journaling`: record and evidence writes, each checked (a failure stops the robot);
 //! - `motion`: driving, the hand, the 0.25 s safety tick, looking for markers;
-//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`.
+//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`;
+//! - what an attached [`Observer`] is shown (a recording, a live view) is
+//!   called where it happens: records in `journaling`, ticks, plans, images,
+//!   markers and safety checks in `motion`, localizations in `localize`.
 
 mod align;
 mod config;
