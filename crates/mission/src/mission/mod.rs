@@ -14,7 +14,10 @@
 //! - `config`: [`MissionConfig`] and [`BehaviourConfig`], every tolerance named;
 //! - `journaling`: record and evidence writes, each checked (a failure stops the robot);
 //! - `motion`: driving, the hand, the 0.25 s safety tick, looking for markers;
-//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`.
+//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`;
+//! - what an attached [`Observer`] is shown (a recording, a live view) is
+//!   called where it happens: records in `journaling`, ticks, plans, images,
+//!   markers and safety checks in `motion`, localizations in `localize`.
 
 mod align;
 mod config;
@@ -41,6 +44,7 @@ use crate::event::{
     Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
     PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
 };
+use crate::observer::{LocalizationSeen, Observer};
 use crate::order::{Order, OrderLine};
 use crate::plan::Planner;
 use crate::site::{SiteMap, SiteRack};
@@ -92,6 +96,7 @@ pub struct Mission<'a> {
     progress: Option<ProgressFn<'a>>,
     interrupt: Option<&'a std::sync::atomic::AtomicBool>,
     line_evidence: Vec<String>,
+    observer: Option<&'a mut dyn Observer>,
 }
 
 impl<'a> Mission<'a> {
@@ -137,6 +142,7 @@ impl<'a> Mission<'a> {
             progress: None,
             interrupt: None,
             line_evidence: Vec::new(),
+            observer: None,
         })
     }
 
@@ -145,6 +151,12 @@ impl<'a> Mission<'a> {
     /// written and [`Mission::run`] returns [`MissionError::Interrupted`].
     pub fn on_interrupt(&mut self, flag: &'a std::sync::atomic::AtomicBool) {
         self.interrupt = Some(flag);
+    }
+
+    /// Shows `observer` what the mission does as it works (a recording, a
+    /// live view); without one nothing is spent on it.
+    pub fn observe_with(&mut self, observer: &'a mut dyn Observer) {
+        self.observer = Some(observer);
     }
 
     /// Calls `f` with a one-line description of every step as it happens.
@@ -407,6 +419,16 @@ impl<'a> Mission<'a> {
             .validate(self.site)
             .map_err(MissionError::InvalidOrder)?;
         self.order_id = order.order_id.clone();
+        if let Some(o) = self.observer.as_deref_mut() {
+            let now = self.robot.now();
+            o.site(now, self.site);
+            let b = self.robot.odometry();
+            o.robot_state(
+                now,
+                &motion::planar(b[0], b[1], b[2]),
+                &self.robot.hand_pose(),
+            );
+        }
         if resume.is_none() {
             // The key the records are signed with, so a reader knows which public key to ask the robot's owner for.
             let signing_key = self
