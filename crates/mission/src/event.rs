@@ -315,6 +315,22 @@ pub enum Event {
         /// What the driver reported.
         detail: String,
     },
+    /// A line failed with the container in the gripper: where it was put
+    /// down (`reason`: `returned_to_shelf`, `placed_on_reject_slot` or
+    /// `return_failed`); the gripper is never opened anywhere else.
+    ContainerReturned {
+        /// Where it went.
+        reason: Reason,
+        /// Details for people (what failed on the way).
+        detail: String,
+        /// Distance of the container found on its shelf location from where
+        /// it was picked, metres (returned to the shelf).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        position_error_m: Option<f64>,
+        /// Depth points on a container-high surface over the reject slot.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        points_in_slot: Option<usize>,
+    },
     /// A line's outcome.
     LineOutcome(Box<LineOutcome>),
     /// The order's last record.
@@ -394,6 +410,11 @@ impl Event {
             Event::SafetyStop { reason, .. } | Event::SafetyTimeout { reason, .. } => Headline {
                 reason: Some(reason.clone()),
                 ..Headline::default()
+            },
+            Event::ContainerReturned { reason, .. } => Headline {
+                step: None,
+                ok: Some(*reason != Reason::ReturnFailed),
+                reason: Some(reason.code()),
             },
             Event::LineOutcome(o) => Headline {
                 step: None,

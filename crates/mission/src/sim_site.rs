@@ -75,6 +75,7 @@ pub fn site_from_world(world: &World) -> SiteMap {
             rows: t.rows,
             columns: t.columns,
             slots,
+            reject_slot: t.reject_slot,
         },
         containers,
         footprints: world

@@ -87,6 +87,11 @@ pub struct SiteTrolley {
     pub columns: usize,
     /// Slot centres in the trolley frame (x, y), row by row.
     pub slots: Vec<[f64; 2]>,
+    /// The reject slot's centre in the trolley frame (x, y): where a
+    /// container goes that failed its line and could not be put back on
+    /// its shelf (None: the trolley has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reject_slot: Option<[f64; 2]>,
 }
 
 /// The site.

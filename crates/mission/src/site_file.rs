@@ -37,7 +37,9 @@ const HEADER: &str = "\
 # Metres and radians; poses are [x, y, yaw] on the floor in the site frame
 # (the odometry frame where the robot starts). Racks: marker, board heights
 # (bottom to top), locations per row and their marker IDs (row 1 column 1
-# first, then row by row); the trolley and its slot centres (row by row);
+# first, then row by row); the trolley and its slot centres (row by row),
+# with `reject_slot = [x, y]` where a container goes that failed its line and
+# could not be put back on its shelf (leave it out: no reject slot);
 # the containers registered at each location; static floor obstacles.
 ";
 
@@ -162,6 +164,22 @@ impl SiteMap {
                     t.id
                 ),
             );
+        }
+        if let Some(r) = t.reject_slot {
+            // A reject slot on a kit slot would put a failed container into the kit.
+            let on_slot = t
+                .slots
+                .iter()
+                .any(|s| (s[0] - r[0]).hypot(s[1] - r[1]) < 0.1);
+            if !finite(&r) || on_slot {
+                return bad(
+                    line_of("reject_slot"),
+                    format!(
+                        "trolley '{}': the reject slot {r:?} must be a point clear of the slot centres",
+                        t.id
+                    ),
+                );
+            }
         }
         for (i, c) in self.containers.iter().enumerate() {
             let line = line_of(&format!("\"{}\"", c.label));

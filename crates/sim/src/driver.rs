@@ -24,6 +24,12 @@ pub struct Faults {
     pub corrupt_hand_depth: u32,
     /// A camera whose frames stop updating from `.1` to `.2` seconds (stale).
     pub stale_camera: Option<(CameraId, f64, f64)>,
+    /// Grasps to make slip (caught by the jaw tips: a weak grip that loses
+    /// the container on the lift), counted down per grasp.
+    pub slip_grasps: u32,
+    /// Marker IDs covered for every camera from `.1` to `.2` seconds of
+    /// simulated time (a pallet parked in front of it).
+    pub covered_markers: Vec<(u32, f64, f64)>,
 }
 
 /// The simulated robot in its world.
@@ -38,6 +44,8 @@ pub struct SimDriver {
     pub faults: Faults,
     /// Cover object and the hand images left before it goes.
     covers: Vec<(usize, u32)>,
+    /// Cover object, its pose over the marker, and the time window it covers it.
+    timed_covers: Vec<(usize, Pose, f64, f64)>,
     last_frames: std::collections::HashMap<(CameraId, bool), (f64, Frame)>,
     /// Frames rendered so far (for performance accounting).
     pub frames_rendered: u64,
@@ -71,27 +79,53 @@ impl SimDriver {
             robot_id,
             faults: Faults::default(),
             covers: Vec::new(),
+            timed_covers: Vec::new(),
             last_frames: Default::default(),
             frames_rendered: 0,
         }
     }
 
-    /// Covers the markers listed in `faults.hidden_markers` (call after setting faults).
+    /// Covers the markers listed in `faults.hidden_markers` and
+    /// `faults.covered_markers` (call after setting faults).
     pub fn apply_faults(&mut self) {
         for &(id, n) in &self.faults.hidden_markers.clone() {
-            if let Some(m) = self.world.markers.iter().find(|m| m.id == id) {
-                let pose = m.t_world_marker * Pose::translation(0.0, 0.0, 0.004);
-                let mut cover = Object::cuboid(
-                    Vec3::zeros(),
-                    0.0,
-                    Vec3::new(m.side * 1.6, m.side * 1.6, 0.004),
-                    ObjectKind::Obstacle,
-                )
-                .with_albedo(0.5);
-                cover.t_world_object = pose;
-                let i = self.world.scene.add_dynamic(cover);
+            if let Some((i, _)) = self.add_cover(id) {
                 self.covers.push((i, n));
             }
+        }
+        for &(id, from, to) in &self.faults.covered_markers.clone() {
+            if let Some((i, pose)) = self.add_cover(id) {
+                self.timed_covers.push((i, pose, from, to));
+            }
+        }
+        self.place_timed_covers();
+    }
+
+    /// A grey plate over marker `id`: its object index and its pose over the marker.
+    fn add_cover(&mut self, id: u32) -> Option<(usize, Pose)> {
+        let m = self.world.markers.iter().find(|m| m.id == id)?;
+        let pose = m.t_world_marker * Pose::translation(0.0, 0.0, 0.004);
+        let mut cover = Object::cuboid(
+            Vec3::zeros(),
+            0.0,
+            Vec3::new(m.side * 1.6, m.side * 1.6, 0.004),
+            ObjectKind::Obstacle,
+        )
+        .with_albedo(0.5);
+        cover.t_world_object = pose;
+        Some((self.world.scene.add_dynamic(cover), pose))
+    }
+
+    /// Timed covers over their markers inside their window, out of the world outside it.
+    fn place_timed_covers(&mut self) {
+        let t = self.world.time;
+        for &(i, pose, from, to) in &self.timed_covers {
+            let pose = if t >= from && t < to {
+                pose
+            } else {
+                Pose::translation(-100.0, -100.0, -100.0)
+            };
+            self.world.scene.set_pose(i, pose);
         }
     }
 
@@ -136,6 +170,9 @@ impl SimDriver {
     fn render(&mut self, camera: CameraId, what: Capture) -> Result<Frame, RobotError> {
         let (grey_name, depth_name) = mount_names(camera);
         let now = self.world.time;
+        if !self.timed_covers.is_empty() {
+            self.place_timed_covers();
+        }
         self.frames_rendered += 1;
         match what {
             Capture::Grey => {
@@ -259,6 +296,10 @@ impl Robot for SimDriver {
     fn close_gripper(&mut self, force: f64) -> GripperState {
         // Closing takes about half a second.
         self.wait(0.5);
+        if self.faults.slip_grasps > 0 {
+            self.faults.slip_grasps -= 1;
+            self.robot.inject_slip = true;
+        }
         let r = self.robot.close_gripper(&mut self.world, force);
         GripperState {
             holding: r.holding,

@@ -179,6 +179,11 @@ pub struct TrolleySpec {
     pub columns: usize,
     /// Slot centre spacing across and along (x, y), metres.
     pub slot_pitch: [f64; 2],
+    /// Centre of the reject slot on the top (x, y in the trolley frame,
+    /// y from the front), metres: where a container that failed its line
+    /// goes when it cannot be put back on its shelf. None: no reject slot.
+    #[serde(default)]
+    pub reject_slot: Option<[f64; 2]>,
 }
 
 /// A static obstacle (a box on the floor).
@@ -470,6 +475,23 @@ impl Scenario {
                     t.rows, t.columns, t.slot_pitch, t.size
                 ),
             ));
+        }
+        if let Some([x, y]) = t.reject_slot {
+            // Off the slot grid by at least half a pitch, so a rejected
+            // container stands clear of the kit's containers.
+            let grid_x = t.columns as f64 * t.slot_pitch[0] / 2.0;
+            let grid_y = t.rows as f64 * t.slot_pitch[1] / 2.0;
+            let off_x = x.abs() - grid_x >= t.slot_pitch[0] / 2.0 - 1e-9;
+            let off_y = (y - t.size[1] / 2.0).abs() - grid_y >= t.slot_pitch[1] / 2.0 - 1e-9;
+            if x.abs() > t.size[0] / 2.0 || !(0.0..=t.size[1]).contains(&y) || !(off_x || off_y) {
+                return Err(err(
+                    tsp,
+                    format!(
+                        "the trolley's reject slot at [{x}, {y}] m must be on its {:?} m top and half a slot pitch clear of the slot grid",
+                        t.size
+                    ),
+                ));
+            }
         }
         use_id(t.marker_id, format!("trolley {}", t.id), tsp)?;
         for o in &self.obstacles {

@@ -174,6 +174,8 @@ pub struct Trolley {
     pub slots: Vec<Slot>,
     /// Columns of slots.
     pub columns: usize,
+    /// The reject slot's centre on the top (None: the trolley has none).
+    pub t_world_reject_slot: Option<Pose>,
 }
 
 /// A person walking a path back and forth.
@@ -703,6 +705,9 @@ impl World {
             top_height: t.top_height,
             slots,
             columns: t.columns,
+            t_world_reject_slot: t
+                .reject_slot
+                .map(|[x, y]| t_wt * Pose::translation(x, y, t.top_height)),
         };
 
         for o in &scenario.obstacles {

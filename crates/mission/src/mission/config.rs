@@ -104,6 +104,15 @@ pub struct BehaviourConfig {
     pub trolley_reach_m: f64,
     /// Depth points on a container-high surface over the slot that verify a place.
     pub place_min_points: usize,
+    /// Height above its grasp pose at which a container put back on its
+    /// shelf is released, metres: the board is found from the rack marker
+    /// again (not the location marker the held container hides), so the
+    /// release allows for that marker's error instead of pressing the
+    /// container into the board.
+    pub release_above_m: f64,
+    /// Accepted distance of a container put back from where it was picked,
+    /// as the hand depth camera finds it, metres: within it, it stands on its location.
+    pub return_tolerance_m: f64,
 }
 
 impl Default for BehaviourConfig {
@@ -131,6 +140,8 @@ impl Default for BehaviourConfig {
             retract_m: 0.3,
             trolley_reach_m: 0.66,
             place_min_points: 150,
+            release_above_m: 0.01,
+            return_tolerance_m: 0.05,
         }
     }
 }

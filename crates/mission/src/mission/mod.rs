@@ -14,7 +14,8 @@
 //! - `config`: [`MissionConfig`] and [`BehaviourConfig`], every tolerance named;
 //! - `journaling`: record and evidence writes, each checked (a failure stops the robot);
 //! - `motion`: driving, the hand, the 0.25 s safety tick, looking for markers;
-//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`.
+//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`,
+//!   `place`, and `put_back` (a held container back to its shelf or the reject slot).
 
 mod align;
 mod config;
@@ -25,6 +26,7 @@ mod navigate_marker;
 mod outcome;
 mod pick;
 mod place;
+mod put_back;
 #[cfg(test)]
 mod tests;
 
@@ -36,6 +38,7 @@ pub use outcome::{
     Failure, KitOutcome, LineOutcome, LineProgress, MissionError, OrderProgress, Reason, StepError,
     StorageError,
 };
+use put_back::PickSite;
 
 use crate::event::{
     Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
@@ -266,6 +269,7 @@ impl<'a> Mission<'a> {
         let rack = site.rack(&line.rack).expect("order validated");
         let size = expected_size(site, line);
         self.carrying = Some(size);
+        let mut picked_at: Option<PickSite> = None;
         let result: Result<(), StepError> = (|| {
             let progress = if resuming {
                 self.reobserve(line, progress, size, &mut out)?
@@ -294,7 +298,15 @@ impl<'a> Mission<'a> {
                 let (force, te, re) = self.attempt(&mut out, |m, k| {
                     m.say("  → align to the shelf location, localize and pick");
                     let (g, te, re) = m.align_and_localize(rack, &rack_fix, line, size, k)?;
+                    // The base stands still from the localization to the grasp.
+                    let t_odom_base = m.t_odom_base();
                     let f = m.pick(&g)?;
+                    picked_at = Some(PickSite {
+                        rack_fix,
+                        t_odom_base,
+                        t_odom_grasp: t_odom_base * g,
+                        board: rack.board_heights[line.row - 1],
+                    });
                     Ok((f, te, re))
                 })?;
                 out.grasp_force = Some(force);
@@ -332,15 +344,26 @@ impl<'a> Mission<'a> {
             Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step);
                 out.reason = Some(e.reason);
-                // Never drive on with a container hanging in the gripper.
+                // Never drive on with a container hanging in the gripper,
+                // and never open it anywhere but where the container belongs.
                 if self.robot.gripper().holding {
-                    self.robot.open_gripper();
+                    match self.put_back(rack, picked_at, size) {
+                        Ok(r) => out.returned = Some(r.reason),
+                        Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+                        Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+                        Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
+                        Err(StepError::Failed(_)) => out.returned = Some(Reason::ReturnFailed),
+                    }
                 }
-                match self.move_hand(stow_pose()) {
-                    Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
-                    Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
-                    Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
-                    Err(StepError::Failed(_)) | Ok(()) => {}
+                if self.robot.gripper().holding {
+                    // Kept in the carry pose: the order stops (see `run`).
+                } else if let Err(e) = self.move_hand(stow_pose()) {
+                    match e {
+                        StepError::Storage(e) => return Err(MissionError::Storage(e)),
+                        StepError::Interrupted => return Err(MissionError::Interrupted),
+                        StepError::Robot(e) => return Err(MissionError::Robot(e)),
+                        StepError::Failed(_) => {}
+                    }
                 }
             }
         }
@@ -443,6 +466,11 @@ impl<'a> Mission<'a> {
             let failed = !out.ok;
             lines.push(out);
             if failed && self.cfg.on_failure == OnFailure::Stop {
+                break;
+            }
+            if failed && self.robot.gripper().holding {
+                // A container that could be put down nowhere it belongs stays in the gripper: no next line.
+                self.say("order stopped: the gripper holds a container it could not put back");
                 break;
             }
         }

@@ -40,6 +40,14 @@ pub enum Reason {
     ContainerLost,
     /// A person stayed inside the protective distance too long.
     SafetyTimeout,
+    /// A line that failed with the container in the gripper put it back on
+    /// its shelf location, verified from the hand depth camera.
+    ReturnedToShelf,
+    /// Putting it back failed: it was put on the trolley's reject slot, verified.
+    PlacedOnRejectSlot,
+    /// Neither worked: the container was not put down elsewhere (the gripper
+    /// still holds it, or it stands unverified on its own location).
+    ReturnFailed,
 }
 
 impl Reason {
@@ -196,6 +204,10 @@ pub struct LineOutcome {
     pub duration_s: f64,
     /// Evidence files (names in the evidence folder).
     pub evidence: Vec<String>,
+    /// Where a container held when the line failed was put down
+    /// (`returned_to_shelf`, `placed_on_reject_slot` or `return_failed`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub returned: Option<Reason>,
 }
 
 impl LineOutcome {
@@ -215,6 +227,7 @@ impl LineOutcome {
             failures: vec![],
             duration_s: 0.0,
             evidence: vec![],
+            returned: None,
         }
     }
 }
@@ -278,6 +291,11 @@ impl OrderProgress {
                     ok: true,
                     detail: StepDetail::Place(_),
                 }) if *state != LineProgress::Done => *state = LineProgress::Placed,
+                // Put back down (its shelf or the reject slot): nothing of the line is held any more.
+                Event::ContainerReturned {
+                    reason: Reason::ReturnedToShelf | Reason::PlacedOnRejectSlot,
+                    ..
+                } if *state != LineProgress::Done => *state = LineProgress::NotStarted,
                 _ => {}
             }
         }

@@ -7,11 +7,16 @@ impl Mission<'_> {
     /// The centre of a slot's floor on the trolley top (odometry frame).
     pub(super) fn slot_point(&self, fix: &MarkerFix, slot: [usize; 2]) -> Vec3 {
         let t = &self.site.trolley;
+        let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
+        self.trolley_point(fix, t.slots[k])
+    }
+
+    /// A point on the trolley top (odometry frame) from its trolley-frame
+    /// coordinates (x to the right, y from the front into the trolley).
+    pub(super) fn trolley_point(&self, fix: &MarkerFix, [sx, sy]: [f64; 2]) -> Vec3 {
         let into = -fix.normal;
         let origin = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
-        let k = (slot[0] - 1) * t.columns + (slot[1] - 1);
-        let [sx, sy] = t.slots[k];
-        origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, t.top_height)
+        origin + fix.right() * sx + into * sy + Vec3::new(0.0, 0.0, self.site.trolley.top_height)
     }
 
     /// Looks at the slot from above with the hand depth camera: the number of
@@ -67,28 +72,9 @@ impl Mission<'_> {
                 "nothing in the gripper at the trolley",
             );
         }
-        let into = -fix.normal;
         let p_slot = self.slot_point(&fix, slot);
-        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
-        let t_base_odom = self.t_odom_base().inverse();
-        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
-        let fwd_base = t_base_odom.rotation * into;
-        self.move_hand(level_hand(
-            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
-            fwd_base,
-        ))?;
-        self.move_hand(level_hand(to_base(lip), fwd_base))?;
-        self.robot.open_gripper();
-        self.move_hand(level_hand(
-            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
-            fwd_base,
-        ))?;
-        // Verify from above: the slot must show a container-high surface.
-        let (inside, cloud) = self.look_at_slot(&fix, p_slot, size)?;
-        let ok = inside >= self.cfg.behaviour.place_min_points;
-        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
-        self.move_hand(stow_pose())?;
-        if !ok {
+        let (inside, ev) = self.put_down_on_trolley(&fix, p_slot, size)?;
+        if inside < self.cfg.behaviour.place_min_points {
             let detail = StepDetail::Place(PlaceRecord {
                 reason: Some(Reason::PlaceNotVerified),
                 points_in_slot: inside,
@@ -110,6 +96,38 @@ impl Mission<'_> {
         });
         self.record(Event::Step(StepRecord { ok: true, detail }), ev)?;
         Ok(())
+    }
+
+    /// Puts the held container down on the trolley top at `p_slot` (the
+    /// centre of its floor, odometry frame), opens the gripper there, and
+    /// looks from above: the depth points on a container-high surface over
+    /// the spot, with the verification frame as evidence. The hand ends stowed.
+    pub(super) fn put_down_on_trolley(
+        &mut self,
+        fix: &MarkerFix,
+        p_slot: Vec3,
+        size: [f64; 3],
+    ) -> Result<(usize, Vec<EvidenceRef>), StepError> {
+        let into = -fix.normal;
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let t_base_odom = self.t_odom_base().inverse();
+        let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
+        let fwd_base = t_base_odom.rotation * into;
+        self.move_hand(level_hand(
+            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
+            fwd_base,
+        ))?;
+        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        self.robot.open_gripper();
+        self.move_hand(level_hand(
+            to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
+            fwd_base,
+        ))?;
+        // Verify from above: the slot must show a container-high surface.
+        let (inside, cloud) = self.look_at_slot(fix, p_slot, size)?;
+        let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
+        self.move_hand(stow_pose())?;
+        Ok((inside, ev))
     }
 
     /// After a restart with the line picked but the gripper empty, the place

@@ -223,3 +223,142 @@ fn place_puts_the_container_on_its_slot_or_reports_it_lost() {
     let e = failure(mission(&mut f).place(line.slot, size));
     assert_eq!((e.step, e.reason), (Step::Place, Reason::ContainerLost));
 }
+
+/// The default warehouse with a wider trolley that has a reject slot beside its slot grid.
+fn reject_slot_fixture() -> Fixture {
+    let text = kitpick_sim::DEFAULT_SCENARIO.replace(
+        "size = [0.90, 0.60]",
+        "size = [1.40, 0.60]\nreject_slot = [0.56, 0.30]",
+    );
+    let world = World::new(&Scenario::parse(&text).unwrap(), 1);
+    let site = site_from_world(&world);
+    assert_eq!(site.trolley.reject_slot, Some([0.56, 0.30]));
+    let order = Order::default_for(&site, "T-1");
+    Fixture {
+        driver: SimDriver::new(world, 1),
+        site,
+        order,
+    }
+}
+
+/// Horizontal distance and height difference of a container from a world pose.
+fn offset(w: &World, label: &str, target: &Pose) -> (f64, f64) {
+    let c = w.container_by_label(label).unwrap();
+    let d = w.t_world_container(c).translation.vector - target.translation.vector;
+    (d.x.hypot(d.y), d.z)
+}
+
+#[test]
+fn a_slip_on_both_attempts_leaves_the_container_on_its_location() {
+    let mut f = fixture(|d, _, _| d.faults.slip_grasps = 2);
+    let line = f.order.lines[0].clone();
+    let c = f.driver.world.container_by_label(&line.container).unwrap();
+    let start = f.driver.world.t_world_container(c);
+    let order = Order {
+        lines: vec![line.clone()],
+        ..f.order.clone()
+    };
+    let kit = mission(&mut f).run(&order, None).unwrap();
+    let out = &kit.lines[0];
+    assert!(!out.ok);
+    assert_eq!(
+        (out.failed_step, out.reason),
+        (Some(Step::Pick), Some(Reason::GraspWeak))
+    );
+    assert_eq!(out.retries, 1, "both attempts slipped");
+    assert!(!f.driver.robot.grip().holding);
+    let (dxy, dz) = offset(&f.driver.world, &line.container, &start);
+    assert!(dxy < 0.01 && dz.abs() < 0.005, "{dxy} {dz}");
+}
+
+#[test]
+fn a_line_failing_with_the_container_held_puts_it_back_on_its_shelf_location() {
+    // The trolley marker is covered all along: the place fails twice after the pick.
+    let mut f = fixture(|d, site, _| {
+        d.faults
+            .covered_markers
+            .push((site.trolley.marker_id, 0.0, f64::INFINITY))
+    });
+    let line = f.order.lines[0].clone();
+    let c = f.driver.world.container_by_label(&line.container).unwrap();
+    let start = f.driver.world.t_world_container(c);
+    let order = Order {
+        lines: vec![line.clone()],
+        ..f.order.clone()
+    };
+    let kit = mission(&mut f).run(&order, None).unwrap();
+    let out = &kit.lines[0];
+    assert!(!out.ok);
+    assert_eq!(out.reason, Some(Reason::MarkerNotFound));
+    assert_eq!(out.returned, Some(Reason::ReturnedToShelf));
+    assert!(!f.driver.robot.grip().holding);
+    // On its own board, where it stood (the rack marker's error, no more).
+    let (dxy, dz) = offset(&f.driver.world, &line.container, &start);
+    assert!(dxy < 0.03 && dz.abs() < 0.005, "{dxy} {dz}");
+}
+
+/// Picks line 1's container; where it was picked.
+fn pick_line_one(f: &mut Fixture) -> (PickSite, [f64; 3]) {
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(f);
+    m.carrying = Some(size);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    let t_odom_base = m.t_odom_base();
+    m.pick(&g).unwrap();
+    let p = PickSite {
+        rack_fix,
+        t_odom_base,
+        t_odom_grasp: t_odom_base * g,
+        board: rack.board_heights[line.row - 1],
+    };
+    (p, size)
+}
+
+#[test]
+fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere() {
+    let mut f = reject_slot_fixture();
+    let (p, size) = pick_line_one(&mut f);
+    // The rack marker is covered from now on: the way back to the shelf fails.
+    let now = f.driver.world.time;
+    let rack_marker = f.site.racks[0].marker_id;
+    f.driver
+        .faults
+        .covered_markers
+        .push((rack_marker, now, f64::INFINITY));
+    f.driver.apply_faults();
+    let site = f.site.clone();
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
+    assert_eq!(r.reason, Reason::PlacedOnRejectSlot);
+    drop(m);
+    let w = &f.driver.world;
+    let reject = w.trolley.t_world_reject_slot.unwrap();
+    let label = &f.order.lines[0].container;
+    let (dxy, _) = offset(w, label, &reject);
+    assert!(dxy < 0.03, "{dxy} m from the reject slot");
+    assert!(!f.driver.robot.grip().holding);
+
+    // Without a reject slot the container stays in the gripper.
+    let mut f = fixture(no_faults);
+    let (p, size) = pick_line_one(&mut f);
+    let now = f.driver.world.time;
+    f.driver
+        .faults
+        .covered_markers
+        .push((rack_marker, now, f64::INFINITY));
+    f.driver.apply_faults();
+    let site = f.site.clone();
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
+    assert_eq!(r.reason, Reason::ReturnFailed);
+    drop(m);
+    assert!(f.driver.robot.grip().holding, "never opened elsewhere");
+}
