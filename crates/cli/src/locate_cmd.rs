@@ -197,10 +197,9 @@ fn to_json(loc: &Localization, truth: Option<&Pose>) -> Value {
         .collect();
     let mut out = match &loc.container {
         Some(c) => {
-            let q = c.t_camera_grasp.rotation;
             json!({
                 "container": {
-                    "grasp": {"position": v3(&c.t_camera_grasp.translation.vector), "orientation_xyzw": [q.i, q.j, q.k, q.w]},
+                    "grasp": kitpick_geometry::PoseRecord::from(&c.t_camera_grasp),
                     "corners": c.corners.iter().map(v3).collect::<Vec<_>>(),
                     "normal": v3(&c.normal),
                     "width": c.width,

@@ -161,11 +161,10 @@ pub fn run(a: MarkersArgs) -> Result<ExitCode, CliError> {
             .map(|(m, p)| {
                 let mut v = json!({"id": m.id, "corners": m.corners, "hamming": m.hamming});
                 if let Some(p) = p {
-                    let t = p.best.t_camera_marker;
-                    let q = t.rotation;
+                    let t = kitpick_geometry::PoseRecord::from(&p.best.t_camera_marker);
                     v["pose"] = json!({
-                        "position": [t.translation.x, t.translation.y, t.translation.z],
-                        "orientation_xyzw": [q.i, q.j, q.k, q.w],
+                        "position": t.position,
+                        "orientation_xyzw": t.orientation_xyzw,
                         "reprojection_error_px": p.best.reprojection_error_px,
                         "ambiguity": p.ambiguity,
                         "orientation_std_deg": p.best.orientation_std.to_degrees(),

@@ -6,6 +6,11 @@
 //! `T_a_b`: the pose of frame `b` expressed in frame `a`, so that
 //! `p_a = T_a_b * p_b`.
 
+pub mod floor;
+pub mod layout;
+
+pub use floor::{yaw_of, Footprint, Pose2, PoseRecord};
+
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 

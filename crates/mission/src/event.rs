@@ -5,7 +5,8 @@
 //!
 //! In the journal a record's `kind` column holds the variant's tag and its
 //! payload the variant's fields, plus `robot_time_s` (the robot clock when
-//! it was written).
+//! it was written) and `base_odom` (where the base stood then, odometry
+//! frame: the report draws the route from it).
 
 use crate::mission::{LineOutcome, MissionConfig, Reason};
 use crate::order::Order;
@@ -65,13 +66,7 @@ impl std::fmt::Display for Step {
 }
 
 /// A pose as the journal writes it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PoseRecord {
-    /// Position, metres.
-    pub position: [f64; 3],
-    /// Orientation quaternion (x, y, z, w).
-    pub orientation_xyzw: [f64; 4],
-}
+pub use kitpick_geometry::PoseRecord;
 
 /// The key the records are signed with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -437,6 +432,9 @@ pub struct TimedEvent {
     pub event: Event,
     /// Robot clock when it was written, seconds (None for records without it).
     pub robot_time_s: Option<f64>,
+    /// The base's odometry pose (x, y metres, yaw radians) when it was
+    /// written (None for records from before it was recorded).
+    pub base_odom: Option<[f64; 3]>,
 }
 
 /// A record whose kind and payload are not an [`Event`].
@@ -471,6 +469,10 @@ impl Event {
             .as_object_mut()
             .and_then(|m| m.remove("robot_time_s"))
             .and_then(|t| t.as_f64());
+        let base_odom = payload
+            .as_object_mut()
+            .and_then(|m| m.remove("base_odom"))
+            .and_then(|b| serde_json::from_value(b).ok());
         if let Some(m) = payload.as_object_mut() {
             m.insert("kind".into(), Value::String(r.kind.clone()));
         }
@@ -478,6 +480,7 @@ impl Event {
             .map(|event| TimedEvent {
                 event,
                 robot_time_s,
+                base_odom,
             })
             .map_err(|source| EventError {
                 seq: r.seq,

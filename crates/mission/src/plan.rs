@@ -12,15 +12,6 @@ pub struct Planner {
     blocked: Vec<bool>,
 }
 
-fn dist_to(f: &Footprint, x: f64, y: f64) -> f64 {
-    let (c, s) = (f.yaw.cos(), f.yaw.sin());
-    let (dx, dy) = (x - f.center[0], y - f.center[1]);
-    let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
-    (lx.abs() - f.half[0])
-        .max(0.0)
-        .hypot((ly.abs() - f.half[1]).max(0.0))
-}
-
 impl Planner {
     /// Grid over the floor with cells closer than `radius` to a footprint blocked.
     pub fn new(floor: [f64; 2], footprints: &[Footprint], radius: f64) -> Self {
@@ -31,7 +22,7 @@ impl Planner {
         for j in 0..ny {
             for i in 0..nx {
                 let (x, y) = (i as f64 * cell, j as f64 * cell);
-                blocked[j * nx + i] = footprints.iter().any(|f| dist_to(f, x, y) < radius);
+                blocked[j * nx + i] = footprints.iter().any(|f| f.distance(x, y) < radius);
             }
         }
         Self {

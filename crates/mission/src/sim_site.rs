@@ -2,7 +2,8 @@
 //! simulator's world (its layout from the scenario, not the seeded container
 //! placements it must perceive). Built with the `sim` feature.
 
-use crate::site::{Footprint, SiteContainer, SiteMap, SiteRack, SiteTrolley};
+use crate::site::{SiteContainer, SiteMap, SiteRack, SiteTrolley};
+use kitpick_geometry::{layout, yaw_of};
 use kitpick_sim::World;
 
 /// The site map the robot is given: the scenario's layout (not the seeded
@@ -16,7 +17,7 @@ pub fn site_from_world(world: &World) -> SiteMap {
         .map(|(spec, r)| {
             let s = spec.get_ref();
             let t = r.t_world_rack.translation.vector;
-            let yaw = kitpick_sim::robot::yaw_of(&r.t_world_rack);
+            let yaw = yaw_of(&r.t_world_rack);
             SiteRack {
                 id: s.id.clone(),
                 marker_id: s.marker_id,
@@ -52,10 +53,14 @@ pub fn site_from_world(world: &World) -> SiteMap {
     let mut slots = Vec::new();
     for row in 1..=t.rows {
         for column in 1..=t.columns {
-            slots.push([
-                (column as f64 - (t.columns as f64 + 1.0) / 2.0) * t.slot_pitch[0],
-                t.size[1] / 2.0 + (row as f64 - (t.rows as f64 + 1.0) / 2.0) * t.slot_pitch[1],
-            ]);
+            slots.push(layout::slot_xy(
+                t.rows,
+                t.columns,
+                t.slot_pitch,
+                t.size[1],
+                row,
+                column,
+            ));
         }
     }
     SiteMap {
@@ -66,11 +71,7 @@ pub fn site_from_world(world: &World) -> SiteMap {
             id: t.id.clone(),
             marker_id: t.marker_id,
             marker_size: t.marker_size,
-            pose: [
-                tp.x,
-                tp.y,
-                kitpick_sim::robot::yaw_of(&world.trolley.t_world_trolley),
-            ],
+            pose: [tp.x, tp.y, yaw_of(&world.trolley.t_world_trolley)],
             top_height: t.top_height,
             rows: t.rows,
             columns: t.columns,
@@ -78,15 +79,6 @@ pub fn site_from_world(world: &World) -> SiteMap {
             reject_slot: t.reject_slot,
         },
         containers,
-        footprints: world
-            .footprints
-            .iter()
-            .map(|f| Footprint {
-                center: f.center,
-                yaw: f.yaw,
-                half: f.half,
-                what: f.what.clone(),
-            })
-            .collect(),
+        footprints: world.footprints.clone(),
     }
 }

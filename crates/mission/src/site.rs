@@ -5,18 +5,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A floor rectangle the base must keep clear of.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Footprint {
-    /// Centre (x, y), metres.
-    pub center: [f64; 2],
-    /// Heading, radians.
-    pub yaw: f64,
-    /// Half extents, metres.
-    pub half: [f64; 2],
-    /// What it is.
-    pub what: String,
-}
+/// A floor rectangle the base must keep clear of (the one the simulator and
+/// the safety layer use too).
+pub use kitpick_geometry::Footprint;
 
 /// A registered container.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -27,6 +27,12 @@ use image::GrayImage;
 use kitpick_cloud::PointCloud;
 use kitpick_geometry::{PinholeIntrinsics, Pose};
 
+/// The hand folded over the body (base frame): where the arm rests while
+/// the base drives, on the simulator and on a Spot alike.
+pub fn stow_pose() -> Pose {
+    Pose::translation(0.0, 0.0, 0.8)
+}
+
 /// Cameras the mission uses, by role.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

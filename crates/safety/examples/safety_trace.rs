@@ -9,16 +9,9 @@ fn main() {
         .filter_map(|s| s.parse().ok())
         .collect();
     let world = World::new(&Scenario::default_scenario(), 1);
-    let fps = world
-        .footprints
-        .iter()
-        .map(|f| (f.center, f.yaw, f.half))
-        .collect();
+    let fps = world.footprints.clone();
     let mut d = SimDriver::new(world, 1);
-    d.robot.t_world_base = kitpick_geometry::Pose::from_parts(
-        nalgebra::Translation3::new(a[0], a[1], 0.0),
-        nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), a[2].to_radians()),
-    );
+    d.robot.t_world_base = kitpick_geometry::Pose2::new(a[0], a[1], a[2].to_radians()).to_pose();
     d.robot.t_odom_base = d.robot.t_world_base;
     let mut m = SafetyMonitor::new(
         SafetyConfig::default(),

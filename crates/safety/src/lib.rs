@@ -18,7 +18,7 @@
 //! 0.8 s, 1.3 m + C). Raise `protective_distance` for faster driving or a
 //! longer check period.
 
-use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
+use kitpick_geometry::{Footprint, PinholeIntrinsics, Pose, Vec3};
 use kitpick_robot::{CameraId, DepthFrame, GreyFrame};
 
 /// A person found in one camera.
@@ -53,8 +53,8 @@ pub trait PersonDetector: Send {
 /// current odometry pose (x, y, yaw).
 #[derive(Debug, Clone, Default)]
 pub struct SceneContext {
-    /// Static rectangles: centre (x, y), yaw, half extents — odometry frame.
-    pub static_footprints: Vec<([f64; 2], f64, [f64; 2])>,
+    /// Static rectangles, odometry frame.
+    pub static_footprints: Vec<Footprint>,
     /// Base pose in the odometry frame.
     pub t_odom_base: [f64; 3],
     /// Boxes in the base frame (min, max corners) holding the robot's own
@@ -64,12 +64,9 @@ pub struct SceneContext {
 
 impl SceneContext {
     fn is_static(&self, x: f64, y: f64, margin: f64) -> bool {
-        self.static_footprints.iter().any(|(c, yaw, h)| {
-            let (dx, dy) = (x - c[0], y - c[1]);
-            let (cs, sn) = (yaw.cos(), yaw.sin());
-            let (lx, ly) = (cs * dx + sn * dy, -sn * dx + cs * dy);
-            lx.abs() <= h[0] + margin && ly.abs() <= h[1] + margin
-        })
+        self.static_footprints
+            .iter()
+            .any(|f| f.contains(x, y, margin))
     }
 }
 

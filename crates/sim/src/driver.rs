@@ -62,11 +62,6 @@ fn mount_names(c: CameraId) -> (&'static str, &'static str) {
     }
 }
 
-fn planar_pose(p: &Pose) -> [f64; 3] {
-    let t = p.translation.vector;
-    [t.x, t.y, crate::robot::yaw_of(p)]
-}
-
 impl SimDriver {
     /// The robot at the scenario's start pose in `world`; `seed` fixes its odometry noise.
     pub fn new(world: World, seed: u64) -> Self {
@@ -270,7 +265,7 @@ impl Robot for SimDriver {
     }
 
     fn odometry(&self) -> [f64; 3] {
-        planar_pose(&self.robot.t_odom_base)
+        kitpick_geometry::Pose2::from_pose(&self.robot.t_odom_base).to_array()
     }
 
     fn command_hand(

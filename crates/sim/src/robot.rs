@@ -274,22 +274,11 @@ pub struct SimRobot {
     frame_counter: u64,
 }
 
-/// The hand's stowed pose in the base frame (folded over the body, looking forward).
-pub fn stow_pose() -> Pose {
-    Pose::translation(0.0, 0.0, 0.8)
-}
+pub use kitpick_geometry::yaw_of;
+pub use kitpick_robot::stow_pose;
 
 fn planar(x: f64, y: f64, yaw: f64) -> Pose {
-    Pose::from_parts(
-        Translation3::new(x, y, 0.0),
-        UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
-    )
-}
-
-/// Heading (yaw about z) of a pose.
-pub fn yaw_of(p: &Pose) -> f64 {
-    let x = p.rotation * Vec3::x();
-    x.y.atan2(x.x)
+    kitpick_geometry::Pose2::new(x, y, yaw).to_pose()
 }
 
 impl SimRobot {

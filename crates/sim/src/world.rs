@@ -7,7 +7,7 @@
 use crate::grey::Lighting;
 use crate::scenario::Scenario;
 use crate::scene::{Object, ObjectKind, Scene, Texture};
-use kitpick_geometry::{pose_from_axes, Pose, Vec3};
+use kitpick_geometry::{layout, pose_from_axes, Pose, Vec3};
 use kitpick_markers::Dictionary;
 use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
@@ -25,25 +25,7 @@ const POST: f64 = 0.05;
 /// Thickness of a printed marker plate.
 const PLATE: f64 = 0.001;
 
-/// A pose as written to ground-truth files.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
-pub struct PoseRecord {
-    /// Translation, metres.
-    pub position: [f64; 3],
-    /// Rotation quaternion (x, y, z, w).
-    pub orientation_xyzw: [f64; 4],
-}
-
-impl From<&Pose> for PoseRecord {
-    fn from(p: &Pose) -> Self {
-        let t = p.translation.vector;
-        let q = p.rotation.coords;
-        Self {
-            position: [t.x, t.y, t.z],
-            orientation_xyzw: [q.x, q.y, q.z, q.w],
-        }
-    }
-}
+pub use kitpick_geometry::PoseRecord;
 
 /// What a marker marks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -277,29 +259,7 @@ fn person_parts(scene: &mut Scene, cloth: f64, trousers: f64) -> Vec<(usize, Pos
 }
 
 /// An oriented rectangle on the floor that the base must not enter.
-#[derive(Debug, Clone, Serialize)]
-pub struct Footprint {
-    /// Centre (x, y), metres.
-    pub center: [f64; 2],
-    /// Heading, radians.
-    pub yaw: f64,
-    /// Half extents along its own x and y, metres.
-    pub half: [f64; 2],
-    /// What it is.
-    pub what: String,
-}
-
-impl Footprint {
-    /// Distance from a floor point to the rectangle (0 inside).
-    pub fn distance(&self, x: f64, y: f64) -> f64 {
-        let (c, s) = (self.yaw.cos(), self.yaw.sin());
-        let (dx, dy) = (x - self.center[0], y - self.center[1]);
-        let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
-        let ex = (lx.abs() - self.half[0]).max(0.0);
-        let ey = (ly.abs() - self.half[1]).max(0.0);
-        ex.hypot(ey)
-    }
-}
+pub use kitpick_geometry::Footprint;
 
 /// The warehouse.
 #[derive(Debug, Clone)]
@@ -546,7 +506,7 @@ impl World {
             for row in 1..=rows {
                 let hb = r.board_heights[row - 1];
                 for column in 1..=r.columns {
-                    let x = -inner / 2.0 + (column as f64 - 0.5) * r.location_width;
+                    let x = layout::location_x(r.columns, r.location_width, column);
                     let id =
                         r.first_location_marker_id + ((row - 1) * r.columns + column - 1) as u32;
                     let wear = uni(rz.marker_wear[0], rz.marker_wear[1]);
@@ -580,7 +540,7 @@ impl World {
                 let c = c.get_ref();
                 let [w, d, h] = c.size;
                 let hb = r.board_heights[c.row - 1];
-                let x = -inner / 2.0 + (c.column as f64 - 0.5) * r.location_width;
+                let x = layout::location_x(r.columns, r.location_width, c.column);
                 let slack = ((r.location_width - w) / 2.0 - 0.01).max(0.0);
                 let dx = uni(-rz.container_offset, rz.container_offset).clamp(-slack, slack);
                 let cyaw = uni(-rz.container_yaw_deg, rz.container_yaw_deg).to_radians();
@@ -680,8 +640,7 @@ impl World {
         let mut slots = Vec::new();
         for row in 1..=t.rows {
             for column in 1..=t.columns {
-                let x = (column as f64 - (t.columns as f64 + 1.0) / 2.0) * t.slot_pitch[0];
-                let y = td / 2.0 + (row as f64 - (t.rows as f64 + 1.0) / 2.0) * t.slot_pitch[1];
+                let [x, y] = layout::slot_xy(t.rows, t.columns, t.slot_pitch, td, row, column);
                 slots.push(Slot {
                     row,
                     column,

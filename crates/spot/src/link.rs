@@ -1524,9 +1524,7 @@ fn gripper_state(s: &api::RobotState) -> GripperState {
 }
 
 fn planar(p: &Pose) -> [f64; 3] {
-    let t = p.translation.vector;
-    let x = p.rotation * Vec3::x();
-    [t.x, t.y, x.y.atan2(x.x)]
+    kitpick_geometry::Pose2::from_pose(p).to_array()
 }
 
 impl Robot for SpotRobot {

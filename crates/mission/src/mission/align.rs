@@ -13,8 +13,7 @@ impl Mission<'_> {
         column: usize,
     ) -> Result<MarkerFix, StepError> {
         let id = rack.location_marker(row, column);
-        let inner = rack.columns as f64 * rack.location_width;
-        let x_loc = -inner / 2.0 + (column as f64 - 0.5) * rack.location_width;
+        let x_loc = kitpick_geometry::layout::location_x(rack.columns, rack.location_width, column);
         let board = rack.board_heights[row - 1];
         let expected = rack_fix.pos + rack_fix.right() * x_loc;
         let expected = Vec3::new(expected.x, expected.y, board - 0.03);

@@ -14,16 +14,6 @@ pub(super) struct Expected<'s> {
     pub(super) rack: &'s SiteRack,
 }
 
-/// A pose as the journal writes it.
-fn pose_record(p: &Pose) -> PoseRecord {
-    let t = p.translation.vector;
-    let q = p.rotation.coords;
-    PoseRecord {
-        position: [t.x, t.y, t.z],
-        orientation_xyzw: [q.x, q.y, q.z, q.w],
-    }
-}
-
 impl Mission<'_> {
     /// Localizes the container from the hand depth frame at the localization viewpoint.
     pub(super) fn localize(
@@ -98,7 +88,7 @@ impl Mission<'_> {
             confidence: Some(c.confidence),
             width_m: Some(c.width),
             height_m: Some(c.height),
-            grasp_base: Some(pose_record(&t_base_grasp)),
+            grasp_base: Some(PoseRecord::from(&t_base_grasp)),
             lateral_offset_m: Some(lateral),
             translation_error_mm: te.map(|v| v * 1e3),
             orientation_error_deg: re.map(f64::to_degrees),

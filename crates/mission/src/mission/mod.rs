@@ -53,7 +53,7 @@ use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector}
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
 use kitpick_safety::{SafetyMonitor, SceneContext};
-use nalgebra::{Translation3, UnitQuaternion};
+use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -76,7 +76,7 @@ pub struct Mission<'a> {
     pub cfg: MissionConfig,
     journal: Option<&'a mut Journal>,
     safety: SafetyMonitor,
-    footprints: Vec<([f64; 2], f64, [f64; 2])>,
+    footprints: Vec<kitpick_geometry::Footprint>,
     dict: Dictionary,
     detector: MarkerDetector,
     planner: Planner,
@@ -111,11 +111,7 @@ impl<'a> Mission<'a> {
             &site.footprints,
             cfg.behaviour.planner_clearance_m,
         );
-        let footprints = site
-            .footprints
-            .iter()
-            .map(|f| (f.center, f.yaw, f.half))
-            .collect();
+        let footprints = site.footprints.clone();
         Ok(Self {
             robot,
             site,

@@ -21,10 +21,7 @@ impl MarkerFix {
 }
 
 pub(super) fn planar(x: f64, y: f64, yaw: f64) -> Pose {
-    Pose::from_parts(
-        Translation3::new(x, y, 0.0),
-        UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
-    )
+    kitpick_geometry::Pose2::new(x, y, yaw).to_pose()
 }
 
 pub(super) fn wrap(a: f64) -> f64 {
@@ -56,10 +53,7 @@ pub(super) fn carry_pose() -> Pose {
     level_hand(Vec3::new(0.5, 0.0, 0.85), Vec3::x())
 }
 
-/// The hand folded over the body (base frame).
-pub(super) fn stow_pose() -> Pose {
-    Pose::translation(0.0, 0.0, 0.8)
-}
+pub(super) use kitpick_robot::stow_pose;
 
 impl Mission<'_> {
     pub(super) fn ctx(&self) -> SceneContext {

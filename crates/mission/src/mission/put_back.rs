@@ -146,8 +146,11 @@ impl Mission<'_> {
         // The pick's poses moved with the rack marker's new measurement.
         let then_to_now = fix_frame(&fix) * fix_frame(&p.rack_fix).inverse();
         let base = then_to_now * p.t_odom_base;
-        let (b, heading) = (base.translation.vector, base.rotation * Vec3::x());
-        self.drive_to([b.x, b.y, heading.y.atan2(heading.x)], 0.01, 0.3)?;
+        self.drive_to(
+            kitpick_geometry::Pose2::from_pose(&base).to_array(),
+            0.01,
+            0.3,
+        )?;
         let t_odom_grasp = then_to_now * p.t_odom_grasp;
         let t_base_grasp = self.t_odom_base().inverse() * t_odom_grasp;
         let b = &self.cfg.behaviour;
