@@ -12,7 +12,10 @@
 use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
 use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
+use kitpick_mission::sim_run::SimRunError;
 use kitpick_mission::{Mission, MissionConfig, Order};
+use kitpick_report::stats::{mean_p95, wilson};
+use kitpick_report::{histogram_svg, Cell, Page};
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
 use kitpick_sim::scenario::PersonSpec;
 use kitpick_sim::{Scenario, SimDriver, World};
@@ -76,28 +79,6 @@ struct KitArgs {
     out: Option<PathBuf>,
 }
 
-/// Wilson score interval (95 %) of k successes in n trials.
-pub fn wilson(k: usize, n: usize) -> [f64; 2] {
-    if n == 0 {
-        return [0.0, 1.0];
-    }
-    let z = 1.959_963_984_540_054;
-    let (n, p) = (n as f64, k as f64 / n as f64);
-    let c = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
-    let h = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
-    [(c - h).max(0.0), (c + h).min(1.0)]
-}
-
-fn mean_p95(v: &[f64]) -> (f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let p95 = s[((s.len() as f64 * 0.95).ceil() as usize).clamp(1, s.len()) - 1];
-    (s.iter().sum::<f64>() / s.len() as f64, p95)
-}
-
 /// The dynamic variation of one kit: container sizes, people walking by.
 fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
     let mut s = base.clone();
@@ -129,15 +110,16 @@ fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
     s
 }
 
-fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, String> {
+fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, CliError> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(j) = jobs {
         if j == 0 {
-            return Err("--jobs must be at least 1".into());
+            return Err(CliError::BadInput("--jobs must be at least 1".into()));
         }
         b = b.num_threads(j);
     }
-    b.build().map_err(|e| e.to_string())
+    b.build()
+        .map_err(|e| CliError::BadInput(format!("--jobs: {e}")))
 }
 
 /// Runs the command.
@@ -167,7 +149,7 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
         None => (0..3).flat_map(|p| (0..5).map(move |k| (p, k))).collect(),
     };
     let t0 = std::time::Instant::now();
-    let rows: Vec<LocRow> = pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
+    let rows: Vec<LocRow> = pool(a.jobs)?.install(|| {
         runs.par_iter()
             .map(|&(p, k)| {
                 let world_seed = a.seed.wrapping_mul(1000).wrapping_add(p as u64);
@@ -293,62 +275,8 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)
             .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
-            .map_err(CliError::Output)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
-            .map_err(CliError::Output)?;
-        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table I</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Localization in the full loop (Table I protocol)</h1><p>mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}</p><table><tr><th>placement</th><th>approach</th><th>container</th><th>translation error</th><th>orientation error</th><th></th></tr>", te.len(), rows.len(), if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" });
-        for r in &rows {
-            h += &format!(
-                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                r.placement,
-                r.approach,
-                r.label,
-                r.te.map(|v| format!("{:.2} mm", v * 1e3))
-                    .unwrap_or("–".into()),
-                r.re.map(|v| format!("{:.3}°", v.to_degrees()))
-                    .unwrap_or("–".into()),
-                if r.te.is_some_and(|t| t < 0.01) {
-                    "✓"
-                } else {
-                    "✗"
-                }
-            );
-        }
-        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\">";
-        // The three worst runs with their localization pictures.
-        let mut worst: Vec<&LocRow> = rows.iter().collect();
-        worst.sort_by(|x, y| {
-            y.te.unwrap_or(f64::INFINITY)
-                .total_cmp(&x.te.unwrap_or(f64::INFINITY))
-        });
-        h += "<h2>Worst cases</h2>";
-        for r in worst.iter().take(3) {
-            let dir = format!("run_{}_{}", r.placement, r.approach);
-            h += &format!(
-                "<h3>placement {} approach {}: {}</h3>",
-                r.placement,
-                r.approach,
-                r.te.map(|v| format!(
-                    "{:.2} mm / {:.3}°",
-                    v * 1e3,
-                    r.re.unwrap_or(0.0).to_degrees()
-                ))
-                .unwrap_or_else(|| r.failure.clone().unwrap_or_default())
-            );
-            if let Ok(recs) = kitpick_journal::read(&out.join(&dir).join("journal.sqlite"), None) {
-                for e in recs
-                    .iter()
-                    .flat_map(|x| x.evidence.iter())
-                    .filter(|e| e.file.ends_with(".png"))
-                {
-                    h += &format!("<a href=\"{dir}/evidence/{f}\"><img style=\"height:160px\" src=\"{dir}/evidence/{f}\" title=\"{role}\"></a>", f = e.file, role = e.role);
-                }
-            }
-        }
-        h += "</body></html>\n";
-        std::fs::write(out.join("report.html"), h)
-            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        let p = table_i_page(out, &rows, &te, &re)?;
+        write_page(out, &p)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -359,31 +287,28 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     }
     let base = Scenario::default_scenario();
     let t0 = std::time::Instant::now();
-    let kits: Vec<Result<kitpick_mission::KitOutcome, String>> =
-        pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
-            (0..a.kits)
-                .into_par_iter()
-                .map(|k| {
-                    let seed = a.seed.wrapping_add(k as u64);
-                    let sc = varied_scenario(&base, seed);
-                    let spec = KitSpec {
-                        scenario: &sc,
-                        order: None,
-                        seed,
-                        faults: &[],
-                        mission: MissionConfig {
-                            evidence: false,
-                            ..MissionConfig::default()
-                        },
-                        safety: SafetyConfig::default(),
-                        person_model: None,
-                    };
-                    run_kit(spec, None, None, Default::default())
-                        .map(|r| r.outcome)
-                        .map_err(|e| e.to_string())
-                })
-                .collect()
-        });
+    let kits: Vec<Result<kitpick_mission::KitOutcome, SimRunError>> = pool(a.jobs)?.install(|| {
+        (0..a.kits)
+            .into_par_iter()
+            .map(|k| {
+                let seed = a.seed.wrapping_add(k as u64);
+                let sc = varied_scenario(&base, seed);
+                let spec = KitSpec {
+                    scenario: &sc,
+                    order: None,
+                    seed,
+                    faults: &[],
+                    mission: MissionConfig {
+                        evidence: false,
+                        ..MissionConfig::default()
+                    },
+                    safety: SafetyConfig::default(),
+                    detector: Box::new(DepthPersonDetector::default()),
+                };
+                run_kit(spec, None, None, Default::default()).map(|r| r.outcome)
+            })
+            .collect()
+    });
     let wall = t0.elapsed().as_secs_f64();
     let mut containers = 0;
     let mut ok_containers = 0;
@@ -419,7 +344,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
             }
             Err(e) => {
                 *failures.entry(format!("setup:{e}")).or_default() += 1;
-                per_kit.push(json!({"kit": k + 1, "error": e}));
+                per_kit.push(json!({"kit": k + 1, "error": e.to_string()}));
             }
         }
     }
@@ -468,26 +393,19 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)
             .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
-            .map_err(CliError::Output)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
-            .map_err(CliError::Output)?;
-        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{ok_containers}/{containers} containers ({:.2} %, study 96.66 %) · {ok_kits}/{n} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>", csr * 100.0, ksr * 100.0, serde_json::to_string_pretty(&j).unwrap_or_default());
-        for r in &per_kit {
-            h += &format!(
-                "<tr><td>{}</td><td>{}</td><td>{}/{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                r["kit"],
-                r["seed"],
-                r["placed"],
-                r["lines"],
-                r["retries"],
-                r["safety_stops"],
-                if r["complete"] == true { "✓" } else { "✗" }
-            );
-        }
-        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
-        std::fs::write(out.join("report.html"), h)
-            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        let p = table_ii_page(
+            out,
+            &format!(
+                "{ok_containers}/{containers} containers ({:.2} %, study 96.66 %) · {ok_kits}/{n} kits ({:.2} %, study 80 %)",
+                csr * 100.0,
+                ksr * 100.0
+            ),
+            &j,
+            &per_kit,
+            &te,
+            &re,
+        )?;
+        write_page(out, &p)?;
     }
     Ok(if ok_kits == n {
         ExitCode::SUCCESS
@@ -496,27 +414,203 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     })
 }
 
-/// A bar histogram of `v` over [lo, hi] in 20 bins as a PNG (axes labelled in the HTML).
-fn histogram_png(path: &Path, v: &[f64], lo: f64, hi: f64) -> Result<(), String> {
-    let (w, h, bins) = (400u32, 160u32, 20usize);
-    let mut counts = vec![0usize; bins];
-    for &x in v {
-        let b = (((x - lo) / (hi - lo)) * bins as f64)
-            .floor()
-            .clamp(0.0, bins as f64 - 1.0) as usize;
-        counts[b] += 1;
-    }
-    let max = counts.iter().copied().max().unwrap_or(1).max(1);
-    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
-    let bw = w / bins as u32;
-    for (i, &c) in counts.iter().enumerate() {
-        let bh = (c as f64 / max as f64 * (h - 10) as f64) as u32;
-        for x in i as u32 * bw + 1..(i as u32 + 1) * bw - 1 {
-            for y in h - bh..h {
-                img.put_pixel(x, y, image::Rgb([60, 110, 200]));
+/// The Table I report: every run, the error histograms, the three worst
+/// runs with their pictures (from the runs' journals under `out`).
+fn table_i_page(out: &Path, rows: &[LocRow], te: &[f64], re: &[f64]) -> Result<Page, CliError> {
+    let (tm, tp) = mean_p95(te);
+    let (rm, rp) = mean_p95(re);
+    let mut p = Page::new("Localization in the full loop (Table I protocol)");
+    p.paragraph(&format!(
+        "mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}",
+        te.len(),
+        rows.len(),
+        if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" }
+    ));
+    let cells: Vec<Vec<Cell>> = rows
+        .iter()
+        .map(|r| {
+            vec![
+                r.placement.to_string().into(),
+                r.approach.to_string().into(),
+                r.label.clone().into(),
+                r.te.map(|v| format!("{:.2} mm", v * 1e3))
+                    .unwrap_or("–".into())
+                    .into(),
+                r.re.map(|v| format!("{:.3}°", v.to_degrees()))
+                    .unwrap_or("–".into())
+                    .into(),
+                r.failure.clone().unwrap_or_default().into(),
+                Cell::check(r.te.is_some_and(|t| t < 0.01)),
+            ]
+        })
+        .collect();
+    p.table(
+        &[
+            "placement",
+            "approach",
+            "container",
+            "translation error",
+            "orientation error",
+            "failure",
+            "",
+        ],
+        &cells,
+    );
+    error_histograms(&mut p, out, te, re)?;
+    // The three worst runs with their localization pictures.
+    let mut worst: Vec<&LocRow> = rows.iter().collect();
+    worst.sort_by(|x, y| {
+        y.te.unwrap_or(f64::INFINITY)
+            .total_cmp(&x.te.unwrap_or(f64::INFINITY))
+    });
+    p.heading(2, "Worst cases");
+    for r in worst.iter().take(3) {
+        let dir = format!("run_{}_{}", r.placement, r.approach);
+        p.heading(
+            3,
+            &format!(
+                "placement {} approach {}: {}",
+                r.placement,
+                r.approach,
+                r.te.map(|v| format!(
+                    "{:.2} mm / {:.3}°",
+                    v * 1e3,
+                    r.re.unwrap_or(0.0).to_degrees()
+                ))
+                .unwrap_or_else(|| r.failure.clone().unwrap_or_default())
+            ),
+        );
+        if let Ok(recs) = kitpick_journal::read(&out.join(&dir).join("journal.sqlite"), None) {
+            for (rec, e) in recs
+                .iter()
+                .flat_map(|x| x.evidence.iter().map(move |e| (x, e)))
+            {
+                if e.file.ends_with(".png") {
+                    p.figure(
+                        &format!("{dir}/evidence/{}", e.file),
+                        &format!("{} · {}", rec.kind, e.role),
+                    );
+                }
             }
         }
     }
-    img.save(path)
-        .map_err(|e| format!("{}: {e}", path.display()))
+    Ok(p)
+}
+
+/// The Table II report: the summary, the figures as JSON, one row per kit, the error histograms.
+fn table_ii_page(
+    out: &Path,
+    summary: &str,
+    j: &serde_json::Value,
+    per_kit: &[serde_json::Value],
+    te: &[f64],
+    re: &[f64],
+) -> Result<Page, CliError> {
+    let mut p = Page::new("Kitting success (Table II protocol)");
+    p.paragraph(summary)
+        .preformatted(&serde_json::to_string_pretty(j).unwrap_or_default());
+    let cells: Vec<Vec<Cell>> = per_kit
+        .iter()
+        .map(|r| {
+            let text = |v: &serde_json::Value| match v {
+                serde_json::Value::String(s) => s.clone(),
+                serde_json::Value::Null => String::new(),
+                other => other.to_string(),
+            };
+            vec![
+                text(&r["kit"]).into(),
+                text(&r["seed"]).into(),
+                format!("{}/{}", text(&r["placed"]), text(&r["lines"])).into(),
+                text(&r["retries"]).into(),
+                text(&r["safety_stops"]).into(),
+                text(&r["error"]).into(),
+                Cell::check(r["complete"] == true),
+            ]
+        })
+        .collect();
+    p.table(
+        &[
+            "kit",
+            "seed",
+            "placed",
+            "retries",
+            "safety stops",
+            "error",
+            "",
+        ],
+        &cells,
+    );
+    error_histograms(&mut p, out, te, re)?;
+    Ok(p)
+}
+
+/// The two localization error histograms (0–10 mm, 0–1°, 20 bins), each
+/// written as an SVG file beside the report and shown in it.
+fn error_histograms(
+    p: &mut Page,
+    out: &Path,
+    te_mm: &[f64],
+    re_deg: &[f64],
+) -> Result<(), CliError> {
+    for (name, v, hi, axis) in [
+        ("translation_error", te_mm, 10.0, "translation error (mm)"),
+        ("orientation_error", re_deg, 1.0, "orientation error (°)"),
+    ] {
+        let svg =
+            histogram_svg(v, 0.0, hi, 20, axis).map_err(|e| CliError::Output(e.to_string()))?;
+        let path = out.join(format!("{name}.svg"));
+        std::fs::write(&path, svg.as_str())
+            .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))?;
+        p.heading(2, &format!("{axis}, {} runs", v.len())).svg(&svg);
+    }
+    Ok(())
+}
+
+fn write_page(out: &Path, p: &Page) -> Result<(), CliError> {
+    let path = out.join("report.html");
+    std::fs::write(&path, p.finish())
+        .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_evaluation_reports_escape_labels_and_failure_texts() {
+        let evil = "<script>alert(1)</script>";
+        let out = std::env::temp_dir().join(format!("kitpick-eval-escape-{}", std::process::id()));
+        std::fs::create_dir_all(&out).unwrap();
+        let rows = [LocRow {
+            placement: 1,
+            approach: 1,
+            label: evil.into(),
+            te: None,
+            re: None,
+            retries: 1,
+            failure: Some(evil.into()),
+        }];
+        let html = table_i_page(&out, &rows, &[1.0], &[0.1]).unwrap().finish();
+        assert!(
+            !html.contains("<script>") && html.contains("&lt;script&gt;"),
+            "{html}"
+        );
+        let kit = json!({"kit": 1, "error": evil});
+        let html = table_ii_page(
+            &out,
+            evil,
+            &json!({"failures": {evil: 1}}),
+            &[kit],
+            &[],
+            &[],
+        )
+        .unwrap()
+        .finish();
+        assert!(
+            !html.contains("<script>") && html.contains("&lt;script&gt;"),
+            "{html}"
+        );
+        assert!(out.join("translation_error.svg").exists());
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

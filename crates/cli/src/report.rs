@@ -1,125 +1,226 @@
 //! One-page HTML report of a kit from its journal: the order, a ✓/✗ per
 //! container, retries, safety stops, localization errors against the
-//! simulator's ground truth, and the evidence pictures.
+//! simulator's ground truth, the robot's route on the site map, and every
+//! evidence picture captioned with its step, role, marker and robot time.
 
 use kitpick_mission::event::events;
-use kitpick_mission::{Event, LineOutcome, TimedEvent};
-use std::fmt::Write;
+use kitpick_mission::{Event, LineOutcome, SiteMap, StepDetail, TimedEvent};
+use kitpick_report::{route_svg, Cell, Page, RouteMark};
 use std::path::Path;
 
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
+/// The marker a record is about, when it is about one.
+fn marker_of(e: &Event) -> Option<u32> {
+    match e {
+        Event::Step(s) => match &s.detail {
+            StepDetail::NavigateRackMarkerSeen(m) | StepDetail::NavigateTrolleyMarkerSeen(m) => {
+                Some(m.marker_id)
+            }
+            StepDetail::NavigateRack(m) | StepDetail::NavigateTrolley(m) => Some(m.marker_id),
+            StepDetail::Overview {
+                location_marker_id, ..
+            }
+            | StepDetail::AlignLocation {
+                location_marker_id, ..
+            } => Some(*location_marker_id),
+            StepDetail::Place(p) => p.trolley_marker_id,
+            _ => None,
+        },
+        _ => None,
+    }
 }
 
-/// Writes `path` (evidence pictures are referenced as `evidence/<file>`).
-pub fn write_kit_report(
-    path: &Path,
+/// What a record is called in a caption: its step, or its kind.
+fn step_of(r: &kitpick_journal::Record, e: &Event) -> String {
+    e.headline()
+        .step
+        .map(str::to_string)
+        .unwrap_or_else(|| r.kind.clone())
+}
+
+/// The kit report's page (evidence pictures are referenced as
+/// `evidence/<file>`); with the site, the robot's route is drawn on its map.
+pub fn kit_report(
     order_id: &str,
     records: &[kitpick_journal::Record],
     lines: &[LineOutcome],
-) -> Result<(), String> {
-    let mut h = String::new();
+    site: Option<&SiteMap>,
+) -> String {
     let ok = lines.iter().filter(|l| l.ok).count();
     let events: Vec<(&kitpick_journal::Record, TimedEvent)> = events(records).collect();
     // Protective stops: when (UTC, robot time) and why.
-    let stops: Vec<(&str, f64, &str)> = events
+    let stops: Vec<String> = events
         .iter()
         .filter_map(|(r, e)| match &e.event {
-            Event::SafetyStop { reason, .. } => Some((
-                r.ts_utc.as_str(),
-                e.robot_time_s.unwrap_or(0.0),
-                reason.as_str(),
+            Event::SafetyStop { reason, .. } => Some(format!(
+                "{} (robot time {:.1} s): {reason}",
+                r.ts_utc,
+                e.robot_time_s.unwrap_or(0.0)
             )),
             _ => None,
         })
         .collect();
-    let _ = write!(
-        h,
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick kit {id}</title><style>
-body{{font-family:sans-serif;margin:2em;max-width:70em}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left}}
-.ok{{color:#080;font-weight:bold}} .bad{{color:#b00;font-weight:bold}} img{{height:120px;margin:2px;border:1px solid #ddd}}</style></head><body>
-<h1>Kit {id}</h1><p>{ok} of {n} containers placed · {retries} retries · {s} safety stops · {recs} journal records (verify with <code>kitpick journal verify journal.sqlite</code>)</p>
-<table><tr><th>line</th><th>container</th><th></th><th>failed step / reason</th><th>retries</th><th>safety stops</th><th>localization error</th><th>grasp force</th><th>time</th></tr>",
-        id = esc(order_id),
-        n = lines.len(),
-        retries = lines.iter().map(|l| l.retries).sum::<u32>(),
-        s = stops.len(),
-        recs = records.len()
+    let mut p = Page::new(&format!("Kit {order_id}"));
+    p.paragraph_code(
+        &format!(
+            "{ok} of {} containers placed · {} retries · {} safety stops · {} journal records; verify with",
+            lines.len(),
+            lines.iter().map(|l| l.retries).sum::<u32>(),
+            stops.len(),
+            records.len()
+        ),
+        "kitpick journal verify journal.sqlite",
     );
-    for l in lines {
-        let err = match (l.translation_error_mm, l.orientation_error_deg) {
-            (Some(t), Some(r)) => format!("{t:.2} mm / {r:.2}°"),
-            _ => "–".into(),
-        };
-        let _ = write!(
-            h,
-            "<tr><td>{}</td><td>{}</td><td class=\"{}\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.0} s</td></tr>",
-            l.line,
-            esc(&l.label),
-            if l.ok { "ok" } else { "bad" },
-            if l.ok { "✓" } else { "✗" },
-            esc(&match (&l.failed_step, &l.reason) {
+    let rows: Vec<Vec<Cell>> = lines
+        .iter()
+        .map(|l| {
+            let why = match (&l.failed_step, &l.reason) {
                 (Some(s), Some(r)) => format!("{s}: {r}"),
-                _ => l.failures.iter().map(|(s, r)| format!("{s}: {r} (retried)")).collect::<Vec<_>>().join(", "),
-            }),
-            l.retries,
-            l.safety_stops,
-            err,
-            l.grasp_force.map(|f| format!("{f:.0} N")).unwrap_or("–".into()),
-            l.duration_s
-        );
-    }
-    h.push_str("</table>");
+                _ => l
+                    .failures
+                    .iter()
+                    .map(|(s, r)| format!("{s}: {r} (retried)"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            };
+            vec![
+                l.line.to_string().into(),
+                l.label.clone().into(),
+                Cell::check(l.ok),
+                why.into(),
+                l.returned.map(|r| r.code()).unwrap_or_default().into(),
+                l.retries.to_string().into(),
+                l.safety_stops.to_string().into(),
+                match (l.translation_error_mm, l.orientation_error_deg) {
+                    (Some(t), Some(r)) => format!("{t:.2} mm / {r:.2}°"),
+                    _ => "–".into(),
+                }
+                .into(),
+                l.grasp_force
+                    .map(|f| format!("{f:.0} N"))
+                    .unwrap_or("–".into())
+                    .into(),
+                format!("{:.0} s", l.duration_s).into(),
+            ]
+        })
+        .collect();
+    p.table(
+        &[
+            "line",
+            "container",
+            "",
+            "failed step / reason",
+            "held container put",
+            "retries",
+            "safety stops",
+            "localization error",
+            "grasp force",
+            "time",
+        ],
+        &rows,
+    );
     // What an auditor needs to check the journal: the key it is signed with
     // and the hash of its last record (records cut off after it are found).
     let key = events.iter().find_map(|(_, e)| match &e.event {
         Event::OrderReceived(o) => o.signing_key.as_ref(),
         _ => None,
     });
-    let _ = match key {
-        Some(k) => write!(
-            h,
-            "<p>Records signed (Ed25519) by the robot key <b>{}</b> (public key <code>{}</code>).</p>",
-            esc(&k.fingerprint),
-            esc(&k.public_key)
+    match key {
+        Some(k) => p.paragraph_code(
+            &format!(
+                "Records signed (Ed25519) by the robot key {}; public key",
+                k.fingerprint
+            ),
+            &k.public_key,
         ),
-        None => write!(h, "<p>Records <b>not signed</b>.</p>"),
+        None => p.paragraph("Records not signed."),
     };
     if let Some(last) = records.last() {
-        let _ = write!(
-            h,
-            "<p>Journal head: record {} ({}), hash <code>{}</code> — <code>kitpick journal verify journal.sqlite --head {}</code></p>",
-            last.seq,
-            esc(&last.kind),
-            esc(&last.hash),
-            esc(&last.hash)
+        p.paragraph_code(
+            &format!(
+                "Journal head: record {} ({}), hash {}; check with",
+                last.seq, last.kind, last.hash
+            ),
+            &format!("kitpick journal verify journal.sqlite --head {}", last.hash),
         );
     }
     if !stops.is_empty() {
-        h.push_str("<h2>Safety stops</h2><ul>");
-        for (ts, t, reason) in &stops {
-            let _ = write!(
-                h,
-                "<li>{} (robot time {t:.1} s): {}</li>",
-                esc(ts),
-                esc(reason)
-            );
-        }
-        h.push_str("</ul>");
+        p.heading(2, "Safety stops").list(&stops);
     }
-    h.push_str("<h2>Evidence</h2>");
+    if let Some(site) = site {
+        // The base's odometry at each record (the site frame is the odometry frame at the start).
+        let route: Vec<[f64; 2]> = events
+            .iter()
+            .filter_map(|(_, e)| e.base_odom.map(|b| [b[0], b[1]]))
+            .collect();
+        let marks: Vec<RouteMark> = events
+            .iter()
+            .filter(|(_, e)| matches!(e.event, Event::Step(_) | Event::SafetyStop { .. }))
+            .filter_map(|(r, e)| {
+                e.base_odom.map(|b| RouteMark {
+                    position: [b[0], b[1]],
+                    label: format!(
+                        "line {}: {} at {:.1} s",
+                        r.line.unwrap_or(0),
+                        step_of(r, &e.event),
+                        e.robot_time_s.unwrap_or(0.0)
+                    ),
+                })
+            })
+            .collect();
+        if route.len() > 1 {
+            p.heading(2, "Route (odometry, on the site map)")
+                .svg(&route_svg(
+                    site.floor,
+                    &site.footprints,
+                    &route,
+                    &marks,
+                    70.0,
+                ));
+        }
+    }
+    p.heading(2, "Evidence");
     for l in lines {
-        let _ = write!(h, "<h3>line {} — {}</h3>", l.line, esc(&l.label));
-        for f in l.evidence.iter().filter(|f| f.ends_with(".png")) {
-            let _ = write!(
-                h,
-                "<a href=\"evidence/{f}\"><img src=\"evidence/{f}\" alt=\"{f}\"></a>"
-            );
+        p.heading(3, &format!("line {} — {}", l.line, l.label));
+        for (r, e) in events.iter().filter(|(r, _)| r.line == Some(l.line)) {
+            for ev in r.evidence.iter().filter(|f| f.file.ends_with(".png")) {
+                let mut caption = format!("{} · {}", step_of(r, &e.event), ev.role);
+                if let Some(m) = marker_of(&e.event) {
+                    caption += &format!(" · marker {m}");
+                }
+                if let Some(t) = e.robot_time_s {
+                    caption += &format!(" · robot time {t:.1} s");
+                }
+                p.figure(&format!("evidence/{}", ev.file), &caption);
+            }
         }
     }
-    h.push_str("</body></html>\n");
-    std::fs::write(path, h).map_err(|e| format!("{}: {e}", path.display()))
+    p.finish()
+}
+
+/// Writes the kit report to `path`.
+pub fn write_kit_report(
+    path: &Path,
+    order_id: &str,
+    records: &[kitpick_journal::Record],
+    lines: &[LineOutcome],
+    site: Option<&SiteMap>,
+) -> std::io::Result<()> {
+    std::fs::write(path, kit_report(order_id, records, lines, site))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_and_failure_texts_are_escaped() {
+        let mut l = LineOutcome::new(1, "<script>alert(1)</script>");
+        l.failures.push((
+            kitpick_mission::Step::Pick,
+            kitpick_mission::Reason::GraspWeak,
+        ));
+        let html = kit_report("<script>x</script>", &[], &[l], None);
+        assert!(!html.contains("<script>"), "{html}");
+        assert!(html.contains("&lt;script&gt;alert(1)&lt;/script&gt;"));
+    }
 }

@@ -31,7 +31,7 @@ fn table_i_localization_in_the_full_loop_meets_the_targets() {
     let r = j["orientation_error_deg"]["mean"].as_f64().unwrap();
     println!("Table I: {t:.2} mm / {r:.3}°");
     assert!(t <= 3.0 && r <= 0.5, "{t} mm {r}°");
-    assert!(out.join("report.html").exists() && out.join("translation_error.png").exists());
+    assert!(out.join("report.html").exists() && out.join("translation_error.svg").exists());
 }
 
 #[test]

@@ -12,9 +12,11 @@ impl Mission<'_> {
         evidence: Vec<EvidenceRef>,
     ) -> Result<(), StorageError> {
         let (order, line) = (self.order_id.clone(), self.line);
+        let (now, base_odom) = (self.robot.now(), self.odom());
         if let Some(j) = self.journal.as_deref_mut() {
             let (kind, mut payload) = event.to_kind_and_payload();
-            payload["robot_time_s"] = json!(self.robot.now());
+            payload["robot_time_s"] = json!(now);
+            payload["base_odom"] = json!(base_odom);
             let r = j.append(NewRecord {
                 order_id: Some(order),
                 line,
