@@ -3,15 +3,12 @@
 
 use crate::error::{CliError, EXIT_FAILED};
 use clap::Args;
-use kitpick_journal::{Journal, Record, StorageFault};
+use kitpick_journal::{Journal, StorageFault};
+pub use kitpick_mission::sim_run::{run_kit, KitSpec, RunHooks};
 pub use kitpick_mission::sim_site::site_from_world;
-use kitpick_mission::{
-    Event, KitOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure, Order,
-    OrderProgress, SiteMap,
-};
-use kitpick_robot::CameraId;
-use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
-use kitpick_sim::{Scenario, SimDriver, World};
+use kitpick_mission::{Event, MissionConfig, OnFailure, Order, OrderProgress, SiteMap};
+use kitpick_safety::{DepthPersonDetector, SafetyConfig};
+use kitpick_sim::World;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -38,7 +35,9 @@ pub struct DemoArgs {
     pub protective_distance: f64,
     /// Inject faults (repeatable): slip, hide-marker, localization (one
     /// broken hand depth frame; localization:N for N in a row), person,
-    /// stale-camera; storage:N (every journal record after the N-th of this
+    /// stale-camera, cover-trolley (the trolley marker covered: each place
+    /// fails holding the container, which goes back to its shelf location);
+    /// storage:N (every journal record after the N-th of this
     /// run fails, as on a full disk), evidence-storage:N (the same for
     /// evidence files).
     #[arg(long, value_name = "FAULT")]
@@ -92,204 +91,17 @@ pub enum OnFailureArg {
     Stop,
 }
 
-/// Applies named faults to the simulator (for fault tests and demonstrations).
-pub fn apply_faults(
-    driver: &mut SimDriver,
-    faults: &[String],
-    order: &Order,
-    site: &SiteMap,
-) -> Result<(), String> {
-    for f in faults {
-        match f.as_str() {
-            "slip" => driver.robot.inject_slip = true,
-            "hide-marker" => {
-                // The first line's location marker is covered in the first hand image that would show it.
-                let l = &order.lines[0];
-                let id = site
-                    .rack(&l.rack)
-                    .map(|r| r.location_marker(l.row, l.column))
-                    .ok_or("unknown rack")?;
-                driver.faults.hidden_markers.push((id, 1));
-            }
-            "localization" => driver.faults.corrupt_hand_depth = 1,
-            // N broken hand depth frames in a row (2: the line's localization fails with its retry).
-            n if n.starts_with("localization:") => {
-                driver.faults.corrupt_hand_depth = n["localization:".len()..]
-                    .parse()
-                    .map_err(|_| format!("--fault {n}: the number of broken frames must be a whole number"))?;
-            }
-            "person" => {
-                // Someone stands 1.2 m in front of the first rack for 30 s, from 5 s on.
-                let r = &site.racks[0];
-                let [x, y, yaw] = r.pose;
-                let (nx, ny) = (yaw.sin(), -yaw.cos());
-                driver.world.add_standing_person(
-                    x + nx * 1.9 + 0.6 * yaw.cos(),
-                    y + ny * 1.9 + 0.6 * yaw.sin(),
-                    5.0,
-                    35.0,
-                );
-            }
-            "stale-camera" => driver.faults.stale_camera = Some((CameraId::Back, 10.0, 14.0)),
-            other => {
-                return Err(format!(
-                "unknown fault {other:?} (slip, hide-marker, localization, localization:N, person, stale-camera, storage:N, evidence-storage:N)"
-            ))
-            }
-        }
-    }
-    driver.apply_faults();
-    Ok(())
-}
-
 /// The person detector: the built-in depth one, or a user's ONNX model.
 pub fn person_detector(
     model: Option<&Path>,
-) -> Result<Box<dyn kitpick_safety::PersonDetector>, String> {
+) -> Result<Box<dyn kitpick_safety::PersonDetector>, CliError> {
     match model {
         None => Ok(Box::new(DepthPersonDetector::default())),
         #[cfg(feature = "onnx")]
-        Some(p) => Ok(Box::new(kitpick_safety::onnx::OnnxPersonDetector::load(p, kitpick_safety::onnx::OnnxConfig::default())?)),
+        Some(p) => Ok(Box::new(kitpick_safety::onnx::OnnxPersonDetector::load(p, kitpick_safety::onnx::OnnxConfig::default()).map_err(CliError::BadInput)?)),
         #[cfg(not(feature = "onnx"))]
-        Some(p) => Err(format!("{}: this kitpick was built without ONNX support (cargo build --release --features onnx)", p.display())),
+        Some(p) => Err(CliError::BadInput(format!("{}: this kitpick was built without ONNX support (cargo build --release --features onnx)", p.display()))),
     }
-}
-
-/// A kit run: the outcome (for `demo`, `run` and the evaluation).
-pub struct KitRun {
-    /// The outcome.
-    pub outcome: KitOutcome,
-    /// Frames the simulator rendered.
-    pub frames: u64,
-}
-
-/// What kit to run, and how.
-pub struct KitSpec<'a> {
-    /// The warehouse.
-    pub scenario: &'a Scenario,
-    /// The order (default: every registered container).
-    pub order: Option<&'a Order>,
-    /// Seed of the world and all noise.
-    pub seed: u64,
-    /// Faults to inject.
-    pub faults: &'a [String],
-    /// Mission settings.
-    pub mission: MissionConfig,
-    /// Safety settings.
-    pub safety: SafetyConfig,
-    /// ONNX person model (None: the depth detector).
-    pub person_model: Option<&'a Path>,
-}
-
-/// A simulated world ready for an order: the robot's driver, the site map
-/// it is given and the order (defaulted and validated).
-pub struct KitWorld {
-    /// The simulated robot and world.
-    pub driver: SimDriver,
-    /// The site map.
-    pub site: SiteMap,
-    /// The order.
-    pub order: Order,
-}
-
-/// Builds the world of a kit: seeded, with its faults; with `resume` (the
-/// order's journal records) the world is made to look as the journal says it
-/// is after a restart (placed containers on their slots, a picked one in the
-/// gripper).
-pub fn kit_world(spec: &KitSpec, resume: Option<&[Record]>) -> Result<KitWorld, CliError> {
-    let world = World::new(spec.scenario, spec.seed);
-    let site = site_from_world(&world);
-    let order = spec
-        .order
-        .cloned()
-        .unwrap_or_else(|| Order::default_for(&site, &format!("KIT-{:04}", spec.seed)));
-    order
-        .validate(&site)
-        .map_err(|e| CliError::BadInput(e.join("; ")))?;
-    let mut driver = SimDriver::new(world, spec.seed);
-    apply_faults(&mut driver, spec.faults, &order, &site).map_err(CliError::BadInput)?;
-    if let Some(records) = resume {
-        let prog = OrderProgress::from_records(records);
-        for (i, l) in order.lines.iter().enumerate() {
-            let n = i as u32 + 1;
-            match prog.line(n) {
-                LineProgress::Placed => {
-                    driver.restore_placed(&l.container, l.slot[0], l.slot[1]);
-                }
-                LineProgress::Done if prog.outcome(n).is_some_and(|o| o.ok) => {
-                    driver.restore_placed(&l.container, l.slot[0], l.slot[1]);
-                }
-                LineProgress::Picked => {
-                    driver.restore_held(&l.container);
-                }
-                _ => {}
-            }
-        }
-    }
-    Ok(KitWorld {
-        driver,
-        site,
-        order,
-    })
-}
-
-/// What a run reports to and listens to besides the journal.
-#[derive(Default)]
-pub struct RunHooks<'a> {
-    /// Called with a one-line description of every step.
-    pub progress: Option<&'a mut dyn FnMut(&str)>,
-    /// Set (by the SIGINT handler) to stop the run.
-    pub interrupt: Option<&'a std::sync::atomic::AtomicBool>,
-}
-
-/// Runs (or, with `resume`, continues) the order on a world as it stands.
-pub fn run_mission(
-    kit: &mut KitWorld,
-    mission: MissionConfig,
-    safety: SafetyConfig,
-    detector: Box<dyn kitpick_safety::PersonDetector>,
-    journal: Option<&mut Journal>,
-    resume: Option<&[Record]>,
-    hooks: RunHooks,
-) -> Result<KitOutcome, MissionError> {
-    let RunHooks {
-        mut progress,
-        interrupt,
-    } = hooks;
-    let monitor = SafetyMonitor::new(safety, detector);
-    let mut m = Mission::new(&mut kit.driver, &kit.site, mission, journal, monitor)?;
-    if let Some(p) = progress.as_mut() {
-        m.on_progress(|s| p(s));
-    }
-    if let Some(flag) = interrupt {
-        m.on_interrupt(flag);
-    }
-    m.run(&kit.order, resume)
-}
-
-/// Runs the order in a fresh simulated world (journal optional); with
-/// `resume` (the order's journal records) it continues an interrupted run.
-pub fn run_kit(
-    spec: KitSpec,
-    journal: Option<&mut Journal>,
-    resume: Option<&[Record]>,
-    hooks: RunHooks,
-) -> Result<KitRun, CliError> {
-    let detector = person_detector(spec.person_model).map_err(CliError::BadInput)?;
-    let mut kit = kit_world(&spec, resume)?;
-    let outcome = run_mission(
-        &mut kit,
-        spec.mission,
-        spec.safety,
-        detector,
-        journal,
-        resume,
-        hooks,
-    )?;
-    Ok(KitRun {
-        outcome,
-        frames: kit.driver.frames_rendered,
-    })
 }
 
 /// Splits the storage faults (`storage:N`, `evidence-storage:N`) from the
@@ -369,8 +181,8 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             "--site is for a robot without a simulated world (--robot spot://…); the simulator takes --scenario".into(),
         ));
     }
-    let scenario =
-        crate::sim_cmd::load_scenario(a.scenario.as_deref()).map_err(CliError::BadInput)?;
+    let scenario = crate::sim_cmd::load_scenario(a.scenario.as_deref())
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     let order = match &a.order {
         None => None,
         Some(p) => Some(
@@ -406,7 +218,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             )));
         }
     }
-    person_detector(a.person_model.as_deref()).map_err(CliError::BadInput)?;
+    person_detector(a.person_model.as_deref())?;
     let key = crate::keys::signing_key(a.signing_key.as_deref(), &a.out)?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| CliError::Output(format!("{}: {e}", a.out.display())))?;
@@ -433,7 +245,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             "order {order_id} is already finished in {}",
             jpath.display()
         );
-        return report_and_exit(&a.out, &jpath, &order_id);
+        return report_and_exit(&a.out, &jpath, &order_id, Some(&site));
     }
     let t0 = std::time::Instant::now();
     let quiet = a.quiet;
@@ -477,7 +289,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         faults: &sim_faults,
         mission: cfg,
         safety,
-        person_model: a.person_model.as_deref(),
+        detector: person_detector(a.person_model.as_deref())?,
     };
     journal.inject_fault(storage_fault);
     let interrupt = crate::interrupt::install();
@@ -505,10 +317,17 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         wall,
         run.frames
     );
-    report_and_exit(&a.out, &jpath, &order_id)
+    report_and_exit(&a.out, &jpath, &order_id, Some(&site))
 }
 
-pub fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitCode, CliError> {
+/// Writes the kit report (the route drawn on `site`'s map when given),
+/// prints where the journal and report are, and returns the run's exit code.
+pub fn report_and_exit(
+    out: &Path,
+    jpath: &Path,
+    order_id: &str,
+    site: Option<&SiteMap>,
+) -> Result<ExitCode, CliError> {
     let records = kitpick_journal::read(jpath, Some(order_id))?;
     let mut by_line = std::collections::BTreeMap::new();
     let mut order_lines = None;
@@ -525,8 +344,9 @@ pub fn report_and_exit(out: &Path, jpath: &Path, order_id: &str) -> Result<ExitC
     let outcomes: Vec<kitpick_mission::LineOutcome> = by_line.into_values().collect();
     let order_lines = order_lines.unwrap_or(outcomes.len());
     let complete = outcomes.len() == order_lines && outcomes.iter().all(|o| o.ok);
-    crate::report::write_kit_report(&out.join("report.html"), order_id, &records, &outcomes)
-        .map_err(CliError::Output)?;
+    let path = out.join("report.html");
+    crate::report::write_kit_report(&path, order_id, &records, &outcomes, site)
+        .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))?;
     println!(
         "journal {}  report {}  head {}",
         jpath.display(),
@@ -548,9 +368,12 @@ mod tests {
     //! picked and placed once.
 
     use super::*;
-    use kitpick_mission::{Step, StepDetail, StepRecord};
+    use kitpick_journal::Record;
+    use kitpick_mission::sim_run::{kit_world, run_mission, KitWorld};
+    use kitpick_mission::{KitOutcome, MissionError, Step, StepDetail, StepRecord};
     use kitpick_robot::Robot;
     use kitpick_sim::world::ContainerState;
+    use kitpick_sim::Scenario;
     use std::sync::OnceLock;
 
     const SEED: u64 = 1;
@@ -575,7 +398,7 @@ mod tests {
             faults: &[],
             mission: MissionConfig::default(),
             safety: SafetyConfig::default(),
-            person_model: None,
+            detector: Box::new(DepthPersonDetector::default()),
         }
     }
 

@@ -65,6 +65,18 @@ impl From<MissionError> for CliError {
     }
 }
 
+impl From<kitpick_mission::sim_run::SimRunError> for CliError {
+    fn from(e: kitpick_mission::sim_run::SimRunError) -> Self {
+        use kitpick_mission::sim_run::SimRunError;
+        match e {
+            SimRunError::Mission(m) => m.into(),
+            e @ (SimRunError::InvalidOrder(_) | SimRunError::Fault(_)) => {
+                CliError::BadInput(e.to_string())
+            }
+        }
+    }
+}
+
 impl From<kitpick_journal::JournalError> for CliError {
     fn from(e: kitpick_journal::JournalError) -> Self {
         CliError::Storage(StorageError::Journal(e))

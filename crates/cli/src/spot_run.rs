@@ -46,8 +46,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
             a.protective_distance
         )));
     }
-    let detector =
-        crate::demo_cmd::person_detector(a.person_model.as_deref()).map_err(CliError::BadInput)?;
+    let detector = crate::demo_cmd::person_detector(a.person_model.as_deref())?;
     let cfg = crate::demo_cmd::mission_config(&a)?;
     let config = a.spot.config(url)?;
     let key = crate::keys::signing_key(a.signing_key.as_deref(), &a.out)?;
@@ -86,7 +85,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
             order.order_id,
             jpath.display()
         );
-        return crate::demo_cmd::report_and_exit(&a.out, &jpath, &order.order_id);
+        return crate::demo_cmd::report_and_exit(&a.out, &jpath, &order.order_id, Some(&site));
     }
     let safety = SafetyConfig {
         protective_distance: a.protective_distance,
@@ -126,5 +125,5 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
         outcome.end_time_s,
         t0.elapsed().as_secs_f64()
     );
-    crate::demo_cmd::report_and_exit(&a.out, &jpath, &order.order_id)
+    crate::demo_cmd::report_and_exit(&a.out, &jpath, &order.order_id, Some(&site))
 }

@@ -589,6 +589,46 @@ fn on_failure_stop_ends_the_order_at_the_failed_line_and_continue_goes_on() {
     }
 }
 
+/// A line that fails with the container in the gripper (the trolley marker
+/// covered) puts it back on its shelf location, journaled with its reason.
+#[test]
+fn a_container_that_cannot_be_placed_goes_back_to_its_shelf_location() {
+    let order = tmp("one-line.toml");
+    std::fs::write(
+        &order,
+        "order_id = \"K-1\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 2]\n",
+    )
+    .unwrap();
+    let out = tmp("cover-trolley");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = kitpick(&[
+        "demo",
+        "--order",
+        order.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--fault",
+        "cover-trolley",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", common::stderr(&o));
+    let recs = records(&out.join("journal.sqlite"));
+    let back: Vec<&serde_json::Value> = recs
+        .iter()
+        .filter(|r| r["kind"] == "container_returned")
+        .collect();
+    assert_eq!(back.len(), 1);
+    assert_eq!(back[0]["payload"]["reason"], "returned_to_shelf");
+    assert!(back[0]["payload"]["position_error_m"].as_f64().unwrap() < 0.05);
+    let outcome = recs.iter().find(|r| r["kind"] == "line_outcome").unwrap();
+    assert_eq!(outcome["payload"]["returned"], "returned_to_shelf");
+    assert_eq!(outcome["payload"]["reason"], "marker_not_found");
+    let v = kitpick(&["journal", "verify", out.join("journal.sqlite").to_str().unwrap()]);
+    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stdout));
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("returned_to_shelf") && report.contains("<figcaption>"));
+}
+
 /// A journal (or evidence) write that fails stops the run with exit 4 and a
 /// one-line message naming the file; the journal verifies, and `--resume`
 /// completes the kit with each line picked and placed once.

@@ -7,6 +7,8 @@ pub mod event;
 pub mod mission;
 pub mod order;
 pub mod plan;
+#[cfg(feature = "sim")]
+pub mod sim_run;
 #[cfg(any(test, feature = "sim"))]
 pub mod sim_site;
 pub mod site;
