@@ -75,7 +75,7 @@ pub fn run(a: ServeArgs) -> ExitCode {
     };
     let scenario = match crate::sim_cmd::load_scenario(a.scenario.as_deref()) {
         Ok(s) => s,
-        Err(e) => return fail(e),
+        Err(e) => return fail(e.to_string()),
     };
     let (lease_stale_after, token_lifetime) = match (
         positive("lease-timeout", a.lease_timeout),

@@ -65,15 +65,13 @@ struct ScenarioArgs {
     site_of: Option<PathBuf>,
 }
 
+pub use kitpick_sim::Scenario;
+
 /// Reads and validates a scenario file, or the default; errors name the file and line.
-pub fn load_scenario(path: Option<&std::path::Path>) -> Result<kitpick_sim::Scenario, String> {
-    match path {
-        None => Ok(kitpick_sim::Scenario::default_scenario()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
-            kitpick_sim::Scenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))
-        }
-    }
+pub fn load_scenario(
+    path: Option<&std::path::Path>,
+) -> Result<Scenario, kitpick_sim::ScenarioFileError> {
+    Scenario::load(path)
 }
 
 #[derive(Args)]
@@ -116,7 +114,7 @@ fn render(a: RenderArgs) -> ExitCode {
     };
     let scenario = match load_scenario(a.scenario.as_deref()) {
         Ok(s) => s,
-        Err(e) => return fail(e),
+        Err(e) => return fail(e.to_string()),
     };
     if !(a.time.is_finite() && a.time >= 0.0) {
         return fail(format!(

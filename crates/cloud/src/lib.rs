@@ -89,6 +89,21 @@ pub fn is_finite(p: &[f32; 3]) -> bool {
     p[0].is_finite() && p[1].is_finite() && p[2].is_finite()
 }
 
+/// Why the bytes of a cloud file are not a cloud: the format, and what is
+/// wrong in words (naming the header line, field or point).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ParseError {
+    /// A PCD file's header or data breaks the format.
+    #[error("{0}")]
+    Pcd(String),
+    /// A PLY file's header or data breaks the format.
+    #[error("{0}")]
+    Ply(String),
+    /// LZF-compressed data that does not decompress to its declared size.
+    #[error("{0}")]
+    Lzf(String),
+}
+
 /// Why a cloud could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum CloudError {
@@ -168,7 +183,7 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud, CloudError> {
         CloudFormat::Pcd => parse_pcd(&bytes),
         CloudFormat::Ply => parse_ply(&bytes),
     };
-    parsed.map_err(|m| CloudError::format(path, m))
+    parsed.map_err(|m| CloudError::format(path, m.to_string()))
 }
 
 /// Writes `cloud` as a PCD file with fields x y z (float32).

@@ -2,8 +2,14 @@
 //! Own code because the format is ~40 lines and we need bounds-checked
 //! decoding that reports corrupt streams instead of panicking.
 
+use crate::ParseError;
+
 /// Decompresses an LZF stream into exactly `expected_len` bytes.
-pub fn lzf_decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, String> {
+pub fn lzf_decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, ParseError> {
+    decompress(input, expected_len).map_err(ParseError::Lzf)
+}
+
+fn decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, String> {
     let mut out: Vec<u8> = Vec::with_capacity(expected_len);
     let mut ip = 0usize;
     while ip < input.len() {

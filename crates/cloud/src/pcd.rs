@@ -1,7 +1,7 @@
 //! PCD v0.7 reading (ascii, binary, binary_compressed) and writing.
 
 use crate::lzf::{lzf_compress, lzf_decompress};
-use crate::PointCloud;
+use crate::{ParseError, PointCloud};
 
 /// PCD data encodings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +36,12 @@ const MAX_POINTS: usize = 500_000_000;
 
 /// Parses a PCD file held in memory. Errors are phrased for a human and
 /// name the header line or size that is wrong.
-pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
+pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, ParseError> {
+    parse(bytes).map_err(ParseError::Pcd)
+}
+
+// The parser's own errors are its messages; the public API wraps them in a ParseError.
+fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
     let mut pos = 0usize;
     let mut fields: Vec<String> = Vec::new();
     let mut sizes: Vec<usize> = Vec::new();
@@ -235,7 +240,7 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<PointCloud, String> {
             let raw = if n == 0 {
                 Vec::new()
             } else {
-                lzf_decompress(&body[8..8 + csize], need)?
+                lzf_decompress(&body[8..8 + csize], need).map_err(|e| e.to_string())?
             };
             // Column-major by field: field k's block starts at n × (sum of the sizes before it).
             let mut starts = Vec::with_capacity(defs.len());
@@ -433,11 +438,14 @@ mod tests {
     fn lies_and_truncation_are_errors() {
         let c = sample();
         let good = write_pcd(&c, PcdEncoding::Binary);
-        let e = parse_pcd(&good[..good.len() - 5]).unwrap_err();
+        let e = parse_pcd(&good[..good.len() - 5]).unwrap_err().to_string();
         assert!(e.contains("truncated"), "{e}");
         let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii))
             .replace("POINTS 12", "POINTS 13");
-        assert!(parse_pcd(s.as_bytes()).unwrap_err().contains("POINTS 13"));
+        assert!(parse_pcd(s.as_bytes())
+            .unwrap_err()
+            .to_string()
+            .contains("POINTS 13"));
         let s = String::from_utf8_lossy(&write_pcd(&c, PcdEncoding::Ascii)).replace(
             "WIDTH 4\nHEIGHT 3\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 12",
             "WIDTH 4000000000\nHEIGHT 3000\nPOINTS 12000000000000",
@@ -449,11 +457,13 @@ mod tests {
         assert!(
             parse_pcd(b"FIELDS a b\nSIZE 4 4\nTYPE F F\nWIDTH 1\nDATA ascii\n1 2\n")
                 .unwrap_err()
+                .to_string()
                 .contains("no x, y and z")
         );
         assert!(
             parse_pcd(b"FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 2 3\n")
                 .unwrap_err()
+                .to_string()
                 .contains("inconsistent")
         );
         assert!(
@@ -462,6 +472,7 @@ mod tests {
         assert!(
             parse_pcd(b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n1 zz 3\n")
                 .unwrap_err()
+                .to_string()
                 .contains("'zz'")
         );
     }

@@ -1,7 +1,7 @@
 //! PLY reading (ascii, binary little-endian; vertex x y z as float or double)
 //! and writing. Other elements (faces, …) are parsed only to be skipped.
 
-use crate::PointCloud;
+use crate::{ParseError, PointCloud};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Scalar {
@@ -65,7 +65,12 @@ struct Element {
 }
 
 /// Parses a PLY file held in memory; returns the vertices as an unorganized cloud.
-pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, String> {
+pub fn parse_ply(bytes: &[u8]) -> Result<PointCloud, ParseError> {
+    parse(bytes).map_err(ParseError::Ply)
+}
+
+// The parser's own errors are its messages; the public API wraps them in a ParseError.
+fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
     let mut pos = 0usize;
     let mut elements: Vec<Element> = Vec::new();
     let mut format: Option<bool> = None; // Some(true) = binary LE, Some(false) = ascii
@@ -321,13 +326,15 @@ mod tests {
         assert!(
             parse_ply(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
                 .unwrap_err()
+                .to_string()
                 .contains("end_header")
         );
-        assert!(parse_ply(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap_err().contains("ends early"));
+        assert!(parse_ply(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap_err().to_string().contains("ends early"));
         let c = PointCloud::unorganized(vec![[0.1, 0.2, 0.3]; 4]);
         let b = write_ply_binary(&c);
         assert!(parse_ply(&b[..b.len() - 1])
             .unwrap_err()
+            .to_string()
             .contains("truncated"));
         assert!(parse_ply(b"ply\nformat binary_big_endian 1.0\nend_header\n").is_err());
     }

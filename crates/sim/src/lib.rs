@@ -1,11 +1,25 @@
-//! kitpick's simulator (seed of the warehouse simulator): a world of oriented
-//! boxes (shelf boards, shelf fronts, containers, straps), a ray-casting depth
-//! camera with a time-of-flight noise model, and a generator of seeded shelf
-//! scenes with exact ground truth.
+//! kitpick's warehouse simulator, with exact ground truth for every test and
+//! the evaluation:
+//! - `scenario`: the warehouse as a TOML file (racks, containers, the
+//!   trolley with its slots and reject slot, obstacles, people, what varies
+//!   with the seed), validated with errors that name the line;
+//! - `world`: the warehouse built from a scenario and a seed (racks with
+//!   their markers, containers, the trolley, footprints, people walking);
+//! - `robot`: the Spot-like robot (base with odometry noise, arm with its
+//!   reach envelope, gripper with slips, the body and hand cameras);
+//! - `driver`: [`SimDriver`], the world and robot behind kitpick's robot
+//!   interface, with fault injection for tests;
+//! - rendering: `scene` and `bvh` (oriented boxes, cylinders, textures, a
+//!   bounding-volume hierarchy), `camera` (time-of-flight depth), `stereo`
+//!   (the body's stereo depth), `grey` (greyscale images with lighting),
+//!   `caster` (frames cast in parallel), `marker_images` (printed markers);
+//! - `shelf`: seeded single-shelf scenes for the perception's tests;
+//! - `views` and `export`: named viewpoints and render sets with their ground truth as files.
 //!
-//! World frame `W` of a shelf scene: x to the right along the shelf, y into
-//! the shelf (away from the robot), z up; the top of the shelf board is z = 0
-//! and its front edge is y = 0.
+//! World frame: z up, the floor is z = 0; a rack's or the trolley's frame
+//! has its origin on the floor at the middle of its front, x to the right
+//! seen from the front, y into it. A shelf scene's frame `W`: x along the
+//! shelf, y into it, z up, the board top at z = 0 and its front edge at y = 0.
 
 mod bvh;
 mod camera;
@@ -28,7 +42,7 @@ pub use caster::FrameCaster;
 pub use driver::{Faults, SimDriver};
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
-pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO};
+pub use scenario::{Scenario, ScenarioError, ScenarioFileError, DEFAULT_SCENARIO};
 pub use scene::{Hit, Object, ObjectKind, Scene, Shape, Texture};
 pub use shelf::{ShelfScene, ShelfSceneConfig};
 pub use stereo::{StereoCamera, StereoNoise};

@@ -32,6 +32,27 @@ impl std::fmt::Display for ScenarioError {
 
 impl std::error::Error for ScenarioError {}
 
+/// A scenario file that cannot be loaded: unreadable, or not a valid scenario.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioFileError {
+    /// The file could not be read.
+    #[error("{}: {source}", .path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// The file is not a valid scenario (the error names the line).
+    #[error("{}: {source}", .path.display())]
+    Invalid {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong, and where.
+        source: ScenarioError,
+    },
+}
+
 /// The whole warehouse.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -277,6 +298,22 @@ impl Scenario {
     /// The built-in default scenario.
     pub fn default_scenario() -> Self {
         Self::parse(DEFAULT_SCENARIO).expect("the shipped default scenario is valid")
+    }
+
+    /// Reads and validates a scenario file, or gives the built-in default
+    /// when `path` is None; errors name the file and line.
+    pub fn load(path: Option<&std::path::Path>) -> Result<Self, ScenarioFileError> {
+        let Some(p) = path else {
+            return Ok(Self::default_scenario());
+        };
+        let text = std::fs::read_to_string(p).map_err(|source| ScenarioFileError::Read {
+            path: p.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|source| ScenarioFileError::Invalid {
+            path: p.to_path_buf(),
+            source,
+        })
     }
 
     /// Parses and validates a scenario file's text.
