@@ -188,7 +188,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         Some(p) => Some(
             std::fs::read_to_string(p)
                 .map_err(|e| e.to_string())
-                .and_then(|t| Order::parse(&t))
+                .and_then(|t| Order::parse(&t).map_err(|e| e.to_string()))
                 .map_err(|e| CliError::BadInput(format!("{}: {e}", p.display())))?,
         ),
     };

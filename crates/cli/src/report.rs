@@ -221,6 +221,9 @@ mod tests {
         ));
         let html = kit_report("<script>x</script>", &[], &[l], None);
         assert!(!html.contains("<script>"), "{html}");
-        assert!(html.contains("&lt;script&gt;alert(1)&lt;/script&gt;"));
+        assert!(
+            html.contains("&lt;script&gt;alert(1)&lt;/script&gt;"),
+            "{html}"
+        );
     }
 }

@@ -623,7 +623,11 @@ fn a_container_that_cannot_be_placed_goes_back_to_its_shelf_location() {
     let outcome = recs.iter().find(|r| r["kind"] == "line_outcome").unwrap();
     assert_eq!(outcome["payload"]["returned"], "returned_to_shelf");
     assert_eq!(outcome["payload"]["reason"], "marker_not_found");
-    let v = kitpick(&["journal", "verify", out.join("journal.sqlite").to_str().unwrap()]);
+    let v = kitpick(&[
+        "journal",
+        "verify",
+        out.join("journal.sqlite").to_str().unwrap(),
+    ]);
     assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stdout));
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(report.contains("returned_to_shelf") && report.contains("<figcaption>"));

@@ -19,6 +19,6 @@ pub use mission::{
     KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure,
     OrderProgress, Reason, StepError, StorageError,
 };
-pub use order::{Order, OrderLine};
+pub use order::{Order, OrderError, OrderLine};
 pub use site::SiteMap;
 pub use site_file::SiteError;

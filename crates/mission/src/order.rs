@@ -33,20 +33,33 @@ pub struct OrderLine {
     pub slot: [usize; 2],
 }
 
+/// An order file that is not an order.
+#[derive(Debug, thiserror::Error)]
+pub enum OrderError {
+    /// Not valid JSON, or not an order's fields.
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    /// Not valid TOML, or not an order's fields (with the line, when known).
+    #[error("{}{message}", .line.map(|l| format!("line {l}: ")).unwrap_or_default())]
+    Toml {
+        /// Line of the error, 1-based.
+        line: Option<usize>,
+        /// What is wrong.
+        message: String,
+    },
+}
+
 impl Order {
     /// Parses TOML or JSON (by the first non-blank character).
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, OrderError> {
         if text.trim_start().starts_with('{') {
-            serde_json::from_str(text).map_err(|e| format!("JSON: {e}"))
+            Ok(serde_json::from_str(text)?)
         } else {
-            toml::from_str(text).map_err(|e| {
-                let line = e
+            toml::from_str(text).map_err(|e| OrderError::Toml {
+                line: e
                     .span()
-                    .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-                match line {
-                    Some(l) => format!("line {l}: {}", e.message().trim()),
-                    None => e.message().trim().to_string(),
-                }
+                    .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1),
+                message: e.message().trim().to_string(),
             })
         }
     }

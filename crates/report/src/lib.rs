@@ -26,7 +26,7 @@ pub enum ReportError {
 
 /// Text made safe to stand in HTML, in element content and in quoted attributes.
 pub fn escape(s: &str) -> String {
-    html_escape::encode_safe(s).into_owned()
+    html_escape::encode_quoted_attribute(s).into_owned()
 }
 
 /// A table cell: its text (escaped when written) and an optional CSS class.
