@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use image::GrayImage;
 use kitpick_cloud::PointCloud;
-use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
+use kitpick_geometry::{PinholeIntrinsics, Pose};
 use kitpick_robot::{
     CameraId, Capture, DepthFrame, Frame, GreyFrame, GripperState, Robot, RobotError, RobotState,
 };
