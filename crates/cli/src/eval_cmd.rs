@@ -12,9 +12,10 @@
 use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
 use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
-use kitpick_eval::table::{KitResult, KitRow};
+use kitpick_eval::table::KitResult;
 use kitpick_eval::{mean_p95, varied_scenario, KitRecord, Shard, ShardFile, TableII};
 use kitpick_mission::{Mission, MissionConfig, Order};
+use kitpick_report::{histogram_svg, Cell, Page};
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
 use kitpick_sim::{Scenario, SimDriver, World};
 use rand::{Rng, SeedableRng};
@@ -96,15 +97,16 @@ struct KitArgs {
     out: Option<PathBuf>,
 }
 
-fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, String> {
+fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool, CliError> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(j) = jobs {
         if j == 0 {
-            return Err("--jobs must be at least 1".into());
+            return Err(CliError::BadInput("--jobs must be at least 1".into()));
         }
         b = b.num_threads(j);
     }
-    b.build().map_err(|e| e.to_string())
+    b.build()
+        .map_err(|e| CliError::BadInput(format!("--jobs: {e}")))
 }
 
 /// Runs the command.
@@ -135,7 +137,7 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
         None => (0..3).flat_map(|p| (0..5).map(move |k| (p, k))).collect(),
     };
     let t0 = std::time::Instant::now();
-    let rows: Vec<LocRow> = pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
+    let rows: Vec<LocRow> = pool(a.jobs)?.install(|| {
         runs.par_iter()
             .map(|&(p, k)| {
                 let world_seed = a.seed.wrapping_mul(1000).wrapping_add(p as u64);
@@ -261,62 +263,8 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)
             .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-        histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0)
-            .map_err(CliError::Output)?;
-        histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0)
-            .map_err(CliError::Output)?;
-        let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table I</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Localization in the full loop (Table I protocol)</h1><p>mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}</p><table><tr><th>placement</th><th>approach</th><th>container</th><th>translation error</th><th>orientation error</th><th></th></tr>", te.len(), rows.len(), if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" });
-        for r in &rows {
-            h += &format!(
-                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                r.placement,
-                r.approach,
-                r.label,
-                r.te.map(|v| format!("{:.2} mm", v * 1e3))
-                    .unwrap_or("–".into()),
-                r.re.map(|v| format!("{:.3}°", v.to_degrees()))
-                    .unwrap_or("–".into()),
-                if r.te.is_some_and(|t| t < 0.01) {
-                    "✓"
-                } else {
-                    "✗"
-                }
-            );
-        }
-        h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\">";
-        // The three worst runs with their localization pictures.
-        let mut worst: Vec<&LocRow> = rows.iter().collect();
-        worst.sort_by(|x, y| {
-            y.te.unwrap_or(f64::INFINITY)
-                .total_cmp(&x.te.unwrap_or(f64::INFINITY))
-        });
-        h += "<h2>Worst cases</h2>";
-        for r in worst.iter().take(3) {
-            let dir = format!("run_{}_{}", r.placement, r.approach);
-            h += &format!(
-                "<h3>placement {} approach {}: {}</h3>",
-                r.placement,
-                r.approach,
-                r.te.map(|v| format!(
-                    "{:.2} mm / {:.3}°",
-                    v * 1e3,
-                    r.re.unwrap_or(0.0).to_degrees()
-                ))
-                .unwrap_or_else(|| r.failure.clone().unwrap_or_default())
-            );
-            if let Ok(recs) = kitpick_journal::read(&out.join(&dir).join("journal.sqlite"), None) {
-                for e in recs
-                    .iter()
-                    .flat_map(|x| x.evidence.iter())
-                    .filter(|e| e.file.ends_with(".png"))
-                {
-                    h += &format!("<a href=\"{dir}/evidence/{f}\"><img style=\"height:160px\" src=\"{dir}/evidence/{f}\" title=\"{role}\"></a>", f = e.file, role = e.role);
-                }
-            }
-        }
-        h += "</body></html>\n";
-        std::fs::write(out.join("report.html"), h)
-            .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+        let p = table_i_page(out, &rows, &te, &re)?;
+        write_page(out, &p)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -329,7 +277,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     let base = Scenario::default_scenario();
     let t0 = std::time::Instant::now();
     let mine: Vec<usize> = shard.kits(a.kits).collect();
-    let records: Vec<KitRecord> = pool(a.jobs).map_err(CliError::BadInput)?.install(|| {
+    let records: Vec<KitRecord> = pool(a.jobs)?.install(|| {
         mine.par_iter()
             .map(|&k| {
                 let seed = a.seed.wrapping_add(k as u64);
@@ -344,7 +292,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
                         ..MissionConfig::default()
                     },
                     safety: SafetyConfig::default(),
-                    person_model: None,
+                    detector: Box::new(DepthPersonDetector::default()),
                 };
                 let (result, needless_stops, frames_rendered) =
                     match run_kit(spec, None, None, Default::default()) {
@@ -429,8 +377,129 @@ fn merge(a: MergeArgs) -> Result<ExitCode, CliError> {
     })
 }
 
-/// The Table II report: the table, one row per kit and the error histograms.
-fn kitting_report(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<(), CliError> {
+/// The Table I report: every run, the error histograms, the three worst
+/// runs with their pictures (from the runs' journals under `out`).
+fn table_i_page(out: &Path, rows: &[LocRow], te: &[f64], re: &[f64]) -> Result<Page, CliError> {
+    let (tm, tp) = mean_p95(te);
+    let (rm, rp) = mean_p95(re);
+    let mut p = Page::new("Localization in the full loop (Table I protocol)");
+    p.paragraph(&format!(
+        "mean {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs — study: 6 mm / 1.6°. Target ≤ 3 mm / 0.5°: {}",
+        te.len(),
+        rows.len(),
+        if tm <= 3.0 && rm <= 0.5 { "✓" } else { "✗" }
+    ));
+    let cells: Vec<Vec<Cell>> = rows
+        .iter()
+        .map(|r| {
+            vec![
+                r.placement.to_string().into(),
+                r.approach.to_string().into(),
+                r.label.clone().into(),
+                r.te.map(|v| format!("{:.2} mm", v * 1e3))
+                    .unwrap_or("–".into())
+                    .into(),
+                r.re.map(|v| format!("{:.3}°", v.to_degrees()))
+                    .unwrap_or("–".into())
+                    .into(),
+                r.failure.clone().unwrap_or_default().into(),
+                Cell::check(r.te.is_some_and(|t| t < 0.01)),
+            ]
+        })
+        .collect();
+    p.table(
+        &[
+            "placement",
+            "approach",
+            "container",
+            "translation error",
+            "orientation error",
+            "failure",
+            "",
+        ],
+        &cells,
+    );
+    error_histograms(&mut p, out, te, re)?;
+    // The three worst runs with their localization pictures.
+    let mut worst: Vec<&LocRow> = rows.iter().collect();
+    worst.sort_by(|x, y| {
+        y.te.unwrap_or(f64::INFINITY)
+            .total_cmp(&x.te.unwrap_or(f64::INFINITY))
+    });
+    p.heading(2, "Worst cases");
+    for r in worst.iter().take(3) {
+        let dir = format!("run_{}_{}", r.placement, r.approach);
+        p.heading(
+            3,
+            &format!(
+                "placement {} approach {}: {}",
+                r.placement,
+                r.approach,
+                r.te.map(|v| format!(
+                    "{:.2} mm / {:.3}°",
+                    v * 1e3,
+                    r.re.unwrap_or(0.0).to_degrees()
+                ))
+                .unwrap_or_else(|| r.failure.clone().unwrap_or_default())
+            ),
+        );
+        if let Ok(recs) = kitpick_journal::read(&out.join(&dir).join("journal.sqlite"), None) {
+            for (rec, e) in recs
+                .iter()
+                .flat_map(|x| x.evidence.iter().map(move |e| (x, e)))
+            {
+                if e.file.ends_with(".png") {
+                    p.figure(
+                        &format!("{dir}/evidence/{}", e.file),
+                        &format!("{} · {}", rec.kind, e.role),
+                    );
+                }
+            }
+        }
+    }
+    Ok(p)
+}
+
+/// The Table II report: the summary, the figures as JSON, one row per kit, the error histograms.
+fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<Page, CliError> {
+    let mut p = Page::new("Kitting success (Table II protocol)");
+    p.paragraph(&format!(
+        "{}/{} containers ({:.2} %, study 96.66 %) · {}/{} kits ({:.2} %, study 80 %)",
+        table.placed_containers,
+        table.containers,
+        table.container_success_rate * 100.0,
+        table.complete_kits,
+        table.kits,
+        table.kit_success_rate * 100.0
+    ))
+    .preformatted(&table.to_json());
+    let cells: Vec<Vec<Cell>> = TableII::rows(records)
+        .into_iter()
+        .map(|r| {
+            vec![
+                r.kit.to_string().into(),
+                r.seed.to_string().into(),
+                format!("{}/{}", r.placed, r.lines).into(),
+                r.retries.to_string().into(),
+                r.safety_stops.to_string().into(),
+                r.error.unwrap_or_default().into(),
+                Cell::check(r.complete),
+            ]
+        })
+        .collect();
+    p.table(
+        &[
+            "kit",
+            "seed",
+            "placed",
+            "retries",
+            "safety stops",
+            "error",
+            "",
+        ],
+        &cells,
+    );
+    // The errors in kit order, as the table takes them.
     let (mut te, mut re) = (Vec::new(), Vec::new());
     let mut sorted: Vec<&KitRecord> = records.iter().collect();
     sorted.sort_by_key(|r| r.kit);
@@ -442,55 +511,83 @@ fn kitting_report(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<
             }
         }
     }
-    std::fs::create_dir_all(out)
-        .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-    histogram_png(&out.join("translation_error.png"), &te, 0.0, 10.0).map_err(CliError::Output)?;
-    histogram_png(&out.join("orientation_error.png"), &re, 0.0, 1.0).map_err(CliError::Output)?;
-    let mut h = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>kitpick Table II</title><style>body{{font-family:sans-serif;margin:2em}} td,th{{border:1px solid #ccc;padding:3px 8px}} table{{border-collapse:collapse}}</style></head><body><h1>Kitting success (Table II protocol)</h1><p>{}/{} containers ({:.2} %, study 96.66 %) · {}/{} kits ({:.2} %, study 80 %)</p><pre>{}</pre><table><tr><th>kit</th><th>seed</th><th>placed</th><th>retries</th><th>safety stops</th><th></th></tr>",
-        table.placed_containers, table.containers, table.container_success_rate * 100.0,
-        table.complete_kits, table.kits, table.kit_success_rate * 100.0, table.to_json());
-    for r in TableII::rows(records) {
-        let KitRow {
-            kit,
-            seed,
-            placed,
-            lines,
-            complete,
-            retries,
-            safety_stops,
-            ..
-        } = r;
-        h += &format!(
-            "<tr><td>{kit}</td><td>{seed}</td><td>{placed}/{lines}</td><td>{retries}</td><td>{safety_stops}</td><td>{}</td></tr>",
-            if complete { "✓" } else { "✗" }
-        );
-    }
-    h += "</table><h2>Translation error (0–10 mm)</h2><img src=\"translation_error.png\"><h2>Orientation error (0–1°)</h2><img src=\"orientation_error.png\"></body></html>\n";
-    std::fs::write(out.join("report.html"), h)
-        .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))
+    error_histograms(&mut p, out, &te, &re)?;
+    Ok(p)
 }
 
-/// A bar histogram of `v` over [lo, hi] in 20 bins as a PNG (axes labelled in the HTML).
-fn histogram_png(path: &Path, v: &[f64], lo: f64, hi: f64) -> Result<(), String> {
-    let (w, h, bins) = (400u32, 160u32, 20usize);
-    let mut counts = vec![0usize; bins];
-    for &x in v {
-        let b = (((x - lo) / (hi - lo)) * bins as f64)
-            .floor()
-            .clamp(0.0, bins as f64 - 1.0) as usize;
-        counts[b] += 1;
+/// Writes the Table II report into `out`.
+fn kitting_report(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<(), CliError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
+    let p = table_ii_page(out, table, records)?;
+    write_page(out, &p)
+}
+
+/// The two localization error histograms (0–10 mm, 0–1°, 20 bins), each
+/// written as an SVG file beside the report and shown in it.
+fn error_histograms(
+    p: &mut Page,
+    out: &Path,
+    te_mm: &[f64],
+    re_deg: &[f64],
+) -> Result<(), CliError> {
+    for (name, v, hi, axis) in [
+        ("translation_error", te_mm, 10.0, "translation error (mm)"),
+        ("orientation_error", re_deg, 1.0, "orientation error (°)"),
+    ] {
+        let svg =
+            histogram_svg(v, 0.0, hi, 20, axis).map_err(|e| CliError::Output(e.to_string()))?;
+        let path = out.join(format!("{name}.svg"));
+        std::fs::write(&path, svg.as_str())
+            .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))?;
+        p.heading(2, &format!("{axis}, {} runs", v.len())).svg(&svg);
     }
-    let max = counts.iter().copied().max().unwrap_or(1).max(1);
-    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
-    let bw = w / bins as u32;
-    for (i, &c) in counts.iter().enumerate() {
-        let bh = (c as f64 / max as f64 * (h - 10) as f64) as u32;
-        for x in i as u32 * bw + 1..(i as u32 + 1) * bw - 1 {
-            for y in h - bh..h {
-                img.put_pixel(x, y, image::Rgb([60, 110, 200]));
-            }
-        }
+    Ok(())
+}
+
+fn write_page(out: &Path, p: &Page) -> Result<(), CliError> {
+    let path = out.join("report.html");
+    std::fs::write(&path, p.finish())
+        .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_evaluation_reports_escape_labels_and_failure_texts() {
+        let evil = "<script>alert(1)</script>";
+        let out = std::env::temp_dir().join(format!("kitpick-eval-escape-{}", std::process::id()));
+        std::fs::create_dir_all(&out).unwrap();
+        let rows = [LocRow {
+            placement: 1,
+            approach: 1,
+            label: evil.into(),
+            te: None,
+            re: None,
+            retries: 1,
+            failure: Some(evil.into()),
+        }];
+        let html = table_i_page(&out, &rows, &[1.0], &[0.1]).unwrap().finish();
+        assert!(
+            !html.contains("<script>") && html.contains("&lt;script&gt;"),
+            "{html}"
+        );
+        let kit = KitRecord {
+            kit: 0,
+            seed: 1,
+            result: KitResult::Error(evil.into()),
+            needless_stops: 0,
+            frames_rendered: 0,
+        };
+        let table = TableII::from_records(std::slice::from_ref(&kit));
+        let html = table_ii_page(&out, &table, &[kit]).unwrap().finish();
+        assert!(
+            !html.contains("<script>") && html.contains("&lt;script&gt;"),
+            "{html}"
+        );
+        assert!(out.join("translation_error.svg").exists());
+        let _ = std::fs::remove_dir_all(&out);
     }
-    img.save(path)
-        .map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -39,6 +39,14 @@ mod tests {
             "{lo} {hi}"
         );
         assert_eq!(wilson(0, 0), [0.0, 1.0]);
+        // 116 of 120 containers: 96.7 %, interval about 91.7–98.7 %.
+        let [lo, hi] = wilson(116, 120);
+        assert!(
+            (lo - 0.9174).abs() < 1e-3 && (hi - 0.9869).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let [lo, hi] = wilson(10, 10);
+        assert!((hi - 1.0).abs() < 1e-12 && lo > 0.72 && lo < 0.73, "{lo}");
     }
 
     #[test]

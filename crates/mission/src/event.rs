@@ -5,7 +5,8 @@
 //!
 //! In the journal a record's `kind` column holds the variant's tag and its
 //! payload the variant's fields, plus `robot_time_s` (the robot clock when
-//! it was written).
+//! it was written) and `base_odom` (where the base stood then, odometry
+//! frame: the report draws the route from it).
 
 use crate::mission::{LineOutcome, MissionConfig, Reason};
 use crate::order::Order;
@@ -65,13 +66,7 @@ impl std::fmt::Display for Step {
 }
 
 /// A pose as the journal writes it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PoseRecord {
-    /// Position, metres.
-    pub position: [f64; 3],
-    /// Orientation quaternion (x, y, z, w).
-    pub orientation_xyzw: [f64; 4],
-}
+pub use kitpick_geometry::PoseRecord;
 
 /// The key the records are signed with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -315,6 +310,22 @@ pub enum Event {
         /// What the driver reported.
         detail: String,
     },
+    /// A line failed with the container in the gripper: where it was put
+    /// down (`reason`: `returned_to_shelf`, `placed_on_reject_slot` or
+    /// `return_failed`); the gripper is never opened anywhere else.
+    ContainerReturned {
+        /// Where it went.
+        reason: Reason,
+        /// Details for people (what failed on the way).
+        detail: String,
+        /// Distance of the container found on its shelf location from where
+        /// it was picked, metres (returned to the shelf).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        position_error_m: Option<f64>,
+        /// Depth points on a container-high surface over the reject slot.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        points_in_slot: Option<usize>,
+    },
     /// A line's outcome.
     LineOutcome(Box<LineOutcome>),
     /// The order's last record.
@@ -395,6 +406,11 @@ impl Event {
                 reason: Some(reason.clone()),
                 ..Headline::default()
             },
+            Event::ContainerReturned { reason, .. } => Headline {
+                step: None,
+                ok: Some(*reason != Reason::ReturnFailed),
+                reason: Some(reason.code()),
+            },
             Event::LineOutcome(o) => Headline {
                 step: None,
                 ok: Some(o.ok),
@@ -416,6 +432,9 @@ pub struct TimedEvent {
     pub event: Event,
     /// Robot clock when it was written, seconds (None for records without it).
     pub robot_time_s: Option<f64>,
+    /// The base's odometry pose (x, y metres, yaw radians) when it was
+    /// written (None for records from before it was recorded).
+    pub base_odom: Option<[f64; 3]>,
 }
 
 /// A record whose kind and payload are not an [`Event`].
@@ -450,6 +469,10 @@ impl Event {
             .as_object_mut()
             .and_then(|m| m.remove("robot_time_s"))
             .and_then(|t| t.as_f64());
+        let base_odom = payload
+            .as_object_mut()
+            .and_then(|m| m.remove("base_odom"))
+            .and_then(|b| serde_json::from_value(b).ok());
         if let Some(m) = payload.as_object_mut() {
             m.insert("kind".into(), Value::String(r.kind.clone()));
         }
@@ -457,6 +480,7 @@ impl Event {
             .map(|event| TimedEvent {
                 event,
                 robot_time_s,
+                base_odom,
             })
             .map_err(|source| EventError {
                 seq: r.seq,

@@ -8,6 +8,8 @@ pub mod mission;
 pub mod observer;
 pub mod order;
 pub mod plan;
+#[cfg(feature = "sim")]
+pub mod sim_run;
 #[cfg(any(test, feature = "sim"))]
 pub mod sim_site;
 pub mod site;
@@ -19,6 +21,6 @@ pub use mission::{
     OrderProgress, Reason, StepError, StorageError,
 };
 pub use observer::{LocalizationSeen, Observer};
-pub use order::{Order, OrderLine};
+pub use order::{Order, OrderError, OrderLine};
 pub use site::SiteMap;
 pub use site_file::SiteError;

@@ -5,18 +5,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A floor rectangle the base must keep clear of.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Footprint {
-    /// Centre (x, y), metres.
-    pub center: [f64; 2],
-    /// Heading, radians.
-    pub yaw: f64,
-    /// Half extents, metres.
-    pub half: [f64; 2],
-    /// What it is.
-    pub what: String,
-}
+/// A floor rectangle the base must keep clear of (the one the simulator and
+/// the safety layer use too).
+pub use kitpick_geometry::Footprint;
 
 /// A registered container.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -87,6 +78,11 @@ pub struct SiteTrolley {
     pub columns: usize,
     /// Slot centres in the trolley frame (x, y), row by row.
     pub slots: Vec<[f64; 2]>,
+    /// The reject slot's centre in the trolley frame (x, y): where a
+    /// container goes that failed its line and could not be put back on
+    /// its shelf (None: the trolley has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reject_slot: Option<[f64; 2]>,
 }
 
 /// The site.

@@ -14,7 +14,8 @@
 //! - `config`: [`MissionConfig`] and [`BehaviourConfig`], every tolerance named;
 //! - `journaling`: record and evidence writes, each checked (a failure stops the robot);
 //! - `motion`: driving, the hand, the 0.25 s safety tick, looking for markers;
-//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`, `place`;
+//! - one module per behaviour: `navigate_marker`, `align`, `localize`, `pick`,
+//!   `place`, and `put_back` (a held container back to its shelf or the reject slot).
 //! - what an attached [`Observer`] is shown (a recording, a live view) is
 //!   called where it happens: records in `journaling`, ticks, plans, images,
 //!   markers and safety checks in `motion`, localizations in `localize`.
@@ -28,6 +29,7 @@ mod navigate_marker;
 mod outcome;
 mod pick;
 mod place;
+mod put_back;
 #[cfg(test)]
 mod tests;
 
@@ -39,6 +41,7 @@ pub use outcome::{
     Failure, KitOutcome, LineOutcome, LineProgress, MissionError, OrderProgress, Reason, StepError,
     StorageError,
 };
+use put_back::PickSite;
 
 use crate::event::{
     Event, LocalizeRecord, MarkerReached, MarkerSeen, OrderReceived, PickRecord, PlaceRecord,
@@ -54,7 +57,7 @@ use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector}
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
 use kitpick_safety::{SafetyMonitor, SceneContext};
-use nalgebra::{Translation3, UnitQuaternion};
+use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -77,7 +80,7 @@ pub struct Mission<'a> {
     pub cfg: MissionConfig,
     journal: Option<&'a mut Journal>,
     safety: SafetyMonitor,
-    footprints: Vec<([f64; 2], f64, [f64; 2])>,
+    footprints: Vec<kitpick_geometry::Footprint>,
     dict: Dictionary,
     detector: MarkerDetector,
     planner: Planner,
@@ -115,11 +118,7 @@ impl<'a> Mission<'a> {
             &site.footprints,
             cfg.behaviour.planner_clearance_m,
         );
-        let footprints = site
-            .footprints
-            .iter()
-            .map(|f| (f.center, f.yaw, f.half))
-            .collect();
+        let footprints = site.footprints.clone();
         Ok(Self {
             robot,
             site,
@@ -281,6 +280,7 @@ impl<'a> Mission<'a> {
         let rack = site.rack(&line.rack).expect("order validated");
         let size = expected_size(site, line);
         self.carrying = Some(size);
+        let mut picked_at: Option<PickSite> = None;
         let result: Result<(), StepError> = (|| {
             let progress = if resuming {
                 self.reobserve(line, progress, size, &mut out)?
@@ -309,7 +309,15 @@ impl<'a> Mission<'a> {
                 let (force, te, re) = self.attempt(&mut out, |m, k| {
                     m.say("  → align to the shelf location, localize and pick");
                     let (g, te, re) = m.align_and_localize(rack, &rack_fix, line, size, k)?;
+                    // The base stands still from the localization to the grasp.
+                    let t_odom_base = m.t_odom_base();
                     let f = m.pick(&g)?;
+                    picked_at = Some(PickSite {
+                        rack_fix,
+                        t_odom_base,
+                        t_odom_grasp: t_odom_base * g,
+                        board: rack.board_heights[line.row - 1],
+                    });
                     Ok((f, te, re))
                 })?;
                 out.grasp_force = Some(force);
@@ -347,15 +355,26 @@ impl<'a> Mission<'a> {
             Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step);
                 out.reason = Some(e.reason);
-                // Never drive on with a container hanging in the gripper.
+                // Never drive on with a container hanging in the gripper,
+                // and never open it anywhere but where the container belongs.
                 if self.robot.gripper().holding {
-                    self.robot.open_gripper();
+                    match self.put_back(rack, picked_at, size) {
+                        Ok(r) => out.returned = Some(r.reason),
+                        Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
+                        Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
+                        Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
+                        Err(StepError::Failed(_)) => out.returned = Some(Reason::ReturnFailed),
+                    }
                 }
-                match self.move_hand(stow_pose()) {
-                    Err(StepError::Storage(e)) => return Err(MissionError::Storage(e)),
-                    Err(StepError::Interrupted) => return Err(MissionError::Interrupted),
-                    Err(StepError::Robot(e)) => return Err(MissionError::Robot(e)),
-                    Err(StepError::Failed(_)) | Ok(()) => {}
+                if self.robot.gripper().holding {
+                    // Kept in the carry pose: the order stops (see `run`).
+                } else if let Err(e) = self.move_hand(stow_pose()) {
+                    match e {
+                        StepError::Storage(e) => return Err(MissionError::Storage(e)),
+                        StepError::Interrupted => return Err(MissionError::Interrupted),
+                        StepError::Robot(e) => return Err(MissionError::Robot(e)),
+                        StepError::Failed(_) => {}
+                    }
                 }
             }
         }
@@ -468,6 +487,11 @@ impl<'a> Mission<'a> {
             let failed = !out.ok;
             lines.push(out);
             if failed && self.cfg.on_failure == OnFailure::Stop {
+                break;
+            }
+            if failed && self.robot.gripper().holding {
+                // A container that could be put down nowhere it belongs stays in the gripper: no next line.
+                self.say("order stopped: the gripper holds a container it could not put back");
                 break;
             }
         }
