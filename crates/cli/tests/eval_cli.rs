@@ -70,29 +70,31 @@ fn twenty_kits_keep_their_success_rates() {
 }
 
 #[test]
-fn results_do_not_depend_on_the_number_of_jobs() {
-    let a = json(&[
-        "eval", "kitting", "--kits", "2", "--seed", "7", "--jobs", "1", "--json",
-    ]);
-    let b = json(&[
-        "eval", "kitting", "--kits", "2", "--seed", "7", "--jobs", "2", "--json",
-    ]);
-    assert_eq!(a, b);
-}
-
-#[test]
-fn three_shards_merged_print_what_one_run_prints() {
+fn results_do_not_depend_on_the_number_of_jobs_nor_on_shards() {
+    let args = ["eval", "kitting", "--kits", "2", "--seed", "7", "--json"];
+    let one = kitpick(&[&args[..], &["--jobs", "1"]].concat());
+    let two = kitpick(&[&args[..], &["--jobs", "2"]].concat());
+    assert!(
+        one.status.code().is_some_and(|c| c <= 1),
+        "{}",
+        String::from_utf8_lossy(&one.stderr)
+    );
+    assert_eq!(
+        serde_json::from_slice::<serde_json::Value>(&one.stdout).expect("JSON"),
+        serde_json::from_slice::<serde_json::Value>(&two.stdout).expect("JSON")
+    );
+    // Three shards of two kits (the third has none) merged print what one run prints.
     let dir = tmp("eval-shards");
     std::fs::create_dir_all(&dir).unwrap();
-    let one = kitpick(&["eval", "kitting", "--kits", "4", "--seed", "11", "--json"]);
-    assert!(one.status.code().is_some_and(|c| c <= 1));
     let mut files = Vec::new();
     for k in 1..=3 {
         let shard = format!("{k}/3");
-        let o = kitpick(&[
-            "eval", "kitting", "--kits", "4", "--seed", "11", "--shard", &shard, "--json",
-        ]);
-        assert!(o.status.code().is_some_and(|c| c <= 1));
+        let o = kitpick(&[&args[..], &["--shard", &shard]].concat());
+        assert!(
+            o.status.code().is_some_and(|c| c <= 1),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let f = dir.join(format!("shard-{k}.json"));
         std::fs::write(&f, &o.stdout).unwrap();
         files.push(f.to_str().unwrap().to_string());
