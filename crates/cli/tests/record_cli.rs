@@ -29,43 +29,12 @@ fn mcap_python() -> Option<PathBuf> {
 }
 
 fn make_mcap_python() -> Option<PathBuf> {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("mcap-venv");
-    let python = venv.join("bin/python");
-    let has = |p: &Path| {
-        Command::new(p)
-            .args(["-c", "import mcap.reader, mcap_protobuf.decoder"])
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if has(&python) {
-        return Some(python);
-    }
-    let made = Command::new("python3")
-        .args(["-m", "venv"])
-        .arg(&venv)
-        .status()
-        .is_ok_and(|s| s.success());
-    if !made {
-        eprintln!("NOTICE: skipping the MCAP check: cannot create a Python virtual environment");
-        return None;
-    }
-    let installed = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--disable-pip-version-check",
-        ])
-        .args(PACKAGES)
-        .status()
-        .is_ok_and(|s| s.success());
-    if !installed || !has(&python) {
-        eprintln!("NOTICE: skipping the MCAP check: pip could not install {PACKAGES:?}");
-        return None;
-    }
-    Some(python)
+    common::python_with(
+        "mcap-venv",
+        "import mcap.reader, mcap_protobuf.decoder",
+        &PACKAGES,
+        "the MCAP check",
+    )
 }
 
 /// The simulated robot's grey cameras' intrinsics by frame id: the mission's

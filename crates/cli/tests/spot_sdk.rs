@@ -15,45 +15,12 @@ const SDK: &str = "bosdyn-client==5.2.0";
 
 /// A Python with the official SDK, or `None` (with the reason printed).
 fn sdk_python() -> Option<PathBuf> {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("spot-sdk-venv");
-    let python = venv.join("bin/python");
-    let has_sdk = |p: &Path| {
-        Command::new(p)
-            .args(["-c", "import bosdyn.client, numpy"])
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if has_sdk(&python) {
-        return Some(python);
-    }
-    let made = Command::new("python3")
-        .args(["-m", "venv"])
-        .arg(&venv)
-        .status()
-        .is_ok_and(|s| s.success());
-    if !made {
-        eprintln!(
-            "NOTICE: skipping the Spot SDK check: cannot create a Python virtual environment"
-        );
-        return None;
-    }
-    let installed = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--disable-pip-version-check",
-            SDK,
-        ])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !installed || !has_sdk(&python) {
-        eprintln!("NOTICE: skipping the Spot SDK check: pip could not install {SDK}");
-        return None;
-    }
-    Some(python)
+    common::python_with(
+        "spot-sdk-venv",
+        "import bosdyn.client, numpy",
+        &[SDK],
+        "the Spot SDK check",
+    )
 }
 
 struct Server(Child);

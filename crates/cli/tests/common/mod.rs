@@ -1,8 +1,8 @@
 #![allow(dead_code)] // each test binary uses a different subset
 //! Helpers shared by the CLI end-to-end tests.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
 
 /// Runs the built `kitpick` binary.
 pub fn kitpick(args: &[&str]) -> Output {
@@ -44,4 +44,48 @@ pub fn assert_bad_input(o: &Output, needles: &[&str]) {
     for m in needles {
         assert!(e.contains(m), "'{m}' not in: {e}");
     }
+}
+
+/// A Python in a virtual environment `name` under the tests' target folder
+/// where `import` runs, pip-installing `packages` into it the first time;
+/// `None` (with a printed notice naming `what` is skipped) where the
+/// environment cannot be made or the packages cannot be installed.
+pub fn python_with(name: &str, import: &str, packages: &[&str], what: &str) -> Option<PathBuf> {
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let python = venv.join("bin/python");
+    let has = |p: &Path| {
+        Command::new(p)
+            .args(["-c", import])
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if has(&python) {
+        return Some(python);
+    }
+    let made = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&venv)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !made {
+        eprintln!("NOTICE: skipping {what}: cannot create a Python virtual environment");
+        return None;
+    }
+    let installed = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
+        .args(packages)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !installed || !has(&python) {
+        eprintln!("NOTICE: skipping {what}: pip could not install {packages:?}");
+        return None;
+    }
+    Some(python)
 }
