@@ -499,18 +499,7 @@ fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<P
         ],
         &cells,
     );
-    // The errors in kit order, as the table takes them.
-    let (mut te, mut re) = (Vec::new(), Vec::new());
-    let mut sorted: Vec<&KitRecord> = records.iter().collect();
-    sorted.sort_by_key(|r| r.kit);
-    for r in sorted {
-        if let KitResult::Outcome(o) = &r.result {
-            for l in &o.lines {
-                te.extend(l.translation_error_mm);
-                re.extend(l.orientation_error_deg);
-            }
-        }
-    }
+    let (te, re) = TableII::localization_errors(records);
     error_histograms(&mut p, out, &te, &re)?;
     Ok(p)
 }

@@ -52,14 +52,10 @@ impl Shard {
         Ok(Self { index, count })
     }
 
-    /// Whether kit `kit` (0-based) is this shard's. Round robin rather than
-    /// blocks: shards get kits of every part of the seed range, and an
-    /// interrupted array still leaves an even sample.
-    pub fn contains(&self, kit: usize) -> bool {
-        kit % self.count == self.index - 1
-    }
-
-    /// This shard's kits of an evaluation of `n` kits, 0-based, ascending.
+    /// This shard's kits of an evaluation of `n` kits, 0-based, ascending:
+    /// every `count`-th from `index − 1`. Round robin rather than blocks:
+    /// shards get kits of every part of the seed range, and an interrupted
+    /// array still leaves an even sample.
     pub fn kits(&self, n: usize) -> impl Iterator<Item = usize> + '_ {
         (self.index - 1..n).step_by(self.count)
     }

@@ -120,7 +120,6 @@ impl TableII {
         let mut failures: BTreeMap<String, usize> = BTreeMap::new();
         let mut recovered: BTreeMap<String, usize> = BTreeMap::new();
         let (mut retries, mut stops, mut needless, mut frames) = (0u64, 0u64, 0u64, 0u64);
-        let (mut te, mut re) = (Vec::new(), Vec::new());
         for r in sorted {
             needless += u64::from(r.needless_stops);
             frames += r.frames_rendered;
@@ -140,14 +139,13 @@ impl TableII {
                                 *recovered.entry(format!("{s}:{why}")).or_default() += 1;
                             }
                         }
-                        te.extend(l.translation_error_mm);
-                        re.extend(l.orientation_error_deg);
                     }
                 }
                 KitResult::Error(e) => *failures.entry(format!("setup:{e}")).or_default() += 1,
             }
         }
         let n = records.len();
+        let (te, re) = Self::localization_errors(records);
         let (tm, tp) = mean_p95(&te);
         let (rm, rp) = mean_p95(&re);
         Self {
@@ -170,6 +168,23 @@ impl TableII {
             needless_stops_per_kit: needless as f64 / n.max(1) as f64,
             frames_per_kit: frames as f64 / n.max(1) as f64,
         }
+    }
+
+    /// The localization errors of every localized line of `records`, in kit
+    /// order: translation (mm) and orientation (degrees).
+    pub fn localization_errors(records: &[KitRecord]) -> (Vec<f64>, Vec<f64>) {
+        let mut sorted: Vec<&KitRecord> = records.iter().collect();
+        sorted.sort_by_key(|r| r.kit);
+        let (mut te, mut re) = (Vec::new(), Vec::new());
+        for r in sorted {
+            if let KitResult::Outcome(o) = &r.result {
+                for l in &o.lines {
+                    te.extend(l.translation_error_mm);
+                    re.extend(l.orientation_error_deg);
+                }
+            }
+        }
+        (te, re)
     }
 
     /// Whether every kit was completed.
