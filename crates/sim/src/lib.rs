@@ -42,7 +42,7 @@ pub use caster::FrameCaster;
 pub use driver::{Faults, SimDriver, StopTruth};
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
-pub use scenario::{Scenario, ScenarioError, ScenarioFileError, DEFAULT_SCENARIO};
+pub use scenario::{HardWorld, Scenario, ScenarioError, ScenarioFileError, Tier, DEFAULT_SCENARIO};
 pub use scene::{Hit, Object, ObjectKind, Scene, Shape, Texture};
 pub use shelf::{ShelfScene, ShelfSceneConfig};
 pub use stereo::{StereoCamera, StereoNoise};

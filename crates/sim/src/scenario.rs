@@ -260,6 +260,124 @@ pub struct Randomize {
     /// Marker ink wear range.
     #[serde(default = "d_wear")]
     pub marker_wear: [f64; 2],
+    /// `nominal` (the study's mock-up) or `hard` (what physical shelves add,
+    /// as set in [`HardWorld`]).
+    #[serde(default)]
+    pub tier: Tier,
+    /// The hard tier's settings (used when `tier = "hard"`).
+    #[serde(default)]
+    pub hard: HardWorld,
+}
+
+/// Which world a scenario's seeds draw from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tier {
+    /// The study's mock set-up: containers well apart, fresh markers, even light.
+    #[default]
+    Nominal,
+    /// What physical shelves do to the method ([`HardWorld`]).
+    Hard,
+}
+
+impl Tier {
+    /// Its name in scenario files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Tier::Nominal => "nominal",
+            Tier::Hard => "hard",
+        }
+    }
+}
+
+/// What the hard tier adds to a world. Each effect is switched off by
+/// `false` or 0 (`[randomize.hard]` in a scenario file); the defaults are
+/// chosen from what real shelves look like, the reason beside each (see
+/// also docs/hard-world.md).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HardWorld {
+    /// Narrowest gap between neighbouring containers, metres. 1 cm: bins
+    /// on a full shelf are pushed together by hand until they nearly touch.
+    pub min_gap: f64,
+    /// Containers fill their location: widths are drawn up to the location
+    /// width less `min_gap`, heights from 12 cm up to the clearance, so a
+    /// shelf holds different sizes side by side.
+    pub fill_locations: bool,
+    /// How much further forward (or back) than nominal a container's front
+    /// may stand, metres. 5 cm: bins are pushed in to different depths.
+    pub front_spread: f64,
+    /// Container yaw (±), degrees. 10°: the most a bin pushed in by one
+    /// corner turns before it meets its neighbour (also limited so it does not).
+    pub container_yaw_deg: f64,
+    /// Share of containers that are dark (black HDPE totes, NIR albedo
+    /// 5–12 %: the ToF camera loses many of their pixels).
+    pub dark_share: f64,
+    /// Share of containers that are glossy: near the concave corners a
+    /// glossy front returns light by a second bounce (multipath), so depth
+    /// there reads long, by up to `multipath_bias` metres; at normal
+    /// incidence its specular highlight saturates the pixels.
+    pub glossy_share: f64,
+    /// Largest multipath bias at a glossy front's corners, metres (1.5 cm,
+    /// the size reported for ToF cameras in concave corners).
+    pub multipath_bias: f64,
+    /// Share of containers with a paper label on the front (a 2 mm patch
+    /// standing proud of the front, 6–10 cm wide).
+    pub label_share: f64,
+    /// Share of containers with a strap (tamper seal, 2 cm wide, 3 mm thick)
+    /// running down the front and over the lip.
+    pub strap_share: f64,
+    /// Share of containers with transparent wrap over the front: depth
+    /// through it is noisy (σ 4 mm) and biased towards the camera (3 mm).
+    pub wrap_share: f64,
+    /// The arm's gripper and a held container collide with shelves and
+    /// neighbours (approach, grasp, lift and retract are checked).
+    pub arm_collisions: bool,
+    /// The gripper's jaws are in the hand camera's view, and the arm in the
+    /// body cameras' when it reaches out.
+    pub self_occlusion: bool,
+    /// Lighting gain range: from dim aisles (0.3) to harsh light under a
+    /// skylight (1.8).
+    pub lighting_gain: [f64; 2],
+    /// Share of markers crossed by a cast shadow edge (a post, a person or
+    /// the arm between the lamp and the marker).
+    pub shadow_share: f64,
+    /// Marker ink wear range: worn labels lose up to half their contrast.
+    pub marker_wear: [f64; 2],
+    /// Share of markers partly covered (a piece of tape or a price label
+    /// over one corner region, up to 15 % of the square).
+    pub marker_cover_share: f64,
+    /// Marker tilt (±), degrees: shelf front lips bent by trolleys and
+    /// forklifts, up to 12° about the horizontal, half that about vertical.
+    pub marker_tilt_deg: f64,
+    /// People stand next to the racks, walk between the robot and the rack,
+    /// and crouch in front of low shelves (in the evaluation's kits).
+    pub people_near_racks: bool,
+}
+
+impl Default for HardWorld {
+    fn default() -> Self {
+        Self {
+            min_gap: 0.01,
+            fill_locations: true,
+            front_spread: 0.05,
+            container_yaw_deg: 10.0,
+            dark_share: 0.2,
+            glossy_share: 0.2,
+            multipath_bias: 0.015,
+            label_share: 0.5,
+            strap_share: 0.15,
+            wrap_share: 0.15,
+            arm_collisions: true,
+            self_occlusion: true,
+            lighting_gain: [0.3, 1.8],
+            shadow_share: 0.4,
+            marker_wear: [0.0, 0.5],
+            marker_cover_share: 0.1,
+            marker_tilt_deg: 12.0,
+            people_near_racks: true,
+        }
+    }
 }
 
 fn d_offset() -> f64 {
@@ -286,6 +404,8 @@ impl Default for Randomize {
             container_depth_offset: d_depth(),
             lighting_gain: d_gain(),
             marker_wear: d_wear(),
+            tier: Tier::Nominal,
+            hard: HardWorld::default(),
         }
     }
 }
@@ -570,6 +690,35 @@ impl Scenario {
             return Err(ScenarioError {
                 line: None,
                 message: "[randomize]: ranges must be non-negative, lighting gain positive, marker wear below 0.9".into(),
+            });
+        }
+        let h = &rz.hard;
+        let share = |x: f64| (0.0..=1.0).contains(&x);
+        if !(h.min_gap >= 0.0
+            && h.front_spread >= 0.0
+            && (0.0..=30.0).contains(&h.container_yaw_deg)
+            && (0.0..=0.05).contains(&h.multipath_bias)
+            && [
+                h.dark_share,
+                h.glossy_share,
+                h.label_share,
+                h.strap_share,
+                h.wrap_share,
+                h.shadow_share,
+                h.marker_cover_share,
+            ]
+            .into_iter()
+            .all(share)
+            && h.lighting_gain[0] > 0.0
+            && h.lighting_gain[1] >= h.lighting_gain[0]
+            && h.marker_wear[0] >= 0.0
+            && h.marker_wear[1] < 0.9
+            && h.marker_wear[1] >= h.marker_wear[0]
+            && (0.0..=30.0).contains(&h.marker_tilt_deg))
+        {
+            return Err(ScenarioError {
+                line: None,
+                message: "[randomize.hard]: shares must be in [0, 1], lengths non-negative, angles at most 30°, lighting gain positive, marker wear below 0.9".into(),
             });
         }
         Ok(())

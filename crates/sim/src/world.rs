@@ -738,6 +738,12 @@ impl World {
         self.set_time(self.time);
     }
 
+    /// The hard tier's settings when this world is of the hard tier.
+    pub fn hard(&self) -> Option<&crate::scenario::HardWorld> {
+        let rz = &self.scenario.randomize;
+        (rz.tier == crate::scenario::Tier::Hard).then_some(&rz.hard)
+    }
+
     /// Moves the people to where they are at time `t` (seconds).
     pub fn set_time(&mut self, t: f64) {
         self.time = t;
