@@ -24,6 +24,12 @@ pub struct DemoArgs {
     /// Seed of the world's variation and all noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Run the evaluation's kit of this seed in this world (`kitpick eval
+    /// kitting --world W` kit with seed N replays as `--world W --seed N`):
+    /// the scenario's tier set to W and the kit's variation of container
+    /// sizes and people applied. Without it the scenario runs as written.
+    #[arg(long, value_enum, value_name = "WORLD")]
+    pub world: Option<WorldArg>,
     /// Output folder: journal.sqlite, evidence/, report.html.
     #[arg(long, value_name = "DIR", default_value = "kitpick-demo")]
     pub out: PathBuf,
@@ -84,6 +90,38 @@ pub struct DemoArgs {
     #[cfg(feature = "record")]
     #[command(flatten)]
     pub watch: crate::watch::WatchArgs,
+}
+
+/// `--world`: which simulated world.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorldArg {
+    /// The study's mock set-up.
+    Nominal,
+    /// What physical shelves add (tight, uneven, dark, glossy, labelled
+    /// containers; worn, covered, tilted markers; harsh to dim light; people at the racks).
+    Hard,
+}
+
+impl WorldArg {
+    /// The scenario tier.
+    pub fn tier(self) -> kitpick_sim::Tier {
+        match self {
+            WorldArg::Nominal => kitpick_sim::Tier::Nominal,
+            WorldArg::Hard => kitpick_sim::Tier::Hard,
+        }
+    }
+}
+
+/// `scenario` as the evaluation's kit of `seed` in `world` sees it: its tier
+/// set and the kit's variation applied.
+pub fn kit_scenario(
+    scenario: &kitpick_sim::Scenario,
+    world: WorldArg,
+    seed: u64,
+) -> kitpick_sim::Scenario {
+    let mut s = scenario.clone();
+    s.randomize.tier = world.tier();
+    kitpick_eval::varied_scenario(&s, seed)
 }
 
 /// `--on-failure`: what the mission does after a line failed.
@@ -185,8 +223,11 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
             "--site is for a robot without a simulated world (--robot spot://…); the simulator takes --scenario".into(),
         ));
     }
-    let scenario = crate::sim_cmd::load_scenario(a.scenario.as_deref())
+    let mut scenario = crate::sim_cmd::load_scenario(a.scenario.as_deref())
         .map_err(|e| CliError::BadInput(e.to_string()))?;
+    if let Some(w) = a.world {
+        scenario = kit_scenario(&scenario, w, a.seed);
+    }
     let order = match &a.order {
         None => None,
         Some(p) => Some(

@@ -9,11 +9,11 @@
 //!   and safety stops per kit; placements, container sizes, spacing,
 //!   lighting, people and marker wear vary with each kit's seed.
 
-use crate::demo_cmd::{run_kit, site_from_world, KitSpec};
+use crate::demo_cmd::{kit_scenario, run_kit, site_from_world, KitSpec, WorldArg};
 use crate::error::{CliError, EXIT_FAILED};
 use clap::{Args, Subcommand};
 use kitpick_eval::table::KitResult;
-use kitpick_eval::{mean_p95, varied_scenario, KitRecord, Shard, ShardFile, TableII};
+use kitpick_eval::{mean_p95, KitRecord, Shard, ShardFile, TableII};
 use kitpick_mission::{Mission, MissionConfig, Order};
 use kitpick_report::{histogram_svg, Cell, Page};
 use kitpick_safety::{DepthPersonDetector, SafetyConfig, SafetyMonitor};
@@ -82,6 +82,11 @@ struct KitArgs {
     /// Base seed: kit k uses seed + k.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The simulated world: `nominal` (the study's mock set-up) or `hard`
+    /// (what physical shelves add; see docs/hard-world.md). A kit replays
+    /// with `kitpick demo --world W --seed N`.
+    #[arg(long, value_enum, default_value = "nominal", value_name = "WORLD")]
+    world: WorldArg,
     /// Parallel jobs (results do not depend on it).
     #[arg(long)]
     jobs: Option<usize>,
@@ -281,21 +286,9 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
         mine.par_iter()
             .map(|&k| {
                 let seed = a.seed.wrapping_add(k as u64);
-                let sc = varied_scenario(&base, seed);
-                let spec = KitSpec {
-                    scenario: &sc,
-                    order: None,
-                    seed,
-                    faults: &[],
-                    mission: MissionConfig {
-                        evidence: false,
-                        ..MissionConfig::default()
-                    },
-                    safety: SafetyConfig::default(),
-                    detector: Box::new(DepthPersonDetector::default()),
-                };
+                let sc = kit_scenario(&base, a.world, seed);
                 let (result, needless_stops, frames_rendered) =
-                    match run_kit(spec, None, None, Default::default()) {
+                    match run_kit(eval_kit(&sc, seed, false), None, None, Default::default()) {
                         Ok(r) => (KitResult::Outcome(r.outcome), r.needless_stops, r.frames),
                         Err(e) => (KitResult::Error(e.to_string()), 0, 0),
                     };
@@ -326,7 +319,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     if a.shard.is_some() && a.json {
         println!(
             "{}",
-            ShardFile::new(a.kits, a.seed, shard, wall, records.clone()).to_json()
+            ShardFile::new(a.kits, a.seed, a.world.tier(), shard, wall, records.clone()).to_json()
         );
     } else if a.json {
         println!("{}", table.to_json());
@@ -334,7 +327,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
         println!("{table}");
     }
     if let Some(out) = &a.out {
-        kitting_report(out, &table, &records)?;
+        kitting_report(out, &table, &records, a.world, a.jobs)?;
     }
     Ok(if table.all_complete() {
         ExitCode::SUCCESS
@@ -368,7 +361,11 @@ fn merge(a: MergeArgs) -> Result<ExitCode, CliError> {
         println!("{table}");
     }
     if let Some(out) = &a.out {
-        kitting_report(out, &table, &merged.records)?;
+        let world = match merged.world {
+            kitpick_sim::Tier::Nominal => WorldArg::Nominal,
+            kitpick_sim::Tier::Hard => WorldArg::Hard,
+        };
+        kitting_report(out, &table, &merged.records, world, None)?;
     }
     Ok(if table.all_complete() {
         ExitCode::SUCCESS
@@ -504,12 +501,121 @@ fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<P
     Ok(p)
 }
 
-/// Writes the Table II report into `out`.
-fn kitting_report(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<(), CliError> {
+/// An evaluation kit: the default mission and safety settings, evidence
+/// kept or not (it changes nothing in the run, only what is stored).
+fn eval_kit(scenario: &Scenario, seed: u64, evidence: bool) -> KitSpec<'_> {
+    KitSpec {
+        scenario,
+        order: None,
+        seed,
+        faults: &[],
+        mission: MissionConfig {
+            evidence,
+            ..MissionConfig::default()
+        },
+        safety: SafetyConfig::default(),
+        detector: Box::new(DepthPersonDetector::default()),
+    }
+}
+
+/// Writes the Table II report into `out`, with a section per incomplete kit.
+fn kitting_report(
+    out: &Path,
+    table: &TableII,
+    records: &[KitRecord],
+    world: WorldArg,
+    jobs: Option<usize>,
+) -> Result<(), CliError> {
     std::fs::create_dir_all(out)
         .map_err(|e| CliError::Output(format!("{}: {e}", out.display())))?;
-    let p = table_ii_page(out, table, records)?;
+    let mut p = table_ii_page(out, table, records)?;
+    failed_kits(&mut p, out, records, world, jobs)?;
     write_page(out, &p)
+}
+
+/// The incomplete kits, each run again with evidence into `out/kit_<seed>/`
+/// (a kit's run depends on its seed alone, so this is the run the table
+/// counted): per failed line its failures, its pictures and the command that
+/// replays it.
+fn failed_kits(
+    p: &mut Page,
+    out: &Path,
+    records: &[KitRecord],
+    world: WorldArg,
+    jobs: Option<usize>,
+) -> Result<(), CliError> {
+    let failed: Vec<&KitRecord> = records
+        .iter()
+        .filter(|r| !matches!(&r.result, KitResult::Outcome(o) if o.complete))
+        .collect();
+    if failed.is_empty() {
+        return Ok(());
+    }
+    let base = Scenario::default_scenario();
+    let world_name = world.tier().name();
+    let runs: Vec<Result<(u64, PathBuf, kitpick_mission::KitOutcome), CliError>> = pool(jobs)?
+        .install(|| {
+            failed
+                .par_iter()
+                .map(|r| {
+                    let dir = out.join(format!("kit_{}", r.seed));
+                    // Our own folder of an earlier report: its journal would hold the order already.
+                    let _ = std::fs::remove_dir_all(&dir);
+                    std::fs::create_dir_all(&dir)
+                        .map_err(|e| CliError::Output(format!("{}: {e}", dir.display())))?;
+                    let sc = kit_scenario(&base, world, r.seed);
+                    let mut journal =
+                        kitpick_journal::Journal::open(&dir.join("journal.sqlite"), &sc.robot.id)?;
+                    let run = run_kit(
+                        eval_kit(&sc, r.seed, true),
+                        Some(&mut journal),
+                        None,
+                        Default::default(),
+                    )
+                    .map_err(|e| CliError::Output(format!("kit {} again: {e}", r.seed)))?;
+                    Ok((r.seed, dir, run.outcome))
+                })
+                .collect()
+        });
+    p.heading(2, &format!("Failed lines ({world_name} world)"));
+    for run in runs {
+        let (seed, dir, outcome) = run?;
+        let rel = dir
+            .file_name()
+            .map(|d| d.to_string_lossy().to_string())
+            .unwrap_or_default();
+        p.heading(
+            3,
+            &format!(
+                "kit seed {seed}: replay with kitpick demo --world {world_name} --seed {seed}"
+            ),
+        );
+        for l in outcome.lines.iter().filter(|l| !l.ok) {
+            let failures: Vec<String> =
+                l.failures.iter().map(|(s, r)| format!("{s}:{r}")).collect();
+            p.paragraph(&format!(
+                "line {} ({}): {} — failures on the way: {}",
+                l.line,
+                l.label,
+                match (l.failed_step, l.reason) {
+                    (Some(s), Some(r)) => format!("{s}:{r}"),
+                    _ => "not placed".into(),
+                },
+                if failures.is_empty() {
+                    "none".into()
+                } else {
+                    failures.join(", ")
+                }
+            ));
+            for e in l.evidence.iter().filter(|e| e.ends_with(".png")) {
+                p.figure(
+                    &format!("{rel}/evidence/{e}"),
+                    &format!("line {} · {e}", l.line),
+                );
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The two localization error histograms (0–10 mm, 0–1°, 20 bins), each

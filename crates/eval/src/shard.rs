@@ -7,6 +7,7 @@
 //! merges.
 
 use crate::table::KitRecord;
+use kitpick_sim::Tier;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -97,6 +98,9 @@ pub struct ShardFile {
     pub kits_total: usize,
     /// The evaluation's base seed (kit k has seed base + k).
     pub base_seed: u64,
+    /// The world the kits ran in (`nominal` in shard files before it was recorded).
+    #[serde(default)]
+    pub world: Tier,
     /// Which shard this is.
     pub shard: Shard,
     /// Wall time of this shard, seconds (information only: not merged into the table).
@@ -110,6 +114,7 @@ impl ShardFile {
     pub fn new(
         kits_total: usize,
         base_seed: u64,
+        world: Tier,
         shard: Shard,
         wall_time_s: f64,
         mut records: Vec<KitRecord>,
@@ -120,6 +125,7 @@ impl ShardFile {
             kitpick_version: env!("CARGO_PKG_VERSION").to_string(),
             kits_total,
             base_seed,
+            world,
             shard,
             wall_time_s,
             records,
@@ -205,6 +211,8 @@ pub struct Merged {
     pub kits_total: usize,
     /// Base seed.
     pub base_seed: u64,
+    /// The world the kits ran in.
+    pub world: Tier,
     /// Every kit's record, in kit order.
     pub records: Vec<KitRecord>,
     /// Sum of the shards' wall times, seconds.
@@ -247,6 +255,13 @@ pub fn merge(shards: &[(String, ShardFile)]) -> Result<Merged, MergeError> {
                 "base seed",
                 first.base_seed.to_string(),
                 s.base_seed.to_string(),
+            ));
+        }
+        if s.world != first.world {
+            return Err(mismatch(
+                "world",
+                first.world.name().to_string(),
+                s.world.name().to_string(),
             ));
         }
         if s.shard.count != count {
@@ -301,6 +316,7 @@ pub fn merge(shards: &[(String, ShardFile)]) -> Result<Merged, MergeError> {
     Ok(Merged {
         kits_total: first.kits_total,
         base_seed: first.base_seed,
+        world: first.world,
         records,
         wall_time_sum_s: wall,
     })
@@ -328,7 +344,7 @@ mod tests {
     fn file(n: usize, shard: Shard) -> (String, ShardFile) {
         (
             format!("s{shard}"),
-            ShardFile::new(n, 5, shard, 1.0, records(n, 5, shard)),
+            ShardFile::new(n, 5, Tier::Nominal, shard, 1.0, records(n, 5, shard)),
         )
     }
 
@@ -381,6 +397,10 @@ mod tests {
         let mut wrong_seed = file(10, s(2));
         wrong_seed.1.records[0].seed += 1;
         assert!(merge(&[file(10, s(1)), wrong_seed, file(10, s(3))]).is_err());
+        let mut hard = file(10, s(2));
+        hard.1.world = Tier::Hard;
+        let e = merge(&[file(10, s(1)), hard, file(10, s(3))]).unwrap_err();
+        assert!(e.to_string().contains("world is hard"), "{e}");
     }
 
     #[test]

@@ -58,6 +58,26 @@ impl TofNoise {
     }
 }
 
+/// Transparent wrap: the range reads short by this much (the film's own
+/// return mixes in), metres.
+const WRAP_BIAS: f64 = -0.003;
+/// Transparent wrap: extra range noise σ, metres.
+const WRAP_SIGMA: f64 = 0.004;
+/// How far from a concave corner the multipath bias falls to 1/e, metres.
+const MULTIPATH_REACH: f64 = 0.02;
+
+/// Range bias of a glossy box face at `p_local` (object frame): light
+/// reaching the pixel by a second bounce off the board below or a side
+/// neighbour makes the range read long, most near those concave edges.
+/// Shapes other than boxes get none.
+fn multipath_bias(o: &crate::scene::Object, p_local: &Vec3) -> f64 {
+    let crate::scene::Shape::Cuboid { half } = o.shape else {
+        return 0.0;
+    };
+    let to_edge = (p_local.z + half.z).min(half.x - p_local.x.abs()).max(0.0);
+    o.tof.multipath_bias * (-to_edge / MULTIPATH_REACH).exp()
+}
+
 /// A depth camera placed in the world.
 #[derive(Debug, Clone)]
 pub struct DepthCamera {
@@ -145,6 +165,16 @@ impl DepthCamera {
         let mut cos_inc = vec![0.0f64; w * h];
         let mut labels = vec![u16::MAX; w * h];
         let mut albedo = vec![1.0f64; w * h];
+        // Glossy and wrapped surfaces (hard tier only): per pixel the
+        // multipath bias and the surface; empty when the scene has none.
+        let special = scene
+            .objects
+            .iter()
+            .any(|o| o.tof != crate::scene::TofSurface::default());
+        let mut surface: Vec<(f64, crate::scene::TofSurface)> = Vec::new();
+        if special {
+            surface = vec![(0.0, Default::default()); w * h];
+        }
         let mut hint = None;
         for v in 0..h {
             for u in 0..w {
@@ -156,9 +186,11 @@ impl DepthCamera {
                     z[i] = hit.t; // ray has z = 1 in the camera frame, so t is the depth
                     cos_inc[i] = (hit.normal.dot(&dir) / dir.norm()).abs();
                     labels[i] = hit.object.min(u16::MAX as usize - 1) as u16;
-                    albedo[i] = scene.objects[hit.object]
-                        .albedo_at(&hit.p_local, &hit.n_local)
-                        .0;
+                    let o = &scene.objects[hit.object];
+                    albedo[i] = o.albedo_at(&hit.p_local, &hit.n_local).0;
+                    if special && o.tof != crate::scene::TofSurface::default() {
+                        surface[i] = (multipath_bias(o, &hit.p_local), o.tof);
+                    }
                 }
             }
         }
@@ -210,6 +242,7 @@ impl DepthCamera {
             }
         }
         let unit = Normal::new(0.0, 1.0).unwrap();
+        let mut surface_rng: Option<ChaCha8Rng> = None;
         let mut pts = vec![[f32::NAN; 3]; w * h];
         for v in 0..h {
             for u in 0..w {
@@ -229,7 +262,21 @@ impl DepthCamera {
                 let ray: Vec3 = k.ray(u as f64, v as f64);
                 let range = zi * ray.norm();
                 let sigma = nz.sigma_at_0_4 * (zi / 0.4).powi(2);
-                let r_noisy = range + sigma * eps;
+                let mut r_noisy = range + sigma * eps;
+                if special {
+                    let (bias, tof) = surface[i];
+                    // Its own stream: the nominal draws above stay as they were.
+                    let rng2 = surface_rng
+                        .get_or_insert_with(|| ChaCha8Rng::seed_from_u64(seed ^ 0x7A11_5EED_0F0F));
+                    // A glossy face's specular highlight saturates the pixel.
+                    if tof.multipath_bias > 0.0 && cos_inc[i] > 0.985 && rng2.gen::<f64>() < 0.6 {
+                        continue;
+                    }
+                    r_noisy += bias;
+                    if tof.wrap {
+                        r_noisy += WRAP_BIAS + WRAP_SIGMA * unit.sample(rng2);
+                    }
+                }
                 if r_noisy < nz.min_range || r_noisy > nz.max_range {
                     continue;
                 }
@@ -247,5 +294,101 @@ impl DepthCamera {
             labels,
             intrinsics: *k,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Object, ObjectKind, TofSurface};
+    use kitpick_geometry::pose_from_axes;
+
+    /// A 30 × 20 cm box front 0.4 m ahead of a camera looking along world +y,
+    /// standing on a board (its bottom edge is a concave corner).
+    fn front(tof: TofSurface, albedo: f64) -> (Scene, DepthCamera) {
+        let mut scene = Scene::default();
+        scene.add(
+            Object::cuboid(
+                Vec3::new(0.0, 0.55, 0.1),
+                0.0,
+                Vec3::new(0.3, 0.3, 0.2),
+                ObjectKind::Container,
+            )
+            .with_albedo(albedo)
+            .with_tof(tof),
+        );
+        scene.build_index();
+        // Optical frame: x right (world x), y down (world -z), z forward (world y).
+        let t = pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), Vec3::new(0.0, 0.0, 0.12));
+        (scene, DepthCamera::hand_tof(t))
+    }
+
+    /// Mean depth of the valid pixels on rows `rows`, and how many there are.
+    fn rows_mean(f: &DepthFrame, rows: std::ops::Range<usize>) -> (f64, usize) {
+        let w = f.cloud.width;
+        let zs: Vec<f64> = rows
+            .flat_map(|v| (0..w).map(move |u| v * w + u))
+            .filter(|&i| f.labels[i] == 0 && f.cloud.points[i][2].is_finite())
+            .map(|i| f.cloud.points[i][2] as f64)
+            .collect();
+        (zs.iter().sum::<f64>() / zs.len().max(1) as f64, zs.len())
+    }
+
+    #[test]
+    fn glossy_fronts_read_long_at_their_bottom_edge_and_saturate_head_on() {
+        let (matte, cam) = front(TofSurface::default(), 0.5);
+        let glossy = TofSurface {
+            multipath_bias: 0.015,
+            wrap: false,
+        };
+        let (shiny, _) = front(glossy, 0.5);
+        let (m, s) = (cam.render(&matte, 3), cam.render(&shiny, 3));
+        // The box's bottom edge (z = 0) is 0.12 m below the optical axis at 0.4 m.
+        let k = cam.intrinsics;
+        let v_bottom = (k.cy + k.fy * 0.12 / 0.4) as usize;
+        let near_edge = v_bottom - 3..v_bottom;
+        let (zm, nm) = rows_mean(&m, near_edge.clone());
+        let (zs, ns) = rows_mean(&s, near_edge);
+        assert!(nm > 50 && ns > 50);
+        assert!(
+            zs - zm > 0.005,
+            "bias at the corner {:.1} mm",
+            (zs - zm) * 1e3
+        );
+        // Head-on, around the optical axis, the highlight drops pixels.
+        let centre = k.cy as usize - 4..k.cy as usize + 4;
+        let (_, n_matte) = rows_mean(&m, centre.clone());
+        let (_, n_shiny) = rows_mean(&s, centre);
+        assert!(
+            n_shiny * 10 < n_matte * 8,
+            "{n_shiny} of {n_matte} pixels kept"
+        );
+    }
+
+    #[test]
+    fn wrap_reads_short_and_noisy_and_matte_fronts_are_unchanged() {
+        let (matte, cam) = front(TofSurface::default(), 0.5);
+        let (wrapped, _) = front(
+            TofSurface {
+                multipath_bias: 0.0,
+                wrap: true,
+            },
+            0.5,
+        );
+        let (m, w) = (cam.render(&matte, 5), cam.render(&wrapped, 5));
+        let k = cam.intrinsics;
+        let mid = k.cy as usize - 10..k.cy as usize + 10;
+        let (zm, _) = rows_mean(&m, mid.clone());
+        let (zw, _) = rows_mean(&w, mid);
+        assert!(zm - zw > 0.002, "wrap bias {:.1} mm", (zm - zw) * 1e3);
+        // A matte front renders exactly as a scene without special surfaces.
+        let (again, _) = front(TofSurface::default(), 0.5);
+        let bits = |f: &DepthFrame| -> Vec<[u32; 3]> {
+            f.cloud.points.iter().map(|p| p.map(f32::to_bits)).collect()
+        };
+        assert!(
+            bits(&cam.render(&again, 5)) == bits(&m),
+            "a matte front renders the same"
+        );
     }
 }

@@ -184,9 +184,7 @@ impl SimDriver {
         };
         let size = self.world.containers[c].size;
         let pose = slot.t_world_slot * Pose::translation(0.0, 0.0, size.z / 2.0);
-        self.world
-            .scene
-            .set_pose(self.world.containers[c].object, pose);
+        self.world.set_container_pose(c, pose);
         self.world.containers[c].state = ContainerState::Released;
         true
     }

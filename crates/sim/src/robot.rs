@@ -434,10 +434,7 @@ impl SimRobot {
             self.drop_container(world, h.container);
             return;
         }
-        world.scene.set_pose(
-            world.containers[h.container].object,
-            t_world_hand * h.t_hand_container,
-        );
+        world.set_container_pose(h.container, t_world_hand * h.t_hand_container);
     }
 
     fn collision(&self, world: &World, t_world_base: &Pose) -> Option<String> {
@@ -587,7 +584,7 @@ impl SimRobot {
             Translation3::new(centre.x, centre.y, support + s.z / 2.0),
             UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
         );
-        world.scene.set_pose(world.containers[c].object, pose);
+        world.set_container_pose(c, pose);
         world.containers[c].state = ContainerState::Released;
     }
 

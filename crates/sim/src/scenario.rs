@@ -235,6 +235,9 @@ pub struct PersonSpec {
     /// Time the person leaves the warehouse, seconds (never when absent).
     #[serde(default)]
     pub end_s: Option<f64>,
+    /// Crouching (1.2 m tall, e.g. at a low shelf) rather than standing.
+    #[serde(default)]
+    pub crouching: bool,
 }
 
 fn default_speed() -> f64 {
@@ -340,9 +343,12 @@ pub struct HardWorld {
     /// skylight (1.8).
     pub lighting_gain: [f64; 2],
     /// Share of markers crossed by a cast shadow edge (a post, a person or
-    /// the arm between the lamp and the marker).
+    /// the arm between the lamp and the marker). Indoors the ambient and
+    /// fill light keep the shadowed side at 40–75 % of the lit side.
     pub shadow_share: f64,
-    /// Marker ink wear range: worn labels lose up to half their contrast.
+    /// Marker ink wear range: worn labels lose up to half their contrast
+    /// (wear 0.3 lightens black to albedo 0.28 against white 0.85: a
+    /// Michelson contrast of 0.5 instead of 0.9).
     pub marker_wear: [f64; 2],
     /// Share of markers partly covered (a piece of tape or a price label
     /// over one corner region, up to 15 % of the square).
@@ -372,7 +378,7 @@ impl Default for HardWorld {
             self_occlusion: true,
             lighting_gain: [0.3, 1.8],
             shadow_share: 0.4,
-            marker_wear: [0.0, 0.5],
+            marker_wear: [0.0, 0.3],
             marker_cover_share: 0.1,
             marker_tilt_deg: 12.0,
             people_near_racks: true,

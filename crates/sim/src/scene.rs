@@ -20,7 +20,7 @@ pub enum ObjectKind {
     ShelfFront,
     /// A container standing on a shelf.
     Container,
-    /// A thin strap or cable hanging in front of things.
+    /// A thin strap, cable or label on or in front of things.
     Strap,
     /// Rack uprights, back panels, walls and other static structure.
     Structure,
@@ -73,6 +73,8 @@ pub enum Texture {
         side: f64,
         /// Ink wear in [0, 1): fraction by which black cells are lightened.
         wear: f64,
+        /// A cast shadow's edge across the plate, if any.
+        shadow: Option<ShadowEdge>,
     },
     /// Fine random albedo variation (concrete floor, cardboard).
     Speckle {
@@ -81,6 +83,44 @@ pub enum Texture {
         /// Relative albedo variation.
         amplitude: f64,
     },
+}
+
+/// The edge of a cast shadow across a flat face: the side where
+/// `x·cos(angle) + y·sin(angle) > offset` (face coordinates, metres)
+/// receives only `light` of the lamp's light.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShadowEdge {
+    /// Direction of the edge's normal in the face, radians.
+    pub angle: f64,
+    /// Distance of the edge from the face centre along that normal, metres.
+    pub offset: f64,
+    /// Share of the light that reaches the shadowed side, (0, 1].
+    pub light: f64,
+}
+
+impl ShadowEdge {
+    /// The light factor at face point (x, y), and whether it is in the shadow.
+    #[inline]
+    fn at(&self, x: f64, y: f64) -> (f64, bool) {
+        let (s, c) = self.angle.sin_cos();
+        if x * c + y * s > self.offset {
+            (self.light, true)
+        } else {
+            (1.0, false)
+        }
+    }
+}
+
+/// How a surface looks to a time-of-flight camera beyond its albedo.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TofSurface {
+    /// Glossy: the largest multipath bias (range read long) at the face's
+    /// concave corners (bottom and side edges), metres; 0 for matte. A
+    /// glossy face also saturates (drops out) near normal incidence.
+    pub multipath_bias: f64,
+    /// Transparent wrap over the surface: depth through it is noisy and
+    /// biased towards the camera.
+    pub wrap: bool,
 }
 
 /// A solid in the world.
@@ -96,6 +136,8 @@ pub struct Object {
     pub albedo: f64,
     /// Surface pattern.
     pub texture: Texture,
+    /// Time-of-flight behaviour beyond the albedo (matte by default).
+    pub tof: TofSurface,
 }
 
 impl Object {
@@ -110,6 +152,7 @@ impl Object {
             kind,
             albedo: 0.6,
             texture: Texture::Plain,
+            tof: TofSurface::default(),
         }
     }
 
@@ -124,6 +167,7 @@ impl Object {
             kind,
             albedo: 0.5,
             texture: Texture::Plain,
+            tof: TofSurface::default(),
         }
     }
 
@@ -135,12 +179,19 @@ impl Object {
             kind,
             albedo: 0.5,
             texture: Texture::Plain,
+            tof: TofSurface::default(),
         }
     }
 
     /// Sets the albedo (builder style).
     pub fn with_albedo(mut self, albedo: f64) -> Self {
         self.albedo = albedo;
+        self
+    }
+
+    /// Sets the time-of-flight behaviour (builder style).
+    pub fn with_tof(mut self, tof: TofSurface) -> Self {
+        self.tof = tof;
         self
     }
 
@@ -212,21 +263,31 @@ impl Object {
                     0,
                 )
             }
-            Texture::Marker { grid, side, wear } => {
+            Texture::Marker {
+                grid,
+                side,
+                wear,
+                shadow,
+            } => {
                 if n_local.z < 0.5 {
                     return (self.albedo, 0);
                 }
+                // A shadow scales the light the face returns, which for a
+                // greyscale render is the same as scaling its albedo; its
+                // edge is a texture edge (a key bit) for anti-aliasing.
+                let (light, shaded) = shadow.map_or((1.0, false), |s| s.at(p_local.x, p_local.y));
+                let key_bit = if shaded { 1 << 31 } else { 0 };
                 let cells = grid.len();
                 let cell = side / cells as f64;
                 let c = fast_floor((p_local.x + side / 2.0) / cell);
                 let r = fast_floor((side / 2.0 - p_local.y) / cell);
                 if c < 0.0 || r < 0.0 || c >= cells as f64 || r >= cells as f64 {
-                    return (0.85, 1); // white quiet zone
+                    return (0.85 * light, 1 | key_bit); // white quiet zone
                 }
                 let (r, c) = (r as usize, c as usize);
                 let black = 0.04 + 0.8 * wear;
                 let a = if grid[r][c] { 0.85 } else { black };
-                (a, 2 + (r * cells + c) as u32)
+                (a * light, (2 + (r * cells + c) as u32) | key_bit)
             }
         }
     }
@@ -669,10 +730,35 @@ mod tests {
             grid,
             side: 0.06,
             wear: 0.0,
+            shadow: None,
         });
         let up = Vec3::z();
         assert!(plate.albedo_at(&Vec3::new(0.0, 0.0, 0.001), &up).0 > 0.8); // white centre cell
         assert!(plate.albedo_at(&Vec3::new(0.025, 0.0, 0.001), &up).0 < 0.1); // black border
         assert!(plate.albedo_at(&Vec3::new(0.045, 0.0, 0.001), &up).0 > 0.8); // quiet zone
+                                                                              // A shadow edge along x = 0.01: the right side gets 40 % of the light.
+        let Texture::Marker { grid, .. } = plate.texture.clone() else {
+            unreachable!()
+        };
+        let shaded = plate.clone().with_texture(Texture::Marker {
+            grid,
+            side: 0.06,
+            wear: 0.0,
+            shadow: Some(ShadowEdge {
+                angle: 0.0,
+                offset: 0.01,
+                light: 0.4,
+            }),
+        });
+        let lit = Vec3::new(0.0, 0.0, 0.001);
+        let dark = Vec3::new(0.045, 0.0, 0.001);
+        assert_eq!(shaded.albedo_at(&lit, &up), plate.albedo_at(&lit, &up));
+        let (a, key) = shaded.albedo_at(&dark, &up);
+        assert!((a - 0.4 * plate.albedo_at(&dark, &up).0).abs() < 1e-12);
+        assert_ne!(
+            key,
+            plate.albedo_at(&dark, &up).1,
+            "the shadow edge is a texture edge"
+        );
     }
 }

@@ -5,6 +5,7 @@
 //! ground truth for all of it.
 
 use crate::grey::Lighting;
+use crate::hard::{HardDraws, MarkerLook};
 use crate::scenario::Scenario;
 use crate::scene::{Object, ObjectKind, Scene, Texture};
 use kitpick_geometry::{layout, pose_from_axes, Pose, Vec3};
@@ -128,6 +129,9 @@ pub struct Container {
     pub home: (usize, usize, usize),
     /// Where it is.
     pub state: ContainerState,
+    /// Labels and straps stuck on it: scene index and pose in the container
+    /// frame (they move with it).
+    pub attachments: Vec<(usize, Pose)>,
 }
 
 /// A trolley slot.
@@ -219,24 +223,36 @@ impl Person {
 
 /// Adds a person's body parts (legs, arms, torso, head) as dynamic objects;
 /// returns them with their offsets in the person frame (x forward, z up).
-fn person_parts(scene: &mut Scene, cloth: f64, trousers: f64) -> Vec<(usize, Pose)> {
+/// A crouching person is 1.2 m tall instead of 1.75 m, knees forward.
+fn person_parts(
+    scene: &mut Scene,
+    cloth: f64,
+    trousers: f64,
+    crouching: bool,
+) -> Vec<(usize, Pose)> {
     let mut parts = Vec::new();
     let mut part = |scene: &mut Scene, o: Object, offset: Pose| {
         let i = scene.add_dynamic(o);
         parts.push((i, offset));
     };
+    // Leg length, knee reach forward, torso centre height, head height.
+    let (leg, knee, torso, head) = if crouching {
+        (0.5, 0.12, 0.75, 1.1)
+    } else {
+        (0.85, 0.0, 1.15, 1.6)
+    };
     for side in [-1.0, 1.0] {
         part(
             scene,
-            Object::upright_cylinder(Vec3::zeros(), 0.075, 0.85, ObjectKind::Person)
+            Object::upright_cylinder(Vec3::zeros(), 0.075, leg, ObjectKind::Person)
                 .with_albedo(trousers),
-            Pose::translation(0.0, side * 0.1, 0.425),
+            Pose::translation(knee, side * 0.1, leg / 2.0),
         );
         part(
             scene,
             Object::upright_cylinder(Vec3::zeros(), 0.045, 0.6, ObjectKind::Person)
                 .with_albedo(cloth),
-            Pose::translation(0.0, side * 0.23, 1.15),
+            Pose::translation(knee, side * 0.23, torso),
         );
     }
     part(
@@ -248,12 +264,12 @@ fn person_parts(scene: &mut Scene, cloth: f64, trousers: f64) -> Vec<(usize, Pos
             ObjectKind::Person,
         )
         .with_albedo(cloth),
-        Pose::translation(0.0, 0.0, 1.15),
+        Pose::translation(0.0, 0.0, torso),
     );
     part(
         scene,
         Object::sphere(Vec3::zeros(), 0.11, ObjectKind::Person).with_albedo(0.55),
-        Pose::translation(0.0, 0.0, 1.6),
+        Pose::translation(0.0, 0.0, head),
     );
     parts
 }
@@ -310,6 +326,19 @@ impl World {
         let dictionary = Dictionary::by_name(scenario.dictionary.get_ref())
             .expect("scenario validated: dictionary exists");
         let rz = &scenario.randomize;
+        // The hard tier draws from a stream of its own (nominal draws unchanged).
+        let mut hard =
+            (rz.tier == crate::scenario::Tier::Hard).then(|| HardDraws::new(&rz.hard, seed));
+        // A marker's look: the nominal wear, or the hard tier's draws.
+        let look = |hard: &mut Option<HardDraws>, wear: f64, side: f64, on_front: bool| match hard {
+            Some(h) => h.marker(side, on_front),
+            None => MarkerLook {
+                wear,
+                shadow: None,
+                tilt: (0.0, 0.0),
+                cover: None,
+            },
+        };
         let mut scene = Scene::default();
         let mut markers = Vec::new();
         let mut footprints = Vec::new();
@@ -386,12 +415,24 @@ impl World {
                               side: f64,
                               t_world_marker: Pose,
                               role: MarkerRole,
-                              wear: f64| {
+                              look: MarkerLook| {
             let grid = dictionary
                 .marker_grid(id as usize)
                 .expect("scenario validated: ID in dictionary");
             let cell = side / grid.len() as f64;
             let half = side / 2.0 + cell; // one cell of white quiet zone
+            let t_world_marker = crate::hard::tilted(&t_world_marker, look.tilt, half);
+            if let Some(([cx, cy], a, albedo)) = look.cover {
+                let mut cover = Object::cuboid(
+                    Vec3::zeros(),
+                    0.0,
+                    Vec3::new(a, a, 0.0005),
+                    ObjectKind::Strap,
+                )
+                .with_albedo(albedo);
+                cover.t_world_object = t_world_marker * Pose::translation(cx, cy, 0.0008);
+                scene.add(cover);
+            }
             let plate = Object {
                 shape: crate::scene::Shape::Cuboid {
                     half: Vec3::new(half, half, PLATE / 2.0),
@@ -402,8 +443,10 @@ impl World {
                 texture: Texture::Marker {
                     grid: Arc::new(grid),
                     side,
-                    wear,
+                    wear: look.wear,
+                    shadow: look.shadow,
                 },
+                tof: Default::default(),
             };
             let object = scene.add(plate);
             markers.push(MarkerTruth {
@@ -484,13 +527,14 @@ impl World {
                 0.6,
             );
             let wear = uni(rz.marker_wear[0], rz.marker_wear[1]);
+            let rack_look = look(&mut hard, wear, r.marker_size, false);
             let rack_marker = add_marker(
                 &mut scene,
                 r.marker_id,
                 r.marker_size,
                 front_marker_pose(&t_wr, 0.0, -STRIP_THICK - PLATE, (0.05 + kick_top) / 2.0),
                 MarkerRole::Rack { rack: ri },
-                wear,
+                rack_look,
             );
             footprints.push(Footprint {
                 center: {
@@ -510,6 +554,7 @@ impl World {
                     let id =
                         r.first_location_marker_id + ((row - 1) * r.columns + column - 1) as u32;
                     let wear = uni(rz.marker_wear[0], rz.marker_wear[1]);
+                    let location_look = look(&mut hard, wear, r.location_marker_size, true);
                     let m = add_marker(
                         &mut scene,
                         id,
@@ -525,7 +570,7 @@ impl World {
                             row,
                             column,
                         },
-                        wear,
+                        location_look,
                     );
                     locations.push(Location {
                         row,
@@ -542,10 +587,20 @@ impl World {
                 let hb = r.board_heights[c.row - 1];
                 let x = layout::location_x(r.columns, r.location_width, c.column);
                 let slack = ((r.location_width - w) / 2.0 - 0.01).max(0.0);
-                let dx = uni(-rz.container_offset, rz.container_offset).clamp(-slack, slack);
-                let cyaw = uni(-rz.container_yaw_deg, rz.container_yaw_deg).to_radians();
-                let y_front = (0.04 + uni(-rz.container_depth_offset, rz.container_depth_offset))
-                    .clamp(0.012, (r.depth - d - 0.01).max(0.012));
+                let mut dx = uni(-rz.container_offset, rz.container_offset).clamp(-slack, slack);
+                let mut cyaw = uni(-rz.container_yaw_deg, rz.container_yaw_deg).to_radians();
+                let mut y_front = (0.04
+                    + uni(-rz.container_depth_offset, rz.container_depth_offset))
+                .clamp(0.012, (r.depth - d - 0.01).max(0.012));
+                let mut albedo = uni(0.35, 0.85);
+                let mut tof = Default::default();
+                let mut stuck = Vec::new();
+                if let Some(hd) = hard.as_mut() {
+                    let p = hd.placement(r.location_width, w, d, r.depth);
+                    (dx, cyaw, y_front) = (p.dx, p.yaw, p.y_front);
+                    (albedo, tof) = hd.container_surface(albedo);
+                    stuck = hd.attachments(Vec3::new(w, d, h));
+                }
                 let front = Vec3::new(x + dx, y_front, hb);
                 let centre_local = front
                     + UnitQuaternion::from_axis_angle(&Vec3::z_axis(), cyaw)
@@ -557,18 +612,29 @@ impl World {
                     Vec3::new(w, d, h),
                     ObjectKind::Container,
                 )
-                .with_albedo(uni(0.35, 0.85))
+                .with_albedo(albedo)
+                .with_tof(tof)
                 .with_texture(Texture::Speckle {
                     scale: 0.03,
                     amplitude: 0.08,
                 });
+                let t_world_container = obj.t_world_object;
                 let object = scene.add(obj);
+                let attachments = stuck
+                    .into_iter()
+                    .map(|mut o| {
+                        let t_container_part = o.t_world_object;
+                        o.t_world_object = t_world_container * t_container_part;
+                        (scene.add(o), t_container_part)
+                    })
+                    .collect();
                 containers.push(Container {
                     label: c.label.clone(),
                     size: Vec3::new(w, d, h),
                     object,
                     home: (ri, c.row, c.column),
                     state: ContainerState::OnShelf,
+                    attachments,
                 });
             }
             racks.push(Rack {
@@ -635,7 +701,10 @@ impl World {
             t.marker_size,
             front_marker_pose(&t_wt, 0.0, -PLATE, (panel_bottom + panel_top) / 2.0),
             MarkerRole::Trolley,
-            uni(rz.marker_wear[0], rz.marker_wear[1]),
+            {
+                let wear = uni(rz.marker_wear[0], rz.marker_wear[1]);
+                look(&mut hard, wear, t.marker_size, false)
+            },
         );
         let mut slots = Vec::new();
         for row in 1..=t.rows {
@@ -690,7 +759,7 @@ impl World {
             let p = p.get_ref();
             let cloth = uni(0.15, 0.6);
             let trousers = uni(0.1, 0.4);
-            let parts = person_parts(&mut scene, cloth, trousers);
+            let parts = person_parts(&mut scene, cloth, trousers, p.crouching);
             people.push(Person {
                 path: p.path.clone(),
                 speed: p.speed,
@@ -700,8 +769,12 @@ impl World {
             });
         }
 
+        let mut gain = uni(rz.lighting_gain[0], rz.lighting_gain[1]);
+        if let Some(h) = hard.as_mut() {
+            gain = h.lighting_gain();
+        }
         let lighting = Lighting {
-            gain: uni(rz.lighting_gain[0], rz.lighting_gain[1]),
+            gain,
             pattern_offset: Vec3::new(uni(0.0, 100.0), uni(0.0, 100.0), uni(0.0, 100.0)),
             ..Lighting::default()
         };
@@ -727,7 +800,7 @@ impl World {
     /// Adds a person who stands at (x, y) facing `heading` from `from` to `to`
     /// seconds (fault tests: someone in the robot's way).
     pub fn add_standing_person(&mut self, x: f64, y: f64, from: f64, to: f64) {
-        let parts = person_parts(&mut self.scene, 0.3, 0.2);
+        let parts = person_parts(&mut self.scene, 0.3, 0.2, false);
         self.people.push(Person {
             path: vec![[x, y], [x + 1e-3, y]],
             speed: 1e-6,
@@ -736,6 +809,15 @@ impl World {
             parts,
         });
         self.set_time(self.time);
+    }
+
+    /// Moves container `c` (and what is stuck on it) to `t_world_container`.
+    pub fn set_container_pose(&mut self, c: usize, t_world_container: Pose) {
+        let container = &self.containers[c];
+        self.scene.set_pose(container.object, t_world_container);
+        for &(i, t_container_part) in &container.attachments {
+            self.scene.set_pose(i, t_world_container * t_container_part);
+        }
     }
 
     /// The hard tier's settings when this world is of the hard tier.
@@ -822,6 +904,143 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn hard_scenario(h: crate::scenario::HardWorld) -> Scenario {
+        let mut s = Scenario::default_scenario();
+        s.randomize.tier = crate::scenario::Tier::Hard;
+        s.randomize.hard = h;
+        // Wide containers, so neighbours come close.
+        for c in s.racks[0].get_mut().containers.iter_mut() {
+            c.get_mut().size[0] = 0.34;
+        }
+        s
+    }
+
+    #[test]
+    fn hard_containers_come_within_the_gap_but_never_overlap() {
+        let h = crate::scenario::HardWorld::default();
+        let mut closest = f64::INFINITY;
+        for seed in 0..40 {
+            let w = World::new(&hard_scenario(h.clone()), seed);
+            let t_rack_world = w.racks[0].t_world_rack.inverse();
+            // Extent along the rack's x of each container's footprint, per row.
+            let mut rows: std::collections::BTreeMap<usize, Vec<(f64, f64)>> = Default::default();
+            for (i, c) in w.containers.iter().enumerate() {
+                let t = t_rack_world * w.t_world_container(i);
+                let xs: Vec<f64> = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
+                    .iter()
+                    .map(|(sx, sy)| {
+                        (t * nalgebra::Point3::new(sx * c.size.x / 2.0, sy * c.size.y / 2.0, 0.0)).x
+                    })
+                    .collect();
+                let lo = xs.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                rows.entry(c.home.1).or_default().push((lo, hi));
+            }
+            for mut row in rows.into_values() {
+                row.sort_by(|a, b| a.0.total_cmp(&b.0));
+                for p in row.windows(2) {
+                    let gap = p[1].0 - p[0].1;
+                    assert!(
+                        gap >= h.min_gap - 1e-9,
+                        "seed {seed}: gap {:.1} mm",
+                        gap * 1e3
+                    );
+                    closest = closest.min(gap);
+                }
+            }
+        }
+        assert!(
+            closest < 0.015,
+            "the closest pair is {:.1} mm apart",
+            closest * 1e3
+        );
+    }
+
+    #[test]
+    fn hard_worlds_have_their_effects_and_each_switches_off() {
+        let (mut stuck, mut special, mut shadows) = (0, 0, 0);
+        for seed in 0..10 {
+            let w = World::new(&hard_scenario(Default::default()), seed);
+            stuck += w
+                .containers
+                .iter()
+                .map(|c| c.attachments.len())
+                .sum::<usize>();
+            special += w
+                .scene
+                .objects
+                .iter()
+                .filter(|o| o.tof != Default::default())
+                .count();
+            shadows += w
+                .scene
+                .objects
+                .iter()
+                .filter(|o| {
+                    matches!(
+                        o.texture,
+                        Texture::Marker {
+                            shadow: Some(_),
+                            ..
+                        }
+                    )
+                })
+                .count();
+        }
+        assert!(
+            stuck > 0 && special > 0 && shadows > 0,
+            "{stuck} {special} {shadows}"
+        );
+        let off = crate::scenario::HardWorld {
+            dark_share: 0.0,
+            glossy_share: 0.0,
+            wrap_share: 0.0,
+            label_share: 0.0,
+            strap_share: 0.0,
+            shadow_share: 0.0,
+            marker_cover_share: 0.0,
+            ..Default::default()
+        };
+        let nominal = World::new(&Scenario::default_scenario(), 3);
+        for w in [World::new(&hard_scenario(off), 3), nominal.clone()] {
+            assert!(w.containers.iter().all(|c| c.attachments.is_empty()));
+            assert!(w.scene.objects.iter().all(|o| o.tof == Default::default()
+                && !matches!(
+                    o.texture,
+                    Texture::Marker {
+                        shadow: Some(_),
+                        ..
+                    }
+                )));
+            // No covers either: only the nominal objects.
+            assert_eq!(w.scene.objects.len(), nominal.scene.objects.len());
+        }
+        assert!(nominal.hard().is_none());
+    }
+
+    #[test]
+    fn what_is_stuck_on_a_container_moves_with_it() {
+        let h = crate::scenario::HardWorld {
+            label_share: 1.0,
+            strap_share: 1.0,
+            ..Default::default()
+        };
+        let mut w = World::new(&hard_scenario(h), 2);
+        let c = 0;
+        assert_eq!(w.containers[c].attachments.len(), 3);
+        let before: Vec<Pose> = w.containers[c]
+            .attachments
+            .iter()
+            .map(|(i, _)| w.t_world_container(c).inverse() * w.scene.objects[*i].t_world_object)
+            .collect();
+        let moved = Pose::translation(1.0, -0.5, 0.9) * w.t_world_container(c);
+        w.set_container_pose(c, moved);
+        for ((i, _), b) in w.containers[c].attachments.iter().zip(before) {
+            let rel = moved.inverse() * w.scene.objects[*i].t_world_object;
+            assert!((rel.translation.vector - b.translation.vector).norm() < 1e-12);
+        }
+    }
 
     #[test]
     fn default_world_has_the_study_setup() {
