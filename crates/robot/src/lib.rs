@@ -157,9 +157,15 @@ pub struct RobotState {
     pub arm_moving: bool,
     /// Gripper feedback.
     pub gripper: GripperState,
-    /// Set when the base stopped against an obstacle.
+    /// Set when the base stopped against an obstacle, or, starting with
+    /// [`ARM_COLLISION_FAULT`], when the arm (its gripper or the load it
+    /// holds) stopped against something.
     pub fault: Option<String>,
 }
+
+/// How [`RobotState::fault`] starts when the arm, not the base, ran into
+/// something; the rest says what hit what ("gripper hit container C-1002").
+pub const ARM_COLLISION_FAULT: &str = "arm collision: ";
 
 /// Why a robot call failed.
 #[derive(Debug, Clone, PartialEq)]

@@ -9,6 +9,7 @@ use crate::world::{ContainerState, World};
 use kitpick_geometry::{Pose, Vec3};
 use kitpick_robot::{
     CameraId, Capture, DepthFrame, Frame, GreyFrame, GripperState, Robot, RobotError, RobotState,
+    ARM_COLLISION_FAULT,
 };
 
 /// Simulation step inside `wait`, seconds.
@@ -93,8 +94,11 @@ fn mount_names(c: CameraId) -> (&'static str, &'static str) {
 impl SimDriver {
     /// The robot at the scenario's start pose in `world`; `seed` fixes its odometry noise.
     pub fn new(world: World, seed: u64) -> Self {
+        let mut world = world;
         let s = world.scenario.robot.start;
-        let robot = SimRobot::new(s[0], s[1], s[2].to_radians(), seed);
+        let mut robot = SimRobot::new(s[0], s[1], s[2].to_radians(), seed);
+        // The gripper in the scene before the first frame (hard tier only).
+        robot.sync_gripper(&mut world);
         let robot_id = world.scenario.robot.id.clone();
         Self {
             world,
@@ -388,7 +392,12 @@ impl Robot for SimDriver {
             velocity: self.robot.velocity(),
             arm_moving: self.arm_moving(),
             gripper: self.gripper(),
-            fault: self.robot.collided.clone(),
+            fault: self.robot.collided.clone().or_else(|| {
+                self.robot
+                    .arm_collided
+                    .as_ref()
+                    .map(|what| format!("{ARM_COLLISION_FAULT}{what}"))
+            }),
         }
     }
 

@@ -7,6 +7,7 @@
 //!   their markers, containers, the trolley, footprints, people walking);
 //! - `robot`: the Spot-like robot (base with odometry noise, arm with its
 //!   reach envelope, gripper with slips, the body and hand cameras);
+//! - `arm`: the gripper as oriented boxes and the hard tier's arm collisions;
 //! - `driver`: [`SimDriver`], the world and robot behind kitpick's robot
 //!   interface, with fault injection for tests;
 //! - rendering: `scene` and `bvh` (oriented boxes, cylinders, textures, a
@@ -21,6 +22,7 @@
 //! seen from the front, y into it. A shelf scene's frame `W`: x along the
 //! shelf, y into it, z up, the board top at z = 0 and its front edge at y = 0.
 
+pub mod arm;
 mod bvh;
 mod camera;
 mod caster;

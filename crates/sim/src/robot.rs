@@ -8,8 +8,10 @@
 //! z up; hand `H` at the tool centre point between the jaw tips, x out of
 //! the gripper, y left, z up (Spot's conventions).
 
+use crate::arm::{self, GripperPart};
 use crate::camera::{DepthCamera, DepthFrame};
 use crate::grey::{GreyCamera, GreyFrame, GreyLook};
+use crate::scene::{Object, ObjectKind, Shape};
 use crate::stereo::{StereoCamera, StereoNoise};
 use crate::world::{ContainerState, World};
 use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Pose, Vec3};
@@ -268,6 +270,14 @@ pub struct SimRobot {
     held: Option<Held>,
     /// Set when the base ran into something (it stops there).
     pub collided: Option<String>,
+    /// Set when the gripper or the held container ran into something (hard
+    /// tier with `arm_collisions`): the hand stops at its last pose clear of
+    /// it; cleared by the next hand command. A real arm would push on; here
+    /// the contact only stops the motion.
+    pub arm_collided: Option<String>,
+    /// Scene indices of the gripper's parts in the order of
+    /// [`GripperPart::ALL`] (hard tier with `self_occlusion`; empty otherwise).
+    pub gripper_objects: Vec<usize>,
     /// Makes the next grasp slip (fault injection).
     pub inject_slip: bool,
     rng: ChaCha8Rng,
@@ -298,6 +308,8 @@ impl SimRobot {
             force: 0.0,
             held: None,
             collided: None,
+            arm_collided: None,
+            gripper_objects: Vec::new(),
             inject_slip: false,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0F_00D0),
             frame_counter: 0,
@@ -332,10 +344,13 @@ impl SimRobot {
         self.hand_target = None;
     }
 
-    /// Commands the hand to move linearly to `t_base_hand`; refused outside the reach envelope.
+    /// Commands the hand to move linearly to `t_base_hand`; refused outside
+    /// the reach envelope. An accepted command clears an arm collision (the
+    /// caller moves on from where the hand stopped).
     pub fn command_hand(&mut self, t_base_hand: Pose) -> Result<(), ArmError> {
         self.check_reach(&t_base_hand)?;
         self.hand_target = Some(t_base_hand);
+        self.arm_collided = None;
         Ok(())
     }
 
@@ -404,6 +419,7 @@ impl SimRobot {
         }
         // Arm: straight-line motion towards the target at the hand speed.
         if let Some(target) = self.hand_target {
+            let before = self.t_base_hand;
             let p = self.t_base_hand.translation.vector;
             let q = target.translation.vector;
             let dist = (q - p).norm();
@@ -420,9 +436,65 @@ impl SimRobot {
                 let rot = self.t_base_hand.rotation.slerp(&target.rotation, f);
                 self.t_base_hand = Pose::from_parts(Translation3::from(p + (q - p) * f), rot);
             }
+            if let Some(what) = self.arm_collision(world, &before) {
+                // Stopped at the last pose clear of it.
+                self.t_base_hand = before;
+                self.hand_target = None;
+                self.arm_collided = Some(what);
+            }
         }
         world.set_time(world.time + dt);
         self.carry(world);
+        self.sync_gripper(world);
+    }
+
+    /// Whether the hard tier checks the arm for collisions in `world`.
+    fn arm_collisions_on(world: &World) -> bool {
+        world.hard().is_some_and(|h| h.arm_collisions)
+    }
+
+    /// A new contact of the gripper or the held container after the hand
+    /// moved from `before` (base frame) to its current pose, in words.
+    /// Contacts already present at `before` do not count, so the hand can
+    /// always back out of a touch it started in.
+    fn arm_collision(&self, world: &World, before: &Pose) -> Option<String> {
+        if !Self::arm_collisions_on(world) {
+            return None;
+        }
+        let held = self.held.map(|h| (h.container, h.t_hand_container));
+        let t_world_hand = self.t_world_hand();
+        let now = arm::contacts(world, &t_world_hand, self.opening, held);
+        if now.is_empty() {
+            return None;
+        }
+        let was = arm::contacts(world, &(self.t_world_base * before), self.opening, held);
+        now.iter()
+            .find(|c| !was.contains(c))
+            .map(|c| arm::describe_contact(world, c, &t_world_hand, self.held.map(|h| h.container)))
+    }
+
+    /// Puts the gripper's parts where the hand is (hard tier with
+    /// `self_occlusion`: the cameras see them); adds them to the scene, as
+    /// dynamic objects, on the first call. Nothing in other worlds, so their
+    /// object indices (ground-truth labels) stay as they are.
+    pub fn sync_gripper(&mut self, world: &mut World) {
+        if !world.hard().is_some_and(|h| h.self_occlusion) {
+            return;
+        }
+        if self.gripper_objects.is_empty() {
+            for _ in GripperPart::ALL {
+                // Spot's gripper is dark grey: about a third of the light back.
+                let o = Object::cuboid(Vec3::zeros(), 0.0, Vec3::repeat(0.01), ObjectKind::Robot)
+                    .with_albedo(0.3);
+                self.gripper_objects.push(world.scene.add_dynamic(o));
+            }
+        }
+        let t_world_hand = self.t_world_hand();
+        for (part, &i) in GripperPart::ALL.iter().zip(&self.gripper_objects) {
+            let (t_hand_part, half) = arm::t_hand_part(*part, self.opening);
+            world.scene.objects[i].shape = Shape::Cuboid { half };
+            world.scene.set_pose(i, t_world_hand * t_hand_part);
+        }
     }
 
     fn carry(&mut self, world: &mut World) {
@@ -512,6 +584,7 @@ impl SimRobot {
                 });
                 world.containers[i].state = ContainerState::Held;
                 self.opening = 0.004;
+                self.sync_gripper(world);
                 // A grip on the jaw tips builds only part of the force.
                 self.force = if slipping {
                     force * self.rng.gen_range(0.3..0.6)
@@ -527,6 +600,7 @@ impl SimRobot {
             _ => {
                 self.opening = 0.0;
                 self.force = 0.0;
+                self.sync_gripper(world);
                 GripReading {
                     holding: false,
                     force: 0.0,
@@ -557,6 +631,7 @@ impl SimRobot {
         if let Some(h) = self.held.take() {
             self.drop_container(world, h.container);
         }
+        self.sync_gripper(world);
     }
 
     fn drop_container(&self, world: &mut World, c: usize) {
@@ -820,6 +895,309 @@ mod slip_tests {
             "moved {d} m: {:?} -> {:?}",
             before.translation,
             after.translation
+        );
+    }
+}
+
+/// The hard tier's arm: collisions of the gripper and the held container,
+/// and the gripper in the cameras' view.
+#[cfg(test)]
+mod arm_tests {
+    use super::*;
+    use crate::driver::SimDriver;
+    use crate::scenario::{HardWorld, Scenario, Tier};
+    use kitpick_robot::{Robot, ARM_COLLISION_FAULT};
+
+    /// The default warehouse of the hard tier with only the arm's effects chosen here.
+    fn hard_world(seed: u64, arm_collisions: bool, self_occlusion: bool) -> World {
+        let mut s = Scenario::default_scenario();
+        s.randomize.tier = Tier::Hard;
+        s.randomize.hard = HardWorld {
+            arm_collisions,
+            self_occlusion,
+            ..HardWorld::default()
+        };
+        World::new(&s, seed)
+    }
+
+    /// A robot 0.85 m in front of container `c`'s lip, facing the rack
+    /// (room to pull the container out 0.3 m within the reach).
+    fn robot_facing(world: &World, c: usize) -> SimRobot {
+        let g = world.t_world_grasp(c);
+        let front = g.translation.vector - (g.rotation * Vec3::z()) * 0.85;
+        SimRobot::new(front.x, front.y, std::f64::consts::FRAC_PI_2, 1)
+    }
+
+    /// The hand (base frame) at container `c`'s grasp, moved by `off` in the grasp frame.
+    fn at_grasp(robot: &SimRobot, world: &World, c: usize, off: Vec3) -> Pose {
+        let g = world.t_world_grasp(c) * Pose::translation(off.x, off.y, off.z);
+        robot.t_world_base.inverse()
+            * g
+            * pose_from_axes(Vec3::z(), -Vec3::x(), -Vec3::y(), Vec3::zeros())
+    }
+
+    fn settle(robot: &mut SimRobot, world: &mut World) {
+        for _ in 0..2000 {
+            if robot.hand_settled() {
+                break;
+            }
+            robot.step(world, 0.02);
+        }
+    }
+
+    /// Into container `c`'s grasp by its pregrasp, 12 cm back (as the mission does).
+    fn approach(robot: &mut SimRobot, world: &mut World, c: usize) -> Pose {
+        for d in [-0.12, 0.0] {
+            robot
+                .command_hand(at_grasp(robot, world, c, Vec3::new(0.0, 0.0, d)))
+                .unwrap();
+            settle(robot, world);
+            assert_eq!(
+                robot.arm_collided, None,
+                "container {c}, {d} m from the lip"
+            );
+        }
+        at_grasp(robot, world, c, Vec3::zeros())
+    }
+
+    #[test]
+    fn jaws_driven_into_the_neighbour_stop_there_and_report_it() {
+        let world = hard_world(3, true, false);
+        let mut d = SimDriver::new(world, 1);
+        d.robot = robot_facing(&d.world, 1);
+        approach(&mut d.robot, &mut d.world, 1);
+        let neighbour_before = d.world.t_world_container(2);
+        // A grasp of C-1002 misplaced by a location to the right, 10 cm too
+        // deep: in front of C-1003 (column 3) and on into it.
+        let off = |depth: f64| Vec3::new(0.36, 0.0, depth);
+        let front = at_grasp(&d.robot, &d.world, 1, off(-0.12));
+        Robot::command_hand(&mut d, front, 0.02).unwrap();
+        d.wait(3.0);
+        assert_eq!(d.state().fault, None, "in front of the containers");
+        let into = at_grasp(&d.robot, &d.world, 1, off(0.10));
+        Robot::command_hand(&mut d, into, 0.02).unwrap();
+        d.wait(3.0);
+        assert_eq!(
+            d.state().fault.as_deref(),
+            Some(format!("{ARM_COLLISION_FAULT}gripper hit container C-1003").as_str())
+        );
+        assert!(!d.arm_moving(), "the hand stopped");
+        // Short of the target, with the jaw tips at most 2.5 cm (one step
+        // of 0.05 s) plus the allowance past the neighbour's wall.
+        let g3 = d.world.t_world_grasp(2);
+        let tips = (g3.inverse() * d.robot.t_world_hand()).translation.z + arm::JAW_FRONT;
+        assert!(
+            tips < arm::RIM_DEPTH + arm::CONTACT_ALLOWANCE + 0.025,
+            "jaw tips {tips} m past C-1003's front"
+        );
+        assert!((d.robot.t_base_hand.translation.vector - into.translation.vector).norm() > 0.02);
+        // The neighbour is not pushed.
+        assert_eq!(d.world.t_world_container(2), neighbour_before);
+        // The next hand command clears the fault; backing out is free.
+        Robot::command_hand(&mut d, front, 0.02).unwrap();
+        assert_eq!(d.state().fault, None);
+        d.wait(3.0);
+        assert_eq!(d.state().fault, None);
+        assert!((d.robot.t_base_hand.translation.vector - front.translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_lift_into_the_shelf_above_or_a_retract_without_lifting_is_stopped_and_reported() {
+        // Lifted 25 cm (the board above is 17.5 cm over C-1001's top): the
+        // gripper, which rises above the lip, meets the shelf front hanging
+        // below the board above before the container reaches the board.
+        let mut world = hard_world(3, true, false);
+        let mut robot = robot_facing(&world, 0);
+        let grasp = approach(&mut robot, &mut world, 0);
+        assert!(robot.close_gripper(&mut world, 40.0).holding);
+        robot
+            .command_hand(Pose::translation(0.0, 0.0, 0.25) * grasp)
+            .unwrap();
+        settle(&mut robot, &mut world);
+        assert_eq!(
+            robot.arm_collided.as_deref(),
+            Some("gripper hit the shelf front above")
+        );
+        // The body's top (4.5 cm over the lip) or the upper jaw's (1.4 cm)
+        // at the strip's lower edge, 6.5 cm under the board top at 0.80 m.
+        let lifted = (robot.t_base_hand.translation.vector - grasp.translation.vector).z;
+        assert!((0.08..0.13).contains(&lifted), "lifted {lifted} m");
+        assert!(robot.grip().holding);
+
+        // Pulled out lifted only 5 mm: the container's bottom meets the shelf
+        // front's upper edge (1.2 cm over the board).
+        let mut world = hard_world(3, true, false);
+        let mut robot = robot_facing(&world, 0);
+        let grasp = approach(&mut robot, &mut world, 0);
+        assert!(robot.close_gripper(&mut world, 40.0).holding);
+        let lifted = Pose::translation(0.0, 0.0, 0.005) * grasp;
+        robot.command_hand(lifted).unwrap();
+        settle(&mut robot, &mut world);
+        assert_eq!(
+            robot.arm_collided, None,
+            "resting on the board is no collision"
+        );
+        robot
+            .command_hand(lifted * Pose::translation(-0.3, 0.0, 0.0))
+            .unwrap();
+        settle(&mut robot, &mut world);
+        assert_eq!(
+            robot.arm_collided.as_deref(),
+            Some("held container C-1001 hit the shelf front below")
+        );
+        let out = (grasp.inverse() * robot.t_base_hand).translation.x;
+        assert!(out < 0.0 && out > -0.1, "pulled {out} m");
+    }
+
+    #[test]
+    fn every_container_of_the_default_world_is_picked_without_a_collision() {
+        for seed in [1, 3] {
+            for c in 0..6 {
+                let mut world = hard_world(seed, true, true);
+                let mut robot = robot_facing(&world, c);
+                let grasp = approach(&mut robot, &mut world, c);
+                assert!(robot.close_gripper(&mut world, 40.0).holding);
+                // Lift and retract as the mission does.
+                let lifted = Pose::translation(0.0, 0.0, 0.04) * grasp;
+                for p in [lifted, lifted * Pose::translation(-0.3, 0.0, 0.0)] {
+                    robot.command_hand(p).unwrap();
+                    settle(&mut robot, &mut world);
+                    assert_eq!(robot.arm_collided, None, "seed {seed}, container {c}");
+                    let left = robot.t_base_hand.translation.vector - p.translation.vector;
+                    assert!(left.norm() < 1e-9);
+                }
+                assert!(robot.grip().holding);
+            }
+        }
+    }
+
+    #[test]
+    fn a_nominal_world_never_stops_the_arm_and_adds_nothing_to_the_scene() {
+        let mut world = World::new(&Scenario::default_scenario(), 3);
+        let objects = world.scene.objects.len();
+        let mut robot = robot_facing(&world, 1);
+        let grasp = approach(&mut robot, &mut world, 1);
+        // Through the neighbour, and up through the board above: no fault.
+        let through = at_grasp(&robot, &world, 1, Vec3::new(0.36, 0.0, 0.0));
+        robot.command_hand(through).unwrap();
+        settle(&mut robot, &mut world);
+        assert_eq!(robot.arm_collided, None);
+        assert!((robot.t_base_hand.translation.vector - through.translation.vector).norm() < 1e-9);
+        robot.command_hand(grasp).unwrap();
+        settle(&mut robot, &mut world);
+        assert!(robot.close_gripper(&mut world, 40.0).holding);
+        robot
+            .command_hand(Pose::translation(0.0, 0.0, 0.25) * grasp)
+            .unwrap();
+        settle(&mut robot, &mut world);
+        assert_eq!(robot.arm_collided, None);
+        let d = SimDriver::new(world, 1);
+        assert_eq!(d.state().fault, None);
+        assert_eq!(d.world.scene.objects.len(), objects, "no gripper objects");
+        assert!(d.robot.gripper_objects.is_empty());
+    }
+
+    /// Hand pose (base frame) putting the hand camera at `p` (world) looking
+    /// level along `fwd` (world).
+    fn hand_for_camera(robot: &SimRobot, p: Vec3, fwd: Vec3) -> Pose {
+        let cam = robot.camera("hand_depth").unwrap().t_parent_camera;
+        let right = fwd.cross(&Vec3::z()).normalize();
+        let down = fwd.cross(&right);
+        let t_world_camera = pose_from_axes(right, down, fwd, p);
+        robot.t_world_base.inverse() * t_world_camera * cam.inverse()
+    }
+
+    /// Share of the frame's pixels showing the robot, and the lowest image row (fraction of the height) among them.
+    fn robot_pixels(world: &World, labels: &[u16], width: u32) -> (f64, f64) {
+        let mut n = 0usize;
+        let mut top_row = f64::INFINITY;
+        let rows = labels.len() as f64 / width as f64;
+        for (k, &l) in labels.iter().enumerate() {
+            let kind = world.scene.objects.get(l as usize).map(|o| o.kind);
+            if kind == Some(ObjectKind::Robot) {
+                n += 1;
+                top_row = top_row.min((k / width as usize) as f64 / rows);
+            }
+        }
+        (n as f64 / labels.len() as f64, top_row)
+    }
+
+    #[test]
+    fn the_cameras_see_the_gripper_only_where_spots_do() {
+        let world = hard_world(1, false, true);
+        let nominal = World::new(&Scenario::default_scenario(), 1)
+            .scene
+            .objects
+            .len();
+        let mut d = SimDriver::new(world, 1);
+        assert_eq!(
+            d.world.scene.objects.len(),
+            nominal + GripperPart::ALL.len()
+        );
+        let c = 1;
+        d.robot = robot_facing(&d.world, c);
+        d.robot.step(&mut d.world, 0.0);
+        // The localization view: the hand camera 0.3 m in front of the
+        // location marker at the container's mid-height, looking into the rack.
+        let loc = &d.world.racks[0].locations[c];
+        let m = d.world.markers[loc.marker].t_world_marker;
+        let normal = m.rotation * Vec3::z();
+        let p = m.translation.vector + normal * 0.3;
+        let p = Vec3::new(
+            p.x,
+            p.y,
+            loc.board_height + d.world.containers[c].size.z / 2.0 + 0.02,
+        );
+        d.robot.t_base_hand = hand_for_camera(&d.robot, p, -normal);
+        d.robot.step(&mut d.world, 0.0);
+        let f = d.robot.render_depth(&d.world, "hand_depth").unwrap();
+        let w = f.intrinsics.width;
+        let (share, _) = robot_pixels(&d.world, &f.labels, w);
+        assert!(
+            share < 0.02,
+            "open jaws fill {share} of the localization view"
+        );
+        let containers = f
+            .labels
+            .iter()
+            .filter(|&&l| {
+                d.world
+                    .scene
+                    .objects
+                    .get(l as usize)
+                    .is_some_and(|o| o.kind == ObjectKind::Container)
+            })
+            .count();
+        assert!(
+            containers as f64 > 0.2 * f.labels.len() as f64,
+            "the container is in view"
+        );
+
+        // Closed (on a lip), the upper jaw's tip shows at the bottom edge.
+        d.robot.opening = 0.004;
+        d.robot.step(&mut d.world, 0.0);
+        let f = d.robot.render_depth(&d.world, "hand_depth").unwrap();
+        let (share, top) = robot_pixels(&d.world, &f.labels, w);
+        assert!(share > 0.001 && share < 0.05, "closed jaws fill {share}");
+        assert!(top > 0.8, "jaw tip from {top} of the height down");
+
+        // The body cameras see the gripper low out in front, not stowed.
+        let grey_share = |d: &mut SimDriver| {
+            let mut s = 0.0;
+            for name in ["frontleft_grey", "frontright_grey"] {
+                let g = d.robot.render_grey(&d.world, name).unwrap();
+                s += robot_pixels(&d.world, &g.labels, g.image.width()).0;
+            }
+            s
+        };
+        d.robot.t_base_hand = stow_pose();
+        d.robot.step(&mut d.world, 0.0);
+        assert_eq!(grey_share(&mut d), 0.0);
+        d.robot.t_base_hand = Pose::translation(0.75, 0.0, 0.35);
+        d.robot.step(&mut d.world, 0.0);
+        assert!(
+            grey_share(&mut d) > 0.002,
+            "the gripper in front of the body"
         );
     }
 }

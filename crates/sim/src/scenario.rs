@@ -331,10 +331,12 @@ pub struct HardWorld {
     /// through it is noisy (σ 4 mm) and biased towards the camera (3 mm).
     pub wrap_share: f64,
     /// The arm's gripper and a held container collide with shelves and
-    /// neighbours (approach, grasp, lift and retract are checked).
+    /// neighbours (approach, grasp, lift and retract are checked): the hand
+    /// stops and the robot reports an arm fault (see `crate::arm`).
     pub arm_collisions: bool,
-    /// The gripper's jaws are in the hand camera's view, and the arm in the
-    /// body cameras' when it reaches out.
+    /// The gripper (jaws and housing, not the arm's links) is in the scene:
+    /// the hand camera sees the closed jaws' tips at the bottom of its image,
+    /// the body cameras the gripper when it reaches out low in front.
     pub self_occlusion: bool,
     /// Lighting gain range: from dim aisles (0.3) to harsh light under a
     /// skylight (1.8).

@@ -34,6 +34,8 @@ pub enum ObjectKind {
     Obstacle,
     /// A person.
     Person,
+    /// The robot's own body (the gripper in its cameras' view, hard tier).
+    Robot,
 }
 
 /// A solid's shape in its own frame (centred on the frame origin).
