@@ -55,7 +55,7 @@ use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pos
 use kitpick_journal::{EvidenceRef, Journal, JournalError, NewRecord};
 use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector};
 use kitpick_perception::{locate, LocateConfig};
-use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot};
+use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot, ARM_COLLISION_FAULT};
 use kitpick_safety::{SafetyMonitor, SceneContext};
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};

@@ -127,7 +127,12 @@ impl Mission<'_> {
             );
         }
         if let Some(f) = self.robot.state().fault {
-            return fail(Step::Drive, Reason::Collision, f);
+            // The arm's collisions fail the arm motion (the behaviour it was
+            // in names its step, `StepError::in_step`); the rest the base's.
+            return match f.strip_prefix(ARM_COLLISION_FAULT) {
+                Some(what) => fail(Step::Arm, Reason::Collision, what),
+                None => fail(Step::Drive, Reason::Collision, f),
+            };
         }
         let now = self.robot.now();
         if now - self.last_check < self.safety.config.check_period - 1e-9 {

@@ -12,7 +12,7 @@ pub enum Reason {
     NoPath,
     /// The base did not reach its goal in time.
     NavigationTimeout,
-    /// The base ran into something.
+    /// The base, or the arm's gripper or the container it holds, ran into something.
     Collision,
     /// The rack or trolley marker was not seen.
     MarkerNotFound,
@@ -126,6 +126,22 @@ pub enum StepError {
 }
 
 impl StepError {
+    /// Whether this is an arm collision as `tick` reports it (step not yet known).
+    pub(super) fn is_arm_collision(&self) -> bool {
+        matches!(self, StepError::Failed(f) if f.step == Step::Arm && f.reason == Reason::Collision)
+    }
+
+    /// An arm collision attributed to the behaviour `step` it happened in;
+    /// any other error as it is.
+    pub(super) fn in_step(self, step: Step) -> Self {
+        match self {
+            StepError::Failed(f) if f.step == Step::Arm && f.reason == Reason::Collision => {
+                StepError::Failed(Failure { step, ..f })
+            }
+            e => e,
+        }
+    }
+
     /// Whether the whole run ends here (no retry, nothing more moves).
     pub(super) fn halts(&self) -> bool {
         !matches!(self, StepError::Failed(_))

@@ -1,11 +1,62 @@
 //! Behaviour: pick — linear approach, grasp by the top lip (grip force
-//! checked), lift (holding checked), retract to the carry pose.
+//! checked), lift (holding checked), retract to the carry pose. An arm
+//! collision on the way backs out to the last pose reached (a held
+//! container is set down where it stood) and fails the pick.
 
 use super::*;
 
 impl Mission<'_> {
     /// Picks the container at `t_base_grasp` (base frame at the time of localization; the base has not moved since).
     pub(super) fn pick(&mut self, t_base_grasp: &Pose) -> Result<f64, StepError> {
+        // Poses reached so far, the last one last: the way back out.
+        let mut reached = vec![self.robot.hand_pose()];
+        let e = match self.pick_moves(t_base_grasp, &mut reached) {
+            Err(e) if e.is_arm_collision() => e,
+            r => return r.map_err(|e| e.in_step(Step::Pick)),
+        };
+        self.back_out_of_pick(t_base_grasp, &reached)
+            .map_err(|e| e.in_step(Step::Pick))?;
+        let detail = StepDetail::Pick(PickRecord {
+            reason: Some(Reason::Collision),
+            ..Default::default()
+        });
+        self.record(Event::Step(StepRecord { ok: false, detail }), vec![])?;
+        Err(e.in_step(Step::Pick))
+    }
+
+    /// After an arm collision in the pick: back along the blocked segment
+    /// to the last pose reached; holding the container, retrace the lift
+    /// to the grasp, set it down and back off to the pregrasp, so the retry
+    /// finds the shelf as the localization saw it.
+    fn back_out_of_pick(&mut self, t_base_grasp: &Pose, reached: &[Pose]) -> Result<(), StepError> {
+        let grasp = hand_at_grasp(t_base_grasp);
+        let holding = self.robot.gripper().holding;
+        // Holding, the collision came after the grasp: the poses from there on.
+        let from = if holding {
+            reached
+                .iter()
+                .rposition(|p| translation_error(p, &grasp) < 1e-6)
+                .unwrap_or(0)
+        } else {
+            reached.len().saturating_sub(1)
+        };
+        for p in reached[from..].iter().rev() {
+            self.move_hand(*p)?;
+        }
+        if holding {
+            self.robot.open_gripper();
+            let back = self.cfg.behaviour.pregrasp_back_m;
+            self.move_hand(grasp * Pose::translation(-back, 0.0, 0.0))?;
+        }
+        Ok(())
+    }
+
+    /// The pick's motions; each pose reached is pushed onto `reached`.
+    fn pick_moves(
+        &mut self,
+        t_base_grasp: &Pose,
+        reached: &mut Vec<Pose>,
+    ) -> Result<f64, StepError> {
         let grasp = hand_at_grasp(t_base_grasp);
         let back = |d: f64| grasp * Pose::translation(-d, 0.0, 0.0);
         let b = &self.cfg.behaviour;
@@ -13,7 +64,9 @@ impl Mission<'_> {
         let min_force = b.min_grip_ratio * self.cfg.grasp_force;
         self.robot.open_gripper();
         self.move_hand(back(pregrasp))?;
+        reached.push(back(pregrasp));
         self.move_hand(grasp)?;
+        reached.push(grasp);
         let g = self.robot.close_gripper(self.cfg.grasp_force);
         if !g.holding {
             self.robot.open_gripper();
@@ -50,6 +103,7 @@ impl Mission<'_> {
         }
         let lifted = Pose::translation(0.0, 0.0, lift) * grasp;
         self.move_hand(lifted)?;
+        reached.push(lifted);
         if !self.robot.gripper().holding {
             self.robot.open_gripper();
             self.move_hand(Pose::translation(0.0, 0.0, lift) * back(pregrasp))?;
@@ -65,6 +119,7 @@ impl Mission<'_> {
             );
         }
         self.move_hand(lifted * Pose::translation(-retract, 0.0, 0.0))?;
+        reached.push(lifted * Pose::translation(-retract, 0.0, 0.0));
         self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(

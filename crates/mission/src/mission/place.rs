@@ -102,29 +102,62 @@ impl Mission<'_> {
     /// centre of its floor, odometry frame), opens the gripper there, and
     /// looks from above: the depth points on a container-high surface over
     /// the spot, with the verification frame as evidence. The hand ends stowed.
+    /// An arm collision on the way backs out to the last pose reached (and,
+    /// still holding, into the carry pose for the retry) and fails the place.
     pub(super) fn put_down_on_trolley(
         &mut self,
         fix: &MarkerFix,
         p_slot: Vec3,
         size: [f64; 3],
     ) -> Result<(usize, Vec<EvidenceRef>), StepError> {
+        let mut reached = vec![self.robot.hand_pose()];
+        let e = match self.put_down_moves(fix, p_slot, size, &mut reached) {
+            Err(e) if e.is_arm_collision() => e,
+            r => return r,
+        };
+        let back_out = |m: &mut Self| -> Result<(), StepError> {
+            if let Some(p) = reached.last() {
+                m.move_hand(*p)?;
+            }
+            if m.robot.gripper().holding {
+                m.move_hand(carry_pose())?;
+            }
+            Ok(())
+        };
+        back_out(self).map_err(|e| e.in_step(Step::Place))?;
+        Err(e.in_step(Step::Place))
+    }
+
+    /// The put-down's motions; each pose reached is pushed onto `reached`.
+    fn put_down_moves(
+        &mut self,
+        fix: &MarkerFix,
+        p_slot: Vec3,
+        size: [f64; 3],
+        reached: &mut Vec<Pose>,
+    ) -> Result<(usize, Vec<EvidenceRef>), StepError> {
         let into = -fix.normal;
         let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
         let t_base_odom = self.t_odom_base().inverse();
         let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
         let fwd_base = t_base_odom.rotation * into;
-        self.move_hand(level_hand(
-            to_base(lip + Vec3::new(0.0, 0.0, 0.08)),
-            fwd_base,
-        ))?;
-        self.move_hand(level_hand(to_base(lip), fwd_base))?;
+        for hand in [
+            level_hand(to_base(lip + Vec3::new(0.0, 0.0, 0.08)), fwd_base),
+            level_hand(to_base(lip), fwd_base),
+        ] {
+            self.move_hand(hand)?;
+            reached.push(hand);
+        }
         self.robot.open_gripper();
-        self.move_hand(level_hand(
+        let away = level_hand(
             to_base(lip - into * 0.15 + Vec3::new(0.0, 0.0, 0.1)),
             fwd_base,
-        ))?;
+        );
+        self.move_hand(away)?;
+        reached.push(away);
         // Verify from above: the slot must show a container-high surface.
         let (inside, cloud) = self.look_at_slot(fix, p_slot, size)?;
+        reached.push(self.robot.hand_pose());
         let ev = self.evidence_pcd(&cloud, "place_verification_depth")?;
         self.move_hand(stow_pose())?;
         Ok((inside, ev))

@@ -362,3 +362,95 @@ fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere()
     drop(m);
     assert!(f.driver.robot.grip().holding, "never opened elsewhere");
 }
+
+/// The default warehouse (seed 1) of the hard tier with only its arm collisions on.
+fn arm_collision_fixture() -> Fixture {
+    let mut scenario = Scenario::default_scenario();
+    scenario.randomize.tier = kitpick_sim::Tier::Hard;
+    scenario.randomize.hard = kitpick_sim::HardWorld {
+        arm_collisions: true,
+        self_occlusion: false,
+        ..Default::default()
+    };
+    let world = World::new(&scenario, 1);
+    let site = site_from_world(&world);
+    let order = Order::default_for(&site, "T-1");
+    Fixture {
+        driver: SimDriver::new(world, 1),
+        site,
+        order,
+    }
+}
+
+#[test]
+fn with_arm_collisions_on_the_default_pick_and_place_still_work() {
+    let mut f = arm_collision_fixture();
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    m.pick(&g).unwrap();
+    m.place(line.slot, size).unwrap();
+    assert_eq!(m.robot.state().fault, None);
+}
+
+#[test]
+fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
+    let mut f = arm_collision_fixture();
+    let line = f.order.lines[0].clone();
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
+    let size = expected_size(&site, &line);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let (g, _, _) = m
+        .align_and_localize(rack, &rack_fix, &line, size, 0)
+        .unwrap();
+    drop(m);
+    // A bar left across the approach, 7 cm in front of the lip (after the
+    // localization saw the shelf without it).
+    let w = &mut f.driver.world;
+    let c = w.container_by_label(&line.container).unwrap();
+    let mut bar = kitpick_sim::Object::cuboid(
+        Vec3::zeros(),
+        0.0,
+        Vec3::new(0.10, 0.04, 0.02),
+        kitpick_sim::ObjectKind::Structure,
+    );
+    bar.t_world_object = w.t_world_grasp(c) * Pose::translation(0.0, 0.0, -0.07);
+    let bar = w.scene.add_dynamic(bar);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let e = failure(m.pick(&g));
+    assert_eq!(
+        (e.step, e.reason, e.detail.as_str()),
+        (
+            Step::Pick,
+            Reason::Collision,
+            "gripper hit the rack structure"
+        )
+    );
+    // Backed out to the pregrasp, the fault cleared by that motion.
+    assert_eq!(m.robot.state().fault, None);
+    assert!(!m.robot.gripper().holding);
+    let pregrasp = hand_at_grasp(&g) * Pose::translation(-0.12, 0.0, 0.0);
+    assert!(translation_error(&m.robot.hand_pose(), &pregrasp) < 1e-3);
+    drop(m);
+    // The bar gone, the pick from the same localization goes through.
+    f.driver
+        .world
+        .scene
+        .set_pose(bar, Pose::translation(-100.0, -100.0, -100.0));
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    m.pick(&g).unwrap();
+    drop(m);
+    assert_eq!(f.driver.world.containers[c].state, ContainerState::Held);
+}
