@@ -454,3 +454,42 @@ fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
     drop(m);
     assert_eq!(f.driver.world.containers[c].state, ContainerState::Held);
 }
+
+#[test]
+fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_in_the_carry_pose() {
+    let mut f = arm_collision_fixture();
+    let line = f.order.lines[0].clone();
+    let size = expected_size(&f.site, &line);
+    pick_line_one(&mut f);
+    // A box left standing on the slot: the held container comes down onto it.
+    let w = &mut f.driver.world;
+    let slot = w
+        .trolley
+        .slots
+        .iter()
+        .find(|s| s.row == line.slot[0] && s.column == line.slot[1])
+        .unwrap()
+        .t_world_slot;
+    let mut b = kitpick_sim::Object::cuboid(
+        Vec3::zeros(),
+        0.0,
+        Vec3::new(0.2, 0.2, 0.25),
+        kitpick_sim::ObjectKind::Obstacle,
+    );
+    b.t_world_object = slot * Pose::translation(0.0, 0.0, 0.125);
+    w.scene.add_dynamic(b);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let e = failure(m.place(line.slot, size));
+    assert_eq!(
+        (e.step, e.reason, e.detail.as_str()),
+        (
+            Step::Place,
+            Reason::Collision,
+            "held container C-1001 hit an obstacle"
+        )
+    );
+    assert_eq!(m.robot.state().fault, None);
+    assert!(m.robot.gripper().holding, "never opened off the slot");
+    assert!(translation_error(&m.robot.hand_pose(), &carry_pose()) < 1e-3);
+}
