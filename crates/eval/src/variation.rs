@@ -3,7 +3,7 @@
 //! locations filled by their containers and people at the racks.
 
 use kitpick_sim::scenario::{PersonSpec, RackSpec};
-use kitpick_sim::world::BOARD_THICKNESS;
+use kitpick_sim::world::{BOARD_THICKNESS, STRIP_BELOW};
 use kitpick_sim::{Scenario, Tier};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +19,7 @@ pub fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
     // A stream of its own, so the variation does not shift the world's draws.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000E_7A11);
     let hard = (s.randomize.tier == Tier::Hard).then(|| s.randomize.hard.clone());
+    let trolley_pitch = s.trolley.get_ref().slot_pitch[0];
     for r in s.racks.iter_mut() {
         let r = r.get_mut();
         let lw = r.location_width;
@@ -30,9 +31,17 @@ pub fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
             c.size[0] = rng.gen_range(0.20..(lw - 0.08).max(0.21));
             c.size[2] = rng.gen_range(0.15..clearance.clamp(0.16, 0.23));
             if let Some(h) = hard.as_ref().filter(|h| h.fill_locations) {
-                // Different sizes side by side, up to the location less the gap.
-                c.size[0] = rng.gen_range(0.20..(lw - h.min_gap).max(0.21));
-                c.size[2] = rng.gen_range(0.12..clearance.max(0.13));
+                // Different sizes side by side: as wide as the location
+                // allows less the gap, and 3 cm narrower than the trolley
+                // slot pitch (a container that does not fit its trolley slot
+                // with room to set it down is not kitted on that trolley);
+                // from 12 cm up to what leaves the hand room under the shelf
+                // front strip above (the jaw 4.5 cm over the lip, the 4 cm
+                // lift, 2 cm spare).
+                let widest = (lw - h.min_gap).min(trolley_pitch - 0.03);
+                let opening = heights[c.row] - STRIP_BELOW - heights[c.row - 1];
+                c.size[0] = rng.gen_range(0.20..widest.max(0.21));
+                c.size[2] = rng.gen_range(0.12..(opening - 0.105).max(0.13));
             }
         }
     }
@@ -165,7 +174,9 @@ mod tests {
                 .count();
             crouching += s.people.iter().filter(|p| p.get_ref().crouching).count();
         }
-        assert!(widest > lw - 0.03 && widest <= lw - base.randomize.hard.min_gap);
+        let pitch = base.trolley.get_ref().slot_pitch[0];
+        let most = (lw - base.randomize.hard.min_gap).min(pitch - 0.03);
+        assert!(widest > most - 0.01 && widest <= most);
         assert!(
             near > 20 && crouching > 3,
             "{near} near the rack, {crouching} crouching"

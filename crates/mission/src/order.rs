@@ -133,7 +133,8 @@ impl Order {
     }
 
     /// The default kit: every registered container of the site, row by row,
-    /// into the trolley slots in order.
+    /// into the trolley slots from the back row (farthest from the robot)
+    /// to the front, each row left to right.
     pub fn default_for(site: &SiteMap, order_id: &str) -> Self {
         let t = &site.trolley;
         let lines = site
@@ -146,7 +147,9 @@ impl Order {
                 row: c.row,
                 column: c.column,
                 container: c.label.clone(),
-                slot: [i / t.columns + 1, i % t.columns + 1],
+                // Back row first: the hand then never carries a container
+                // over one already standing in a nearer row.
+                slot: [t.rows - i / t.columns, i % t.columns + 1],
             })
             .collect();
         Order {

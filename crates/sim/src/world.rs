@@ -19,7 +19,7 @@ use std::sync::Arc;
 /// Board thickness, metres.
 pub const BOARD_THICKNESS: f64 = 0.025;
 /// Shelf front strip: how far it reaches below and above the board top, and its thickness.
-const STRIP_BELOW: f64 = 0.065;
+pub const STRIP_BELOW: f64 = 0.065;
 const STRIP_ABOVE: f64 = 0.012;
 const STRIP_THICK: f64 = 0.012;
 const POST: f64 = 0.05;

@@ -41,6 +41,28 @@ impl Mission<'_> {
         }
     }
 
+    /// How far in front of the location marker the hand camera looks from:
+    /// the configured standoff, or farther when the registered front would
+    /// not fit in the view with its top lip (the grasp) and both side edges
+    /// (with room for the container standing 2 cm off centre) — a
+    /// tall or wide container seen from too close is cut off and cannot be
+    /// measured. The front is taken to stand 4 cm behind the marker.
+    fn view_standoff(&mut self, size: [f64; 3], lift: f64) -> Result<f64, StepError> {
+        const FRONT_BEHIND_MARKER: f64 = 0.04;
+        const MARGIN: f64 = 0.02;
+        self.hand_camera()?;
+        let Some((tx, ty)) = self.hand_half_fov_tan else {
+            return Ok(self.cfg.hand_standoff);
+        };
+        const OFF_CENTRE: f64 = 0.02;
+        let need_x = (size[0] / 2.0 + OFF_CENTRE + MARGIN) / tx;
+        let need_y = (size[2] - lift + MARGIN) / ty;
+        Ok(self
+            .cfg
+            .hand_standoff
+            .max(need_x.max(need_y) - FRONT_BEHIND_MARKER))
+    }
+
     /// Localizes the container from the hand depth frame at the localization viewpoint.
     pub(super) fn localize(
         &mut self,
@@ -60,7 +82,8 @@ impl Mission<'_> {
         };
         let lift = (size[2] / 2.0 + 0.02).clamp(0.08, self.cfg.localize_lift + 0.02)
             - if retry { 0.01 } else { 0.0 };
-        let cam = loc_fix.pos + loc_fix.normal * (self.cfg.hand_standoff + back);
+        let standoff = self.view_standoff(size, lift)?;
+        let cam = loc_fix.pos + loc_fix.normal * (standoff + back);
         let cam = Vec3::new(cam.x, cam.y, board + lift);
         let hand = self.hand_for_camera(cam, -loc_fix.normal)?;
         self.move_hand(hand)?;

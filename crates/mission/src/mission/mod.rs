@@ -35,7 +35,7 @@ mod tests;
 
 pub use config::{BehaviourConfig, MissionConfig, OnFailure};
 use localize::Expected;
-use motion::{carry_pose, hand_at_grasp, level_hand, stow_pose, MarkerFix};
+use motion::{carry_pose, hand_at_grasp, level_hand, retracted, stow_pose, MarkerFix};
 use outcome::fail;
 pub use outcome::{
     Failure, KitOutcome, LineOutcome, LineProgress, MissionError, OrderProgress, Reason, StepError,
@@ -94,6 +94,8 @@ pub struct Mission<'a> {
     order_id: String,
     line: Option<u32>,
     t_hand_camera: Option<Pose>,
+    /// Tangents of the hand depth camera's half fields of view (x, y), from its first frame.
+    hand_half_fov_tan: Option<(f64, f64)>,
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
@@ -137,6 +139,7 @@ impl<'a> Mission<'a> {
             order_id: String::new(),
             line: None,
             t_hand_camera: None,
+            hand_half_fov_tan: None,
             carrying: None,
             progress: None,
             interrupt: None,

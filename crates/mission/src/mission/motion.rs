@@ -41,6 +41,19 @@ pub(super) fn hand_at_grasp(t_base_grasp: &Pose) -> Pose {
     t_base_grasp * pose_from_axes(Vec3::z(), -Vec3::x(), -Vec3::y(), Vec3::zeros())
 }
 
+/// `hand` moved `d` metres straight back out of the shelf, horizontally
+/// (along its approach direction projected on the floor): a grasp frame
+/// measured with a little pitch must not drag the container down onto the
+/// shelf front on the way out.
+pub(super) fn retracted(hand: &Pose, d: f64) -> Pose {
+    let x = hand.rotation * Vec3::x();
+    let back = Vec3::new(x.x, x.y, 0.0).try_normalize(1e-9).unwrap_or(x) * d;
+    Pose::from_parts(
+        nalgebra::Translation3::from(hand.translation.vector - back),
+        hand.rotation,
+    )
+}
+
 /// Level hand pose at `p` (base frame) facing the horizontal direction `fwd` (base frame).
 pub(super) fn level_hand(p: Vec3, fwd: Vec3) -> Pose {
     let x = Vec3::new(fwd.x, fwd.y, 0.0).normalize();
@@ -59,13 +72,13 @@ impl Mission<'_> {
     pub(super) fn ctx(&self) -> SceneContext {
         // The container in the gripper hangs in front of the body cameras:
         // tell the detector where it is (hand frame: it extends forward and down).
-        let mut own_load = Vec::new();
-        if let (true, Some(size)) = (self.robot.gripper().holding, self.carrying) {
-            let h = self.robot.hand_pose();
+        let h = self.robot.hand_pose();
+        // Base-frame box around a hand-frame box.
+        let around = |x: [f64; 2], y: [f64; 2], z: [f64; 2]| {
             let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            for &x in &[-0.08, size[1] + 0.08] {
-                for &y in &[-(size[0] / 2.0 + 0.08), size[0] / 2.0 + 0.08] {
-                    for &z in &[-(size[2] + 0.08), 0.08] {
+            for &x in &x {
+                for &y in &y {
+                    for &z in &z {
                         let p = h * nalgebra::Point3::new(x, y, z);
                         for k in 0..3 {
                             lo[k] = lo[k].min(p[k]);
@@ -74,7 +87,17 @@ impl Mission<'_> {
                     }
                 }
             }
-            own_load.push((lo, hi));
+            (lo, hi)
+        };
+        // The gripper and wrist themselves (the body cameras see them when
+        // the arm reaches out): 35 cm behind the grasp point to 5 cm past it.
+        let mut own_load = vec![around([-0.35, 0.05], [-0.08, 0.08], [-0.08, 0.08])];
+        if let (true, Some(size)) = (self.robot.gripper().holding, self.carrying) {
+            own_load.push(around(
+                [-0.08, size[1] + 0.08],
+                [-(size[0] / 2.0 + 0.08), size[0] / 2.0 + 0.08],
+                [-(size[2] + 0.08), 0.08],
+            ));
         }
         SceneContext {
             static_footprints: self.footprints.clone(),
@@ -344,6 +367,13 @@ impl Mission<'_> {
             Ok(Frame::Depth(d)) => {
                 let t = self.robot.hand_pose().inverse() * d.t_base_camera;
                 self.t_hand_camera = Some(t);
+                let k = d.intrinsics;
+                if k.fx > 0.0 && k.fy > 0.0 {
+                    self.hand_half_fov_tan = Some((
+                        (k.width as f64 / 2.0) / k.fx,
+                        (k.height as f64 / 2.0) / k.fy,
+                    ));
+                }
                 Ok(t)
             }
             _ => fail(

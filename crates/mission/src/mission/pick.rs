@@ -118,8 +118,13 @@ impl Mission<'_> {
                 "the container slipped out on the lift",
             );
         }
-        self.move_hand(lifted * Pose::translation(-retract, 0.0, 0.0))?;
-        reached.push(lifted * Pose::translation(-retract, 0.0, 0.0));
+        // Out far enough that the container's back has left the shelf
+        // (its depth, the front up to 7 cm behind the shelf edge, 3 cm spare)
+        // before the hand turns down towards the carry pose.
+        let out = self.carrying.map_or(retract, |s| retract.max(s[1] + 0.1));
+        let retracted = retracted(&lifted, out);
+        self.move_hand(retracted)?;
+        reached.push(retracted);
         self.move_hand(carry_pose())?;
         if !self.robot.gripper().holding {
             return fail(

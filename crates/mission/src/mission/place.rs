@@ -141,8 +141,14 @@ impl Mission<'_> {
         let t_base_odom = self.t_odom_base().inverse();
         let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
         let fwd_base = t_base_odom.rotation * into;
+        // In front of the slot's column, 5 cm before the trolley's front,
+        // first: from there the container goes straight in along its column
+        // and never sweeps over a neighbouring column's container.
+        let above = lip + Vec3::new(0.0, 0.0, 0.08);
+        let entry = above - into * (into.dot(&(above - fix.pos)) + 0.05);
         for hand in [
-            level_hand(to_base(lip + Vec3::new(0.0, 0.0, 0.08)), fwd_base),
+            level_hand(to_base(entry), fwd_base),
+            level_hand(to_base(above), fwd_base),
             level_hand(to_base(lip), fwd_base),
         ] {
             self.move_hand(hand)?;

@@ -160,7 +160,7 @@ impl Mission<'_> {
         let lifted = Pose::translation(0.0, 0.0, lift) * grasp;
         let release = Pose::translation(0.0, 0.0, above) * grasp;
         // The pick's way out, backwards.
-        self.move_hand(lifted * Pose::translation(-retract, 0.0, 0.0))?;
+        self.move_hand(retracted(&lifted, retract))?;
         self.move_hand(lifted)?;
         self.move_hand(release)?;
         self.robot.open_gripper();
