@@ -127,3 +127,56 @@ fn results_do_not_depend_on_the_number_of_jobs_nor_on_shards() {
     let o = kitpick(&["eval", "kitting", "--kits", "4", "--shard", "4/3"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn a_hard_kit_replays_in_the_demo_and_its_failed_lines_are_shown() {
+    let out = tmp("eval-hard");
+    let j = json(&[
+        "eval",
+        "kitting",
+        "--world",
+        "hard",
+        "--kits",
+        "1",
+        "--seed",
+        "1",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let placed = j["placed_containers"].as_u64().unwrap();
+    println!("hard kit seed 1: {placed}/6, failures {}", j["failures"]);
+    // This kit has a failed line (a dark container front); if kitpick learns
+    // to place it, take a seed that still fails.
+    assert!(placed < 6, "hard kit seed 1 placed everything");
+    // The report shows the failed lines with their pictures and the replay command.
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("replay with kitpick demo --world hard --seed 1"));
+    let figure = html
+        .split("<img src=\"")
+        .nth(1)
+        .and_then(|s| s.split('"').next())
+        .expect("a failed line's picture");
+    assert!(out.join(figure).exists(), "{figure}");
+    // The demo of the same world and seed is the same run.
+    let demo = tmp("eval-hard-demo");
+    let o = kitpick(&[
+        "demo",
+        "--world",
+        "hard",
+        "--seed",
+        "1",
+        "--quiet",
+        "--out",
+        demo.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains(&format!("{placed}/6 containers placed")),
+        "{text}"
+    );
+    assert_eq!(o.status.code(), Some(1), "an incomplete kit exits 1");
+    // An unknown world is bad input.
+    let o = kitpick(&["eval", "kitting", "--world", "easy", "--kits", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+}

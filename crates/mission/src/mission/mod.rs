@@ -96,6 +96,9 @@ pub struct Mission<'a> {
     t_hand_camera: Option<Pose>,
     /// Tangents of the hand depth camera's half fields of view (x, y), from its first frame.
     hand_half_fov_tan: Option<(f64, f64)>,
+    /// The last image a marker was looked for in (kept only with evidence
+    /// on): the evidence of a marker that was not found.
+    last_marker_view: Option<GreyFrame>,
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
@@ -140,6 +143,7 @@ impl<'a> Mission<'a> {
             line: None,
             t_hand_camera: None,
             hand_half_fov_tan: None,
+            last_marker_view: None,
             carrying: None,
             progress: None,
             interrupt: None,
@@ -200,6 +204,13 @@ impl<'a> Mission<'a> {
                 e.reason.code(),
                 e.detail
             ));
+            // A marker not found: the image it was looked for in shows why.
+            let evidence = match (e.reason, self.last_marker_view.take()) {
+                (Reason::MarkerNotFound | Reason::LocationMarkerNotFound, Some(g)) => {
+                    self.evidence_png(&g.image, "marker_not_found_view")?
+                }
+                _ => vec![],
+            };
             self.record(
                 Event::StepFailed {
                     step: e.step,
@@ -207,7 +218,7 @@ impl<'a> Mission<'a> {
                     detail: e.detail.clone(),
                     attempt: k + 1,
                 },
-                vec![],
+                evidence,
             )?;
             out.failures.push((e.step, e.reason));
             if k + 1 < self.cfg.attempts {

@@ -426,6 +426,9 @@ impl Mission<'_> {
             let found = self
                 .detector
                 .detect(&g.image, &self.dict, &DetectorConfig::default());
+            if self.keeps_evidence() {
+                self.last_marker_view = Some(g.clone());
+            }
             let Some(m) = found.iter().find(|m| m.id == id) else {
                 continue;
             };
