@@ -10,7 +10,7 @@
 //! and only while the hand moves. A real arm would push what it meets; here
 //! the contact only stops the motion (see [`crate::robot::SimRobot::step`]).
 
-use crate::scene::{Object, ObjectKind, Shape};
+use crate::scene::{Object, ObjectKind};
 use crate::world::World;
 use kitpick_geometry::{Pose, Vec3};
 use nalgebra::Matrix3;
@@ -63,14 +63,7 @@ impl Obb {
     /// The box of a scene object: cuboids as they are; cylinders and spheres
     /// by their bounding box in their own frame (conservative).
     pub fn of_object(o: &Object) -> Self {
-        let half = match o.shape {
-            Shape::Cuboid { half } => half,
-            Shape::Cylinder {
-                radius,
-                half_length,
-            } => Vec3::new(radius, radius, half_length),
-            Shape::Sphere { radius } => Vec3::repeat(radius),
-        };
+        let half = o.local_half();
         Self {
             t_world_box: o.t_world_object,
             half,

@@ -221,7 +221,7 @@ pub(crate) fn tilted(t_world_marker: &Pose, tilt: (f64, f64), half: f64) -> Pose
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
 
@@ -244,9 +244,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn shares_of_zero_switch_the_effects_off() {
-        let h = HardWorld {
+    /// The hard tier with every surface and marker effect switched off.
+    pub(crate) fn surfaces_and_markers_off() -> HardWorld {
+        HardWorld {
             dark_share: 0.0,
             glossy_share: 0.0,
             wrap_share: 0.0,
@@ -256,7 +256,12 @@ mod tests {
             marker_cover_share: 0.0,
             marker_tilt_deg: 0.0,
             ..HardWorld::default()
-        };
+        }
+    }
+
+    #[test]
+    fn shares_of_zero_switch_the_effects_off() {
+        let h = surfaces_and_markers_off();
         let mut d = HardDraws::new(&h, 7);
         for _ in 0..50 {
             assert_eq!(d.container_surface(0.5), (0.5, TofSurface::default()));

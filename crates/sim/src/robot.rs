@@ -909,10 +909,13 @@ mod arm_tests {
     fn hard_world(seed: u64, arm_collisions: bool, self_occlusion: bool) -> World {
         let mut s = Scenario::default_scenario();
         s.randomize.tier = Tier::Hard;
+        // No other hard effect: no labels or covers (object counts), no turned containers.
         s.randomize.hard = HardWorld {
             arm_collisions,
             self_occlusion,
-            ..HardWorld::default()
+            container_yaw_deg: 0.0,
+            front_spread: 0.0,
+            ..crate::hard::tests::surfaces_and_markers_off()
         };
         World::new(&s, seed)
     }

@@ -204,7 +204,7 @@ impl Object {
     }
 
     /// Half extents of the shape's own bounding box.
-    fn local_half(&self) -> Vec3 {
+    pub(crate) fn local_half(&self) -> Vec3 {
         match self.shape {
             Shape::Cuboid { half } => half,
             Shape::Cylinder {

@@ -992,16 +992,7 @@ mod tests {
             stuck > 0 && special > 0 && shadows > 0,
             "{stuck} {special} {shadows}"
         );
-        let off = crate::scenario::HardWorld {
-            dark_share: 0.0,
-            glossy_share: 0.0,
-            wrap_share: 0.0,
-            label_share: 0.0,
-            strap_share: 0.0,
-            shadow_share: 0.0,
-            marker_cover_share: 0.0,
-            ..Default::default()
-        };
+        let off = crate::hard::tests::surfaces_and_markers_off();
         let nominal = World::new(&Scenario::default_scenario(), 3);
         for w in [World::new(&hard_scenario(off), 3), nominal.clone()] {
             assert!(w.containers.iter().all(|c| c.attachments.is_empty()));
