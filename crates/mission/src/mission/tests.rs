@@ -157,19 +157,26 @@ fn localize_finds_the_grasp_within_millimetres_or_reports_a_broken_frame() {
         .is_ok());
 }
 
-#[test]
-fn pick_holds_the_container_with_its_force_or_reports_the_slip() {
-    let mut f = fixture(no_faults);
+/// Line 1 of `f`'s order driven to its localization: the mission, the
+/// line, the registered size and the grasp found (base frame).
+fn localize_line_one(f: &mut Fixture) -> (Mission<'_>, OrderLine, [f64; 3], Pose) {
     let line = f.order.lines[0].clone();
     let site = f.site.clone();
     let rack = site.rack(&line.rack).unwrap();
     let size = expected_size(&site, &line);
-    let mut m = mission(&mut f);
+    let mut m = mission(f);
     m.carrying = Some(size);
     let rack_fix = m.reach_rack(rack).unwrap();
     let (g, _, _) = m
         .align_and_localize(rack, &rack_fix, &line, size, 0)
         .unwrap();
+    (m, line, size, g)
+}
+
+#[test]
+fn pick_holds_the_container_with_its_force_or_reports_the_slip() {
+    let mut f = fixture(no_faults);
+    let (mut m, line, size, g) = localize_line_one(&mut f);
     let force = m.pick(&g).unwrap();
     assert!(force >= 0.8 * 40.0, "{force} N");
     drop(m);
@@ -177,6 +184,8 @@ fn pick_holds_the_container_with_its_force_or_reports_the_slip() {
     assert_eq!(f.driver.world.containers[c].state, ContainerState::Held);
 
     let mut f = fixture(|d, _, _| d.robot.inject_slip = true);
+    let site = f.site.clone();
+    let rack = site.rack(&line.rack).unwrap();
     let mut m = mission(&mut f);
     let rack_fix = m.reach_rack(rack).unwrap();
     let (g, _, _) = m
@@ -194,16 +203,7 @@ fn pick_holds_the_container_with_its_force_or_reports_the_slip() {
 #[test]
 fn place_puts_the_container_on_its_slot_or_reports_it_lost() {
     let mut f = fixture(no_faults);
-    let line = f.order.lines[0].clone();
-    let site = f.site.clone();
-    let rack = site.rack(&line.rack).unwrap();
-    let size = expected_size(&site, &line);
-    let mut m = mission(&mut f);
-    m.carrying = Some(size);
-    let rack_fix = m.reach_rack(rack).unwrap();
-    let (g, _, _) = m
-        .align_and_localize(rack, &rack_fix, &line, size, 0)
-        .unwrap();
+    let (mut m, line, size, g) = localize_line_one(&mut f);
     m.pick(&g).unwrap();
     m.place(line.slot, size).unwrap();
     drop(m);
@@ -385,16 +385,7 @@ fn arm_collision_fixture() -> Fixture {
 #[test]
 fn with_arm_collisions_on_the_default_pick_and_place_still_work() {
     let mut f = arm_collision_fixture();
-    let line = f.order.lines[0].clone();
-    let site = f.site.clone();
-    let rack = site.rack(&line.rack).unwrap();
-    let size = expected_size(&site, &line);
-    let mut m = mission(&mut f);
-    m.carrying = Some(size);
-    let rack_fix = m.reach_rack(rack).unwrap();
-    let (g, _, _) = m
-        .align_and_localize(rack, &rack_fix, &line, size, 0)
-        .unwrap();
+    let (mut m, line, size, g) = localize_line_one(&mut f);
     m.pick(&g).unwrap();
     m.place(line.slot, size).unwrap();
     assert_eq!(m.robot.state().fault, None);
@@ -403,16 +394,7 @@ fn with_arm_collisions_on_the_default_pick_and_place_still_work() {
 #[test]
 fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
     let mut f = arm_collision_fixture();
-    let line = f.order.lines[0].clone();
-    let site = f.site.clone();
-    let rack = site.rack(&line.rack).unwrap();
-    let size = expected_size(&site, &line);
-    let mut m = mission(&mut f);
-    m.carrying = Some(size);
-    let rack_fix = m.reach_rack(rack).unwrap();
-    let (g, _, _) = m
-        .align_and_localize(rack, &rack_fix, &line, size, 0)
-        .unwrap();
+    let (m, line, size, g) = localize_line_one(&mut f);
     drop(m);
     // A bar left across the approach, 7 cm in front of the lip (after the
     // localization saw the shelf without it).
