@@ -88,6 +88,10 @@ pub struct MarkerSeen {
     pub marker_position_odom: [f64; 3],
     /// IPPE ambiguity ratio (near 1: the two planar solutions fit alike).
     pub ambiguity: f64,
+    /// The rack's location markers its frame was found from, when its own
+    /// marker was not read (empty: from its own marker).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub via_location_markers: Vec<u32>,
 }
 
 /// The base settled head-on in front of a marker.
@@ -99,6 +103,14 @@ pub struct MarkerReached {
     pub distance_m: f64,
     /// Lateral offset, metres.
     pub lateral_m: f64,
+    /// Whether the marker was read at the stand-off (false: it was not, and
+    /// the distances are to its estimate from farther out).
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub read_close_in: bool,
+    /// The rack's location markers its frame was found from, when its own
+    /// marker was not read (empty: from its own marker).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub via_location_markers: Vec<u32>,
 }
 
 /// A localization (found, or why not).
@@ -175,6 +187,34 @@ pub struct PlaceRecord {
     pub how: Option<String>,
 }
 
+fn yes() -> bool {
+    true
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
+}
+
+/// Where a shelf location's position came from in the alignment.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocationSource {
+    /// Its marker, settled in the hand camera (the study's alignment).
+    #[default]
+    Marker,
+    /// Its marker in the overview only: not read again at the hand.
+    Overview,
+    /// Not read at all: the rack's measured frame and the layout.
+    Layout,
+}
+
+impl LocationSource {
+    /// Whether the marker confirmed the location at the hand.
+    pub fn is_marker(&self) -> bool {
+        *self == LocationSource::Marker
+    }
+}
+
 /// What a step record is about, tagged `step` in the payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "step", rename_all = "snake_case")]
@@ -200,6 +240,9 @@ pub enum StepDetail {
         location_marker_id: u32,
         /// Last correction, millimetres.
         correction_mm: f64,
+        /// Where the location's position came from.
+        #[serde(default, skip_serializing_if = "LocationSource::is_marker")]
+        source: LocationSource,
     },
     /// Localization.
     Localize(LocalizeRecord),

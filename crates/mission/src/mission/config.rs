@@ -75,6 +75,20 @@ pub struct BehaviourConfig {
     /// Ambiguity ratio (IPPE) above which a marker pose's normal is not
     /// trusted (the prior's is used).
     pub ambiguity_limit: f64,
+    /// Distance head-on in front of a marker's expected place from which it
+    /// is looked for again when the approach point did not show it, metres:
+    /// closer and square on, a worn or shadowed marker has more pixels per
+    /// bit and no shear.
+    pub closer_look_m: f64,
+    /// Find a rack from its location markers (at their layout positions)
+    /// when its own marker is not read: one covered marker would otherwise
+    /// lose every line at the rack.
+    pub rack_from_location_markers: bool,
+    /// Take a shelf location from the rack's measured frame and the layout
+    /// when its marker is not read (worn, covered): the localizer still
+    /// measures the container itself, and the alignment record says the
+    /// marker did not confirm the location.
+    pub location_from_layout: bool,
     /// Accepted distance and lateral error in front of a marker, metres.
     pub settle_tolerance_m: f64,
     /// Drive-and-measure rounds to settle in front of a marker.
@@ -127,6 +141,9 @@ impl Default for BehaviourConfig {
             refine_extra_m: 0.6,
             look_around_rad: 0.35,
             ambiguity_limit: 0.5,
+            closer_look_m: 1.4,
+            rack_from_location_markers: true,
+            location_from_layout: true,
             settle_tolerance_m: 0.03,
             settle_tries: 3,
             align_settle_m: 0.004,

@@ -457,24 +457,6 @@ impl Mission<'_> {
         None
     }
 
-    /// The location marker in the hand camera, or the alignment failure.
-    pub(super) fn observe_location(
-        &mut self,
-        id: u32,
-        side: f64,
-        normal: Vec3,
-        missing: &str,
-    ) -> Result<(Pose, GreyFrame), StepError> {
-        match self.observe(&[CameraId::Hand], id, side, Some(normal)) {
-            Some((t, _, img)) => Ok((t, img)),
-            None => fail(
-                Step::AlignLocation,
-                Reason::LocationMarkerNotFound,
-                format!("location marker {id} {missing}"),
-            ),
-        }
-    }
-
     pub(super) fn fix_from(t_odom_marker: &Pose) -> MarkerFix {
         let n = t_odom_marker.rotation * Vec3::z();
         MarkerFix {

@@ -1,21 +1,171 @@
 //! Behaviour: navigate to a rack or trolley marker — an angled approach,
 //! the estimate refined on the way in, settled head-on at the stand-off.
+//! A marker the approach point does not show is looked for again head-on
+//! from closer; a rack whose own marker is not read is found from its
+//! location markers at their layout positions.
 
 use super::*;
+use kitpick_geometry::layout::location_x;
+
+/// What the base navigates to, as the cameras find it.
+#[derive(Clone, Copy)]
+pub(super) enum Target<'s> {
+    /// One marker (the trolley's).
+    Marker {
+        /// Marker ID.
+        id: u32,
+        /// Side, metres.
+        side: f64,
+    },
+    /// A rack: its own marker, or its location markers.
+    Rack(&'s SiteRack),
+}
+
+impl Target<'_> {
+    fn id(&self) -> u32 {
+        match self {
+            Target::Marker { id, .. } => *id,
+            Target::Rack(r) => r.marker_id,
+        }
+    }
+}
+
+/// A target found in an image.
+pub(super) struct Sighting {
+    /// The target's marker frame in the odometry frame (z out of its front).
+    t_odom_marker: Pose,
+    /// How little its normal is to be trusted (IPPE ambiguity ratio; for
+    /// location markers of one column only, infinite).
+    ambiguity: f64,
+    /// The image it was found in.
+    image: GreyFrame,
+    /// The location markers it was found from (empty: from its own marker).
+    via: Vec<u32>,
+}
+
+/// The rack's marker frame from location markers read in one image: their
+/// positions against their layout positions along the rack. Two columns or
+/// more give the rack's direction (a 5 cm marker's own normal is worth
+/// little, and the shelf front it sits on may be bent); one column takes
+/// the prior's. None when nothing fits the layout.
+fn rack_from_locations(
+    rack: &SiteRack,
+    seen: &[(f64, Vec3)],
+    prior_normal: Option<Vec3>,
+) -> Option<(Pose, f64)> {
+    let n = seen.len() as f64;
+    if seen.is_empty() {
+        return None;
+    }
+    let x_mean = seen.iter().map(|s| s.0).sum::<f64>() / n;
+    let p_mean = seen.iter().map(|s| s.1).sum::<Vec3>() / n;
+    let sxx: f64 = seen.iter().map(|s| (s.0 - x_mean).powi(2)).sum();
+    let (right, ambiguity) = if sxx > (rack.location_width / 2.0).powi(2) {
+        let slope = seen
+            .iter()
+            .map(|s| (s.1 - p_mean) * (s.0 - x_mean))
+            .sum::<Vec3>()
+            / sxx;
+        let slope = Vec3::new(slope.x, slope.y, 0.0);
+        // Positions one metre of layout apart must lie about a metre apart:
+        // otherwise a marker was misread or the layout is wrong.
+        if (slope.norm() - 1.0).abs() > 0.1 {
+            return None;
+        }
+        (slope.normalize(), 0.0)
+    } else {
+        let n = prior_normal?;
+        (Vec3::new(-n.y, n.x, 0.0), f64::INFINITY)
+    };
+    let normal = Vec3::new(right.y, -right.x, 0.0);
+    let origin = p_mean - right * x_mean;
+    let up = normal.cross(&right);
+    Some((pose_from_axes(right, up, normal, origin), ambiguity))
+}
 
 impl Mission<'_> {
-    /// Navigates to `standoff` metres head-on in front of a marker whose
+    /// Looks for the target in the cameras. A rack whose own marker is not
+    /// in view is found from its location markers, when allowed.
+    pub(super) fn observe_target(
+        &mut self,
+        cams: &[CameraId],
+        target: Target,
+        prior_normal: Option<Vec3>,
+    ) -> Option<Sighting> {
+        let (id, side) = match target {
+            Target::Marker { id, side } => (id, side),
+            Target::Rack(r) => (r.marker_id, r.marker_size),
+        };
+        if let Some((t, amb, img)) = self.observe(cams, id, side, prior_normal) {
+            return Some(Sighting {
+                t_odom_marker: t,
+                ambiguity: amb,
+                image: img,
+                via: Vec::new(),
+            });
+        }
+        let Target::Rack(rack) = target else {
+            return None;
+        };
+        if !self.cfg.behaviour.rack_from_location_markers {
+            return None;
+        }
+        let first = rack.first_location_marker_id;
+        let count = (rack.rows() * rack.columns) as u32;
+        let mut best: Option<Sighting> = None;
+        for &cam in cams {
+            let Some(g) = self.grey(cam) else { continue };
+            let found = self
+                .detector
+                .detect(&g.image, &self.dict, &DetectorConfig::default());
+            let t_odom_camera = self.t_odom_base() * g.t_base_camera;
+            let mut seen = Vec::new();
+            let mut ids = Vec::new();
+            for m in found
+                .iter()
+                .filter(|m| m.id >= first && m.id < first + count)
+            {
+                let column = (m.id - first) as usize % rack.columns + 1;
+                let Some(p) =
+                    estimate_pose(&m.corners, rack.location_marker_size, &g.intrinsics, None)
+                else {
+                    continue;
+                };
+                let t = t_odom_camera * p.best.t_camera_marker;
+                if let Some(o) = self.observer.as_deref_mut() {
+                    o.marker(g.stamp, m.id, &t);
+                }
+                let x = location_x(rack.columns, rack.location_width, column);
+                seen.push((x, t.translation.vector));
+                ids.push(m.id);
+            }
+            if ids.len() <= best.as_ref().map_or(0, |b| b.via.len()) {
+                continue;
+            }
+            if let Some((t, amb)) = rack_from_locations(rack, &seen, prior_normal) {
+                best = Some(Sighting {
+                    t_odom_marker: t,
+                    ambiguity: amb,
+                    image: g,
+                    via: ids,
+                });
+            }
+        }
+        best
+    }
+
+    /// Navigates to `standoff` metres head-on in front of a target whose
     /// rough pose the site map gives: angled approach, refined estimates.
     pub(super) fn navigate_to_marker(
         &mut self,
         step: Step,
-        id: u32,
-        side: f64,
+        target: Target,
         prior: MarkerFix,
         standoff: f64,
     ) -> Result<MarkerFix, StepError> {
         let front = [CameraId::FrontLeft, CameraId::FrontRight];
         let b = self.cfg.behaviour.clone();
+        let id = target.id();
         // Approach point out from the marker, off its axis (on the side we come from).
         let o = self.odom();
         let side_sign = {
@@ -30,7 +180,7 @@ impl Mission<'_> {
         let dir = rot(side_sign * b.approach_angle_deg.to_radians()) * prior.normal;
         let a = prior.pos + dir * b.approach_distance_m;
         self.go_to([a.x, a.y, (-dir.y).atan2(-dir.x)])?;
-        let mut seen = self.observe(&front, id, side, Some(prior.normal));
+        let mut seen = self.observe_target(&front, target, Some(prior.normal));
         // Not seen: look around a little.
         for turn in [b.look_around_rad, -b.look_around_rad] {
             if seen.is_some() {
@@ -38,24 +188,31 @@ impl Mission<'_> {
             }
             let o = self.odom();
             self.drive_to([o[0], o[1], o[2] + turn], 0.05, 0.0)?;
-            seen = self.observe(&front, id, side, Some(prior.normal));
+            seen = self.observe_target(&front, target, Some(prior.normal));
         }
-        let Some((t, amb, img)) = seen else {
+        // Still not seen: closer, head-on in front of where the map has it.
+        if seen.is_none() {
+            let g = prior.pos + prior.normal * b.closer_look_m;
+            self.go_to([g.x, g.y, Self::facing(&prior)])?;
+            seen = self.observe_target(&front, target, Some(prior.normal));
+        }
+        let Some(first) = seen else {
             return fail(
                 step,
                 Reason::MarkerNotFound,
-                format!("marker {id} not seen from the approach point"),
+                format!("marker {id} not seen from the approach point nor from closer"),
             );
         };
-        let mut fix = Self::fix_from(&t);
-        if amb > b.ambiguity_limit {
+        let mut fix = Self::fix_from(&first.t_odom_marker);
+        if first.ambiguity > b.ambiguity_limit {
             fix.normal = prior.normal;
         }
-        let ev = self.evidence_png(&img.image, &format!("{step}_marker_approach"))?;
+        let ev = self.evidence_png(&first.image.image, &format!("{step}_marker_approach"))?;
         let seen = MarkerSeen {
             marker_id: id,
             marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
-            ambiguity: amb,
+            ambiguity: first.ambiguity,
+            via_location_markers: first.via,
         };
         let detail = if step == Step::NavigateTrolley {
             StepDetail::NavigateTrolleyMarkerSeen(seen)
@@ -67,37 +224,50 @@ impl Mission<'_> {
         let mid_dir = rot(side_sign * b.refine_angle_deg.to_radians()) * fix.normal;
         let mid = fix.pos + mid_dir * (standoff + b.refine_extra_m);
         self.drive_to([mid.x, mid.y, (-mid_dir.y).atan2(-mid_dir.x)], 0.03, 0.5)?;
-        if let Some((t, amb, _)) = self.observe(&front, id, side, Some(fix.normal)) {
-            let f2 = Self::fix_from(&t);
+        if let Some(s) = self.observe_target(&front, target, Some(fix.normal)) {
+            let f2 = Self::fix_from(&s.t_odom_marker);
             fix.pos = f2.pos;
-            if amb < b.ambiguity_limit {
+            if s.ambiguity < b.ambiguity_limit {
                 fix.normal = f2.normal;
             }
         }
         for _ in 0..b.settle_tries {
             let g = fix.pos + fix.normal * standoff;
             self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.4)?;
-            let Some((t, _, img)) = self.observe(&front, id, side, Some(fix.normal)) else {
-                return fail(
-                    step,
-                    Reason::MarkerNotFound,
-                    format!("marker {id} lost close in"),
-                );
+            // Not read close in (a corner covered, a shadow edge across it, where
+            // from farther out it still read): settle on the estimate from farther out.
+            let s = self.observe_target(&front, target, Some(fix.normal));
+            let t_odom_marker = match &s {
+                Some(s) => s.t_odom_marker,
+                None => {
+                    let n = fix.normal;
+                    let right = Vec3::new(-n.y, n.x, 0.0);
+                    pose_from_axes(right, n.cross(&right), n, fix.pos)
+                }
             };
             // Check in the base frame: straight ahead at the stand-off.
-            let m_base = self.t_odom_base().inverse() * t;
+            let m_base = self.t_odom_base().inverse() * t_odom_marker;
             let p = m_base.translation.vector;
             let dist = p.x.hypot(p.y);
             let lateral = p.y;
-            fix.pos = t.translation.vector;
+            fix.pos = t_odom_marker.translation.vector;
             if (dist - standoff).abs() < b.settle_tolerance_m
                 && lateral.abs() < b.settle_tolerance_m
             {
-                let ev = self.evidence_png(&img.image, &format!("{step}_marker_final"))?;
+                let image = match s.as_ref() {
+                    Some(s) => Some(&s.image),
+                    None => self.last_marker_view.as_ref(),
+                };
+                let ev = match image.map(|g| g.image.clone()) {
+                    Some(img) => self.evidence_png(&img, &format!("{step}_marker_final"))?,
+                    None => Vec::new(),
+                };
                 let reached = MarkerReached {
                     marker_id: id,
                     distance_m: dist,
                     lateral_m: lateral,
+                    read_close_in: s.is_some(),
+                    via_location_markers: s.map(|s| s.via).unwrap_or_default(),
                 };
                 let detail = if step == Step::NavigateTrolley {
                     StepDetail::NavigateTrolley(reached)
@@ -131,8 +301,7 @@ impl Mission<'_> {
         let prior = self.rack_prior(rack);
         self.navigate_to_marker(
             Step::NavigateRack,
-            rack.marker_id,
-            rack.marker_size,
+            Target::Rack(rack),
             prior,
             self.cfg.standoff,
         )
@@ -152,8 +321,10 @@ impl Mission<'_> {
         };
         let fix = self.navigate_to_marker(
             Step::NavigateTrolley,
-            marker_id,
-            marker_size,
+            Target::Marker {
+                id: marker_id,
+                side: marker_size,
+            },
             prior,
             self.cfg.standoff,
         )?;

@@ -21,7 +21,10 @@ pub(super) struct PickSite {
 /// The frame a marker fix spans: origin at the marker, x to the right seen
 /// from the front, y into the rack or trolley, z up.
 fn fix_frame(fix: &MarkerFix) -> Pose {
-    pose_from_axes(fix.right(), -fix.normal, Vec3::z(), fix.pos)
+    // On the floor: a rack found from its location markers has its origin at
+    // their height, not the rack marker's, and the floor is level.
+    let on_floor = Vec3::new(fix.pos.x, fix.pos.y, 0.0);
+    pose_from_axes(fix.right(), -fix.normal, Vec3::z(), on_floor)
 }
 
 /// Where the held container went.

@@ -31,18 +31,30 @@ fn fixture(faults: impl FnOnce(&mut SimDriver, &SiteMap, &Order)) -> Fixture {
 fn no_faults(_: &mut SimDriver, _: &SiteMap, _: &Order) {}
 
 fn mission(f: &mut Fixture) -> Mission<'_> {
+    mission_with(f, MissionConfig::default())
+}
+
+fn mission_with(f: &mut Fixture, cfg: MissionConfig) -> Mission<'_> {
     let safety = SafetyMonitor::new(
         SafetyConfig::default(),
         Box::new(DepthPersonDetector::default()),
     );
-    Mission::new(
-        &mut f.driver,
-        &f.site,
-        MissionConfig::default(),
-        None,
-        safety,
-    )
-    .unwrap()
+    Mission::new(&mut f.driver, &f.site, cfg, None, safety).unwrap()
+}
+
+/// The mission settings without the fallbacks for unread markers.
+fn markers_only() -> MissionConfig {
+    let mut cfg = MissionConfig::default();
+    cfg.behaviour.rack_from_location_markers = false;
+    cfg.behaviour.location_from_layout = false;
+    cfg
+}
+
+/// A marker's true pose in the odometry frame.
+fn marker_in_odom(f: &Fixture, id: u32) -> Vec3 {
+    let m = f.driver.world.markers.iter().find(|m| m.id == id).unwrap();
+    let t_odom_world = f.driver.robot.t_odom_base * f.driver.robot.t_world_base.inverse();
+    (t_odom_world * m.t_world_marker).translation.vector
 }
 
 fn failure<T: std::fmt::Debug>(r: Result<T, StepError>) -> Failure {
@@ -82,10 +94,33 @@ fn navigate_marker_settles_head_on_at_the_stand_off_or_reports_the_marker_not_fo
         fix.pos
     );
 
-    let mut f = fixture(|d, site, _| {
+    // The rack marker unread: the rack is found from its location markers,
+    // as well as from its own marker; without that fallback, not at all.
+    let hide_rack = |d: &mut SimDriver, site: &SiteMap, _: &Order| {
         d.faults
             .hidden_markers
             .push((site.racks[0].marker_id, 1000));
+    };
+    let mut f = fixture(hide_rack);
+    let fix = mission(&mut f).reach_rack(rack).unwrap();
+    let truth = marker_in_odom(&f, rack.marker_id);
+    let (dxy, dz) = ((fix.pos - truth).xy().norm(), fix.pos.z - truth.z);
+    assert!(
+        dxy < 0.02,
+        "rack frame from its location markers {dxy} m off"
+    );
+    assert!(dz.abs() < 0.6, "{dz}");
+    let e = failure(mission_with(&mut fixture(hide_rack), markers_only()).reach_rack(rack));
+    assert_eq!(
+        (e.step, e.reason),
+        (Step::NavigateRack, Reason::MarkerNotFound)
+    );
+    let mut f = fixture(|d, site, _| {
+        let r = &site.racks[0];
+        let locations = r.first_location_marker_id..=r.location_marker(r.rows(), r.columns);
+        for id in locations.chain([r.marker_id]) {
+            d.faults.hidden_markers.push((id, 1000));
+        }
     });
     let e = failure(mission(&mut f).reach_rack(rack));
     assert_eq!(
@@ -115,12 +150,26 @@ fn align_puts_the_hand_camera_in_front_of_the_location_or_reports_its_marker_not
         "location marker found within 1 cm"
     );
 
-    let mut f = fixture(|d, site, order| {
+    // The location marker unread: the location is where the rack's frame
+    // and the layout put it (and the record says so); without that
+    // fallback, the alignment fails.
+    let hide_location = |d: &mut SimDriver, site: &SiteMap, order: &Order| {
         let l = &order.lines[0];
         let id = site.rack(&l.rack).unwrap().location_marker(l.row, l.column);
         d.faults.hidden_markers.push((id, 50));
-    });
+    };
+    let mut f = fixture(hide_location);
     let mut m = mission(&mut f);
+    let rack_fix = m.reach_rack(rack).unwrap();
+    let loc = m
+        .align_location(rack, &rack_fix, line.row, line.column)
+        .unwrap();
+    drop(m);
+    let truth = marker_in_odom(&f, id);
+    let dxy = (loc.pos - truth).xy().norm();
+    assert!(dxy < 0.015, "location from the layout {dxy} m off");
+    let mut f = fixture(hide_location);
+    let mut m = mission_with(&mut f, markers_only());
     let rack_fix = m.reach_rack(rack).unwrap();
     let e = failure(m.align_location(rack, &rack_fix, line.row, line.column));
     assert_eq!(
@@ -322,18 +371,40 @@ fn pick_line_one(f: &mut Fixture) -> (PickSite, [f64; 3]) {
 
 #[test]
 fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere() {
-    let mut f = reject_slot_fixture();
+    let rack_marker = Scenario::default_scenario().racks[0].get_ref().marker_id;
+    let cover_rack_marker = |f: &mut Fixture| {
+        let now = f.driver.world.time;
+        f.driver
+            .faults
+            .covered_markers
+            .push((rack_marker, now, f64::INFINITY));
+        f.driver.apply_faults();
+    };
+    // The rack marker covered from now on: the way back finds the rack from
+    // its location markers, and the container goes back where it stood.
+    let mut f = fixture(no_faults);
+    let start = {
+        let label = &f.order.lines[0].container;
+        let c = f.driver.world.container_by_label(label).unwrap();
+        f.driver.world.t_world_container(c)
+    };
     let (p, size) = pick_line_one(&mut f);
-    // The rack marker is covered from now on: the way back to the shelf fails.
-    let now = f.driver.world.time;
-    let rack_marker = f.site.racks[0].marker_id;
-    f.driver
-        .faults
-        .covered_markers
-        .push((rack_marker, now, f64::INFINITY));
-    f.driver.apply_faults();
+    cover_rack_marker(&mut f);
     let site = f.site.clone();
     let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
+    assert_eq!(r.reason, Reason::ReturnedToShelf);
+    drop(m);
+    let (dxy, dz) = offset(&f.driver.world, &f.order.lines[0].container, &start);
+    assert!(dxy < 0.03 && dz.abs() < 0.005, "{dxy} {dz}");
+
+    // Without that fallback the way back to the shelf fails.
+    let mut f = reject_slot_fixture();
+    let (p, size) = pick_line_one(&mut f);
+    cover_rack_marker(&mut f);
+    let site = f.site.clone();
+    let mut m = mission_with(&mut f, markers_only());
     m.carrying = Some(size);
     let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
     assert_eq!(r.reason, Reason::PlacedOnRejectSlot);
@@ -348,14 +419,9 @@ fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere()
     // Without a reject slot the container stays in the gripper.
     let mut f = fixture(no_faults);
     let (p, size) = pick_line_one(&mut f);
-    let now = f.driver.world.time;
-    f.driver
-        .faults
-        .covered_markers
-        .push((rack_marker, now, f64::INFINITY));
-    f.driver.apply_faults();
+    cover_rack_marker(&mut f);
     let site = f.site.clone();
-    let mut m = mission(&mut f);
+    let mut m = mission_with(&mut f, markers_only());
     m.carrying = Some(size);
     let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
     assert_eq!(r.reason, Reason::ReturnFailed);
