@@ -39,7 +39,8 @@ pub struct DemoArgs {
     /// Protective distance of the safety layer, metres.
     #[arg(long, default_value_t = 2.0)]
     pub protective_distance: f64,
-    /// Inject faults (repeatable): slip, hide-marker, localization (one
+    /// Inject faults (repeatable): slip, hide-marker (the first line's
+    /// location marker covered in one hand image; hide-marker:N in N), localization (one
     /// broken hand depth frame; localization:N for N in a row), person,
     /// stale-camera, cover-trolley (the trolley marker covered: each place
     /// fails holding the container, which goes back to its shelf location);

@@ -131,14 +131,31 @@ fn injected_faults_are_handled_and_recorded() {
     );
     assert_eq!(count(&recs, |r| r["line"] == 1 && step_ok(r, "pick")), 1);
 
-    // A covered location marker: not found once, found on the retry.
+    // A location marker covered in the overview: read at the hand where the
+    // layout puts it, so nothing fails.
     let (code, recs, log) = with_fault("hide-marker", "2");
     assert_eq!(code, Some(0), "{log}");
+    assert_eq!(count(&recs, |r| r["kind"] == "step_failed"), 0, "{log}");
     assert_eq!(
-        count(&recs, |r| r["kind"] == "step_failed"
-            && r["payload"]["reason"] == "location_marker_not_found"),
-        1
+        count(&recs, |r| r["line"] == 1 && step_ok(r, "overview")),
+        0
     );
+    let aligned = |recs: &[serde_json::Value]| {
+        recs.iter()
+            .find(|r| r["line"] == 1 && step_ok(r, "align_location"))
+            .map(|r| r["payload"].clone())
+    };
+    assert_eq!(aligned(&recs).unwrap()["source"], serde_json::Value::Null);
+    // Covered in every look: the location comes from the layout, the record
+    // says so with the hand image, and the container is still picked.
+    let (code, recs, log) = with_fault("hide-marker:20", "2");
+    assert_eq!(code, Some(0), "{log}");
+    let a = aligned(&recs).unwrap();
+    assert_eq!(a["source"], "layout", "{a}");
+    assert!(recs.iter().any(|r| r["line"] == 1
+        && step_ok(r, "align_location")
+        && r["evidence"][0]["role"] == "location_marker_unread"));
+    assert_eq!(count(&recs, |r| r["line"] == 1 && step_ok(r, "pick")), 1);
 
     // A broken hand depth frame: localization fails once, then succeeds.
     let (code, recs, log) = with_fault("localization", "2");

@@ -36,14 +36,21 @@ pub fn apply_faults(
     for f in faults {
         match f.as_str() {
             "slip" => driver.robot.inject_slip = true,
-            "hide-marker" => {
-                // The first line's location marker is covered in the first hand image that would show it.
+            n if n == "hide-marker" || n.starts_with("hide-marker:") => {
+                // The first line's location marker is covered in the first
+                // hand image (hide-marker:N: N images) that would show it.
+                let images = match n.strip_prefix("hide-marker:") {
+                    None => 1,
+                    Some(k) => k.parse().map_err(|_| {
+                        SimRunError::Fault(format!("--fault {n}: the number of images must be a whole number"))
+                    })?,
+                };
                 let l = &order.lines[0];
                 let id = site
                     .rack(&l.rack)
                     .map(|r| r.location_marker(l.row, l.column))
                     .ok_or_else(|| SimRunError::Fault("--fault hide-marker: the first line's rack is unknown".into()))?;
-                driver.faults.hidden_markers.push((id, 1));
+                driver.faults.hidden_markers.push((id, images));
             }
             "localization" => driver.faults.corrupt_hand_depth = 1,
             // N broken hand depth frames in a row (2: the line's localization fails with its retry).
@@ -73,7 +80,7 @@ pub fn apply_faults(
             )),
             other => {
                 return Err(SimRunError::Fault(format!(
-                "unknown fault {other:?} (slip, hide-marker, localization, localization:N, person, stale-camera, cover-trolley, storage:N, evidence-storage:N)"
+                "unknown fault {other:?} (slip, hide-marker, hide-marker:N, localization, localization:N, person, stale-camera, cover-trolley, storage:N, evidence-storage:N)"
             )))
             }
         }
