@@ -127,7 +127,21 @@ impl GreyCamera {
                 val
             }
         };
-        (a * light_factor, ((h.object as u64) << 32) | key as u64)
+        // Cast shadows vary per pixel (their edge crosses a face), so they
+        // are not cached; their edge is a texture edge for anti-aliasing.
+        let (shade, key) = if scene.shadows.is_empty() {
+            (1.0, key)
+        } else {
+            let p = self.t_world_camera.translation.vector + dir * h.t;
+            match scene.light_at(&p) {
+                (l, true) => (l, key | 1 << 31),
+                (l, false) => (l, key),
+            }
+        };
+        (
+            a * light_factor * shade,
+            ((h.object as u64) << 32) | key as u64,
+        )
     }
     /// Renders the image; `seed` fixes the sensor noise.
     pub fn render(&self, scene: &Scene, light: &Lighting, seed: u64) -> GreyFrame {

@@ -46,7 +46,9 @@ pub use driver::{Faults, SimDriver, StopTruth};
 pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
 pub use scenario::{HardWorld, Scenario, ScenarioError, ScenarioFileError, Tier, DEFAULT_SCENARIO};
-pub use scene::{Hit, Object, ObjectKind, Scene, ShadowEdge, Shape, Texture, TofSurface};
+pub use scene::{
+    CastShadow, Hit, Object, ObjectKind, Scene, ShadowEdge, Shape, Texture, TofSurface,
+};
 pub use shelf::{ShelfScene, ShelfSceneConfig};
 pub use stereo::{StereoCamera, StereoNoise};
 pub use world::{PoseRecord, World};

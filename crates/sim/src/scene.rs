@@ -75,8 +75,6 @@ pub enum Texture {
         side: f64,
         /// Ink wear in [0, 1): fraction by which black cells are lightened.
         wear: f64,
-        /// A cast shadow's edge across the plate, if any.
-        shadow: Option<ShadowEdge>,
     },
     /// Fine random albedo variation (concrete floor, cardboard).
     Speckle {
@@ -89,7 +87,8 @@ pub enum Texture {
 
 /// The edge of a cast shadow across a flat face: the side where
 /// `x·cos(angle) + y·sin(angle) > offset` (face coordinates, metres)
-/// receives only `light` of the lamp's light.
+/// receives only `light` of the lamp's light. Placed in a scene as a
+/// [`CastShadow`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShadowEdge {
     /// Direction of the edge's normal in the face, radians.
@@ -110,6 +109,46 @@ impl ShadowEdge {
         } else {
             (1.0, false)
         }
+    }
+}
+
+/// A cast shadow falling across a marker and the surface around it: the
+/// shadow of a post, a person or the arm does not end at the label's edge.
+/// It darkens what lies within `reach` of the face centre, within
+/// [`CastShadow::BAND`] of the face's plane, on the edge's shadowed side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CastShadow {
+    /// The face frame (origin at its centre, z out of it), world to face.
+    t_face_world: Pose,
+    /// The edge in face coordinates.
+    pub edge: ShadowEdge,
+    /// Radius of the shadowed patch around the face centre, metres.
+    pub reach: f64,
+}
+
+impl CastShadow {
+    /// Distance from the face's plane within which surfaces are shadowed,
+    /// metres: the panel or shelf front the label is stuck on, also where a
+    /// tilted label stands off it.
+    pub const BAND: f64 = 0.025;
+
+    /// A shadow across the face `t_world_face` (z out of the face).
+    pub fn new(t_world_face: &Pose, edge: ShadowEdge, reach: f64) -> Self {
+        Self {
+            t_face_world: t_world_face.inverse(),
+            edge,
+            reach,
+        }
+    }
+
+    /// The light factor at a world point, and whether it is in the shadow.
+    #[inline]
+    pub fn at(&self, p_world: &Vec3) -> (f64, bool) {
+        let q = self.t_face_world * nalgebra::Point3::from(*p_world);
+        if q.z.abs() > Self::BAND || q.x * q.x + q.y * q.y > self.reach * self.reach {
+            return (1.0, false);
+        }
+        self.edge.at(q.x, q.y)
     }
 }
 
@@ -265,31 +304,21 @@ impl Object {
                     0,
                 )
             }
-            Texture::Marker {
-                grid,
-                side,
-                wear,
-                shadow,
-            } => {
+            Texture::Marker { grid, side, wear } => {
                 if n_local.z < 0.5 {
                     return (self.albedo, 0);
                 }
-                // A shadow scales the light the face returns, which for a
-                // greyscale render is the same as scaling its albedo; its
-                // edge is a texture edge (a key bit) for anti-aliasing.
-                let (light, shaded) = shadow.map_or((1.0, false), |s| s.at(p_local.x, p_local.y));
-                let key_bit = if shaded { 1 << 31 } else { 0 };
                 let cells = grid.len();
                 let cell = side / cells as f64;
                 let c = fast_floor((p_local.x + side / 2.0) / cell);
                 let r = fast_floor((side / 2.0 - p_local.y) / cell);
                 if c < 0.0 || r < 0.0 || c >= cells as f64 || r >= cells as f64 {
-                    return (0.85 * light, 1 | key_bit); // white quiet zone
+                    return (0.85, 1); // white quiet zone
                 }
                 let (r, c) = (r as usize, c as usize);
                 let black = 0.04 + 0.8 * wear;
                 let a = if grid[r][c] { 0.85 } else { black };
-                (a * light, (2 + (r * cells + c) as u32) | key_bit)
+                (a, 2 + (r * cells + c) as u32)
             }
         }
     }
@@ -462,6 +491,8 @@ pub struct Hit {
 pub struct Scene {
     /// The objects; their index is the label in rendered ground truth.
     pub objects: Vec<Object>,
+    /// Cast shadows (greyscale renders only: a ToF camera brings its own light).
+    pub shadows: Vec<CastShadow>,
     dynamic: Vec<bool>,
     dynamic_list: Vec<usize>,
     bvh: Option<Bvh>,
@@ -482,6 +513,16 @@ impl Scene {
         self.dynamic.push(false);
         self.bvh = None;
         self.objects.len() - 1
+    }
+
+    /// The light factor of the cast shadows at a world point, and whether
+    /// one darkens it (its edge is then a texture edge for anti-aliasing).
+    #[inline]
+    pub fn light_at(&self, p_world: &Vec3) -> (f64, bool) {
+        self.shadows
+            .iter()
+            .map(|s| s.at(p_world))
+            .fold((1.0, false), |a, b| (a.0 * b.0, a.1 | b.1))
     }
 
     /// Adds an object that will move (tested outside the BVH).
@@ -732,35 +773,41 @@ mod tests {
             grid,
             side: 0.06,
             wear: 0.0,
-            shadow: None,
         });
         let up = Vec3::z();
         assert!(plate.albedo_at(&Vec3::new(0.0, 0.0, 0.001), &up).0 > 0.8); // white centre cell
         assert!(plate.albedo_at(&Vec3::new(0.025, 0.0, 0.001), &up).0 < 0.1); // black border
         assert!(plate.albedo_at(&Vec3::new(0.045, 0.0, 0.001), &up).0 > 0.8); // quiet zone
-                                                                              // A shadow edge along x = 0.01: the right side gets 40 % of the light.
-        let Texture::Marker { grid, .. } = plate.texture.clone() else {
-            unreachable!()
-        };
-        let shaded = plate.clone().with_texture(Texture::Marker {
-            grid,
-            side: 0.06,
-            wear: 0.0,
-            shadow: Some(ShadowEdge {
-                angle: 0.0,
-                offset: 0.01,
-                light: 0.4,
-            }),
-        });
-        let lit = Vec3::new(0.0, 0.0, 0.001);
-        let dark = Vec3::new(0.045, 0.0, 0.001);
-        assert_eq!(shaded.albedo_at(&lit, &up), plate.albedo_at(&lit, &up));
-        let (a, key) = shaded.albedo_at(&dark, &up);
-        assert!((a - 0.4 * plate.albedo_at(&dark, &up).0).abs() < 1e-12);
-        assert_ne!(
-            key,
-            plate.albedo_at(&dark, &up).1,
-            "the shadow edge is a texture edge"
+    }
+
+    #[test]
+    fn a_cast_shadow_darkens_the_marker_and_the_surface_around_it_on_its_side() {
+        // A marker face at (1, 2, 0.5) looking along world -y; the edge along
+        // face x = 0.01: the right side gets 40 % of the light within 0.2 m.
+        let t_world_face = Pose::from_parts(
+            nalgebra::Translation3::new(1.0, 2.0, 0.5),
+            UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
         );
+        let edge = ShadowEdge {
+            angle: 0.0,
+            offset: 0.01,
+            light: 0.4,
+        };
+        let mut scene = Scene::default();
+        scene
+            .shadows
+            .push(CastShadow::new(&t_world_face, edge, 0.2));
+        let at = |x: f64, y: f64, z: f64| {
+            scene.light_at(&(t_world_face * nalgebra::Point3::new(x, y, z)).coords)
+        };
+        assert_eq!(at(0.0, 0.0, 0.0), (1.0, false), "lit side");
+        assert_eq!(at(0.02, 0.0, 0.0), (0.4, true), "on the plate");
+        assert_eq!(
+            at(0.15, 0.05, -0.004),
+            (0.4, true),
+            "on the panel beside it"
+        );
+        assert_eq!(at(0.25, 0.0, 0.0), (1.0, false), "beyond its reach");
+        assert_eq!(at(0.02, 0.0, -0.1), (1.0, false), "on what stands behind");
     }
 }

@@ -7,7 +7,7 @@
 use crate::grey::Lighting;
 use crate::hard::{HardDraws, MarkerLook};
 use crate::scenario::Scenario;
-use crate::scene::{Object, ObjectKind, Scene, Texture};
+use crate::scene::{CastShadow, Object, ObjectKind, Scene, Texture};
 use kitpick_geometry::{layout, pose_from_axes, Pose, Vec3};
 use kitpick_markers::Dictionary;
 use nalgebra::{Translation3, UnitQuaternion};
@@ -25,6 +25,9 @@ const STRIP_THICK: f64 = 0.012;
 const POST: f64 = 0.05;
 /// Thickness of a printed marker plate.
 const PLATE: f64 = 0.001;
+/// Radius of a cast shadow's patch around a marker, in marker sides: the
+/// shadow of a post or a person reaches well past the label it crosses.
+const SHADOW_REACH: f64 = 3.0;
 
 pub use kitpick_geometry::PoseRecord;
 
@@ -444,10 +447,14 @@ impl World {
                     grid: Arc::new(grid),
                     side,
                     wear: look.wear,
-                    shadow: look.shadow,
                 },
                 tof: Default::default(),
             };
+            if let Some(edge) = look.shadow {
+                scene
+                    .shadows
+                    .push(CastShadow::new(&t_world_marker, edge, SHADOW_REACH * side));
+            }
             let object = scene.add(plate);
             markers.push(MarkerTruth {
                 id,
@@ -973,20 +980,7 @@ mod tests {
                 .iter()
                 .filter(|o| o.tof != Default::default())
                 .count();
-            shadows += w
-                .scene
-                .objects
-                .iter()
-                .filter(|o| {
-                    matches!(
-                        o.texture,
-                        Texture::Marker {
-                            shadow: Some(_),
-                            ..
-                        }
-                    )
-                })
-                .count();
+            shadows += w.scene.shadows.len();
         }
         assert!(
             stuck > 0 && special > 0 && shadows > 0,
@@ -996,14 +990,8 @@ mod tests {
         let nominal = World::new(&Scenario::default_scenario(), 3);
         for w in [World::new(&hard_scenario(off), 3), nominal.clone()] {
             assert!(w.containers.iter().all(|c| c.attachments.is_empty()));
-            assert!(w.scene.objects.iter().all(|o| o.tof == Default::default()
-                && !matches!(
-                    o.texture,
-                    Texture::Marker {
-                        shadow: Some(_),
-                        ..
-                    }
-                )));
+            assert!(w.scene.objects.iter().all(|o| o.tof == Default::default()));
+            assert!(w.scene.shadows.is_empty());
             // No covers either: only the nominal objects.
             assert_eq!(w.scene.objects.len(), nominal.scene.objects.len());
         }
