@@ -612,6 +612,68 @@ mod tests {
     }
 
     #[test]
+    fn the_marker_fallbacks_are_recorded_and_older_records_read_as_marker_readings() {
+        // Written before the fallbacks: read as the marker's own reading.
+        let old = Event::from_record(&record(
+            "step",
+            json!({"step": "align_location", "ok": true,
+                   "location_marker_id": 3, "correction_mm": 0.4}),
+        ))
+        .unwrap()
+        .event;
+        let Event::Step(StepRecord {
+            detail: StepDetail::AlignLocation { source, .. },
+            ..
+        }) = old
+        else {
+            panic!("{old:?}")
+        };
+        assert_eq!(source, LocationSource::Marker);
+        let old = Event::from_record(&record(
+            "step",
+            json!({"step": "navigate_trolley", "ok": true,
+                   "marker_id": 10, "distance_m": 1.0, "lateral_m": 0.0}),
+        ))
+        .unwrap()
+        .event;
+        let Event::Step(StepRecord {
+            detail: StepDetail::NavigateTrolley(m),
+            ..
+        }) = old
+        else {
+            panic!("{old:?}")
+        };
+        assert!(m.read_close_in && m.via_location_markers.is_empty());
+        // A fallback says so in the payload; the marker's own reading adds nothing.
+        let step = |detail| Event::Step(StepRecord { ok: true, detail });
+        let (_, p) = step(StepDetail::AlignLocation {
+            location_marker_id: 3,
+            correction_mm: 0.0,
+            source: LocationSource::Layout,
+        })
+        .to_kind_and_payload();
+        assert_eq!(p["source"], json!("layout"));
+        let reached = |read_close_in, via: Vec<u32>| MarkerReached {
+            marker_id: 1,
+            distance_m: 1.0,
+            lateral_m: 0.0,
+            read_close_in,
+            via_location_markers: via,
+        };
+        let (_, p) =
+            step(StepDetail::NavigateRack(reached(false, vec![4, 5]))).to_kind_and_payload();
+        assert_eq!(
+            (&p["read_close_in"], &p["via_location_markers"]),
+            (&json!(false), &json!([4, 5]))
+        );
+        let (_, p) = step(StepDetail::NavigateRack(reached(true, vec![]))).to_kind_and_payload();
+        assert!(
+            p.get("read_close_in").is_none() && p.get("via_location_markers").is_none(),
+            "{p}"
+        );
+    }
+
+    #[test]
     fn a_record_that_is_not_an_event_is_an_error_naming_it() {
         let e =
             Event::from_record(&record("step", json!({"step": "dance", "ok": true}))).unwrap_err();
