@@ -42,8 +42,9 @@ pub struct DemoArgs {
     /// Inject faults (repeatable): slip, hide-marker (the first line's
     /// location marker covered in one hand image; hide-marker:N in N), localization (one
     /// broken hand depth frame; localization:N for N in a row), person,
-    /// stale-camera, cover-trolley (the trolley marker covered: each place
-    /// fails holding the container, which goes back to its shelf location);
+    /// stale-camera, cover-trolley (the trolley marker covered: the first
+    /// place fails holding the container, which goes back to its shelf
+    /// location; later lines look at the trolley first and pick nothing);
     /// storage:N (every journal record after the N-th of this
     /// run fails, as on a full disk), evidence-storage:N (the same for
     /// evidence files).

@@ -99,6 +99,10 @@ pub struct Mission<'a> {
     /// The last image a marker was looked for in (kept only with evidence
     /// on): the evidence of a marker that was not found.
     last_marker_view: Option<GreyFrame>,
+    /// The trolley's marker could not be read for an earlier line: the next
+    /// line looks at it before it picks, so that no container is picked that
+    /// cannot be placed.
+    trolley_unread: bool,
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
@@ -144,6 +148,7 @@ impl<'a> Mission<'a> {
             t_hand_camera: None,
             hand_half_fov_tan: None,
             last_marker_view: None,
+            trolley_unread: false,
             carrying: None,
             progress: None,
             interrupt: None,
@@ -316,6 +321,13 @@ impl<'a> Mission<'a> {
                     },
                     vec![],
                 )?;
+                if self.trolley_unread {
+                    self.attempt(&mut out, |m, _| {
+                        m.say("  → the trolley's marker was not read for an earlier line: look at it before the pick");
+                        m.approach_trolley().map(|_| ())
+                    })?;
+                    self.trolley_unread = false;
+                }
                 let rack_fix = self.attempt(&mut out, |m, _| {
                     m.say("  → navigate to rack");
                     m.reach_rack(rack)
@@ -369,6 +381,8 @@ impl<'a> Mission<'a> {
             Err(StepError::Failed(e)) => {
                 out.failed_step = Some(e.step);
                 out.reason = Some(e.reason);
+                self.trolley_unread |=
+                    e.step == Step::NavigateTrolley && e.reason == Reason::MarkerNotFound;
                 // Never drive on with a container hanging in the gripper,
                 // and never open it anywhere but where the container belongs.
                 if self.robot.gripper().holding {

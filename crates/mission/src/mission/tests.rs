@@ -346,6 +346,39 @@ fn a_line_failing_with_the_container_held_puts_it_back_on_its_shelf_location() {
     assert!(dxy < 0.03 && dz.abs() < 0.005, "{dxy} {dz}");
 }
 
+#[test]
+fn with_the_trolley_marker_unread_the_next_line_looks_at_the_trolley_before_it_picks() {
+    let mut f = fixture(|d, site, _| {
+        d.faults
+            .covered_markers
+            .push((site.trolley.marker_id, 0.0, f64::INFINITY))
+    });
+    let second = f.order.lines[1].container.clone();
+    let c = f.driver.world.container_by_label(&second).unwrap();
+    let start = f.driver.world.t_world_container(c);
+    let order = Order {
+        lines: f.order.lines[..2].to_vec(),
+        ..f.order.clone()
+    };
+    let kit = mission(&mut f).run(&order, None).unwrap();
+    // Line 1 picked, failed at the trolley and put its container back.
+    let one = &kit.lines[0];
+    assert_eq!(one.returned, Some(Reason::ReturnedToShelf));
+    // Line 2 failed at the trolley without picking: its container never moved.
+    let two = &kit.lines[1];
+    assert_eq!(
+        (two.failed_step, two.reason, two.returned),
+        (
+            Some(Step::NavigateTrolley),
+            Some(Reason::MarkerNotFound),
+            None
+        )
+    );
+    assert_eq!(two.grasp_force, None);
+    let (dxy, dz) = offset(&f.driver.world, &second, &start);
+    assert!(dxy == 0.0 && dz == 0.0, "{dxy} {dz}");
+}
+
 /// Picks line 1's container; where it was picked.
 fn pick_line_one(f: &mut Fixture) -> (PickSite, [f64; 3]) {
     let line = f.order.lines[0].clone();
