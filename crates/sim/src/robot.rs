@@ -453,6 +453,13 @@ impl SimRobot {
         world.hard().is_some_and(|h| h.arm_collisions)
     }
 
+    /// What the gripper and the held container touch where the hand is now
+    /// (whatever the world's arm-collision setting): for checks and tests.
+    pub fn arm_contacts(&self, world: &World) -> Vec<arm::Contact> {
+        let held = self.held.map(|h| (h.container, h.t_hand_container));
+        arm::contacts(world, &self.t_world_hand(), self.opening, held)
+    }
+
     /// A new contact of the gripper or the held container after the hand
     /// moved from `before` (base frame) to its current pose, in words.
     /// Contacts already present at `before` do not count, so the hand can

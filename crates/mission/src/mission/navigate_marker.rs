@@ -285,6 +285,26 @@ impl Mission<'_> {
         )
     }
 
+    /// Height above the floor (metres) of the grasp point at which a held
+    /// container of `size` clears the tallest container the site registers
+    /// standing on the trolley, with 3 cm to spare (at least 8 cm above the
+    /// top); the grasp point is 1.5 cm above the container's top.
+    pub(super) fn trolley_clearance(&self, size: [f64; 3]) -> f64 {
+        let tallest = self
+            .site
+            .containers
+            .iter()
+            .map(|c| c.size[2])
+            .fold(size[2], f64::max);
+        self.site.trolley.top_height + (tallest + 0.03).max(0.08) + size[2] + 0.015
+    }
+
+    /// The carry pose, raised to `z` metres above the floor if lower.
+    pub(super) fn over_trolley_pose(&self, z: f64) -> Pose {
+        let c = carry_pose().translation.vector;
+        level_hand(Vec3::new(c.x, c.y, c.z.max(z)), Vec3::x())
+    }
+
     pub(super) fn rack_prior(&self, rack: &SiteRack) -> MarkerFix {
         // The rack marker sits at the middle of the rack front, low.
         let [x, y, yaw] = rack.pose;
@@ -329,6 +349,12 @@ impl Mission<'_> {
             self.cfg.standoff,
         )?;
         let g = fix.pos + fix.normal * self.cfg.behaviour.trolley_reach_m;
+        // Closer in than the stand-off, a held container reaches over the
+        // trolley's front row: it is carried above what may stand there.
+        if let Some(size) = self.carrying.filter(|_| self.robot.gripper().holding) {
+            let hand = self.over_trolley_pose(self.trolley_clearance(size));
+            self.move_hand(hand)?;
+        }
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
         Ok(
             match self.observe(

@@ -103,24 +103,28 @@ impl Mission<'_> {
     /// looks from above: the depth points on a container-high surface over
     /// the spot, with the verification frame as evidence. The hand ends stowed.
     /// An arm collision on the way backs out to the last pose reached (and,
-    /// still holding, into the carry pose for the retry) and fails the place.
+    /// still holding, to the pose it started from, for the retry) and fails
+    /// the place.
     pub(super) fn put_down_on_trolley(
         &mut self,
         fix: &MarkerFix,
         p_slot: Vec3,
         size: [f64; 3],
     ) -> Result<(usize, Vec<EvidenceRef>), StepError> {
-        let mut reached = vec![self.robot.hand_pose()];
+        let start = self.robot.hand_pose();
+        let mut reached = vec![start];
         let e = match self.put_down_moves(fix, p_slot, size, &mut reached) {
             Err(e) if e.is_arm_collision() => e,
             r => return r,
         };
+        // Back the way it came, at the height it came in at (a lower carry
+        // pose would sweep the held container through what stands on the trolley).
         let back_out = |m: &mut Self| -> Result<(), StepError> {
             if let Some(p) = reached.last() {
                 m.move_hand(*p)?;
             }
             if m.robot.gripper().holding {
-                m.move_hand(carry_pose())?;
+                m.move_hand(start)?;
             }
             Ok(())
         };
@@ -143,8 +147,11 @@ impl Mission<'_> {
         let fwd_base = t_base_odom.rotation * into;
         // In front of the slot's column, 5 cm before the trolley's front,
         // first: from there the container goes straight in along its column
-        // and never sweeps over a neighbouring column's container.
-        let above = lip + Vec3::new(0.0, 0.0, 0.08);
+        // and never sweeps over a neighbouring column's container. Held by
+        // its near lip, it reaches its depth past the grasp over the front
+        // row on the way, so it goes in as high as it came (see
+        // `over_trolley_pose`): above whatever may stand there.
+        let above = Vec3::new(lip.x, lip.y, self.trolley_clearance(size));
         let entry = above - into * (into.dot(&(above - fix.pos)) + 0.05);
         for hand in [
             level_hand(to_base(entry), fwd_base),

@@ -491,6 +491,45 @@ fn with_arm_collisions_on_the_default_pick_and_place_still_work() {
 }
 
 #[test]
+fn a_place_in_the_front_row_carries_the_container_over_its_placed_neighbours() {
+    let mut f = arm_collision_fixture();
+    let (mut m, line, size, g) = localize_line_one(&mut f);
+    m.pick(&g).unwrap();
+    drop(m);
+    // The front row's first two slots taken: on its way to the third, the
+    // container, held by its near lip, reaches over them.
+    for (l, column) in f.order.lines[1..3].iter().zip([1, 2]) {
+        f.driver.restore_placed(&l.container, 1, column);
+    }
+    // Where the base stops for the place, the held container stays clear of
+    // them (the base's drive itself is not collision-checked).
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    m.approach_trolley().unwrap();
+    drop(m);
+    let touching = f.driver.robot.arm_contacts(&f.driver.world);
+    assert!(touching.is_empty(), "{touching:?}");
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    m.place([1, 3], size).unwrap();
+    assert_eq!(m.robot.state().fault, None);
+    drop(m);
+    let slot = f
+        .driver
+        .world
+        .trolley
+        .slots
+        .iter()
+        .find(|s| s.row == 1 && s.column == 3);
+    let (dxy, _) = offset(
+        &f.driver.world,
+        &line.container,
+        &slot.unwrap().t_world_slot,
+    );
+    assert!(dxy < 0.01, "{dxy} m from its slot");
+}
+
+#[test]
 fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
     let mut f = arm_collision_fixture();
     let (m, line, size, g) = localize_line_one(&mut f);
@@ -537,7 +576,7 @@ fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
 }
 
 #[test]
-fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_in_the_carry_pose() {
+fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_carried_over_the_trolley() {
     let mut f = arm_collision_fixture();
     let line = f.order.lines[0].clone();
     let size = expected_size(&f.site, &line);
@@ -572,5 +611,6 @@ fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_in_the_carry_p
     );
     assert_eq!(m.robot.state().fault, None);
     assert!(m.robot.gripper().holding, "never opened off the slot");
-    assert!(translation_error(&m.robot.hand_pose(), &carry_pose()) < 1e-3);
+    let carried = m.over_trolley_pose(m.trolley_clearance(size));
+    assert!(translation_error(&m.robot.hand_pose(), &carried) < 1e-3);
 }
