@@ -150,7 +150,8 @@ pub fn locate(
         &up,
         &cfg.surfaces,
     );
-    let mut surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
+    let surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
+    let mut surfaces = regions::grow_fronts(&grid, surfaces, &cfg.ransac.threshold, &up);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("surfaces", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container);

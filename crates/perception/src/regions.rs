@@ -97,6 +97,14 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
     let memo_state: Vec<std::cell::Cell<i8>> = vec![std::cell::Cell::new(0); grid.pts.len()];
     for k in order {
         let pl = planes[k].plane;
+        let max_gap = {
+            let z = planes[k]
+                .seeds
+                .first()
+                .and_then(|&c| grid.point(c as usize))
+                .map_or(0.5, |p| p.z);
+            dropout_run(grid, z)
+        };
         // A cell joins when it is in the band and at least 3 of its 4
         // neighbours are in the band or in front of it (outside the image
         // counts as support). A one-pixel bridge of flying pixels across a gap
@@ -115,7 +123,7 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                         0
                     }
                 }
-                None => 0,
+                None => 3,
             }
         };
         // Each cell's band state is needed up to five times: compute it once per plane.
@@ -129,11 +137,24 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                 b
             }
         };
+        // A missing neighbour supports a cell when the surface (or an
+        // occluder) goes on just beyond it: dark or glossy fronts drop
+        // pixels at random, a gap between two fronts drops a whole run.
+        let supports = |i: usize, du: i32, dv: i32| -> bool {
+            match grid.step(i, du, dv) {
+                None => true,
+                Some(j) => match band(j) {
+                    1 | 2 => true,
+                    3 => past_dropout(grid, j, du, dv, max_gap, band).is_some_and(|q| band(q) != 0),
+                    _ => false,
+                },
+            }
+        };
         let within = |i: usize| {
             band(i) == 1
                 && [(0, -1), (1, 0), (0, 1), (-1, 0)]
                     .iter()
-                    .filter(|&&(du, dv)| grid.step(i, du, dv).is_none_or(|j| band(j) != 0))
+                    .filter(|&&(du, dv)| supports(i, du, dv))
                     .count()
                     >= 3
         };
@@ -163,6 +184,13 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                         steps += 1;
                     }
                 }
+                // Jump over a few missing pixels (dropout), not over a gap.
+                if band(j) == 3 {
+                    match past_dropout(grid, j, du, dv, max_gap, band) {
+                        Some(n) => j = n,
+                        None => continue,
+                    }
+                }
                 if labels[j] == u8::MAX && within(j) {
                     labels[j] = k as u8;
                     stack.push(j);
@@ -171,6 +199,34 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
         }
     }
     labels
+}
+
+/// Longest run of missing pixels treated as dropout (not a gap), for a
+/// surface `z` metres away: the run must span well under the 1 cm gap
+/// between two coplanar fronts, and never more than 4 pixels.
+pub(crate) fn dropout_run(grid: &Grid, z: f64) -> usize {
+    ((0.006 * grid.k.fx / z.max(0.05)).floor() as usize).clamp(1, 4)
+}
+
+/// From a missing cell `j`, the first cell with a point further along
+/// (du, dv), if it comes within `max_gap` missing cells; `state(q) == 3`
+/// marks a missing cell.
+pub(crate) fn past_dropout(
+    grid: &Grid,
+    j: usize,
+    du: i32,
+    dv: i32,
+    max_gap: usize,
+    state: impl Fn(usize) -> i8,
+) -> Option<usize> {
+    let mut q = j;
+    for _ in 0..max_gap {
+        if state(q) != 3 {
+            return Some(q);
+        }
+        q = grid.step(q, du, dv)?;
+    }
+    (state(q) != 3).then_some(q)
 }
 
 /// Settings for surface extraction.
@@ -287,6 +343,56 @@ pub fn extract_surfaces(
                 }
             };
         }
+        // Holes: missing cells with this surface within a few pixels on both
+        // sides (along the row or the column) are dropout on it (dark or
+        // glossy fronts lose many pixels), not a gap: they join the surface
+        // as filled cells, so it stays in one piece. A gap between two fronts
+        // is a longer run, or shows what is behind.
+        let max_gap = dropout_run(grid, z_med);
+        let is_missing = |q: usize| {
+            if grid.pts[q][2].is_finite() {
+                0
+            } else {
+                3
+            }
+        };
+        let mut holes: Vec<u32> = Vec::new();
+        for i in bbox() {
+            if grid.pts[i][2].is_finite() {
+                continue;
+            }
+            // The run through this cell, end to end, is at most `max_gap` long.
+            let run = |du: i32, dv: i32| -> bool {
+                let mut n = 1;
+                let mut ends = [false; 2];
+                for (e, s) in [1, -1].into_iter().enumerate() {
+                    let mut q = i;
+                    loop {
+                        match grid.step(q, s * du, s * dv) {
+                            Some(r) if is_missing(r) == 3 => {
+                                n += 1;
+                                q = r;
+                                if n > max_gap {
+                                    return false;
+                                }
+                            }
+                            Some(r) => {
+                                ends[e] = state[r] == 1;
+                                break;
+                            }
+                            None => break,
+                        }
+                    }
+                }
+                ends[0] && ends[1]
+            };
+            if run(1, 0) || run(0, 1) {
+                holes.push(i as u32);
+            }
+        }
+        for &i in &holes {
+            state[i as usize] = 3;
+        }
         // Core filter.
         let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
         for &i in &members {
@@ -298,7 +404,10 @@ pub fn extract_surfaces(
             mask[i] = c >= 3;
         }
         // Occluder filling: short runs of occluders between core cells, along rows and columns.
-        let mut filled: Vec<u32> = Vec::new();
+        let mut filled: Vec<u32> = holes;
+        for &i in &filled {
+            mask[i as usize] = true;
+        }
         let fill_runs =
             |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
                 let mut last_core: Option<usize> = None;
@@ -319,7 +428,7 @@ pub fn extract_surfaces(
                         }
                         last_core = Some(t);
                         run_ok = true;
-                    } else if state[i] != 2 {
+                    } else if state[i] != 2 && state[i] != 3 {
                         run_ok = false;
                     }
                 }
@@ -938,6 +1047,179 @@ pub fn merge_coplanar(
                 up,
             ) {
                 out.push(s);
+            }
+        }
+    }
+    out
+}
+
+/// Grows each front-facing vertical surface, largest first, over the cells
+/// no surface took and over smaller surfaces in its plane, through short runs
+/// of missing pixels. A dark or glossy front loses many pixels and RANSAC
+/// cuts it into several planes a degree apart, leaving cells between them
+/// to none: growing from the largest piece puts it together again. Growth
+/// stays in the plane's band and needs 3 supporting neighbours per cell
+/// (as in [`label_cells`]), so it does not cross a gap that shows what is
+/// behind, nor a run of missing pixels longer than dropout; a grown surface
+/// is split again at necks and grooves (a divider standing in a gap).
+pub fn grow_fronts(
+    grid: &Grid,
+    surfaces: Vec<Surface>,
+    thr: &Threshold,
+    up: &Vec3,
+) -> Vec<Surface> {
+    let n = surfaces.len();
+    let mut owner = vec![NONE; grid.pts.len()];
+    for (k, s) in surfaces.iter().enumerate() {
+        for &c in &s.cells {
+            owner[c as usize] = k as u32;
+        }
+    }
+    let front = |s: &Surface| s.vertical && s.cells.len() >= 100 && s.plane.normal.z.abs() > 0.5;
+    let mut order: Vec<usize> = (0..n).filter(|&k| front(&surfaces[k])).collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
+    let mut absorbed_into = vec![NONE; n];
+    let mut grown: Vec<Vec<u32>> = vec![Vec::new(); n];
+    let mut seen = vec![NONE; grid.pts.len()];
+    let mut stack: Vec<usize> = Vec::new();
+    for &k in &order {
+        if absorbed_into[k] != NONE {
+            continue;
+        }
+        let pl = surfaces[k].plane;
+        let z = surfaces[k].centroid.z;
+        let max_gap = dropout_run(grid, z);
+        let in_band = |i: usize| -> i8 {
+            match grid.point(i) {
+                Some(p) => {
+                    let sd = pl.signed_distance(&p);
+                    if sd.abs() < thr.at(p.z) {
+                        1
+                    } else if sd > 0.0 {
+                        2
+                    } else {
+                        0
+                    }
+                }
+                None => 3,
+            }
+        };
+        // Whether surface `t` lies in this one's plane (and may be absorbed).
+        let coplanar = |t: &Surface| {
+            t.vertical
+                && t.cells.len() <= surfaces[k].cells.len()
+                && t.plane.normal.dot(&pl.normal) > 3f64.to_radians().cos()
+                && {
+                    let step = (t.cells.len() / 100).max(1);
+                    let (mut s, mut m) = (0.0, 0usize);
+                    for &c in t.cells.iter().step_by(step) {
+                        if let Some(p) = grid.point(c as usize) {
+                            s += pl.signed_distance(&p).abs() / thr.at(p.z);
+                            m += 1;
+                        }
+                    }
+                    m > 0 && s / (m as f64) < 0.4
+                }
+        };
+        let mut verdict: std::collections::HashMap<u32, bool> = std::collections::HashMap::new();
+        let mut cells: Vec<u32> = surfaces[k].cells.clone();
+        for &c in &cells {
+            seen[c as usize] = k as u32;
+        }
+        stack.extend(cells.iter().map(|&c| c as usize));
+        let mut absorbed: Vec<usize> = Vec::new();
+        while let Some(i) = stack.pop() {
+            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
+                let Some(mut j) = grid.step(i, du, dv) else {
+                    continue;
+                };
+                if in_band(j) == 3 {
+                    match past_dropout(grid, j, du, dv, max_gap, in_band) {
+                        Some(q) => j = q,
+                        None => continue,
+                    }
+                }
+                if seen[j] == k as u32 || in_band(j) != 1 {
+                    continue;
+                }
+                let o = owner[j];
+                if o == NONE {
+                    let support = [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                        .iter()
+                        .filter(|&&(eu, ev)| match grid.step(j, eu, ev) {
+                            None => true,
+                            Some(q) => match in_band(q) {
+                                1 | 2 => true,
+                                3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
+                                    .is_some_and(|r| in_band(r) != 0),
+                                _ => false,
+                            },
+                        })
+                        .count();
+                    if support >= 3 {
+                        seen[j] = k as u32;
+                        cells.push(j as u32);
+                        stack.push(j);
+                    }
+                } else if o as usize != k && absorbed_into[o as usize] == NONE {
+                    let t = o as usize;
+                    let ok = *verdict.entry(o).or_insert_with(|| coplanar(&surfaces[t]));
+                    if ok {
+                        absorbed_into[t] = k as u32;
+                        absorbed.push(t);
+                        for &c in &surfaces[t].cells {
+                            if seen[c as usize] != k as u32 {
+                                seen[c as usize] = k as u32;
+                                cells.push(c);
+                                stack.push(c as usize);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for &c in &cells {
+            owner[c as usize] = k as u32;
+        }
+        if cells.len() > surfaces[k].cells.len() {
+            grown[k] = cells;
+        }
+    }
+    let mut out = Vec::with_capacity(n);
+    for (k, s) in surfaces.into_iter().enumerate() {
+        if absorbed_into[k] != NONE {
+            continue;
+        }
+        if grown[k].is_empty() {
+            out.push(s);
+            continue;
+        }
+        let cells = std::mem::take(&mut grown[k]);
+        let filled = s.filled.clone();
+        let Some(union) = make_surface(
+            grid,
+            s.plane_index,
+            cells,
+            filled.clone(),
+            true,
+            PlaneKind::Vertical,
+            up,
+        ) else {
+            out.push(s);
+            continue;
+        };
+        let pl = union.plane;
+        for part in neck_split(grid, &pl, up, thr, union.cells, &filled) {
+            if let Some(p) = make_surface(
+                grid,
+                s.plane_index,
+                part,
+                filled.clone(),
+                true,
+                PlaneKind::Vertical,
+                up,
+            ) {
+                out.push(p);
             }
         }
     }
