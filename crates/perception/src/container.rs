@@ -497,15 +497,32 @@ pub fn fit_container(
     let x_g = y_g.cross(&z_g);
     let t_camera_grasp = pose_from_axes(x_g, y_g, z_g, grasp);
     // Confidence: enough points, a flat surface, a well-sampled straight top
-    // edge, and a front that fills its rectangle.
-    let expected_top = (width / pitch).max(1.0);
+    // edge, sides found, and a front that fills its rectangle — each
+    // measured against the returns the camera gave (a dark or glossy front
+    // loses many pixels at random; a well-measured one is still confident).
+    let returns = rectangle_returns(
+        grid,
+        &pl,
+        &to2d,
+        &corners2,
+        &in_surface,
+        &s.cells,
+        thr,
+        pitch,
+    );
     let c_support = (s.cells.len() as f64 / 400.0).min(1.0);
     let noise = thr.at(grasp.z) / 2.5;
-    let c_flat = (-(s.rms / (2.0 * noise)).powi(2)).exp();
-    let c_top = (top.n as f64 / (0.4 * expected_top)).min(1.0);
-    let c_edge = (-(top.rms / (2.0 * pitch)).powi(2)).exp();
-    let fill = s.area / (width * height).max(1e-6);
-    let c_fill = (fill / 0.7).min(1.0);
+    // Range noise on thousands of points barely moves the plane; a large
+    // rms means two surfaces taken for one.
+    let c_flat = (-(s.rms / (3.0 * noise)).powi(2)).exp();
+    // Top-edge samples: at most one per slice, and a slice yields one only
+    // where its edge pixels returned.
+    let slices = (width / slice).max(1.0);
+    let expected_top = slices * (1.5 * returns.valid_share).min(1.0);
+    let c_top = (top.n as f64 / (0.5 * expected_top)).min(1.0);
+    // Straight within a pixel or so; a strap over the lip or a bent lip is worse.
+    let c_edge = (-(top.rms / (3.0 * pitch)).powi(2)).exp();
+    let c_fill = (returns.front_share / 0.8).min(1.0);
     let c_sides = if left.n >= 4 && right.n >= 4 {
         1.0
     } else {
@@ -531,6 +548,84 @@ pub fn fit_container(
             grasp: grasp2,
         },
     })
+}
+
+/// What the camera returned inside the fitted rectangle of the front.
+struct Returns {
+    /// Share of the pixels inside with a point.
+    valid_share: f64,
+    /// Share of those points (occluders in front of the plane left out)
+    /// that belong to the front.
+    front_share: f64,
+}
+
+/// Counts the pixels whose rays meet the front's plane inside its fitted
+/// rectangle (inset by a pixel): missing ones, the front's own, and others
+/// on or behind the plane. Occluders in front of it (a strap, a label) say
+/// nothing against the front and are left out.
+#[allow(clippy::too_many_arguments)]
+fn rectangle_returns(
+    grid: &Grid,
+    pl: &kitpick_geometry::Plane,
+    to2d: &dyn Fn(&Vec3) -> [f64; 2],
+    corners: &[[f64; 2]; 4],
+    in_surface: &[bool],
+    cells: &[u32],
+    thr: &Threshold,
+    pitch: f64,
+) -> Returns {
+    let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0, usize::MAX, 0);
+    for &c in cells {
+        let (u, v) = (c as usize % grid.width, c as usize / grid.width);
+        u0 = u0.min(u);
+        u1 = u1.max(u);
+        v0 = v0.min(v);
+        v1 = v1.max(v);
+    }
+    let (u0, v0) = (u0.saturating_sub(3), v0.saturating_sub(3));
+    let (u1, v1) = ((u1 + 3).min(grid.width - 1), (v1 + 3).min(grid.height - 1));
+    // Inside the quadrilateral TL, TR, BR, BL (counter-clockwise in a right,
+    // b up is TL → BL → BR → TR), at least `pitch` from every side.
+    let ccw = [corners[0], corners[3], corners[2], corners[1]];
+    let inside = |p: [f64; 2]| {
+        (0..4).all(|k| {
+            let (a, b) = (ccw[k], ccw[(k + 1) % 4]);
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let len = (ex * ex + ey * ey).sqrt().max(1e-9);
+            (ex * (p[1] - a[1]) - ey * (p[0] - a[0])) / len >= pitch
+        })
+    };
+    let (mut missing, mut front, mut other) = (0usize, 0usize, 0usize);
+    for v in v0..=v1 {
+        for u in u0..=u1 {
+            let i = v * grid.width + u;
+            let Some(q) = pl.intersect_ray_from_origin(&grid.ray(i)) else {
+                continue;
+            };
+            if !inside(to2d(&q)) {
+                continue;
+            }
+            match grid.point(i) {
+                None => missing += 1,
+                Some(_) if in_surface[i] => front += 1,
+                Some(p) if pl.signed_distance(&p) > thr.at(p.z) => {}
+                Some(_) => other += 1,
+            }
+        }
+    }
+    let seen = front + other;
+    Returns {
+        valid_share: if seen + missing == 0 {
+            1.0
+        } else {
+            (seen as f64 / (seen + missing) as f64).max(0.05)
+        },
+        front_share: if seen == 0 {
+            0.0
+        } else {
+            front as f64 / seen as f64
+        },
+    }
 }
 
 fn mean(it: impl Iterator<Item = f64>) -> f64 {

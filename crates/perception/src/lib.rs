@@ -151,9 +151,10 @@ pub fn locate(
         &cfg.surfaces,
     );
     let surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
+    lap("surfaces", &mut timing);
     let mut surfaces = regions::grow_fronts(&grid, surfaces, &cfg.ransac.threshold, &up);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
-    lap("surfaces", &mut timing);
+    lap("grow", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container);
     let mut cell_surface = vec![u32::MAX; grid.pts.len()];
     for (k, s) in surfaces.iter().enumerate() {
