@@ -171,6 +171,12 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
     }
 }
 
+/// Deepest range bias of a glossy front's multipath near its edges, metres.
+const MULTIPATH_MAX: f64 = 0.02;
+/// A depth step between neighbouring pixels at least this large ends a
+/// multipath band (the edge of the front), metres.
+const MULTIPATH_JUMP: f64 = 0.012;
+
 /// A line `y = m·x + c` in a 2-D frame where x runs along the edge.
 #[derive(Debug, Clone, Copy)]
 struct Line {
@@ -291,6 +297,43 @@ pub fn fit_container(
     // the true edge; their midpoint is an unbiased estimate of it. Skip
     // neighbours that are missing, outside the image, or in front of the
     // plane (the edge is hidden there, e.g. by a strap or the shelf front).
+    let max_gap = crate::regions::dropout_run(grid, c3.z);
+    let max_band = (0.04 / (c3.z / grid.k.fx)).ceil() as usize;
+    // Walks from `j` (behind the plane by -`sd0`) outward over points a little
+    // behind the plane, each close in depth to the last (dropout skipped),
+    // and returns the edge at the depth jump that ends the band. None when
+    // the band is short (a flying pixel), long, meets the front or something
+    // in its plane again, or recedes without a jump (a side face seen
+    // obliquely): then the edge is where the plane's points end.
+    let biased_band_edge = |j: usize, du: i32, dv: i32, sd0: f64| -> Option<[f64; 2]> {
+        let (mut k, mut sd_k, mut walked) = (j, sd0, 1usize);
+        let mut deepest = sd0;
+        let missing = |q: usize| if grid.pts[q][2].is_finite() { 0 } else { 3 };
+        loop {
+            let next = grid.step(k, du, dv)?;
+            let next = crate::regions::past_dropout(grid, next, du, dv, max_gap, missing)?;
+            let q = grid.point(next)?;
+            let sd = pl.signed_distance(&q);
+            if in_surface[next] || sd > thr.at(q.z) {
+                return None;
+            }
+            if sd_k - sd > MULTIPATH_JUMP {
+                // The jump: the edge lies between the band's last pixel and the next.
+                if walked < 3 || deepest > -thr.at(c3.z) {
+                    return None;
+                }
+                let (a, b) = (proj_ray(k)?, proj_ray(next)?);
+                return Some([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
+            }
+            if sd < -MULTIPATH_MAX || walked >= max_band {
+                return None;
+            }
+            k = next;
+            sd_k = sd;
+            deepest = deepest.min(sd);
+            walked += 1;
+        }
+    };
     let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
     let mut occluded = [0usize; 4];
     for &c in &s.cells {
@@ -313,6 +356,16 @@ pub fn fit_container(
                 continue;
             };
             let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            // Glossy fronts read long near their side and bottom edges
+            // (multipath in the concave corner), by up to about 15 mm: a band
+            // of pixels in or a little behind the plane that ends in a depth
+            // jump is still the front, and its edge is at the jump.
+            if side != 0 && sd > -MULTIPATH_MAX {
+                if let Some(e) = biased_band_edge(j, du, dv, sd) {
+                    samples[side].push(e);
+                    continue;
+                }
+            }
             if sd > -thr.at(q.z) {
                 // A coplanar neighbour split off as a surface of its own
                 // borders the front: the edge is between the two pixels.
