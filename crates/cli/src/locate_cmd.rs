@@ -7,7 +7,7 @@ use kitpick_cloud::{
     depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud,
 };
 use kitpick_geometry::{orientation_error, translation_error, PinholeIntrinsics, Pose, Vec3};
-use kitpick_perception::{debug, locate, Localization, LocateConfig};
+use kitpick_perception::{debug, locate, FrontHint, Localization, LocateConfig};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 use serde_json::{json, Value};
 use std::path::PathBuf;
@@ -47,6 +47,10 @@ pub struct LocateArgs {
     /// Gravity-up direction in the camera frame [default: 0,-1,0; with --demo the scene's true up].
     #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
     up: Option<String>,
+    /// Registered front width and height, metres: among the candidate
+    /// fronts prefer the one of this size (as the mission does with the site map's size).
+    #[arg(long, value_name = "W,H")]
+    expect_size: Option<String>,
     /// Print one JSON object on stdout instead of a summary.
     #[arg(long)]
     json: bool,
@@ -126,10 +130,23 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
         },
         None => up_default,
     };
+    let mut cfg = LocateConfig::default();
+    if let Some(s) = a.expect_size.as_deref() {
+        match parse_floats(s, 2, "--expect-size") {
+            Ok(v) if v.iter().all(|x| x.is_finite() && *x > 0.0) => {
+                cfg.container.expect = Some(FrontHint {
+                    size: [v[0], v[1]],
+                    at: None,
+                });
+            }
+            Ok(_) => return Err(bad("--expect-size: width and height must be positive")),
+            Err(e) => return Err(bad(e)),
+        }
+    }
     // With --repeat, keep the fastest run (warm caches, as a robot calls it in a loop).
-    let mut result = locate(&cloud, up, &LocateConfig::default());
+    let mut result = locate(&cloud, up, &cfg);
     for _ in 1..a.repeat {
-        let again = locate(&cloud, up, &LocateConfig::default());
+        let again = locate(&cloud, up, &cfg);
         let total = |r: &Result<kitpick_perception::Localization, _>| {
             r.as_ref()
                 .ok()

@@ -24,6 +24,36 @@ pub struct ContainerConfig {
     /// metres: what is deeper is the rack's back panel or a wall seen
     /// beside a narrow container.
     pub max_depth_behind_shelf: f64,
+    /// What should be found, if known (e.g. from the site map): among the
+    /// candidate fronts the one of that size and place is preferred.
+    pub expect: Option<FrontHint>,
+}
+
+/// The front the caller expects to see.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrontHint {
+    /// Registered width and height of the front, metres.
+    pub size: [f64; 2],
+    /// A point on the front's vertical centre line, e.g. the shelf-location
+    /// marker under it, in the cloud's frame; `None`: anywhere.
+    pub at: Option<Vec3>,
+}
+
+impl FrontHint {
+    /// How well a surface `width` × `height` with centroid `centroid` and
+    /// gravity-horizontal in-plane axis `h` matches, in (0, 1]. Surfaces can
+    /// come out a few centimetres small (a glossy front's multipath band,
+    /// dropout at the rim), so the size scales are generous; a fragment half
+    /// the size or two fronts merged score near zero.
+    fn score(&self, width: f64, height: f64, centroid: &Vec3, h: &Vec3) -> f64 {
+        let (dw, dh) = (width - self.size[0], height - self.size[1]);
+        let size = (-(dw / 0.06).powi(2) - (dh / 0.06).powi(2)).exp();
+        let place = self.at.map_or(1.0, |a| {
+            let lateral = (centroid - a).dot(h);
+            (-(lateral / 0.15).powi(2)).exp()
+        });
+        (size * place).max(1e-6)
+    }
 }
 
 impl Default for ContainerConfig {
@@ -35,6 +65,7 @@ impl Default for ContainerConfig {
             centrality_scale: 0.2,
             max_depth_behind_shelf: 0.3,
             max_front_angle: 60f64.to_radians(),
+            expect: None,
         }
     }
 }
@@ -84,7 +115,13 @@ pub struct ContainerEstimate {
 }
 
 /// Assigns roles and returns the index of the container front, or why there is none.
-pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<usize, String> {
+/// `up` is gravity-up in the cloud's frame.
+pub fn assign_roles(
+    surfaces: &mut [Surface],
+    cfg: &ContainerConfig,
+    up: &Vec3,
+) -> Result<usize, String> {
+    let up = *up;
     let faces_camera = |s: &Surface| {
         let view = -s.centroid.normalize();
         s.plane.normal.dot(&view) > cfg.max_front_angle.cos()
@@ -153,7 +190,11 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
             .acos();
         let centrality = (-(theta / cfg.centrality_scale).powi(2)).exp();
         let proximity = (-(s.plane.d - d_min) / 0.5).exp();
-        let score = s.area * centrality * proximity;
+        let mut score = s.area * centrality * proximity;
+        if let Some(hint) = &cfg.expect {
+            let (hx, _) = plane_axes(&s.plane.normal, &up);
+            score *= hint.score(s.width, s.height, &s.centroid, &hx);
+        }
         if best.is_none_or(|b| score > b.1) {
             best = Some((i, score));
         }

@@ -21,7 +21,7 @@ pub mod hull;
 pub mod ransac;
 pub mod regions;
 
-pub use container::{ContainerConfig, ContainerEstimate, Front2d};
+pub use container::{ContainerConfig, ContainerEstimate, Front2d, FrontHint};
 pub use ransac::{RansacConfig, Threshold};
 pub use regions::{Role, SurfaceConfig};
 
@@ -155,7 +155,7 @@ pub fn locate(
     let mut surfaces = regions::grow_fronts(&grid, surfaces, &cfg.ransac.threshold, &up);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("grow", &mut timing);
-    let chosen = container::assign_roles(&mut surfaces, &cfg.container);
+    let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);
     let mut cell_surface = vec![u32::MAX; grid.pts.len()];
     for (k, s) in surfaces.iter().enumerate() {
         for &c in &s.cells {

@@ -101,7 +101,20 @@ impl Mission<'_> {
             o.depth(CameraId::Hand, &d);
         }
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
-        let loc = match locate(&d.cloud, up, &self.locate_cfg) {
+        // The registered size and the location marker tell the localizer
+        // which candidate front is the container (a neighbour, a fragment
+        // of a dark front or two fronts merged look otherwise alike).
+        let t_odom_camera = self.t_odom_base() * d.t_base_camera;
+        let mut cfg = self.locate_cfg.clone();
+        cfg.container.expect = Some(kitpick_perception::FrontHint {
+            size: [size[0], size[2]],
+            at: Some(
+                t_odom_camera
+                    .inverse_transform_point(&loc_fix.pos.into())
+                    .coords,
+            ),
+        });
+        let loc = match locate(&d.cloud, up, &cfg) {
             Ok(l) => l,
             Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
         };
