@@ -339,7 +339,7 @@ pub fn fit_container(
     // neighbours that are missing, outside the image, or in front of the
     // plane (the edge is hidden there, e.g. by a strap or the shelf front).
     let max_gap = crate::regions::dropout_run(grid, c3.z);
-    let max_band = (0.04 / (c3.z / grid.k.fx)).ceil() as usize;
+    let max_band = (0.07 / (c3.z / grid.k.fx)).ceil() as usize;
     // Walks from `j` (behind the plane by -`sd0`) outward over points a little
     // behind the plane, each close in depth to the last (dropout skipped),
     // and returns the edge at the depth jump that ends the band. None when
