@@ -1126,7 +1126,12 @@ pub fn grow_fronts(
         for &c in &cells {
             seen[c as usize] = k as u32;
         }
-        stack.extend(cells.iter().map(|&c| c as usize));
+        // Only the rim can grow: start from cells with a neighbour outside.
+        stack.extend(cells.iter().map(|&c| c as usize).filter(|&c| {
+            [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                .iter()
+                .any(|&(du, dv)| grid.step(c, du, dv).is_some_and(|j| owner[j] != k as u32))
+        }));
         let mut absorbed: Vec<usize> = Vec::new();
         while let Some(i) = stack.pop() {
             for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
