@@ -2,7 +2,7 @@
 
 use crate::grid::Grid;
 use crate::hull::{convex_hull, nearest_hull_corners};
-use crate::ransac::Threshold;
+use crate::ransac::{fit_kind, PlaneKind, Threshold};
 use crate::regions::{plane_axes, Role, Surface};
 use kitpick_geometry::{pose_from_axes, Pose, Vec3};
 
@@ -214,6 +214,9 @@ pub fn assign_roles(
 
 /// Deepest range bias of a glossy front's multipath near its edges, metres.
 const MULTIPATH_MAX: f64 = 0.02;
+/// How far in from a glossy front's side and bottom edges multipath still
+/// biases its points, metres.
+const MULTIPATH_REACH: f64 = 0.04;
 /// A depth step between neighbouring pixels at least this large ends a
 /// multipath band (the edge of the front), metres.
 const MULTIPATH_JUMP: f64 = 0.012;
@@ -377,6 +380,7 @@ pub fn fit_container(
     };
     let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
     let mut occluded = [0usize; 4];
+    let mut biased = [0usize; 4];
     for &c in &s.cells {
         let i = c as usize;
         for (side, &(du, dv)) in steps.iter().enumerate() {
@@ -404,6 +408,7 @@ pub fn fit_container(
             if side != 0 && sd > -MULTIPATH_MAX {
                 if let Some(e) = biased_band_edge(j, du, dv, sd) {
                     samples[side].push(e);
+                    biased[side] += 1;
                     continue;
                 }
             }
@@ -581,6 +586,34 @@ pub fn fit_container(
     // x = y × z along the top edge. Gravity is far more precise than a
     // 20 cm edge sampled every 2–3 mm; use the fitted edge only when the
     // container is visibly tilted.
+    // Where a glossy front's multipath band was found at its sides, the
+    // points near them read long too, by less than the band: they turn the
+    // plane (the grasp's yaw) by up to a degree, so the normal comes from
+    // the front's middle.
+    let n = if vertical && biased[1] + biased[3] >= 4 {
+        let a_left = (corners2[0][0] + corners2[3][0]) / 2.0 + MULTIPATH_REACH;
+        let a_right = (corners2[1][0] + corners2[2][0]) / 2.0 - MULTIPATH_REACH;
+        let b_low = (corners2[2][1] + corners2[3][1]) / 2.0 + MULTIPATH_REACH;
+        let inner: Vec<Vec3> = s
+            .cells
+            .iter()
+            .filter(|&&c| {
+                proj_ray(c as usize)
+                    .is_some_and(|p| p[0] > a_left && p[0] < a_right && p[1] > b_low)
+            })
+            .filter_map(|&c| grid.point(c as usize))
+            .collect();
+        if inner.len() >= 200 && inner.len() * 4 >= s.cells.len() {
+            fit_kind(inner.iter().copied(), PlaneKind::Vertical, Some(up))
+                .map(|(p, _)| p.facing_origin().normal)
+                .filter(|m| m.dot(&n) > 5f64.to_radians().cos())
+                .unwrap_or(n)
+        } else {
+            n
+        }
+    } else {
+        n
+    };
     let z_g = -n;
     let edge_dir = (corners[1] - corners[0]).normalize();
     let y_g = if vertical || edge_dir.dot(&hx).acos() < 5f64.to_radians() {
