@@ -167,18 +167,31 @@ pub fn assign_roles(
         .filter(|s| s.vertical && s.role == Role::Other && faces_camera(s))
         .map(|s| s.plane.d)
         .fold(f64::MAX, f64::min);
-    for (i, s) in surfaces.iter().enumerate() {
-        if !s.vertical || s.role != Role::Other || !faces_camera(s) {
-            continue;
-        }
-        if s.width < cfg.min_container_side || s.height < cfg.min_container_side {
-            continue;
-        }
-        if let Some(sf) = shelf {
+    let candidate = |s: &Surface| {
+        s.vertical
+            && s.role == Role::Other
+            && faces_camera(s)
+            && s.width >= cfg.min_container_side
+            && s.height >= cfg.min_container_side
             // A container stands behind the shelf front, never in front of it.
-            if s.plane.d < sf.d - 0.01 || s.plane.d > sf.d + cfg.max_depth_behind_shelf {
-                continue;
-            }
+            && shelf.is_none_or(|sf| {
+                s.plane.d >= sf.d - 0.01 && s.plane.d <= sf.d + cfg.max_depth_behind_shelf
+            })
+    };
+    // Without a shelf front in view, what stands far behind the nearest
+    // candidate is the back panel or a wall seen past the containers, not
+    // a container (it can be far larger in the view than the one in front).
+    let z_front = surfaces
+        .iter()
+        .filter(|s| candidate(s) && s.cells.len() >= 100)
+        .map(|s| s.centroid.z)
+        .fold(f64::MAX, f64::min);
+    for (i, s) in surfaces.iter().enumerate() {
+        if !candidate(s) {
+            continue;
+        }
+        if shelf.is_none() && s.centroid.z > z_front + cfg.max_depth_behind_shelf {
+            continue;
         }
         // Prefer the front centred in front of the camera (alignment put it
         // there); among those the largest, then the nearest (the study's rule).
