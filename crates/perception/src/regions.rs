@@ -1053,6 +1053,9 @@ pub fn merge_coplanar(
     out
 }
 
+/// Largest container front side that [`grow_fronts`] grows, metres.
+const MAX_FRONT_SIDE: f64 = 0.6;
+
 /// Grows each front-facing vertical surface, largest first, over the cells
 /// no surface took and over smaller surfaces in its plane, through short runs
 /// of missing pixels. A dark or glossy front loses many pixels and RANSAC
@@ -1075,7 +1078,15 @@ pub fn grow_fronts(
             owner[c as usize] = k as u32;
         }
     }
-    let front = |s: &Surface| s.vertical && s.cells.len() >= 100 && s.plane.normal.z.abs() > 0.5;
+    // Front-facing vertical surfaces no larger than a container front grow
+    // (walls and back panels need not: they are never the container).
+    let front = |s: &Surface| {
+        s.vertical
+            && s.cells.len() >= 100
+            && s.plane.normal.z.abs() > 0.5
+            && s.width <= MAX_FRONT_SIDE
+            && s.height <= MAX_FRONT_SIDE
+    };
     let mut order: Vec<usize> = (0..n).filter(|&k| front(&surfaces[k])).collect();
     order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
     let mut absorbed_into = vec![NONE; n];
