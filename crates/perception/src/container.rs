@@ -2,7 +2,7 @@
 
 use crate::grid::Grid;
 use crate::hull::{convex_hull, nearest_hull_corners};
-use crate::ransac::Threshold;
+use crate::ransac::{fit_kind, PlaneKind, Threshold};
 use crate::regions::{plane_axes, Role, Surface};
 use kitpick_geometry::{pose_from_axes, Pose, Vec3};
 
@@ -24,6 +24,36 @@ pub struct ContainerConfig {
     /// metres: what is deeper is the rack's back panel or a wall seen
     /// beside a narrow container.
     pub max_depth_behind_shelf: f64,
+    /// What should be found, if known (e.g. from the site map): among the
+    /// candidate fronts the one of that size and place is preferred.
+    pub expect: Option<FrontHint>,
+}
+
+/// The front the caller expects to see.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrontHint {
+    /// Registered width and height of the front, metres.
+    pub size: [f64; 2],
+    /// A point on the front's vertical centre line, e.g. the shelf-location
+    /// marker under it, in the cloud's frame; `None`: anywhere.
+    pub at: Option<Vec3>,
+}
+
+impl FrontHint {
+    /// How well a surface `width` × `height` with centroid `centroid` and
+    /// gravity-horizontal in-plane axis `h` matches, in (0, 1]. Surfaces can
+    /// come out a few centimetres small (a glossy front's multipath band,
+    /// dropout at the rim), so the size scales are generous; a fragment half
+    /// the size or two fronts merged score near zero.
+    fn score(&self, width: f64, height: f64, centroid: &Vec3, h: &Vec3) -> f64 {
+        let (dw, dh) = (width - self.size[0], height - self.size[1]);
+        let size = (-(dw / 0.06).powi(2) - (dh / 0.06).powi(2)).exp();
+        let place = self.at.map_or(1.0, |a| {
+            let lateral = (centroid - a).dot(h);
+            (-(lateral / 0.15).powi(2)).exp()
+        });
+        (size * place).max(1e-6)
+    }
 }
 
 impl Default for ContainerConfig {
@@ -35,6 +65,7 @@ impl Default for ContainerConfig {
             centrality_scale: 0.2,
             max_depth_behind_shelf: 0.3,
             max_front_angle: 60f64.to_radians(),
+            expect: None,
         }
     }
 }
@@ -84,7 +115,13 @@ pub struct ContainerEstimate {
 }
 
 /// Assigns roles and returns the index of the container front, or why there is none.
-pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<usize, String> {
+/// `up` is gravity-up in the cloud's frame.
+pub fn assign_roles(
+    surfaces: &mut [Surface],
+    cfg: &ContainerConfig,
+    up: &Vec3,
+) -> Result<usize, String> {
+    let up = *up;
     let faces_camera = |s: &Surface| {
         let view = -s.centroid.normalize();
         s.plane.normal.dot(&view) > cfg.max_front_angle.cos()
@@ -130,18 +167,31 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
         .filter(|s| s.vertical && s.role == Role::Other && faces_camera(s))
         .map(|s| s.plane.d)
         .fold(f64::MAX, f64::min);
-    for (i, s) in surfaces.iter().enumerate() {
-        if !s.vertical || s.role != Role::Other || !faces_camera(s) {
-            continue;
-        }
-        if s.width < cfg.min_container_side || s.height < cfg.min_container_side {
-            continue;
-        }
-        if let Some(sf) = shelf {
+    let candidate = |s: &Surface| {
+        s.vertical
+            && s.role == Role::Other
+            && faces_camera(s)
+            && s.width >= cfg.min_container_side
+            && s.height >= cfg.min_container_side
             // A container stands behind the shelf front, never in front of it.
-            if s.plane.d < sf.d - 0.01 || s.plane.d > sf.d + cfg.max_depth_behind_shelf {
-                continue;
-            }
+            && shelf.is_none_or(|sf| {
+                s.plane.d >= sf.d - 0.01 && s.plane.d <= sf.d + cfg.max_depth_behind_shelf
+            })
+    };
+    // Without a shelf front in view, what stands far behind the nearest
+    // candidate is the back panel or a wall seen past the containers, not
+    // a container (it can be far larger in the view than the one in front).
+    let z_front = surfaces
+        .iter()
+        .filter(|s| candidate(s) && s.cells.len() >= 100)
+        .map(|s| s.centroid.z)
+        .fold(f64::MAX, f64::min);
+    for (i, s) in surfaces.iter().enumerate() {
+        if !candidate(s) {
+            continue;
+        }
+        if shelf.is_none() && s.centroid.z > z_front + cfg.max_depth_behind_shelf {
+            continue;
         }
         // Prefer the front centred in front of the camera (alignment put it
         // there); among those the largest, then the nearest (the study's rule).
@@ -153,7 +203,11 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
             .acos();
         let centrality = (-(theta / cfg.centrality_scale).powi(2)).exp();
         let proximity = (-(s.plane.d - d_min) / 0.5).exp();
-        let score = s.area * centrality * proximity;
+        let mut score = s.area * centrality * proximity;
+        if let Some(hint) = &cfg.expect {
+            let (hx, _) = plane_axes(&s.plane.normal, &up);
+            score *= hint.score(s.width, s.height, &s.centroid, &hx);
+        }
         if best.is_none_or(|b| score > b.1) {
             best = Some((i, score));
         }
@@ -170,6 +224,15 @@ pub fn assign_roles(surfaces: &mut [Surface], cfg: &ContainerConfig) -> Result<u
         }),
     }
 }
+
+/// Deepest range bias of a glossy front's multipath near its edges, metres.
+const MULTIPATH_MAX: f64 = 0.02;
+/// How far in from a glossy front's side and bottom edges multipath still
+/// biases its points, metres.
+const MULTIPATH_REACH: f64 = 0.04;
+/// A depth step between neighbouring pixels at least this large ends a
+/// multipath band (the edge of the front), metres.
+const MULTIPATH_JUMP: f64 = 0.012;
 
 /// A line `y = m·x + c` in a 2-D frame where x runs along the edge.
 #[derive(Debug, Clone, Copy)]
@@ -291,8 +354,46 @@ pub fn fit_container(
     // the true edge; their midpoint is an unbiased estimate of it. Skip
     // neighbours that are missing, outside the image, or in front of the
     // plane (the edge is hidden there, e.g. by a strap or the shelf front).
+    let max_gap = crate::regions::dropout_run(grid, c3.z);
+    let max_band = (0.07 / (c3.z / grid.k.fx)).ceil() as usize;
+    // Walks from `j` (behind the plane by -`sd0`) outward over points a little
+    // behind the plane, each close in depth to the last (dropout skipped),
+    // and returns the edge at the depth jump that ends the band. None when
+    // the band is short (a flying pixel), long, meets the front or something
+    // in its plane again, or recedes without a jump (a side face seen
+    // obliquely): then the edge is where the plane's points end.
+    let biased_band_edge = |j: usize, du: i32, dv: i32, sd0: f64| -> Option<[f64; 2]> {
+        let (mut k, mut sd_k, mut walked) = (j, sd0, 1usize);
+        let mut deepest = sd0;
+        let missing = |q: usize| if grid.pts[q][2].is_finite() { 0 } else { 3 };
+        loop {
+            let next = grid.step(k, du, dv)?;
+            let next = crate::regions::past_dropout(grid, next, du, dv, max_gap, missing)?;
+            let q = grid.point(next)?;
+            let sd = pl.signed_distance(&q);
+            if in_surface[next] || sd > thr.at(q.z) {
+                return None;
+            }
+            if sd_k - sd > MULTIPATH_JUMP {
+                // The jump: the edge lies between the band's last pixel and the next.
+                if walked < 3 || deepest > -thr.at(c3.z) {
+                    return None;
+                }
+                let (a, b) = (proj_ray(k)?, proj_ray(next)?);
+                return Some([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
+            }
+            if sd < -MULTIPATH_MAX || walked >= max_band {
+                return None;
+            }
+            k = next;
+            sd_k = sd;
+            deepest = deepest.min(sd);
+            walked += 1;
+        }
+    };
     let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
     let mut occluded = [0usize; 4];
+    let mut biased = [0usize; 4];
     for &c in &s.cells {
         let i = c as usize;
         for (side, &(du, dv)) in steps.iter().enumerate() {
@@ -313,6 +414,17 @@ pub fn fit_container(
                 continue;
             };
             let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            // Glossy fronts read long near their side and bottom edges
+            // (multipath in the concave corner), by up to about 15 mm: a band
+            // of pixels in or a little behind the plane that ends in a depth
+            // jump is still the front, and its edge is at the jump.
+            if side != 0 && sd > -MULTIPATH_MAX {
+                if let Some(e) = biased_band_edge(j, du, dv, sd) {
+                    samples[side].push(e);
+                    biased[side] += 1;
+                    continue;
+                }
+            }
             if sd > -thr.at(q.z) {
                 // A coplanar neighbour split off as a surface of its own
                 // borders the front: the edge is between the two pixels.
@@ -487,6 +599,34 @@ pub fn fit_container(
     // x = y × z along the top edge. Gravity is far more precise than a
     // 20 cm edge sampled every 2–3 mm; use the fitted edge only when the
     // container is visibly tilted.
+    // Where a glossy front's multipath band was found at its sides, the
+    // points near them read long too, by less than the band: they turn the
+    // plane (the grasp's yaw) by up to a degree, so the normal comes from
+    // the front's middle.
+    let n = if vertical && biased[1] + biased[3] >= 4 {
+        let a_left = (corners2[0][0] + corners2[3][0]) / 2.0 + MULTIPATH_REACH;
+        let a_right = (corners2[1][0] + corners2[2][0]) / 2.0 - MULTIPATH_REACH;
+        let b_low = (corners2[2][1] + corners2[3][1]) / 2.0 + MULTIPATH_REACH;
+        let inner: Vec<Vec3> = s
+            .cells
+            .iter()
+            .filter(|&&c| {
+                proj_ray(c as usize)
+                    .is_some_and(|p| p[0] > a_left && p[0] < a_right && p[1] > b_low)
+            })
+            .filter_map(|&c| grid.point(c as usize))
+            .collect();
+        if inner.len() >= 200 && inner.len() * 4 >= s.cells.len() {
+            fit_kind(inner.iter().copied(), PlaneKind::Vertical, Some(up))
+                .map(|(p, _)| p.facing_origin().normal)
+                .filter(|m| m.dot(&n) > 5f64.to_radians().cos())
+                .unwrap_or(n)
+        } else {
+            n
+        }
+    } else {
+        n
+    };
     let z_g = -n;
     let edge_dir = (corners[1] - corners[0]).normalize();
     let y_g = if vertical || edge_dir.dot(&hx).acos() < 5f64.to_radians() {
@@ -497,15 +637,32 @@ pub fn fit_container(
     let x_g = y_g.cross(&z_g);
     let t_camera_grasp = pose_from_axes(x_g, y_g, z_g, grasp);
     // Confidence: enough points, a flat surface, a well-sampled straight top
-    // edge, and a front that fills its rectangle.
-    let expected_top = (width / pitch).max(1.0);
+    // edge, sides found, and a front that fills its rectangle — each
+    // measured against the returns the camera gave (a dark or glossy front
+    // loses many pixels at random; a well-measured one is still confident).
+    let returns = rectangle_returns(
+        grid,
+        &pl,
+        &to2d,
+        &corners2,
+        &in_surface,
+        &s.cells,
+        thr,
+        pitch,
+    );
     let c_support = (s.cells.len() as f64 / 400.0).min(1.0);
     let noise = thr.at(grasp.z) / 2.5;
-    let c_flat = (-(s.rms / (2.0 * noise)).powi(2)).exp();
-    let c_top = (top.n as f64 / (0.4 * expected_top)).min(1.0);
-    let c_edge = (-(top.rms / (2.0 * pitch)).powi(2)).exp();
-    let fill = s.area / (width * height).max(1e-6);
-    let c_fill = (fill / 0.7).min(1.0);
+    // Range noise on thousands of points barely moves the plane; a large
+    // rms means two surfaces taken for one.
+    let c_flat = (-(s.rms / (3.0 * noise)).powi(2)).exp();
+    // Top-edge samples: at most one per slice, and a slice yields one only
+    // where its edge pixels returned.
+    let slices = (width / slice).max(1.0);
+    let expected_top = slices * (1.5 * returns.valid_share).min(1.0);
+    let c_top = (top.n as f64 / (0.5 * expected_top)).min(1.0);
+    // Straight within a pixel or so; a strap over the lip or a bent lip is worse.
+    let c_edge = (-(top.rms / (3.0 * pitch)).powi(2)).exp();
+    let c_fill = (returns.front_share / 0.8).min(1.0);
     let c_sides = if left.n >= 4 && right.n >= 4 {
         1.0
     } else {
@@ -531,6 +688,84 @@ pub fn fit_container(
             grasp: grasp2,
         },
     })
+}
+
+/// What the camera returned inside the fitted rectangle of the front.
+struct Returns {
+    /// Share of the pixels inside with a point.
+    valid_share: f64,
+    /// Share of those points (occluders in front of the plane left out)
+    /// that belong to the front.
+    front_share: f64,
+}
+
+/// Counts the pixels whose rays meet the front's plane inside its fitted
+/// rectangle (inset by a pixel): missing ones, the front's own, and others
+/// on or behind the plane. Occluders in front of it (a strap, a label) say
+/// nothing against the front and are left out.
+#[allow(clippy::too_many_arguments)]
+fn rectangle_returns(
+    grid: &Grid,
+    pl: &kitpick_geometry::Plane,
+    to2d: &dyn Fn(&Vec3) -> [f64; 2],
+    corners: &[[f64; 2]; 4],
+    in_surface: &[bool],
+    cells: &[u32],
+    thr: &Threshold,
+    pitch: f64,
+) -> Returns {
+    let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0, usize::MAX, 0);
+    for &c in cells {
+        let (u, v) = (c as usize % grid.width, c as usize / grid.width);
+        u0 = u0.min(u);
+        u1 = u1.max(u);
+        v0 = v0.min(v);
+        v1 = v1.max(v);
+    }
+    let (u0, v0) = (u0.saturating_sub(3), v0.saturating_sub(3));
+    let (u1, v1) = ((u1 + 3).min(grid.width - 1), (v1 + 3).min(grid.height - 1));
+    // Inside the quadrilateral TL, TR, BR, BL (counter-clockwise in a right,
+    // b up is TL → BL → BR → TR), at least `pitch` from every side.
+    let ccw = [corners[0], corners[3], corners[2], corners[1]];
+    let inside = |p: [f64; 2]| {
+        (0..4).all(|k| {
+            let (a, b) = (ccw[k], ccw[(k + 1) % 4]);
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let len = (ex * ex + ey * ey).sqrt().max(1e-9);
+            (ex * (p[1] - a[1]) - ey * (p[0] - a[0])) / len >= pitch
+        })
+    };
+    let (mut missing, mut front, mut other) = (0usize, 0usize, 0usize);
+    for v in v0..=v1 {
+        for u in u0..=u1 {
+            let i = v * grid.width + u;
+            let Some(q) = pl.intersect_ray_from_origin(&grid.ray(i)) else {
+                continue;
+            };
+            if !inside(to2d(&q)) {
+                continue;
+            }
+            match grid.point(i) {
+                None => missing += 1,
+                Some(_) if in_surface[i] => front += 1,
+                Some(p) if pl.signed_distance(&p) > thr.at(p.z) => {}
+                Some(_) => other += 1,
+            }
+        }
+    }
+    let seen = front + other;
+    Returns {
+        valid_share: if seen + missing == 0 {
+            1.0
+        } else {
+            (seen as f64 / (seen + missing) as f64).max(0.05)
+        },
+        front_share: if seen == 0 {
+            0.0
+        } else {
+            front as f64 / seen as f64
+        },
+    }
 }
 
 fn mean(it: impl Iterator<Item = f64>) -> f64 {
