@@ -103,6 +103,8 @@ pub struct Mission<'a> {
     /// line looks at it before it picks, so that no container is picked that
     /// cannot be placed.
     trolley_unread: bool,
+    /// The trolley slots this order has filled, with their containers' sizes.
+    placed: Vec<([usize; 2], [f64; 3])>,
     /// Size of the container in the gripper, if any.
     carrying: Option<[f64; 3]>,
     progress: Option<ProgressFn<'a>>,
@@ -149,6 +151,7 @@ impl<'a> Mission<'a> {
             hand_half_fov_tan: None,
             last_marker_view: None,
             trolley_unread: false,
+            placed: Vec::new(),
             carrying: None,
             progress: None,
             interrupt: None,
@@ -500,9 +503,17 @@ impl<'a> Mission<'a> {
             let gripper_holding = self.robot.gripper().holding;
             self.record(Event::OrderResumed { gripper_holding }, vec![])?;
         }
-        let mut lines = Vec::new();
+        let mut lines: Vec<LineOutcome> = Vec::new();
         for (i, l) in order.lines.iter().enumerate() {
             let n = i as u32 + 1;
+            // What stands on the trolley (also from before a restart): a
+            // place keeps clear of it.
+            self.placed = lines
+                .iter()
+                .filter(|o| o.ok)
+                .filter_map(|o| order.lines.get(o.line as usize - 1))
+                .map(|l| (l.slot, expected_size(self.site, l)))
+                .collect();
             let p = resume.map_or(LineProgress::NotStarted, |m| m.line(n));
             if p == LineProgress::Done {
                 // Done before the restart: its outcome is in the journal.

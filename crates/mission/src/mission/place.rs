@@ -11,6 +11,41 @@ impl Mission<'_> {
         self.trolley_point(fix, t.slots[k])
     }
 
+    /// How far (metres, trolley-frame y: + into the trolley) a container of
+    /// `size` goes off its slot's centre to stand `GAP` clear of the
+    /// containers already in the slots in front of and behind it: slots
+    /// little longer than the containers are deep leave no room for the
+    /// placing error of both. Between two, the middle of the room between
+    /// them; never more than 3 cm (beyond that the slot is too short).
+    pub(super) fn slot_shift(&self, slot: [usize; 2], size: [f64; 3]) -> f64 {
+        const GAP: f64 = 0.015;
+        let t = &self.site.trolley;
+        let y = |row: usize| t.slots[(row - 1) * t.columns + (slot[1] - 1)][1];
+        let neighbour = |row: usize| {
+            self.placed
+                .iter()
+                .find(|(s, _)| s[0] == row && s[1] == slot[1])
+                .map(|(_, d)| (y(row), d[1]))
+        };
+        let (y0, half) = (y(slot[0]), size[1] / 2.0);
+        // Room to the neighbour behind (+y) and in front (−y): < 0 is overlap.
+        let behind = (slot[0] < t.rows)
+            .then(|| neighbour(slot[0] + 1))
+            .flatten()
+            .map(|(yn, d)| yn - d / 2.0 - (y0 + half) - GAP);
+        let in_front = (slot[0] > 1)
+            .then(|| neighbour(slot[0] - 1))
+            .flatten()
+            .map(|(yn, d)| (y0 - half) - (yn + d / 2.0) - GAP);
+        let shift = match (in_front, behind) {
+            (Some(f), Some(b)) => (b - f) / 2.0,
+            (None, Some(b)) => b.min(0.0),
+            (Some(f), None) => -f.min(0.0),
+            (None, None) => 0.0,
+        };
+        shift.clamp(-0.03, 0.03)
+    }
+
     /// A point on the trolley top (odometry frame) from its trolley-frame
     /// coordinates (x to the right, y from the front into the trolley).
     pub(super) fn trolley_point(&self, fix: &MarkerFix, [sx, sy]: [f64; 2]) -> Vec3 {
@@ -72,7 +107,7 @@ impl Mission<'_> {
                 "nothing in the gripper at the trolley",
             );
         }
-        let p_slot = self.slot_point(&fix, slot);
+        let p_slot = self.slot_point(&fix, slot) - fix.normal * self.slot_shift(slot, size);
         let (inside, ev) = self.put_down_on_trolley(&fix, p_slot, size)?;
         if inside < self.cfg.behaviour.place_min_points {
             let detail = StepDetail::Place(PlaceRecord {

@@ -530,6 +530,45 @@ fn a_place_in_the_front_row_carries_the_container_over_its_placed_neighbours() {
 }
 
 #[test]
+fn a_place_in_front_of_a_placed_container_keeps_clear_of_it() {
+    let mut f = arm_collision_fixture();
+    let (mut m, line, size, g) = localize_line_one(&mut f);
+    m.pick(&g).unwrap();
+    drop(m);
+    // Behind the front row's first slot a container as deep as the slots
+    // are long, placed 1 cm off towards the front.
+    let behind = f.order.lines[1].clone();
+    f.driver.restore_placed(&behind.container, 2, 1);
+    let w = &mut f.driver.world;
+    let c = w.container_by_label(&behind.container).unwrap();
+    let t_world_trolley = w.trolley.t_world_trolley;
+    let pose = w.t_world_container(c);
+    let toward_front = t_world_trolley.rotation * Vec3::new(0.0, -0.01, 0.0);
+    w.set_container_pose(
+        c,
+        Pose::from_parts(
+            (pose.translation.vector + toward_front).into(),
+            pose.rotation,
+        ),
+    );
+    let behind_size = expected_size(&f.site, &behind);
+    let mut m = mission(&mut f);
+    m.carrying = Some(size);
+    m.placed = vec![([2, 1], behind_size)];
+    let shift = m.slot_shift([1, 1], size);
+    let expected = 0.30 - (size[1] + behind_size[1]) / 2.0 - 0.015;
+    assert!(
+        (shift - expected.min(0.0)).abs() < 1e-9,
+        "{shift} {expected}"
+    );
+    m.place([1, 1], size).unwrap();
+    assert_eq!(m.robot.state().fault, None);
+    // With nothing placed, a slot's centre.
+    m.placed.clear();
+    assert_eq!(m.slot_shift([1, 1], size), 0.0);
+}
+
+#[test]
 fn an_arm_collision_fails_the_pick_backs_out_and_clears_for_the_retry() {
     let mut f = arm_collision_fixture();
     let (m, line, size, g) = localize_line_one(&mut f);
