@@ -532,7 +532,7 @@ fn a_place_in_the_front_row_carries_the_container_over_its_placed_neighbours() {
 #[test]
 fn a_place_in_front_of_a_placed_container_keeps_clear_of_it() {
     let mut f = arm_collision_fixture();
-    let (mut m, line, size, g) = localize_line_one(&mut f);
+    let (mut m, _, size, g) = localize_line_one(&mut f);
     m.pick(&g).unwrap();
     drop(m);
     // Behind the front row's first slot a container as deep as the slots
