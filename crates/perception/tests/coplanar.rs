@@ -4,7 +4,9 @@
 //! middle of the view, not between them. Camera 0.35 m away (a 1 cm gap is
 //! about 6 hand-ToF pixels), fronts 20 cm tall.
 
-use kitpick_geometry::{pose_from_axes, Vec3};
+mod shelf;
+
+use kitpick_geometry::Vec3;
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene};
 
@@ -30,35 +32,8 @@ fn scene(
     divider_top: Option<f64>,
     vga: bool,
 ) -> (Scene, DepthCamera, Vec3) {
-    let mut s = Scene::default();
-    let (y_front, clearance) = (0.04, h + 0.08);
-    s.add(Object::cuboid(
-        Vec3::new(0.0, 0.225, -0.0125),
-        0.0,
-        Vec3::new(2.5, 0.45, 0.025),
-        ObjectKind::ShelfBoard,
-    ));
-    s.add(Object::cuboid(
-        Vec3::new(0.0, -0.006, -0.01),
-        0.0,
-        Vec3::new(2.5, 0.012, 0.055),
-        ObjectKind::ShelfFront,
-    ));
-    s.add(Object::cuboid(
-        Vec3::new(0.0, 0.225, clearance + 0.0125),
-        0.0,
-        Vec3::new(2.5, 0.45, 0.025),
-        ObjectKind::ShelfBoard,
-    ));
-    s.add(
-        Object::cuboid(
-            Vec3::new(0.0, 0.46, 0.5),
-            0.0,
-            Vec3::new(2.5, 0.02, 2.0),
-            ObjectKind::Structure,
-        )
-        .with_albedo(0.3),
-    );
+    let mut s = shelf::shelf(h + 0.08);
+    let y_front = shelf::Y_FRONT;
     let boxed = |x: f64, width: f64| {
         Object::cuboid(
             Vec3::new(x, y_front + DEPTH / 2.0, h / 2.0),
@@ -87,17 +62,13 @@ fn scene(
         );
     }
     s.build_index();
-    let dist = DIST;
-    let cam = Vec3::new(0.0, y_front - dist, h / 2.0 + 0.03);
-    let t_world_camera = pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), cam);
+    let (t_world_camera, grasp) = shelf::camera_facing(DIST, h / 2.0 + 0.03, h);
     let camera = if vga {
         DepthCamera::vga(t_world_camera)
     } else {
         DepthCamera::hand_tof(t_world_camera)
     };
-    let grasp_world = Vec3::new(0.0, y_front, h);
-    let grasp_camera = t_world_camera.inverse() * nalgebra::Point3::from(grasp_world);
-    (s, camera, grasp_camera.coords)
+    (s, camera, grasp)
 }
 
 fn grasp_error_mm(w: f64, nw: f64, gap: f64, divider: Option<f64>, vga: bool, seed: u64) -> f64 {

@@ -4,7 +4,9 @@
 //! size, confident, with the grasp where it belongs; two dark fronts 1 cm
 //! apart in one plane stay two. Camera 0.35 m away, fronts 20 cm tall.
 
-use kitpick_geometry::{pose_from_axes, Vec3};
+mod shelf;
+
+use kitpick_geometry::Vec3;
 use kitpick_perception::{locate, LocateConfig};
 use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene, TofSurface};
 
@@ -17,35 +19,8 @@ const H: f64 = 0.2;
 /// target (`w` wide, front centre at x = 0) and a neighbour of the same look
 /// `gap` to its right. Returns the scene, camera and true grasp point (camera frame).
 fn scene(w: f64, gap: f64, albedo: f64, tof: TofSurface) -> (Scene, DepthCamera, Vec3) {
-    let mut s = Scene::default();
-    let y_front = 0.04;
-    s.add(Object::cuboid(
-        Vec3::new(0.0, 0.225, -0.0125),
-        0.0,
-        Vec3::new(2.5, 0.45, 0.025),
-        ObjectKind::ShelfBoard,
-    ));
-    s.add(Object::cuboid(
-        Vec3::new(0.0, -0.006, -0.01),
-        0.0,
-        Vec3::new(2.5, 0.012, 0.055),
-        ObjectKind::ShelfFront,
-    ));
-    s.add(Object::cuboid(
-        Vec3::new(0.0, 0.225, H + 0.08 + 0.0125),
-        0.0,
-        Vec3::new(2.5, 0.45, 0.025),
-        ObjectKind::ShelfBoard,
-    ));
-    s.add(
-        Object::cuboid(
-            Vec3::new(0.0, 0.46, 0.5),
-            0.0,
-            Vec3::new(2.5, 0.02, 2.0),
-            ObjectKind::Structure,
-        )
-        .with_albedo(0.3),
-    );
+    let mut s = shelf::shelf(H + 0.08);
+    let y_front = shelf::Y_FRONT;
     let boxed = |x: f64, width: f64| {
         Object::cuboid(
             Vec3::new(x, y_front + DEPTH / 2.0, H / 2.0),
@@ -60,11 +35,8 @@ fn scene(w: f64, gap: f64, albedo: f64, tof: TofSurface) -> (Scene, DepthCamera,
     s.add(boxed(w / 2.0 + gap + 0.1, 0.2));
     s.add(boxed(-w / 2.0 - 0.03 - 0.1, 0.2).with_albedo(0.6));
     s.build_index();
-    let cam = Vec3::new(0.0, y_front - 0.35, H / 2.0 + 0.03);
-    let t_world_camera = pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), cam);
-    let camera = DepthCamera::hand_tof(t_world_camera);
-    let grasp = t_world_camera.inverse() * nalgebra::Point3::from(Vec3::new(0.0, y_front, H));
-    (s, camera, grasp.coords)
+    let (t_world_camera, grasp) = shelf::camera_facing(0.35, H / 2.0 + 0.03, H);
+    (s, DepthCamera::hand_tof(t_world_camera), grasp)
 }
 
 /// Grasp error (mm), confidence and width (m) of the front found.
