@@ -321,49 +321,35 @@ fn a_slip_on_both_attempts_leaves_the_container_on_its_location() {
 }
 
 #[test]
-fn a_line_failing_with_the_container_held_puts_it_back_on_its_shelf_location() {
+fn a_line_failing_with_the_container_held_puts_it_back_and_the_next_looks_at_the_trolley_first() {
     // The trolley marker is covered all along: the place fails twice after the pick.
     let mut f = fixture(|d, site, _| {
         d.faults
             .covered_markers
             .push((site.trolley.marker_id, 0.0, f64::INFINITY))
     });
-    let line = f.order.lines[0].clone();
-    let c = f.driver.world.container_by_label(&line.container).unwrap();
-    let start = f.driver.world.t_world_container(c);
+    let lines = f.order.lines[..2].to_vec();
+    let start = |f: &Fixture, label: &str| {
+        let c = f.driver.world.container_by_label(label).unwrap();
+        f.driver.world.t_world_container(c)
+    };
+    let starts = [
+        start(&f, &lines[0].container),
+        start(&f, &lines[1].container),
+    ];
     let order = Order {
-        lines: vec![line.clone()],
+        lines: lines.clone(),
         ..f.order.clone()
     };
     let kit = mission(&mut f).run(&order, None).unwrap();
-    let out = &kit.lines[0];
-    assert!(!out.ok);
-    assert_eq!(out.reason, Some(Reason::MarkerNotFound));
-    assert_eq!(out.returned, Some(Reason::ReturnedToShelf));
+    let one = &kit.lines[0];
+    assert!(!one.ok);
+    assert_eq!(one.reason, Some(Reason::MarkerNotFound));
+    assert_eq!(one.returned, Some(Reason::ReturnedToShelf));
     assert!(!f.driver.robot.grip().holding);
     // On its own board, where it stood (the rack marker's error, no more).
-    let (dxy, dz) = offset(&f.driver.world, &line.container, &start);
+    let (dxy, dz) = offset(&f.driver.world, &lines[0].container, &starts[0]);
     assert!(dxy < 0.03 && dz.abs() < 0.005, "{dxy} {dz}");
-}
-
-#[test]
-fn with_the_trolley_marker_unread_the_next_line_looks_at_the_trolley_before_it_picks() {
-    let mut f = fixture(|d, site, _| {
-        d.faults
-            .covered_markers
-            .push((site.trolley.marker_id, 0.0, f64::INFINITY))
-    });
-    let second = f.order.lines[1].container.clone();
-    let c = f.driver.world.container_by_label(&second).unwrap();
-    let start = f.driver.world.t_world_container(c);
-    let order = Order {
-        lines: f.order.lines[..2].to_vec(),
-        ..f.order.clone()
-    };
-    let kit = mission(&mut f).run(&order, None).unwrap();
-    // Line 1 picked, failed at the trolley and put its container back.
-    let one = &kit.lines[0];
-    assert_eq!(one.returned, Some(Reason::ReturnedToShelf));
     // Line 2 failed at the trolley without picking: its container never moved.
     let two = &kit.lines[1];
     assert_eq!(
@@ -375,7 +361,7 @@ fn with_the_trolley_marker_unread_the_next_line_looks_at_the_trolley_before_it_p
         )
     );
     assert_eq!(two.grasp_force, None);
-    let (dxy, dz) = offset(&f.driver.world, &second, &start);
+    let (dxy, dz) = offset(&f.driver.world, &lines[1].container, &starts[1]);
     assert!(dxy == 0.0 && dz == 0.0, "{dxy} {dz}");
 }
 
