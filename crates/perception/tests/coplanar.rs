@@ -34,15 +34,7 @@ fn scene(
 ) -> (Scene, DepthCamera, Vec3) {
     let mut s = shelf::shelf(h + 0.08);
     let y_front = shelf::Y_FRONT;
-    let boxed = |x: f64, width: f64| {
-        Object::cuboid(
-            Vec3::new(x, y_front + DEPTH / 2.0, h / 2.0),
-            0.0,
-            Vec3::new(width, DEPTH, h),
-            ObjectKind::Container,
-        )
-        .with_albedo(0.6)
-    };
+    let boxed = |x: f64, width: f64| shelf::container(x, width, DEPTH, h).with_albedo(0.6);
     s.add(boxed(0.0, w));
     s.add(boxed(w / 2.0 + gap + nw / 2.0, nw));
     // A neighbour on the left too, farther off (the usual shelf).

@@ -8,7 +8,7 @@ mod shelf;
 
 use kitpick_geometry::Vec3;
 use kitpick_perception::{locate, LocateConfig};
-use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene, TofSurface};
+use kitpick_sim::{DepthCamera, Scene, TofSurface};
 
 /// Container depth, metres.
 const DEPTH: f64 = 0.28;
@@ -20,16 +20,10 @@ const H: f64 = 0.2;
 /// `gap` to its right. Returns the scene, camera and true grasp point (camera frame).
 fn scene(w: f64, gap: f64, albedo: f64, tof: TofSurface) -> (Scene, DepthCamera, Vec3) {
     let mut s = shelf::shelf(H + 0.08);
-    let y_front = shelf::Y_FRONT;
     let boxed = |x: f64, width: f64| {
-        Object::cuboid(
-            Vec3::new(x, y_front + DEPTH / 2.0, H / 2.0),
-            0.0,
-            Vec3::new(width, DEPTH, H),
-            ObjectKind::Container,
-        )
-        .with_albedo(albedo)
-        .with_tof(tof)
+        shelf::container(x, width, DEPTH, H)
+            .with_albedo(albedo)
+            .with_tof(tof)
     };
     s.add(boxed(0.0, w));
     s.add(boxed(w / 2.0 + gap + 0.1, 0.2));

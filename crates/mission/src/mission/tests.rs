@@ -419,15 +419,16 @@ fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere()
     assert!(dxy < 0.03 && dz.abs() < 0.005, "{dxy} {dz}");
 
     // Without that fallback the way back to the shelf fails.
+    let put_back_unaided = |f: &mut Fixture| {
+        let (p, size) = pick_line_one(f);
+        cover_rack_marker(f);
+        let site = f.site.clone();
+        let mut m = mission_with(f, markers_only());
+        m.carrying = Some(size);
+        m.put_back(&site.racks[0], Some(p), size).unwrap().reason
+    };
     let mut f = reject_slot_fixture();
-    let (p, size) = pick_line_one(&mut f);
-    cover_rack_marker(&mut f);
-    let site = f.site.clone();
-    let mut m = mission_with(&mut f, markers_only());
-    m.carrying = Some(size);
-    let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
-    assert_eq!(r.reason, Reason::PlacedOnRejectSlot);
-    drop(m);
+    assert_eq!(put_back_unaided(&mut f), Reason::PlacedOnRejectSlot);
     let w = &f.driver.world;
     let reject = w.trolley.t_world_reject_slot.unwrap();
     let label = &f.order.lines[0].container;
@@ -437,14 +438,7 @@ fn a_container_that_cannot_go_back_goes_to_the_reject_slot_and_never_elsewhere()
 
     // Without a reject slot the container stays in the gripper.
     let mut f = fixture(no_faults);
-    let (p, size) = pick_line_one(&mut f);
-    cover_rack_marker(&mut f);
-    let site = f.site.clone();
-    let mut m = mission_with(&mut f, markers_only());
-    m.carrying = Some(size);
-    let r = m.put_back(&site.racks[0], Some(p), size).unwrap();
-    assert_eq!(r.reason, Reason::ReturnFailed);
-    drop(m);
+    assert_eq!(put_back_unaided(&mut f), Reason::ReturnFailed);
     assert!(f.driver.robot.grip().holding, "never opened elsewhere");
 }
 

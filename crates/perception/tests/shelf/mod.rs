@@ -41,6 +41,16 @@ pub fn shelf(clearance: f64) -> Scene {
     s
 }
 
+/// A container `width` × `depth` × `h` with its front centred at x, on the board.
+pub fn container(x: f64, width: f64, depth: f64, h: f64) -> Object {
+    Object::cuboid(
+        Vec3::new(x, Y_FRONT + depth / 2.0, h / 2.0),
+        0.0,
+        Vec3::new(width, depth, h),
+        ObjectKind::Container,
+    )
+}
+
 /// A camera `dist` metres in front of the fronts at height `z`, looking
 /// at them (optical frame: x right, y down, z forward), and where the
 /// grasp point of a front `h` tall centred at x = 0 lies in its frame.
