@@ -87,10 +87,12 @@ impl HardDraws {
             let min_x = cs.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
             let max_x = cs.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
             let (lo, hi) = (-half_room - min_x, half_room - max_x);
-            if lo <= hi || yaw.abs() < 1e-4 {
+            if lo <= hi || yaw == 0.0 {
                 break (lo, hi, cs.map(|p| p.1));
             }
-            yaw *= 0.8;
+            // Down to square on: a box exactly as wide as the room fits only
+            // unturned (turned by even 1e-4 rad it is wider).
+            yaw = if yaw.abs() < 1e-4 { 0.0 } else { yaw * 0.8 };
         };
         let dx = if lo <= hi { self.uni(lo, hi) } else { 0.0 };
         // Foremost: the front-most corner 12 mm behind the shelf edge (the strip).
