@@ -156,12 +156,7 @@ pub fn locate(
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("grow", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);
-    let mut cell_surface = vec![u32::MAX; grid.pts.len()];
-    for (k, s) in surfaces.iter().enumerate() {
-        for &c in &s.cells {
-            cell_surface[c as usize] = k as u32;
-        }
-    }
+    let cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
     let (container, reason) = match chosen {
         Ok(i) => match container::fit_container(
             &grid,

@@ -252,6 +252,18 @@ impl Default for SurfaceConfig {
 
 const NONE: u32 = u32::MAX;
 
+/// Which surface each grid cell belongs to (index into `surfaces`;
+/// `u32::MAX` for none).
+pub fn cell_owners(cells: usize, surfaces: &[Surface]) -> Vec<u32> {
+    let mut owner = vec![NONE; cells];
+    for (k, s) in surfaces.iter().enumerate() {
+        for &c in &s.cells {
+            owner[c as usize] = k as u32;
+        }
+    }
+    owner
+}
+
 /// Splits the planes into surfaces.
 pub fn extract_surfaces(
     grid: &Grid,
@@ -923,12 +935,7 @@ pub fn merge_coplanar(
     if n < 2 {
         return surfaces;
     }
-    let mut owner = vec![u32::MAX; grid.pts.len()];
-    for (k, s) in surfaces.iter().enumerate() {
-        for &c in &s.cells {
-            owner[c as usize] = k as u32;
-        }
-    }
+    let owner = cell_owners(grid.pts.len(), &surfaces);
     let mut touch: std::collections::HashMap<(u32, u32), usize> = std::collections::HashMap::new();
     for (k, s) in surfaces.iter().enumerate() {
         if !s.vertical {
@@ -1072,12 +1079,7 @@ pub fn grow_fronts(
     up: &Vec3,
 ) -> Vec<Surface> {
     let n = surfaces.len();
-    let mut owner = vec![NONE; grid.pts.len()];
-    for (k, s) in surfaces.iter().enumerate() {
-        for &c in &s.cells {
-            owner[c as usize] = k as u32;
-        }
-    }
+    let mut owner = cell_owners(grid.pts.len(), &surfaces);
     // Front-facing vertical surfaces no larger than a container front grow
     // (walls and back panels need not: they are never the container).
     let front = |s: &Surface| {

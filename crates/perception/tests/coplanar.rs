@@ -7,7 +7,6 @@
 mod shelf;
 
 use kitpick_geometry::Vec3;
-use kitpick_perception::{locate, LocateConfig};
 use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene};
 
 /// Container depth, metres.
@@ -66,12 +65,7 @@ fn scene(
 fn grasp_error_mm(w: f64, nw: f64, gap: f64, divider: Option<f64>, vga: bool, seed: u64) -> f64 {
     let h = 0.2;
     let (s, camera, truth) = scene(w, h, nw, gap, divider, vga);
-    let frame = camera.render(&s, seed);
-    let up = camera.t_world_camera.rotation.inverse() * Vec3::z();
-    let loc = locate(&frame.cloud, up, &LocateConfig::default()).unwrap();
-    let c = loc
-        .container
-        .unwrap_or_else(|| panic!("no container: {:?}", loc.reason));
+    let c = shelf::front_seen(&s, &camera, seed);
     let got = c.t_camera_grasp.translation.vector;
     let e = (got - truth).norm() * 1e3;
     println!(

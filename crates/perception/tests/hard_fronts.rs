@@ -7,7 +7,6 @@
 mod shelf;
 
 use kitpick_geometry::Vec3;
-use kitpick_perception::{locate, LocateConfig};
 use kitpick_sim::{DepthCamera, Scene, TofSurface};
 
 /// Container depth, metres.
@@ -36,12 +35,7 @@ fn scene(w: f64, gap: f64, albedo: f64, tof: TofSurface) -> (Scene, DepthCamera,
 /// Grasp error (mm), confidence and width (m) of the front found.
 fn run(w: f64, gap: f64, albedo: f64, tof: TofSurface, seed: u64) -> (f64, f64, f64) {
     let (s, camera, truth) = scene(w, gap, albedo, tof);
-    let frame = camera.render(&s, seed);
-    let up = camera.t_world_camera.rotation.inverse() * Vec3::z();
-    let loc = locate(&frame.cloud, up, &LocateConfig::default()).unwrap();
-    let c = loc
-        .container
-        .unwrap_or_else(|| panic!("no container: {:?}", loc.reason));
+    let c = shelf::front_seen(&s, &camera, seed);
     let e = (c.t_camera_grasp.translation.vector - truth).norm() * 1e3;
     println!(
         "w {w} gap {gap} albedo {albedo} {tof:?} seed {seed}: {:.0} × {:.0} mm, conf {:.2}, grasp off by {e:.1} mm",

@@ -120,6 +120,9 @@ impl ShadowEdge {
 pub struct CastShadow {
     /// The face frame (origin at its centre, z out of it), world to face.
     t_face_world: Pose,
+    /// The face centre, world frame: most pixels are rejected on the
+    /// distance to it alone (this runs for every pixel of a grey frame).
+    centre: Vec3,
     /// The edge in face coordinates.
     pub edge: ShadowEdge,
     /// Radius of the shadowed patch around the face centre, metres.
@@ -136,6 +139,7 @@ impl CastShadow {
     pub fn new(t_world_face: &Pose, edge: ShadowEdge, reach: f64) -> Self {
         Self {
             t_face_world: t_world_face.inverse(),
+            centre: t_world_face.translation.vector,
             edge,
             reach,
         }
@@ -144,6 +148,11 @@ impl CastShadow {
     /// The light factor at a world point, and whether it is in the shadow.
     #[inline]
     pub fn at(&self, p_world: &Vec3) -> (f64, bool) {
+        // Outside the patch's bounding sphere: lit (the test below would say so too).
+        let bound = self.reach * self.reach + Self::BAND * Self::BAND;
+        if (p_world - self.centre).norm_squared() > bound {
+            return (1.0, false);
+        }
         let q = self.t_face_world * nalgebra::Point3::from(*p_world);
         if q.z.abs() > Self::BAND || q.x * q.x + q.y * q.y > self.reach * self.reach {
             return (1.0, false);

@@ -237,20 +237,13 @@ impl Mission<'_> {
             // Not read close in (a corner covered, a shadow edge across it, where
             // from farther out it still read): settle on the estimate from farther out.
             let s = self.observe_target(&front, target, Some(fix.normal));
-            let t_odom_marker = match &s {
-                Some(s) => s.t_odom_marker,
-                None => {
-                    let n = fix.normal;
-                    let right = Vec3::new(-n.y, n.x, 0.0);
-                    pose_from_axes(right, n.cross(&right), n, fix.pos)
-                }
-            };
+            if let Some(s) = &s {
+                fix.pos = s.t_odom_marker.translation.vector;
+            }
             // Check in the base frame: straight ahead at the stand-off.
-            let m_base = self.t_odom_base().inverse() * t_odom_marker;
-            let p = m_base.translation.vector;
+            let p = self.t_odom_base().inverse() * nalgebra::Point3::from(fix.pos);
             let dist = p.x.hypot(p.y);
             let lateral = p.y;
-            fix.pos = t_odom_marker.translation.vector;
             if (dist - standoff).abs() < b.settle_tolerance_m
                 && lateral.abs() < b.settle_tolerance_m
             {
@@ -296,7 +289,10 @@ impl Mission<'_> {
             .iter()
             .map(|c| c.size[2])
             .fold(size[2], f64::max);
-        self.site.trolley.top_height + (tallest + 0.03).max(0.08) + size[2] + 0.015
+        self.site.trolley.top_height
+            + (tallest + 0.03).max(0.08)
+            + size[2]
+            + super::place::GRASP_ABOVE_TOP
     }
 
     /// The carry pose, raised to `z` metres above the floor if lower.

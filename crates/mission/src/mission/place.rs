@@ -3,6 +3,9 @@
 
 use super::*;
 
+/// Height of the grasp point above a held container's top, metres.
+pub(super) const GRASP_ABOVE_TOP: f64 = 0.015;
+
 impl Mission<'_> {
     /// The centre of a slot's floor on the trolley top (odometry frame).
     pub(super) fn slot_point(&self, fix: &MarkerFix, slot: [usize; 2]) -> Vec3 {
@@ -176,7 +179,7 @@ impl Mission<'_> {
         reached: &mut Vec<Pose>,
     ) -> Result<(usize, Vec<EvidenceRef>), StepError> {
         let into = -fix.normal;
-        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + 0.015);
+        let lip = p_slot - into * (size[1] / 2.0) + Vec3::new(0.0, 0.0, size[2] + GRASP_ABOVE_TOP);
         let t_base_odom = self.t_odom_base().inverse();
         let to_base = |p: Vec3| (t_base_odom * nalgebra::Point3::from(p)).coords;
         let fwd_base = t_base_odom.rotation * into;

@@ -3,7 +3,8 @@
 //! back panel; containers stand with their fronts at y = [`Y_FRONT`].
 
 use kitpick_geometry::{pose_from_axes, Pose, Vec3};
-use kitpick_sim::{Object, ObjectKind, Scene};
+use kitpick_perception::{locate, ContainerEstimate, LocateConfig};
+use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene};
 
 /// Where the container fronts stand, metres (world y).
 pub const Y_FRONT: f64 = 0.04;
@@ -59,4 +60,13 @@ pub fn camera_facing(dist: f64, z: f64, h: f64) -> (Pose, Vec3) {
     let t_world_camera = pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), cam);
     let grasp = t_world_camera.inverse() * nalgebra::Point3::new(0.0, Y_FRONT, h);
     (t_world_camera, grasp.coords)
+}
+
+/// The container front `camera` finds in `scene` (a frame of `seed`'s noise).
+pub fn front_seen(scene: &Scene, camera: &DepthCamera, seed: u64) -> ContainerEstimate {
+    let frame = camera.render(scene, seed);
+    let up = camera.t_world_camera.rotation.inverse() * Vec3::z();
+    let loc = locate(&frame.cloud, up, &LocateConfig::default()).unwrap();
+    loc.container
+        .unwrap_or_else(|| panic!("no container: {:?}", loc.reason))
 }
