@@ -84,6 +84,14 @@ impl Footprint {
     /// Whether a floor point lies inside the rectangle grown by `margin`
     /// metres on every side (its edges count as inside).
     pub fn contains(&self, x: f64, y: f64, margin: f64) -> bool {
+        // Outside the circle round the grown rectangle (with room for
+        // rounding) it cannot be inside: no rotation needed. Safety checks
+        // ask this of every depth point against every footprint.
+        let (dx, dy) = (x - self.center[0], y - self.center[1]);
+        let (rx, ry) = (self.half[0] + margin, self.half[1] + margin);
+        if dx * dx + dy * dy > (rx * rx + ry * ry) * (1.0 + 1e-9) + 1e-12 {
+            return false;
+        }
         let (lx, ly) = self.local(x, y);
         lx.abs() <= self.half[0] + margin && ly.abs() <= self.half[1] + margin
     }
@@ -120,6 +128,29 @@ mod tests {
             yaw,
             half: [hx, hy],
             what: "box".into(),
+        }
+    }
+
+    proptest! {
+        /// The quick reject outside the circle changes no answer: the same
+        /// as the rectangle's own axes say, on and around its grown edges.
+        #[test]
+        fn containment_is_the_rotated_test(
+            yaw in -4.0f64..4.0,
+            hx in 0.01f64..2.0,
+            hy in 0.01f64..2.0,
+            margin in 0.0f64..0.5,
+            a in -1.3f64..1.3,
+            b in -1.3f64..1.3,
+        ) {
+            let r = rect(0.4, -0.7, yaw, hx, hy);
+            let (c, s) = (yaw.cos(), yaw.sin());
+            // A point at (a, b) times the grown half extents, in world axes.
+            let (lx, ly) = (a * (hx + margin), b * (hy + margin));
+            let (x, y) = (0.4 + c * lx - s * ly, -0.7 + s * lx + c * ly);
+            let (qx, qy) = r.local(x, y);
+            let rotated = qx.abs() <= hx + margin && qy.abs() <= hy + margin;
+            prop_assert_eq!(r.contains(x, y, margin), rotated);
         }
     }
 

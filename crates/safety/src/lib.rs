@@ -67,6 +67,22 @@ pub struct SceneContext {
     pub own_load: Vec<([f64; 3], [f64; 3])>,
 }
 
+/// Whether (x, y) lies farther than `r` from the origin, as `hypot` says;
+/// `hypot` only near the circle, where squaring could round the other way
+/// (it is asked of every depth point, and `hypot` is slow).
+#[inline]
+fn beyond(x: f64, y: f64, r: f64) -> bool {
+    let d2 = x * x + y * y;
+    let (lo, hi) = (r * (1.0 - 1e-9), r * (1.0 + 1e-9));
+    if d2 < lo * lo {
+        false
+    } else if d2 > hi * hi {
+        true
+    } else {
+        x.hypot(y) > r
+    }
+}
+
 impl SceneContext {
     fn is_static(&self, x: f64, y: f64, margin: f64) -> bool {
         self.static_footprints
@@ -131,7 +147,7 @@ impl PersonDetector for DepthPersonDetector {
             }
             let pb =
                 depth.t_base_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            if pb.z < 0.15 || pb.z > 2.3 || pb.x.hypot(pb.y) > self.max_range {
+            if pb.z < 0.15 || pb.z > 2.3 || beyond(pb.x, pb.y, self.max_range) {
                 continue;
             }
             let q = [pb.x, pb.y, pb.z];
@@ -509,6 +525,19 @@ pub mod onnx;
 mod tests {
     use super::*;
     use kitpick_cloud::PointCloud;
+
+    #[test]
+    fn beyond_agrees_with_hypot_at_and_around_the_circle() {
+        for i in 0..20_000 {
+            let a = i as f64 * 0.000_317;
+            let r = 4.0 + (i % 7) as f64 * 0.37;
+            // From well inside to well outside, and within ulps of the circle.
+            for f in [0.5, 1.0 - 1e-12, 1.0, 1.0 + 1e-15, 1.0 + 1e-12, 1.5] {
+                let (x, y) = (r * f * a.cos(), r * f * a.sin());
+                assert_eq!(beyond(x, y, r), x.hypot(y) > r, "({x}, {y}) r {r}");
+            }
+        }
+    }
     use kitpick_geometry::pose_from_axes;
 
     /// A body camera at 0.5 m height looking along base x (optical z), 80 × 60

@@ -18,7 +18,7 @@ pub struct Aabb {
 }
 
 impl Aabb {
-    fn empty() -> Self {
+    pub(crate) fn empty() -> Self {
         Self {
             min: Vec3::repeat(f64::INFINITY),
             max: Vec3::repeat(f64::NEG_INFINITY),

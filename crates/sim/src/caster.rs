@@ -5,7 +5,7 @@
 //! the size of the warehouse.
 
 use crate::bvh::Aabb;
-use crate::scene::{Hit, Prepared, Scene};
+use crate::scene::{Hit, Prepared, Scene, Shape};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use nalgebra::Matrix3;
 
@@ -19,11 +19,28 @@ pub struct FrameCaster<'a> {
     tile: usize,
     tiles_x: usize,
     aabbs: Vec<Aabb>,
+    /// Per object: lower bound of its depth; NaN for the objects no tile
+    /// lists (their `prep` and `aabbs` entries are not made).
+    near_bound: Vec<f64>,
     /// Per tile: (lower bound of the hit depth, object), nearest bound first.
     candidates: Vec<Vec<(f64, usize)>>,
     /// Per tile: the one cuboid face (object, axis, sign) that covers it with
     /// nothing in front, when there is one.
     faces: Vec<Option<(usize, usize, f64)>>,
+}
+
+/// What a frame's ray cast depends on: the camera, and the state of every
+/// object any of its rays is tested against. Two frames with equal keys cast
+/// the same hits, so a frame taken with nothing in view moved (most of the
+/// safety layer's frames, taken while the robot stands or works its arm out
+/// of a camera's view) can reuse the last one's cast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CastKey {
+    intrinsics: PinholeIntrinsics,
+    t_world_camera: Pose,
+    /// (index, pose, shape, plain texture) of each object in some tile's
+    /// candidate list, by index.
+    objects: Vec<(usize, Pose, Shape, bool)>,
 }
 
 /// Lower bound of the depth (along `fwd`, the optical axis) of anything in
@@ -46,8 +63,12 @@ impl<'a> FrameCaster<'a> {
     pub fn new(scene: &'a Scene, k: &PinholeIntrinsics, t_world_camera: &Pose) -> Self {
         let origin = t_world_camera.translation.vector;
         let r = *t_world_camera.rotation.to_rotation_matrix().matrix();
-        let prep = scene.prepare(&origin);
-        let aabbs: Vec<Aabb> = scene.objects.iter().map(|o| o.aabb()).collect();
+        // Boxes and per-origin data only for the objects some tile can see
+        // (a frame sees a few dozen of the scene's hundreds), made the first
+        // time a tile lists the object; no ray tests any other object.
+        let n = scene.objects.len();
+        let mut prep = vec![Prepared::default(); n];
+        let mut aabbs = vec![Aabb::empty(); n];
         let (w, h) = (k.width as usize, k.height as usize);
         // Tiles of similar angular size whatever the resolution: low-resolution
         // cameras (ToF, stereo) get 8-pixel tiles. A tiny frame (the safety
@@ -60,7 +81,7 @@ impl<'a> FrameCaster<'a> {
         let mut faces = vec![None; tiles_x * tiles_y];
         let mut buf = Vec::new();
         let fwd = r.column(2).into_owned();
-        let mut near_bound = vec![f64::NAN; aabbs.len()];
+        let mut near_bound = vec![f64::NAN; n];
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
                 // Frustum through the tile's corners, widened by a pixel so
@@ -89,6 +110,8 @@ impl<'a> FrameCaster<'a> {
                     .iter()
                     .map(|&i| {
                         if near_bound[i].is_nan() {
+                            aabbs[i] = scene.objects[i].aabb();
+                            prep[i] = scene.prepare_one(i, &origin);
                             near_bound[i] = nearest_depth(&aabbs[i], &origin, &fwd);
                         }
                         (near_bound[i], i)
@@ -155,6 +178,7 @@ impl<'a> FrameCaster<'a> {
         Self {
             scene,
             aabbs,
+            near_bound,
             prep,
             origin,
             r_world_camera: r,
@@ -238,9 +262,45 @@ impl<'a> FrameCaster<'a> {
     #[inline]
     pub fn cast_object(&self, i: usize, u: f64, v: f64) -> Option<Hit> {
         let mut best = None;
-        self.scene
-            .test_object(i, &self.prep, &self.dir(u, v), &mut best);
+        let dir = self.dir(u, v);
+        if self.near_bound[i].is_nan() {
+            // An object no tile lists: its per-origin data is not made.
+            let mut prep = vec![Prepared::default(); i + 1];
+            prep[i] = self.scene.prepare_one(i, &self.origin);
+            self.scene.test_object(i, &prep, &dir, &mut best);
+        } else {
+            self.scene.test_object(i, &self.prep, &dir, &mut best);
+        }
         best
+    }
+
+    /// The key of this frame's cast ([`CastKey`]).
+    ///
+    /// Every object a ray is tested against is in its tile's candidate list
+    /// (a hint is an earlier ray's hit, a face a candidate), and an object
+    /// outside every list in both frames cannot be reached by either: the
+    /// occlusion cull drops only objects behind a face that covers the tile.
+    pub fn key(&self, t_world_camera: &Pose) -> CastKey {
+        let mut ids: Vec<usize> = self.candidates.iter().flatten().map(|&(_, i)| i).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        let objects = ids
+            .into_iter()
+            .map(|i| {
+                let o = &self.scene.objects[i];
+                (
+                    i,
+                    o.t_world_object,
+                    o.shape,
+                    matches!(o.texture, crate::scene::Texture::Plain),
+                )
+            })
+            .collect();
+        CastKey {
+            intrinsics: self.k,
+            t_world_camera: *t_world_camera,
+            objects,
+        }
     }
 
     /// Fraction of tiles covered by a single face (diagnostics).

@@ -12,7 +12,7 @@ use crate::arm::{self, GripperPart};
 use crate::camera::{DepthCamera, DepthFrame};
 use crate::grey::{GreyCamera, GreyFrame, GreyLook};
 use crate::scene::{Object, ObjectKind, Shape};
-use crate::stereo::{StereoCamera, StereoNoise};
+use crate::stereo::{StereoCamera, StereoCast, StereoNoise};
 use crate::world::{ContainerState, World};
 use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Pose, Vec3};
 use nalgebra::{Translation3, UnitQuaternion};
@@ -282,6 +282,9 @@ pub struct SimRobot {
     pub inject_slip: bool,
     rng: ChaCha8Rng,
     frame_counter: u64,
+    /// The last stereo cast of each body camera at each decimation, reused
+    /// while nothing it sees moves.
+    stereo_casts: std::collections::HashMap<(String, u32), Option<StereoCast>>,
 }
 
 pub use kitpick_geometry::yaw_of;
@@ -313,6 +316,7 @@ impl SimRobot {
             inject_slip: false,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0F_00D0),
             frame_counter: 0,
+            stereo_casts: Default::default(),
         }
     }
 
@@ -735,17 +739,23 @@ impl SimRobot {
         let seed = self.next_seed(world);
         let t = self.t_world_camera(&cam);
         match cam.kind {
-            CameraKind::StereoDepth => Some(
-                StereoCamera {
-                    intrinsics: cam.intrinsics,
-                    t_world_camera: t,
-                    noise: StereoNoise {
-                        matcher_focal: Some(full_focal),
-                        ..StereoNoise::default()
-                    },
-                }
-                .render(&world.scene, seed),
-            ),
+            CameraKind::StereoDepth => {
+                let last = self
+                    .stereo_casts
+                    .entry((name.to_string(), decimate))
+                    .or_insert(None);
+                Some(
+                    StereoCamera {
+                        intrinsics: cam.intrinsics,
+                        t_world_camera: t,
+                        noise: StereoNoise {
+                            matcher_focal: Some(full_focal),
+                            ..StereoNoise::default()
+                        },
+                    }
+                    .render_reusing(&world.scene, seed, last),
+                )
+            }
             CameraKind::TofDepth => {
                 let mut c = DepthCamera::hand_tof(t);
                 c.intrinsics = cam.intrinsics;

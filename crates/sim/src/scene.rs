@@ -508,7 +508,7 @@ pub struct Scene {
 }
 
 /// Per-object data precomputed for one ray origin.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub(crate) struct Prepared {
     pub r_object_world: Matrix3<f64>,
     pub origin_local: Vec3,
@@ -572,16 +572,20 @@ impl Scene {
     }
 
     pub(crate) fn prepare(&self, origin: &Vec3) -> Vec<Prepared> {
-        self.objects
-            .iter()
-            .map(|b| {
-                let inv_rot = b.t_world_object.rotation.inverse().to_rotation_matrix();
-                Prepared {
-                    r_object_world: *inv_rot.matrix(),
-                    origin_local: inv_rot * (origin - b.t_world_object.translation.vector),
-                }
-            })
+        (0..self.objects.len())
+            .map(|i| self.prepare_one(i, origin))
             .collect()
+    }
+
+    /// Object `i`'s part of [`Scene::prepare`].
+    #[inline]
+    pub(crate) fn prepare_one(&self, i: usize, origin: &Vec3) -> Prepared {
+        let b = &self.objects[i];
+        let inv_rot = b.t_world_object.rotation.inverse().to_rotation_matrix();
+        Prepared {
+            r_object_world: *inv_rot.matrix(),
+            origin_local: inv_rot * (origin - b.t_world_object.translation.vector),
+        }
     }
 
     /// Tests object `i`, keeping the nearer of its hit and `best`.

@@ -4,7 +4,7 @@
 //! in the occlusion shadow beside near objects, and on grazing surfaces.
 
 use crate::camera::DepthFrame;
-use crate::caster::FrameCaster;
+use crate::caster::{CastKey, FrameCaster};
 use crate::scene::{smooth_noise, Scene, Texture};
 use kitpick_cloud::PointCloud;
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
@@ -57,16 +57,98 @@ pub struct StereoCamera {
     pub noise: StereoNoise,
 }
 
+/// A stereo frame's ray cast before its noise: kept by the caller and
+/// handed back to [`StereoCamera::render_reusing`], which skips the cast
+/// when nothing the frame can see has moved ([`CastKey`]). The noise is
+/// drawn anew for each frame, so a reused cast gives the same frame, bit for
+/// bit, as casting again.
+#[derive(Debug, Clone)]
+pub struct StereoCast {
+    key: CastKey,
+    /// Depth of the hit per pixel (NaN: nothing hit).
+    z: Vec<f64>,
+    labels: Vec<u16>,
+    /// Hit, not grazing and not in the occlusion shadow: the matcher can
+    /// find the surface unless it is a plain one's hole.
+    matchable: Vec<bool>,
+    /// Hit point in the world on plain (untextured) surfaces, whose holes
+    /// depend on the frame's seed.
+    plain_at: Vec<Option<Vec3>>,
+}
+
 impl StereoCamera {
     /// Ray-casts the scene and applies the stereo noise model; `seed` fixes the noise.
     pub fn render(&self, scene: &Scene, seed: u64) -> DepthFrame {
+        self.render_reusing(scene, seed, &mut None)
+    }
+
+    /// As [`StereoCamera::render`], reusing `last`'s cast when its key
+    /// matches this frame's, and leaving this frame's cast in `last`.
+    pub fn render_reusing(
+        &self,
+        scene: &Scene,
+        seed: u64,
+        last: &mut Option<StereoCast>,
+    ) -> DepthFrame {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let fc = FrameCaster::new(scene, k, &self.t_world_camera);
+        let key = fc.key(&self.t_world_camera);
+        if last.as_ref().is_none_or(|c| c.key != key) {
+            *last = Some(self.cast(&fc, scene, key));
+        }
+        let cast = last.as_ref().expect("cast just made");
         let nz = self.noise;
+        let z = &cast.z;
+        let f = nz.matcher_focal.unwrap_or(k.fx);
+        let unit = Normal::new(0.0, 1.0).expect("unit normal");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut pts = vec![[f32::NAN; 3]; w * h];
+        for (i, p) in pts.iter_mut().enumerate() {
+            // One draw per pixel, hit or not, so each pixel keeps its draw.
+            let eps = unit.sample(&mut rng);
+            if !cast.matchable[i] {
+                continue;
+            }
+            if let Some(p_world) = cast.plain_at[i] {
+                if smooth_noise(p_world / 0.12 + Vec3::repeat(seed as f64 % 97.0))
+                    < nz.untextured_holes
+                {
+                    continue;
+                }
+            }
+            let d = f * nz.baseline / z[i];
+            let d_meas =
+                ((d + nz.disparity_sigma * eps) / nz.disparity_step).round() * nz.disparity_step;
+            if d_meas <= 0.0 {
+                continue;
+            }
+            let zm = f * nz.baseline / d_meas;
+            if zm < nz.range.0 || zm > nz.range.1 {
+                continue;
+            }
+            let r = k.ray((i % w) as f64, (i / w) as f64) * zm;
+            *p = [r.x as f32, r.y as f32, r.z as f32];
+        }
+        let labels = cast.labels.clone();
+        DepthFrame {
+            cloud: PointCloud {
+                points: pts,
+                width: w,
+                height: h,
+            },
+            labels,
+            intrinsics: *k,
+        }
+    }
+
+    fn cast(&self, fc: &FrameCaster, scene: &Scene, key: CastKey) -> StereoCast {
+        let k = &self.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
         let mut z = vec![f64::NAN; w * h];
         let mut labels = vec![u16::MAX; w * h];
-        let mut keep = vec![false; w * h];
+        let mut facing = vec![false; w * h];
+        let mut plain_at = vec![None; w * h];
         let mut hint = None;
         for v in 0..h {
             for u in 0..w {
@@ -81,60 +163,120 @@ impl StereoCamera {
                 labels[i] = hit.object.min(u16::MAX as usize - 1) as u16;
                 let o = &scene.objects[hit.object];
                 let cos = (hit.normal.dot(&dir) / dir.norm()).abs();
-                let p_world = fc.origin() + dir * hit.t;
-                let untextured = matches!(o.texture, Texture::Plain)
-                    && smooth_noise(p_world / 0.12 + Vec3::repeat(seed as f64 % 97.0))
-                        < nz.untextured_holes;
-                keep[i] = cos >= nz.grazing_cos && !untextured;
+                facing[i] = cos >= self.noise.grazing_cos;
+                if matches!(o.texture, Texture::Plain) {
+                    plain_at[i] = Some(fc.origin() + dir * hit.t);
+                }
             }
         }
-        let f = nz.matcher_focal.unwrap_or(k.fx);
-        let unit = Normal::new(0.0, 1.0).expect("unit normal");
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut pts = vec![[f32::NAN; 3]; w * h];
         // Occlusion shadow: the right imager cannot see what a nearer object
         // to its side hides; the matcher finds nothing there.
         // (In this frame's pixels: a decimated frame's disparities are smaller.)
-        let fk = k.fx;
+        let (fk, baseline) = (k.fx, self.noise.baseline);
         let shadow = |u: usize, v: usize| -> bool {
             let zi = z[v * w + u];
-            let span = (fk * nz.baseline / zi).ceil() as usize;
+            let span = (fk * baseline / zi).ceil() as usize;
             (1..=span.min(u)).any(|s| {
                 let zj = z[v * w + u - s];
                 zj.is_finite()
                     && zj < zi * 0.95
-                    && fk * nz.baseline * (1.0 / zj - 1.0 / zi) >= s as f64
+                    && fk * baseline * (1.0 / zj - 1.0 / zi) >= s as f64
             })
         };
-        for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let eps = unit.sample(&mut rng);
-                if !keep[i] || !z[i].is_finite() || shadow(u, v) {
-                    continue;
-                }
-                let d = f * nz.baseline / z[i];
-                let d_meas = ((d + nz.disparity_sigma * eps) / nz.disparity_step).round()
-                    * nz.disparity_step;
-                if d_meas <= 0.0 {
-                    continue;
-                }
-                let zm = f * nz.baseline / d_meas;
-                if zm < nz.range.0 || zm > nz.range.1 {
-                    continue;
-                }
-                let p = k.ray(u as f64, v as f64) * zm;
-                pts[i] = [p.x as f32, p.y as f32, p.z as f32];
-            }
-        }
-        DepthFrame {
-            cloud: PointCloud {
-                points: pts,
-                width: w,
-                height: h,
-            },
+        let matchable = (0..w * h)
+            .map(|i| facing[i] && z[i].is_finite() && !shadow(i % w, i / w))
+            .collect();
+        StereoCast {
+            key,
+            z,
             labels,
-            intrinsics: *k,
+            matchable,
+            plain_at,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Object, ObjectKind};
+    use kitpick_geometry::pose_from_axes;
+
+    /// A wall of boxes 2 m ahead of a camera looking along world +y, and a
+    /// box that moves (index returned).
+    fn scene() -> (Scene, usize) {
+        let mut s = Scene::default();
+        for i in 0..12 {
+            let x = -1.1 + 0.2 * i as f64;
+            s.add(Object::cuboid(
+                Vec3::new(x, 2.0 + 0.05 * (i % 3) as f64, 0.1 * (i % 4) as f64),
+                0.1 * i as f64,
+                Vec3::new(0.15, 0.2, 0.6),
+                ObjectKind::Structure,
+            ));
+        }
+        let mover = s.add_dynamic(Object::cuboid(
+            Vec3::new(0.0, 1.0, 0.0),
+            0.0,
+            Vec3::new(0.2, 0.2, 0.2),
+            ObjectKind::Person,
+        ));
+        s.build_index();
+        (s, mover)
+    }
+
+    fn camera() -> StereoCamera {
+        StereoCamera {
+            intrinsics: PinholeIntrinsics::from_fov(106, 60, 1.4, 0.9),
+            t_world_camera: pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), Vec3::zeros()),
+            noise: StereoNoise::default(),
+        }
+    }
+
+    fn same(a: &DepthFrame, b: &DepthFrame) -> bool {
+        a.labels == b.labels
+            && a.cloud
+                .points
+                .iter()
+                .zip(&b.cloud.points)
+                .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
+    }
+
+    #[test]
+    fn a_reused_cast_gives_the_frame_a_new_cast_gives() {
+        let (mut s, mover) = scene();
+        let cam = camera();
+        let mut last = None;
+        for seed in 0..3 {
+            let reused = cam.render_reusing(&s, seed, &mut last);
+            assert!(same(&reused, &cam.render(&s, seed)), "seed {seed}");
+        }
+        // The noise is the frame's own: another seed, another frame.
+        assert!(!same(&cam.render(&s, 1), &cam.render(&s, 2)));
+        let key = last.as_ref().map(|c| c.key.clone());
+
+        // Moved in view: cast again, and the frame shows the move.
+        s.set_pose(mover, Pose::translation(0.3, 1.0, 0.0));
+        let moved = cam.render_reusing(&s, 7, &mut last);
+        assert_ne!(last.as_ref().map(|c| c.key.clone()), key);
+        assert!(same(&moved, &cam.render(&s, 7)));
+
+        // Moved behind the camera, out of view twice over: the cast stands.
+        s.set_pose(mover, Pose::translation(0.0, -3.0, 0.0));
+        cam.render_reusing(&s, 8, &mut last);
+        let key = last.as_ref().map(|c| c.key.clone());
+        s.set_pose(mover, Pose::translation(0.5, -4.0, 0.0));
+        let out = cam.render_reusing(&s, 9, &mut last);
+        assert_eq!(last.as_ref().map(|c| c.key.clone()), key);
+        assert!(same(&out, &cam.render(&s, 9)));
+
+        // The camera turned: cast again.
+        let turned = StereoCamera {
+            t_world_camera: Pose::rotation(Vec3::z() * 0.1) * cam.t_world_camera,
+            ..cam.clone()
+        };
+        let f = turned.render_reusing(&s, 10, &mut last);
+        assert_ne!(last.as_ref().map(|c| c.key.clone()), key);
+        assert!(same(&f, &turned.render(&s, 10)));
     }
 }
