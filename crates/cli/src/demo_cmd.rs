@@ -42,9 +42,10 @@ pub struct DemoArgs {
     /// Inject faults (repeatable): slip, hide-marker (the first line's
     /// location marker covered in one hand image; hide-marker:N in N), localization (one
     /// broken hand depth frame; localization:N for N in a row), person,
-    /// stale-camera, cover-trolley (the trolley marker covered: the first
+    /// stale-camera, cover-trolley (the trolley marker covered: the trolley
+    /// is found from depth; with `trolley_from_depth = false` the first
     /// place fails holding the container, which goes back to its shelf
-    /// location; later lines look at the trolley first and pick nothing);
+    /// location, and later lines look at the trolley first and pick nothing);
     /// storage:N (every journal record after the N-th of this
     /// run fails, as on a full disk), evidence-storage:N (the same for
     /// evidence files).

@@ -616,6 +616,9 @@ fn a_container_that_cannot_be_placed_goes_back_to_its_shelf_location() {
         "order_id = \"K-1\"\n[[lines]]\nrack = \"R1\"\nrow = 1\ncolumn = 2\ncontainer = \"C-1002\"\nslot = [1, 2]\n",
     )
     .unwrap();
+    // The trolley is not looked for in depth either.
+    let cfg = tmp("markers-only.toml");
+    std::fs::write(&cfg, "[behaviour]\ntrolley_from_depth = false\n").unwrap();
     let out = tmp("cover-trolley");
     let _ = std::fs::remove_dir_all(&out);
     let o = kitpick(&[
@@ -627,6 +630,8 @@ fn a_container_that_cannot_be_placed_goes_back_to_its_shelf_location() {
         "--quiet",
         "--fault",
         "cover-trolley",
+        "--mission-config",
+        cfg.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(1), "{}", common::stderr(&o));
     let recs = records(&out.join("journal.sqlite"));
@@ -648,6 +653,43 @@ fn a_container_that_cannot_be_placed_goes_back_to_its_shelf_location() {
     assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stdout));
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(report.contains("returned_to_shelf") && report.contains("<figcaption>"));
+}
+
+/// The trolley marker covered all along: the trolley is found from the front
+/// cameras' depth, every line is placed, and the navigation records say so.
+#[test]
+fn a_covered_trolley_marker_is_found_from_depth_and_the_kit_completes() {
+    let out = tmp("cover-trolley-depth");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = kitpick(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--no-evidence",
+        "--fault",
+        "cover-trolley",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let recs = records(&out.join("journal.sqlite"));
+    let placed = recs
+        .iter()
+        .filter(|r| r["kind"] == "line_outcome" && r["payload"]["ok"] == true)
+        .count();
+    assert_eq!(placed, 6);
+    let by_depth: Vec<&serde_json::Value> = recs
+        .iter()
+        .filter(|r| r["payload"]["step"] == "navigate_trolley" && r["kind"] == "step")
+        .filter_map(|r| r["payload"].get("from_depth"))
+        .collect();
+    assert!(by_depth.len() >= 6, "{by_depth:?}");
+    for d in by_depth {
+        let w = d["width_m"].as_f64().unwrap();
+        assert!(
+            (w - 0.9).abs() < 0.04 && d["points"].as_u64().unwrap() > 1000,
+            "{d}"
+        );
+    }
 }
 
 /// A journal (or evidence) write that fails stops the run with exit 4 and a

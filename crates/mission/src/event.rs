@@ -92,6 +92,21 @@ pub struct MarkerSeen {
     /// marker was not read (empty: from its own marker).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub via_location_markers: Vec<u32>,
+    /// The front found from depth in its place, when the marker itself was
+    /// not read (None: from the marker).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_depth: Option<DepthFront>,
+}
+
+/// A front found from depth where a marker was not read (the trolley's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DepthFront {
+    /// Its measured width, metres.
+    pub width_m: f64,
+    /// Depth points on it.
+    pub points: usize,
+    /// Their RMS distance from it, metres.
+    pub rms_m: f64,
 }
 
 /// The base settled head-on in front of a marker.
@@ -111,6 +126,10 @@ pub struct MarkerReached {
     /// marker was not read (empty: from its own marker).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub via_location_markers: Vec<u32>,
+    /// The front found from depth at the stand-off, when the marker was
+    /// not read there (None: from the marker, or its estimate from farther out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_depth: Option<DepthFront>,
 }
 
 /// A localization (found, or why not).
@@ -659,6 +678,7 @@ mod tests {
             lateral_m: 0.0,
             read_close_in,
             via_location_markers: via,
+            from_depth: None,
         };
         let (_, p) =
             step(StepDetail::NavigateRack(reached(false, vec![4, 5]))).to_kind_and_payload();
@@ -668,7 +688,25 @@ mod tests {
         );
         let (_, p) = step(StepDetail::NavigateRack(reached(true, vec![]))).to_kind_and_payload();
         assert!(
-            p.get("read_close_in").is_none() && p.get("via_location_markers").is_none(),
+            p.get("read_close_in").is_none()
+                && p.get("via_location_markers").is_none()
+                && p.get("from_depth").is_none(),
+            "{p}"
+        );
+        let depth = DepthFront {
+            width_m: 0.89,
+            points: 5000,
+            rms_m: 0.006,
+        };
+        let (_, p) = step(StepDetail::NavigateTrolley(MarkerReached {
+            from_depth: Some(depth),
+            ..reached(false, vec![])
+        }))
+        .to_kind_and_payload();
+        assert_eq!(p["from_depth"]["points"], json!(5000));
+        let back = Event::from_record(&record("step", p.clone())).unwrap();
+        assert!(
+            matches!(back.event, Event::Step(StepRecord { detail: StepDetail::NavigateTrolley(m), .. }) if m.from_depth == Some(depth)),
             "{p}"
         );
     }

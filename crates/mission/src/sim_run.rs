@@ -72,8 +72,9 @@ pub fn apply_faults(
                 );
             }
             "stale-camera" => driver.faults.stale_camera = Some((CameraId::Back, 10.0, 14.0)),
-            // The trolley marker covered all along: the first place fails with the
-            // container held; later lines fail at the trolley before they pick.
+            // The trolley marker covered all along: found from depth (without
+            // that, the first place fails with the container held and later
+            // lines fail at the trolley before they pick).
             "cover-trolley" => driver.faults.covered_markers.push((
                 site.trolley.marker_id,
                 0.0,

@@ -77,6 +77,7 @@ pub fn site_from_world(world: &World) -> SiteMap {
             columns: t.columns,
             slots,
             reject_slot: t.reject_slot,
+            size: Some(t.size),
         },
         containers,
         footprints: world.footprints.clone(),

@@ -83,6 +83,10 @@ pub struct SiteTrolley {
     /// its shelf (None: the trolley has none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reject_slot: Option<[f64; 2]>,
+    /// Its top, width × depth, metres: lets the trolley be found from depth
+    /// when its marker cannot be read (None: only from its marker).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub size: Option<[f64; 2]>,
 }
 
 /// The site.

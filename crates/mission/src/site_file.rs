@@ -39,7 +39,9 @@ const HEADER: &str = "\
 # (bottom to top), locations per row and their marker IDs (row 1 column 1
 # first, then row by row); the trolley and its slot centres (row by row),
 # with `reject_slot = [x, y]` where a container goes that failed its line and
-# could not be put back on its shelf (leave it out: no reject slot);
+# could not be put back on its shelf (leave it out: no reject slot) and
+# `size = [width, depth]` of its top (leave it out: the trolley is found from
+# its marker only, not also from depth when the marker cannot be read);
 # the containers registered at each location; static floor obstacles.
 ";
 
@@ -164,6 +166,14 @@ impl SiteMap {
                     t.id
                 ),
             );
+        }
+        if let Some(sz) = t.size {
+            if !sz.iter().all(|v| v.is_finite() && *v > 0.0) {
+                return bad(
+                    tline,
+                    format!("trolley '{}': size must be two positive numbers", t.id),
+                );
+            }
         }
         if let Some(r) = t.reject_slot {
             // A reject slot on a kit slot would put a failed container into the kit.

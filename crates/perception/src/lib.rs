@@ -16,12 +16,14 @@
 
 pub mod container;
 pub mod debug;
+pub mod front;
 pub mod grid;
 pub mod hull;
 pub mod ransac;
 pub mod regions;
 
 pub use container::{ContainerConfig, ContainerEstimate, Front2d, FrontHint};
+pub use front::{fit_vertical_front, FrontError, FrontFit, FrontPrior};
 pub use ransac::{RansacConfig, Threshold};
 pub use regions::{Role, SurfaceConfig};
 

@@ -89,6 +89,11 @@ pub struct BehaviourConfig {
     /// measures the container itself, and the alignment record says the
     /// marker did not confirm the location.
     pub location_from_layout: bool,
+    /// Find the trolley from the front body cameras' depth when its marker
+    /// is not read from anywhere (a sticker over a corner, a shadow edge
+    /// across a worn marker): its front, as wide as the site's `size`, in
+    /// the plane the map puts it. The navigation records say so.
+    pub trolley_from_depth: bool,
     /// Accepted distance and lateral error in front of a marker, metres.
     pub settle_tolerance_m: f64,
     /// Drive-and-measure rounds to settle in front of a marker.
@@ -144,6 +149,7 @@ impl Default for BehaviourConfig {
             closer_look_m: 1.4,
             rack_from_location_markers: true,
             location_from_layout: true,
+            trolley_from_depth: true,
             settle_tolerance_m: 0.03,
             settle_tries: 3,
             align_settle_m: 0.004,

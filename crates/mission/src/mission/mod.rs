@@ -32,6 +32,7 @@ mod place;
 mod put_back;
 #[cfg(test)]
 mod tests;
+mod trolley_depth;
 
 pub use config::{BehaviourConfig, MissionConfig, OnFailure};
 use localize::Expected;
@@ -103,6 +104,9 @@ pub struct Mission<'a> {
     /// line looks at it before it picks, so that no container is picked that
     /// cannot be placed.
     trolley_unread: bool,
+    /// The last navigation to the trolley found it from depth (its marker
+    /// not read from anywhere).
+    trolley_by_depth: bool,
     /// The trolley slots this order has filled, with their containers' sizes.
     placed: Vec<([usize; 2], [f64; 3])>,
     /// Size of the container in the gripper, if any.
@@ -151,6 +155,7 @@ impl<'a> Mission<'a> {
             hand_half_fov_tan: None,
             last_marker_view: None,
             trolley_unread: false,
+            trolley_by_depth: false,
             placed: Vec::new(),
             carrying: None,
             progress: None,

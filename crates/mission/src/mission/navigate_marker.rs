@@ -5,6 +5,7 @@
 //! location markers at their layout positions.
 
 use super::*;
+use crate::event::DepthFront;
 use kitpick_geometry::layout::location_x;
 
 /// What the base navigates to, as the cameras find it.
@@ -33,14 +34,16 @@ impl Target<'_> {
 /// A target found in an image.
 pub(super) struct Sighting {
     /// The target's marker frame in the odometry frame (z out of its front).
-    t_odom_marker: Pose,
+    pub(super) t_odom_marker: Pose,
     /// How little its normal is to be trusted (IPPE ambiguity ratio; for
     /// location markers of one column only, infinite).
-    ambiguity: f64,
+    pub(super) ambiguity: f64,
     /// The image it was found in.
-    image: GreyFrame,
+    pub(super) image: GreyFrame,
     /// The location markers it was found from (empty: from its own marker).
-    via: Vec<u32>,
+    pub(super) via: Vec<u32>,
+    /// The front it was found from in depth (None: from a marker).
+    pub(super) from_depth: Option<DepthFront>,
 }
 
 /// The rack's marker frame from location markers read in one image: their
@@ -102,6 +105,7 @@ impl Mission<'_> {
                 ambiguity: amb,
                 image: img,
                 via: Vec::new(),
+                from_depth: None,
             });
         }
         let Target::Rack(rack) = target else {
@@ -148,10 +152,27 @@ impl Mission<'_> {
                     ambiguity: amb,
                     image: g,
                     via: ids,
+                    from_depth: None,
                 });
             }
         }
         best
+    }
+
+    /// The target again, from a marker or (`by_depth`: its marker was not
+    /// read from anywhere) from depth around `fix`.
+    fn look_again(
+        &mut self,
+        cams: &[CameraId],
+        target: Target,
+        fix: &MarkerFix,
+        by_depth: bool,
+    ) -> Option<Sighting> {
+        let seen = self.observe_target(cams, target, Some(fix.normal));
+        if seen.is_none() && by_depth {
+            return self.trolley_from_depth(fix);
+        }
+        seen
     }
 
     /// Navigates to `standoff` metres head-on in front of a target whose
@@ -196,6 +217,14 @@ impl Mission<'_> {
             self.go_to([g.x, g.y, Self::facing(&prior)])?;
             seen = self.observe_target(&front, target, Some(prior.normal));
         }
+        // Not read from anywhere: the trolley's front in depth, from here on.
+        let by_depth = seen.is_none() && step == Step::NavigateTrolley;
+        if step == Step::NavigateTrolley {
+            self.trolley_by_depth = by_depth;
+        }
+        if by_depth {
+            seen = self.trolley_from_depth(&prior);
+        }
         let Some(first) = seen else {
             return fail(
                 step,
@@ -213,6 +242,7 @@ impl Mission<'_> {
             marker_position_odom: [fix.pos.x, fix.pos.y, fix.pos.z],
             ambiguity: first.ambiguity,
             via_location_markers: first.via,
+            from_depth: first.from_depth,
         };
         let detail = if step == Step::NavigateTrolley {
             StepDetail::NavigateTrolleyMarkerSeen(seen)
@@ -224,7 +254,7 @@ impl Mission<'_> {
         let mid_dir = rot(side_sign * b.refine_angle_deg.to_radians()) * fix.normal;
         let mid = fix.pos + mid_dir * (standoff + b.refine_extra_m);
         self.drive_to([mid.x, mid.y, (-mid_dir.y).atan2(-mid_dir.x)], 0.03, 0.5)?;
-        if let Some(s) = self.observe_target(&front, target, Some(fix.normal)) {
+        if let Some(s) = self.look_again(&front, target, &fix, by_depth) {
             let f2 = Self::fix_from(&s.t_odom_marker);
             fix.pos = f2.pos;
             if s.ambiguity < b.ambiguity_limit {
@@ -236,9 +266,13 @@ impl Mission<'_> {
             self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.4)?;
             // Not read close in (a corner covered, a shadow edge across it, where
             // from farther out it still read): settle on the estimate from farther out.
-            let s = self.observe_target(&front, target, Some(fix.normal));
+            let s = self.look_again(&front, target, &fix, by_depth);
             if let Some(s) = &s {
                 fix.pos = s.t_odom_marker.translation.vector;
+                // A front in depth is measured best from closest.
+                if s.from_depth.is_some() {
+                    fix.normal = Self::fix_from(&s.t_odom_marker).normal;
+                }
             }
             // Check in the base frame: straight ahead at the stand-off.
             let p = self.t_odom_base().inverse() * nalgebra::Point3::from(fix.pos);
@@ -255,12 +289,14 @@ impl Mission<'_> {
                     Some(img) => self.evidence_png(&img, &format!("{step}_marker_final"))?,
                     None => Vec::new(),
                 };
+                let from_depth = s.as_ref().and_then(|s| s.from_depth);
                 let reached = MarkerReached {
                     marker_id: id,
                     distance_m: dist,
                     lateral_m: lateral,
-                    read_close_in: s.is_some(),
+                    read_close_in: s.is_some() && from_depth.is_none(),
                     via_location_markers: s.map(|s| s.via).unwrap_or_default(),
+                    from_depth,
                 };
                 let detail = if step == Step::NavigateTrolley {
                     StepDetail::NavigateTrolley(reached)
@@ -366,6 +402,11 @@ impl Mission<'_> {
                     }
                     f
                 }
+                // Not read here either, and found from depth on the way in:
+                // its front from depth again, closest of all.
+                None if self.trolley_by_depth => self
+                    .trolley_from_depth(&fix)
+                    .map_or(fix, |s| Self::fix_from(&s.t_odom_marker)),
                 None => fix,
             },
         )

@@ -47,6 +47,7 @@ fn markers_only() -> MissionConfig {
     let mut cfg = MissionConfig::default();
     cfg.behaviour.rack_from_location_markers = false;
     cfg.behaviour.location_from_layout = false;
+    cfg.behaviour.trolley_from_depth = false;
     cfg
 }
 
@@ -341,7 +342,10 @@ fn a_line_failing_with_the_container_held_puts_it_back_and_the_next_looks_at_the
         lines: lines.clone(),
         ..f.order.clone()
     };
-    let kit = mission(&mut f).run(&order, None).unwrap();
+    // Not found from depth either.
+    let kit = mission_with(&mut f, markers_only())
+        .run(&order, None)
+        .unwrap();
     let one = &kit.lines[0];
     assert!(!one.ok);
     assert_eq!(one.reason, Some(Reason::MarkerNotFound));
@@ -363,6 +367,43 @@ fn a_line_failing_with_the_container_held_puts_it_back_and_the_next_looks_at_the
     assert_eq!(two.grasp_force, None);
     let (dxy, dz) = offset(&f.driver.world, &lines[1].container, &starts[1]);
     assert!(dxy == 0.0 && dz == 0.0, "{dxy} {dz}");
+}
+
+#[test]
+fn a_trolley_whose_marker_is_not_read_is_found_from_depth_and_the_container_placed_on_its_slot() {
+    let cover = |d: &mut SimDriver, site: &SiteMap, _: &Order| {
+        d.faults
+            .covered_markers
+            .push((site.trolley.marker_id, 0.0, f64::INFINITY))
+    };
+    let mut f = fixture(cover);
+    let (mut m, line, size, g) = localize_line_one(&mut f);
+    m.pick(&g).unwrap();
+    m.place(line.slot, size).unwrap();
+    assert!(m.trolley_by_depth);
+    drop(m);
+    let w = &f.driver.world;
+    let c = w.container_by_label(&line.container).unwrap();
+    assert_eq!(w.containers[c].state, ContainerState::Released);
+    let slot = w
+        .trolley
+        .slots
+        .iter()
+        .find(|s| s.row == line.slot[0] && s.column == line.slot[1])
+        .unwrap();
+    let off = w.t_world_container(c).translation.vector - slot.t_world_slot.translation.vector;
+    // As near its slot's centre as from the marker (the place test's bound).
+    assert!(off.x.hypot(off.y) < 0.03, "{off:?}");
+    // Without a trolley size in the site there is nothing to look for.
+    let mut f = fixture(cover);
+    f.site.trolley.size = None;
+    let (mut m, line, size, g) = localize_line_one(&mut f);
+    m.pick(&g).unwrap();
+    let e = failure(m.place(line.slot, size));
+    assert_eq!(
+        (e.step, e.reason),
+        (Step::NavigateTrolley, Reason::MarkerNotFound)
+    );
 }
 
 /// Picks line 1's container; where it was picked.
