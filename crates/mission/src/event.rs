@@ -196,6 +196,10 @@ pub struct PlaceRecord {
     /// Trolley marker ID.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trolley_marker_id: Option<u32>,
+    /// The trolley's front in depth at the reach, which gave the trolley's
+    /// direction (None: its marker's normal did).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trolley_front: Option<DepthFront>,
     /// Depth points on a container-high surface over the slot.
     pub points_in_slot: usize,
     /// Found done after a restart (its record had been lost to a storage failure).

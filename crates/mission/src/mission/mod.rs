@@ -107,6 +107,9 @@ pub struct Mission<'a> {
     /// The last navigation to the trolley found it from depth (its marker
     /// not read from anywhere).
     trolley_by_depth: bool,
+    /// The trolley's front as depth found it at the last reach (None: not
+    /// found; the trolley's direction was then its marker's).
+    trolley_front: Option<crate::event::DepthFront>,
     /// The trolley slots this order has filled, with their containers' sizes.
     placed: Vec<([usize; 2], [f64; 3])>,
     /// Size of the container in the gripper, if any.
@@ -156,6 +159,7 @@ impl<'a> Mission<'a> {
             last_marker_view: None,
             trolley_unread: false,
             trolley_by_depth: false,
+            trolley_front: None,
             placed: Vec::new(),
             carrying: None,
             progress: None,

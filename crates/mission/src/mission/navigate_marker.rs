@@ -360,7 +360,9 @@ impl Mission<'_> {
     }
 
     /// Navigates to the trolley marker, then closer for the reach,
-    /// re-measuring the trolley frame there.
+    /// re-measuring the trolley frame there: its place from the marker (or,
+    /// when that is read nowhere, from depth), its direction from its front
+    /// in depth when that is found.
     pub(super) fn approach_trolley(&mut self) -> Result<MarkerFix, StepError> {
         let t = &self.site.trolley;
         let (marker_id, marker_size) = (t.marker_id, t.marker_size);
@@ -388,27 +390,36 @@ impl Mission<'_> {
             self.move_hand(hand)?;
         }
         self.drive_to([g.x, g.y, Self::facing(&fix)], 0.01, 0.3)?;
-        Ok(
-            match self.observe(
-                &[CameraId::FrontLeft, CameraId::FrontRight],
-                marker_id,
-                marker_size,
-                Some(fix.normal),
-            ) {
-                Some((tm, amb, _)) => {
-                    let mut f = Self::fix_from(&tm);
-                    if amb > self.cfg.behaviour.ambiguity_limit {
-                        f.normal = fix.normal;
-                    }
-                    f
+        let read = self.observe(
+            &[CameraId::FrontLeft, CameraId::FrontRight],
+            marker_id,
+            marker_size,
+            Some(fix.normal),
+        );
+        let mut f = match read {
+            Some((tm, amb, _)) => {
+                let mut f = Self::fix_from(&tm);
+                if amb > self.cfg.behaviour.ambiguity_limit {
+                    f.normal = fix.normal;
                 }
-                // Not read here either, and found from depth on the way in:
-                // its front from depth again, closest of all.
-                None if self.trolley_by_depth => self
-                    .trolley_from_depth(&fix)
-                    .map_or(fix, |s| Self::fix_from(&s.t_odom_marker)),
-                None => fix,
-            },
-        )
+                f
+            }
+            None => fix,
+        };
+        // The trolley's direction from its front in depth: a 15 cm marker's
+        // normal is good to about a degree, which on a slot 45 cm in is a
+        // centimetre; the front's plane, 90 cm wide, to a few hundredths.
+        // Its place stays the marker's, unless the marker was not read on
+        // the way in and here neither.
+        let front = self.trolley_from_depth(&f);
+        self.trolley_front = front.as_ref().and_then(|s| s.from_depth);
+        if let Some(s) = front {
+            let d = Self::fix_from(&s.t_odom_marker);
+            f.normal = d.normal;
+            if read.is_none() && self.trolley_by_depth {
+                f.pos = d.pos;
+            }
+        }
+        Ok(f)
     }
 }

@@ -129,6 +129,7 @@ impl Mission<'_> {
         let detail = StepDetail::Place(PlaceRecord {
             slot: Some(slot),
             trolley_marker_id: Some(marker_id),
+            trolley_front: self.trolley_front,
             points_in_slot: inside,
             ..Default::default()
         });

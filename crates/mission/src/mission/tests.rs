@@ -257,21 +257,30 @@ fn place_puts_the_container_on_its_slot_or_reports_it_lost() {
     m.pick(&g).unwrap();
     m.place(line.slot, size).unwrap();
     drop(m);
-    let w = &f.driver.world;
-    let c = w.container_by_label(&line.container).unwrap();
-    let slot = w
-        .trolley
-        .slots
-        .iter()
-        .find(|s| s.row == line.slot[0] && s.column == line.slot[1])
-        .unwrap();
-    let off = w.t_world_container(c).translation.vector - slot.t_world_slot.translation.vector;
-    assert!(off.x.hypot(off.y) < 0.03, "{off:?}");
+    let off = off_slot(&f.driver.world, &line.container, line.slot);
+    eprintln!(
+        "placed from the marker {:.1} mm off its slot's centre",
+        off * 1e3
+    );
+    assert!(off < 0.03, "{off}");
 
     // Nothing in the gripper at the trolley.
     let mut f = fixture(no_faults);
     let e = failure(mission(&mut f).place(line.slot, size));
     assert_eq!((e.step, e.reason), (Step::Place, Reason::ContainerLost));
+}
+
+/// Horizontal distance of a container from the centre of trolley slot `slot`.
+fn off_slot(w: &World, label: &str, slot: [usize; 2]) -> f64 {
+    let c = w.container_by_label(label).unwrap();
+    let s = w
+        .trolley
+        .slots
+        .iter()
+        .find(|s| s.row == slot[0] && s.column == slot[1])
+        .unwrap();
+    let d = w.t_world_container(c).translation.vector - s.t_world_slot.translation.vector;
+    d.x.hypot(d.y)
 }
 
 /// The default warehouse with a wider trolley that has a reject slot beside its slot grid.
@@ -385,15 +394,13 @@ fn a_trolley_whose_marker_is_not_read_is_found_from_depth_and_the_container_plac
     let w = &f.driver.world;
     let c = w.container_by_label(&line.container).unwrap();
     assert_eq!(w.containers[c].state, ContainerState::Released);
-    let slot = w
-        .trolley
-        .slots
-        .iter()
-        .find(|s| s.row == line.slot[0] && s.column == line.slot[1])
-        .unwrap();
-    let off = w.t_world_container(c).translation.vector - slot.t_world_slot.translation.vector;
     // As near its slot's centre as from the marker (the place test's bound).
-    assert!(off.x.hypot(off.y) < 0.03, "{off:?}");
+    let off = off_slot(w, &line.container, line.slot);
+    eprintln!(
+        "placed from depth {:.1} mm off its slot's centre",
+        off * 1e3
+    );
+    assert!(off < 0.03, "{off}");
     // Without a trolley size in the site there is nothing to look for.
     let mut f = fixture(cover);
     f.site.trolley.size = None;
@@ -673,4 +680,43 @@ fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_carried_over_t
     assert!(m.robot.gripper().holding, "never opened off the slot");
     let carried = m.over_trolley_pose(m.trolley_clearance(size));
     assert!(translation_error(&m.robot.hand_pose(), &carried) < 1e-3);
+}
+
+/// The trolley's direction at the reach, where the place is planned from:
+/// from its front in depth it is within 0.1° of the truth (its marker's
+/// normal alone was 0.5–1.2° off in these worlds); its place stays the
+/// marker's, within a millimetre.
+#[test]
+fn at_the_reach_the_trolley_direction_is_its_fronts_in_depth() {
+    let mut found = 0;
+    for seed in 1003..1009 {
+        let mut sc = Scenario::default_scenario();
+        sc.randomize.tier = kitpick_sim::Tier::Hard;
+        let world = World::new(&sc, seed);
+        let site = site_from_world(&world);
+        let order = Order::default_for(&site, "T-1");
+        let mut f = Fixture {
+            driver: SimDriver::new(world, seed),
+            site,
+            order,
+        };
+        let t_world_trolley = f.driver.world.trolley.t_world_trolley;
+        let mut m = mission(&mut f);
+        let fix = m.approach_trolley().unwrap();
+        let front = m.trolley_front;
+        drop(m);
+        let r = &f.driver.robot;
+        let t_odom_world = r.t_odom_base * r.t_world_base.inverse();
+        let t_odom_trolley = t_odom_world * t_world_trolley;
+        let normal = t_odom_trolley.rotation * -Vec3::y();
+        let off = fix.normal.xy().angle(&normal.xy()).to_degrees();
+        let lateral = (fix.pos - t_odom_trolley.translation.vector).dot(&fix.right());
+        assert!(lateral.abs() < 0.002, "seed {seed}: {lateral} m");
+        if let Some(d) = front {
+            found += 1;
+            assert!((d.width_m - 0.9).abs() < 0.04, "seed {seed}: {d:?}");
+            assert!(off < 0.1, "seed {seed}: {off}°");
+        }
+    }
+    assert!(found >= 5, "the front found at {found} of 6 reaches");
 }
