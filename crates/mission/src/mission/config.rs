@@ -105,6 +105,12 @@ pub struct BehaviourConfig {
     pub align_tries: u32,
     /// How much farther back the hand camera looks on a localization retry, metres.
     pub localize_retry_back_m: f64,
+    /// How far above the registered front's top edge the hand camera looks
+    /// down at its middle on a localization retry, metres (0: level, as the
+    /// first look). A glossy front's specular highlight, where a ToF camera
+    /// saturates, lies where the front faces the camera; from above the top
+    /// edge it falls off the front.
+    pub localize_retry_above_m: f64,
     /// Accepted difference of the found container's width from the registered one, metres.
     pub width_tolerance_m: f64,
     /// Accepted difference of its height, metres (the lip makes it vary more).
@@ -155,6 +161,7 @@ impl Default for BehaviourConfig {
             align_settle_m: 0.004,
             align_tries: 3,
             localize_retry_back_m: 0.05,
+            localize_retry_above_m: 0.07,
             width_tolerance_m: 0.03,
             height_tolerance_m: 0.04,
             pregrasp_back_m: 0.12,

@@ -3,6 +3,9 @@
 
 use super::*;
 
+/// How far a container's front is taken to stand behind its location marker, metres.
+const FRONT_BEHIND_MARKER: f64 = 0.04;
+
 /// What the site map says should be found at the location.
 #[derive(Clone, Copy)]
 pub(super) struct Expected<'s> {
@@ -48,7 +51,6 @@ impl Mission<'_> {
     /// tall or wide container seen from too close is cut off and cannot be
     /// measured. The front is taken to stand 4 cm behind the marker.
     fn view_standoff(&mut self, size: [f64; 3], lift: f64) -> Result<f64, StepError> {
-        const FRONT_BEHIND_MARKER: f64 = 0.04;
         const MARGIN: f64 = 0.02;
         self.hand_camera()?;
         let Some((tx, ty)) = self.hand_half_fov_tan else {
@@ -73,7 +75,8 @@ impl Mission<'_> {
     ) -> Result<(Pose, f64, f64), StepError> {
         let Expected { label, size, rack } = *expected;
         // Camera at the expected container's mid-height (so the shelf front
-        // stays in view below it); a retry (attempt > 0) looks from a little farther back.
+        // stays in view below it); a retry (attempt > 0) looks from a little
+        // farther back and from above the front's top.
         let retry = attempt > 0;
         let back = if retry {
             self.cfg.behaviour.localize_retry_back_m
@@ -84,8 +87,20 @@ impl Mission<'_> {
             - if retry { 0.01 } else { 0.0 };
         let standoff = self.view_standoff(size, lift)?;
         let cam = loc_fix.pos + loc_fix.normal * (standoff + back);
-        let cam = Vec3::new(cam.x, cam.y, board + lift);
-        let hand = self.hand_for_camera(cam, -loc_fix.normal)?;
+        let above = self.cfg.behaviour.localize_retry_above_m;
+        let (cam, look) = if retry && above > 0.0 {
+            // Down at the front's middle from above its top edge: a glossy
+            // front's specular highlight, where a ToF camera saturates, is
+            // where the front faces the camera (at the camera's height), so
+            // from up here it falls above the front, not across it.
+            let c = Vec3::new(cam.x, cam.y, board + size[2] + above);
+            let front = loc_fix.pos - loc_fix.normal * FRONT_BEHIND_MARKER;
+            let target = Vec3::new(front.x, front.y, board + size[2] / 2.0);
+            (c, (target - c).normalize())
+        } else {
+            (Vec3::new(cam.x, cam.y, board + lift), -loc_fix.normal)
+        };
+        let hand = self.hand_for_camera(cam, look)?;
         self.move_hand(hand)?;
         let d: DepthFrame = match self.robot.capture(CameraId::Hand, Capture::Depth) {
             Ok(Frame::Depth(d)) => d,

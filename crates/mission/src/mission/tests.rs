@@ -201,10 +201,24 @@ fn localize_finds_the_grasp_within_millimetres_or_reports_a_broken_frame() {
         (e.step, e.reason),
         (Step::Localize, Reason::LocalizationFailed)
     );
-    // The retry (attempt 1) looks from farther back and gets a good frame.
-    assert!(m
+    // The retry (attempt 1) looks down from above the front's top edge,
+    // farther back, gets a good frame and measures as well.
+    let (_, te, re) = m
         .align_and_localize(rack, &rack_fix, &line, size, 1)
-        .is_ok());
+        .unwrap();
+    assert!(te < 0.005 && re < 0.5f64.to_radians(), "{te} m, {re} rad");
+    drop(m);
+    let r = &f.driver.robot;
+    let cam = r.camera("hand_depth").unwrap();
+    let t_world_camera = r.t_world_camera(cam);
+    let c = f.driver.world.container_by_label(&line.container).unwrap();
+    let top = f.driver.world.t_world_container(c).translation.z + size[2] / 2.0;
+    let z = t_world_camera.translation.z;
+    let down = (t_world_camera.rotation * Vec3::z()).z;
+    assert!(
+        z > top + 0.06 && down < -0.2,
+        "camera {z} m high (top {top}), looking {down}"
+    );
 }
 
 /// Line 1 of `f`'s order driven to its localization: the mission, the
