@@ -101,6 +101,23 @@ pub struct DepthFrame {
 }
 
 impl DepthFrame {
+    /// A frame of `k`'s size from its points and labels in pixel order.
+    pub(crate) fn organized(
+        points: Vec<[f32; 3]>,
+        labels: Vec<u16>,
+        k: &PinholeIntrinsics,
+    ) -> Self {
+        Self {
+            cloud: PointCloud {
+                points,
+                width: k.width as usize,
+                height: k.height as usize,
+            },
+            labels,
+            intrinsics: *k,
+        }
+    }
+
     /// The frame as a 16-bit depth image (millimetres along the optical axis).
     pub fn to_depth_image(&self) -> DepthImage {
         let data = self
@@ -285,15 +302,7 @@ impl DepthCamera {
                 pts[i] = [p.x as f32, p.y as f32, p.z as f32];
             }
         }
-        DepthFrame {
-            cloud: PointCloud {
-                points: pts,
-                width: w,
-                height: h,
-            },
-            labels,
-            intrinsics: *k,
-        }
+        DepthFrame::organized(pts, labels, k)
     }
 }
 

@@ -6,7 +6,6 @@
 use crate::camera::DepthFrame;
 use crate::caster::{CastKey, FrameCaster};
 use crate::scene::{smooth_noise, Scene, Texture};
-use kitpick_cloud::PointCloud;
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -130,16 +129,7 @@ impl StereoCamera {
             let r = k.ray((i % w) as f64, (i / w) as f64) * zm;
             *p = [r.x as f32, r.y as f32, r.z as f32];
         }
-        let labels = cast.labels.clone();
-        DepthFrame {
-            cloud: PointCloud {
-                points: pts,
-                width: w,
-                height: h,
-            },
-            labels,
-            intrinsics: *k,
-        }
+        DepthFrame::organized(pts, cast.labels.clone(), k)
     }
 
     fn cast(&self, fc: &FrameCaster, scene: &Scene, key: CastKey) -> StereoCast {
