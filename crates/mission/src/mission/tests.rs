@@ -726,6 +726,15 @@ fn at_the_reach_the_trolley_direction_is_its_fronts_in_depth() {
         let off = fix.normal.xy().angle(&normal.xy()).to_degrees();
         let lateral = (fix.pos - t_odom_trolley.translation.vector).dot(&fix.right());
         assert!(lateral.abs() < 0.002, "seed {seed}: {lateral} m");
+        eprintln!(
+            "seed {seed}: trolley direction {off:.3}° off ({}), place {:.1} mm",
+            if front.is_some() {
+                "its front in depth"
+            } else {
+                "its marker"
+            },
+            lateral * 1e3
+        );
         if let Some(d) = front {
             found += 1;
             assert!((d.width_m - 0.9).abs() < 0.04, "seed {seed}: {d:?}");
