@@ -2,7 +2,8 @@
 //! the estimate refined on the way in, settled head-on at the stand-off.
 //! A marker the approach point does not show is looked for again head-on
 //! from closer; a rack whose own marker is not read is found from its
-//! location markers at their layout positions.
+//! location markers at their layout positions, a trolley whose marker is
+//! read nowhere from its front in depth (`trolley_depth`).
 
 use super::*;
 use crate::event::DepthFront;
@@ -31,7 +32,7 @@ impl Target<'_> {
     }
 }
 
-/// A target found in an image.
+/// A target found in an image (or, the trolley, in depth).
 pub(super) struct Sighting {
     /// The target's marker frame in the odometry frame (z out of its front).
     pub(super) t_odom_marker: Pose,
