@@ -37,7 +37,8 @@ pub struct FrameCaster<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CastKey {
     intrinsics: PinholeIntrinsics,
-    t_world_camera: Pose,
+    origin: Vec3,
+    r_world_camera: Matrix3<f64>,
     /// (index, pose, shape, plain texture) of each object in some tile's
     /// candidate list, by index.
     objects: Vec<(usize, Pose, Shape, bool)>,
@@ -265,9 +266,8 @@ impl<'a> FrameCaster<'a> {
         let dir = self.dir(u, v);
         if self.near_bound[i].is_nan() {
             // An object no tile lists: its per-origin data is not made.
-            let mut prep = vec![Prepared::default(); i + 1];
-            prep[i] = self.scene.prepare_one(i, &self.origin);
-            self.scene.test_object(i, &prep, &dir, &mut best);
+            let p = self.scene.prepare_one(i, &self.origin);
+            self.scene.test_prepared(i, &p, &dir, &mut best);
         } else {
             self.scene.test_object(i, &self.prep, &dir, &mut best);
         }
@@ -280,7 +280,7 @@ impl<'a> FrameCaster<'a> {
     /// (a hint is an earlier ray's hit, a face a candidate), and an object
     /// outside every list in both frames cannot be reached by either: the
     /// occlusion cull drops only objects behind a face that covers the tile.
-    pub fn key(&self, t_world_camera: &Pose) -> CastKey {
+    pub fn key(&self) -> CastKey {
         let mut ids: Vec<usize> = self.candidates.iter().flatten().map(|&(_, i)| i).collect();
         ids.sort_unstable();
         ids.dedup();
@@ -298,7 +298,8 @@ impl<'a> FrameCaster<'a> {
             .collect();
         CastKey {
             intrinsics: self.k,
-            t_world_camera: *t_world_camera,
+            origin: self.origin,
+            r_world_camera: self.r_world_camera,
             objects,
         }
     }

@@ -597,7 +597,12 @@ impl Scene {
         dir: &Vec3,
         best: &mut Option<Hit>,
     ) {
-        let p = &prep[i];
+        self.test_prepared(i, &prep[i], dir, best);
+    }
+
+    /// As [`Scene::test_object`], with object `i`'s per-origin data `p`.
+    #[inline]
+    pub(crate) fn test_prepared(&self, i: usize, p: &Prepared, dir: &Vec3, best: &mut Option<Hit>) {
         let d_local = p.r_object_world * dir;
         if let Some((t, n)) = self.objects[i].intersect_local(&p.origin_local, &d_local) {
             if best.as_ref().is_none_or(|b| t < b.t) {

@@ -92,7 +92,7 @@ impl StereoCamera {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let fc = FrameCaster::new(scene, k, &self.t_world_camera);
-        let key = fc.key(&self.t_world_camera);
+        let key = fc.key();
         if last.as_ref().is_none_or(|c| c.key != key) {
             *last = Some(self.cast(&fc, scene, key));
         }
