@@ -256,6 +256,9 @@ impl Journal {
                 source,
             })?;
         }
+        if !path.exists() {
+            Self::create_whole(path)?;
+        }
         let conn = Connection::open(path).map_err(db("cannot open"))?;
         conn.pragma_update(None, "journal_mode", "WAL")
             .map_err(db("cannot switch to WAL"))?;
@@ -293,6 +296,36 @@ impl Journal {
             appended: 0,
             stored: 0,
         })
+    }
+
+    /// Creates a new journal with its schema beside `path` and links it into
+    /// place, so that a journal file, once it exists, always has its tables:
+    /// a reader (`journal show` while a run is starting) or a kill during the
+    /// creation never finds an empty database under the journal's name.
+    fn create_whole(path: &Path) -> Result<(), JournalError> {
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let staging = path.with_file_name(format!(".{name}.creating-{}", std::process::id()));
+        let db = |what: &'static str| {
+            let path = staging.clone();
+            move |source| JournalError::Database { path, what, source }
+        };
+        let _ = std::fs::remove_file(&staging);
+        {
+            let conn = Connection::open(&staging).map_err(db("cannot create"))?;
+            // The staging copy stays in rollback mode: it is one file to link.
+            conn.execute_batch(SCHEMA)
+                .map_err(db("cannot write the schema"))?;
+        }
+        // A hard link does not replace: another process that created the
+        // journal first keeps its file, and this one opens that.
+        let linked = std::fs::hard_link(&staging, path);
+        let _ = std::fs::remove_file(&staging);
+        match linked {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+            // File systems without hard links: plain creation, as before.
+            Err(_) => Ok(()),
+        }
     }
 
     /// The journal file.
@@ -786,6 +819,21 @@ mod tests {
         assert_eq!(v.head.as_deref(), Some(r.hash.as_str()));
         assert_eq!(j.records(Some("K1")).unwrap().len(), 3);
         assert_eq!(j.records(Some("other")).unwrap().len(), 0);
+    }
+
+    #[test]
+    fn a_new_journal_appears_with_its_tables_and_leaves_no_staging_file() {
+        let d = tmpdir("whole");
+        let p = d.join("journal.sqlite");
+        let j = Journal::open(&p, "spot-01").unwrap();
+        // A second reader sees an empty journal, not "not a kitpick journal".
+        assert_eq!(read(&p, None).unwrap().len(), 0);
+        drop(j);
+        let names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!names.iter().any(|n| n.contains("creating")), "{names:?}");
     }
 
     #[test]
