@@ -15,7 +15,7 @@ use std::process::ExitCode;
 
 /// Arguments of `kitpick locate`.
 #[derive(Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["cloud", "depth", "demo"])))]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["cloud", "depth", "demo", "replay"])))]
 pub struct LocateArgs {
     /// Point cloud file (.pcd or .ply) in the camera optical frame, metres.
     #[arg(long, value_name = "FILE")]
@@ -23,6 +23,15 @@ pub struct LocateArgs {
     /// 16-bit depth PNG (value × depth-scale = metres along the optical axis, 0 = missing); needs --intrinsics.
     #[arg(long, value_name = "FILE.png", requires = "intrinsics")]
     depth: Option<PathBuf>,
+    /// Run a journaled localization again: the hand depth cloud of record
+    /// --seq of this journal, with the up vector, registered size and marker
+    /// position the mission used, measured against the simulator's truth
+    /// when the record has it (--up and --expect-* override).
+    #[arg(long, value_name = "JOURNAL", requires = "seq")]
+    replay: Option<PathBuf>,
+    /// With --replay: the record's number (`kitpick journal show` lists them).
+    #[arg(long, value_name = "N", requires = "replay")]
+    seq: Option<i64>,
     /// Pinhole intrinsics of the depth image, pixels.
     #[arg(long, value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
     intrinsics: Option<String>,
@@ -51,6 +60,16 @@ pub struct LocateArgs {
     /// fronts prefer the one of this size (as the mission does with the site map's size).
     #[arg(long, value_name = "W,H")]
     expect_size: Option<String>,
+    /// A point on the expected front's vertical centre line (e.g. the
+    /// location marker under it), camera frame, metres: among the candidate
+    /// fronts prefer the one there. Needs --expect-size.
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        allow_hyphen_values = true,
+        requires = "expect_size"
+    )]
+    expect_at: Option<String>,
     /// Print one JSON object on stdout instead of a summary.
     #[arg(long)]
     json: bool,
@@ -71,7 +90,24 @@ fn bad(msg: impl std::fmt::Display) -> CliError {
 pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
     let mut truth: Option<Pose> = None;
     let mut up_default = Vec3::new(0.0, -1.0, 0.0);
-    let cloud: PointCloud = if let Some(p) = &a.cloud {
+    let mut hint_default: Option<FrontHint> = None;
+    let mut journaled: Option<bool> = None;
+    let replay = match (&a.replay, a.seq) {
+        (Some(j), Some(seq)) => Some(kitpick_mission::localization_replay(j, seq).map_err(bad)?),
+        _ => None,
+    };
+    let cloud: PointCloud = if let Some(r) = &replay {
+        truth = r.truth_camera_grasp;
+        journaled = Some(r.ok);
+        if let Some(q) = &r.query {
+            up_default = Vec3::from(q.up);
+            hint_default = Some(FrontHint {
+                size: q.expect_size_m,
+                at: q.expect_at_m.map(Vec3::from),
+            });
+        }
+        read_cloud(&r.cloud).map_err(bad)?
+    } else if let Some(p) = &a.cloud {
         match read_cloud(p) {
             Ok(c) => c,
             Err(e) => return Err(bad(e)),
@@ -131,12 +167,21 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
         None => up_default,
     };
     let mut cfg = LocateConfig::default();
+    cfg.container.expect = hint_default;
     if let Some(s) = a.expect_size.as_deref() {
+        let at = match a.expect_at.as_deref() {
+            Some(s) => match parse_floats(s, 3, "--expect-at") {
+                Ok(v) if v.iter().all(|x| x.is_finite()) => Some(Vec3::new(v[0], v[1], v[2])),
+                Ok(_) => return Err(bad("--expect-at: coordinates must be finite")),
+                Err(e) => return Err(bad(e)),
+            },
+            None => None,
+        };
         match parse_floats(s, 2, "--expect-size") {
             Ok(v) if v.iter().all(|x| x.is_finite() && *x > 0.0) => {
                 cfg.container.expect = Some(FrontHint {
                     size: [v[0], v[1]],
-                    at: None,
+                    at,
                 });
             }
             Ok(_) => return Err(bad("--expect-size: width and height must be positive")),
@@ -178,9 +223,19 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
         }
     }
     if a.json {
-        println!("{}", to_json(&loc, truth.as_ref()));
+        let mut out = to_json(&loc, truth.as_ref());
+        if let Some(ok) = journaled {
+            out["journaled_accepted"] = json!(ok);
+        }
+        println!("{out}");
     } else {
         print_summary(&loc, truth.as_ref(), cloud.len());
+        if let Some(ok) = journaled {
+            println!(
+                "  as journaled  {}",
+                if ok { "accepted" } else { "rejected" }
+            );
+        }
     }
     Ok(if loc.container.is_some() {
         ExitCode::SUCCESS

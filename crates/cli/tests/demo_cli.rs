@@ -867,3 +867,70 @@ fn kill_9_at_random_points_then_resume_loses_nothing_and_picks_each_line_once() 
     }
     assert!(kills >= 20, "only {kills} kills");
 }
+
+#[test]
+fn a_journaled_localization_replays_to_the_same_result() {
+    let out = tmp("replay");
+    let o = kitpick(&[
+        "demo",
+        "--seed",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let j = out.join("journal.sqlite");
+    let recs = records(&j);
+    let localized: Vec<&serde_json::Value> =
+        recs.iter().filter(|r| step_ok(r, "localize")).collect();
+    assert_eq!(localized.len(), 6);
+    for r in &localized {
+        let seq = r["seq"].as_i64().unwrap().to_string();
+        let o = kitpick(&[
+            "locate",
+            "--replay",
+            j.to_str().unwrap(),
+            "--seq",
+            &seq,
+            "--json",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["journaled_accepted"], true);
+        // The same cloud, up vector and hint give the mission's own result.
+        let journaled = r["payload"]["translation_error_mm"].as_f64().unwrap();
+        let replayed = v["ground_truth_error"]["translation_mm"].as_f64().unwrap();
+        assert!(
+            (journaled - replayed).abs() < 1e-6,
+            "record {seq}: {journaled} mm journaled, {replayed} mm replayed"
+        );
+        let width = r["payload"]["width_m"].as_f64().unwrap();
+        assert!((v["container"]["width"].as_f64().unwrap() - width).abs() < 1e-9);
+    }
+    let jp = j.to_str().unwrap();
+    assert_bad_input(
+        &kitpick(&["locate", "--replay", jp, "--seq", "1"]),
+        &["record 1", "not a localization"],
+    );
+    assert_bad_input(
+        &kitpick(&["locate", "--replay", jp, "--seq", "99999"]),
+        &["no record 99999"],
+    );
+    // An altered cloud is refused, not localized.
+    let seq = localized[0]["seq"].as_i64().unwrap().to_string();
+    let file = localized[0]["evidence"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["role"] == "hand_depth")
+        .unwrap()["file"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    std::fs::write(out.join("evidence").join(file), b"not the cloud").unwrap();
+    assert_bad_input(
+        &kitpick(&["locate", "--replay", jp, "--seq", &seq]),
+        &["hash mismatch"],
+    );
+}

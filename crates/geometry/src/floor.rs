@@ -117,6 +117,18 @@ impl From<&Pose> for PoseRecord {
     }
 }
 
+impl PoseRecord {
+    /// The pose; the quaternion is normalized (records round to what JSON keeps).
+    pub fn to_pose(&self) -> Pose {
+        let [x, y, z] = self.position;
+        let [qx, qy, qz, qw] = self.orientation_xyzw;
+        Pose::from_parts(
+            nalgebra::Translation3::new(x, y, z),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz)),
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

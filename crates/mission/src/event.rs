@@ -162,6 +162,26 @@ pub struct LocalizeRecord {
     /// Orientation error against ground truth, degrees.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub orientation_error_deg: Option<f64>,
+    /// What the localizer was asked, so that the record's cloud can be
+    /// localized again as it was (`kitpick locate --replay`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub query: Option<Box<LocateQuery>>,
+    /// The simulator's true grasp pose in the camera frame (simulation only),
+    /// also on failed records: what a replay is measured against.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth_camera_grasp: Option<Box<PoseRecord>>,
+}
+
+/// The inputs of a localization besides its cloud, all in the camera frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LocateQuery {
+    /// Gravity-up, unit vector.
+    pub up: [f64; 3],
+    /// Registered front width and height, metres.
+    pub expect_size_m: [f64; 2],
+    /// The location marker under the front, metres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expect_at_m: Option<[f64; 3]>,
 }
 
 /// A pick (done, recovered after a restart, or why not).

@@ -8,6 +8,7 @@ pub mod mission;
 pub mod observer;
 pub mod order;
 pub mod plan;
+pub mod replay;
 #[cfg(feature = "sim")]
 pub mod sim_run;
 #[cfg(any(test, feature = "sim"))]
@@ -15,12 +16,13 @@ pub mod sim_site;
 pub mod site;
 pub mod site_file;
 
-pub use event::{Event, Step, StepDetail, StepRecord, TimedEvent};
+pub use event::{Event, LocalizeRecord, LocateQuery, Step, StepDetail, StepRecord, TimedEvent};
 pub use mission::{
     KitOutcome, LineOutcome, LineProgress, Mission, MissionConfig, MissionError, OnFailure,
     OrderProgress, Reason, StepError, StorageError,
 };
 pub use observer::{LocalizationSeen, Observer};
 pub use order::{Order, OrderError, OrderLine};
+pub use replay::{localization_replay, LocalizationReplay, ReplayError};
 pub use site::SiteMap;
 pub use site_file::SiteError;

@@ -121,14 +121,27 @@ impl Mission<'_> {
         // of a dark front or two fronts merged look otherwise alike).
         let t_odom_camera = self.t_odom_base() * d.t_base_camera;
         let mut cfg = self.locate_cfg.clone();
+        let at = t_odom_camera
+            .inverse_transform_point(&loc_fix.pos.into())
+            .coords;
         cfg.container.expect = Some(kitpick_perception::FrontHint {
             size: [size[0], size[2]],
-            at: Some(
-                t_odom_camera
-                    .inverse_transform_point(&loc_fix.pos.into())
-                    .coords,
-            ),
+            at: Some(at),
         });
+        // Every record of this localization carries its inputs and, in
+        // simulation, the truth, so that it can be replayed and measured.
+        let base = LocalizeRecord {
+            query: Some(Box::new(LocateQuery {
+                up: [up.x, up.y, up.z],
+                expect_size_m: [size[0], size[2]],
+                expect_at_m: Some([at.x, at.y, at.z]),
+            })),
+            truth_camera_grasp: self
+                .robot
+                .ground_truth_grasp(label)
+                .map(|t| Box::new(PoseRecord::from(&(d.t_base_camera.inverse() * t)))),
+            ..Default::default()
+        };
         let loc = match locate(&d.cloud, up, &cfg) {
             Ok(l) => l,
             Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
@@ -145,7 +158,7 @@ impl Mission<'_> {
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationFailed),
                 detail: loc.reason.clone(),
-                ..Default::default()
+                ..base.clone()
             });
             self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
@@ -173,7 +186,7 @@ impl Mission<'_> {
             lateral_offset_m: Some(lateral),
             translation_error_mm: te.map(|v| v * 1e3),
             orientation_error_deg: re.map(f64::to_degrees),
-            ..Default::default()
+            ..base.clone()
         };
         let low_confidence = c.confidence < self.cfg.min_confidence;
         let implausible = (c.width - size[0]).abs() > self.cfg.behaviour.width_tolerance_m
@@ -185,7 +198,7 @@ impl Mission<'_> {
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationLowConfidence),
                 confidence: Some(c.confidence),
-                ..Default::default()
+                ..base.clone()
             });
             self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(
@@ -200,7 +213,7 @@ impl Mission<'_> {
                 width_m: Some(c.width),
                 height_m: Some(c.height),
                 lateral_offset_m: Some(lateral),
-                ..Default::default()
+                ..base
             });
             self.record(Event::Step(StepRecord { ok: false, detail }), ev)?;
             return fail(Step::Localize, Reason::LocalizationImplausible, format!("{:.0} × {:.0} mm front {:.0} mm off the location centre; {label} is {:.0} × {:.0} mm", c.width * 1e3, c.height * 1e3, lateral * 1e3, size[0] * 1e3, size[2] * 1e3));

@@ -45,8 +45,8 @@ pub use outcome::{
 use put_back::PickSite;
 
 use crate::event::{
-    Event, LocalizeRecord, LocationSource, MarkerReached, MarkerSeen, OrderReceived, PickRecord,
-    PlaceRecord, PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
+    Event, LocalizeRecord, LocateQuery, LocationSource, MarkerReached, MarkerSeen, OrderReceived,
+    PickRecord, PlaceRecord, PoseRecord, SigningKeyRecord, Step, StepDetail, StepRecord,
 };
 use crate::observer::{LocalizationSeen, Observer};
 use crate::order::{Order, OrderLine};
