@@ -45,7 +45,7 @@ impl FrontHint {
     /// come out a few centimetres small (a glossy front's multipath band,
     /// dropout at the rim), so the size scales are generous; a fragment half
     /// the size or two fronts merged score near zero.
-    fn score(&self, width: f64, height: f64, centroid: &Vec3, h: &Vec3) -> f64 {
+    pub(crate) fn score(&self, width: f64, height: f64, centroid: &Vec3, h: &Vec3) -> f64 {
         let (dw, dh) = (width - self.size[0], height - self.size[1]);
         let size = (-(dw / 0.06).powi(2) - (dh / 0.06).powi(2)).exp();
         let place = self.at.map_or(1.0, |a| {
@@ -161,6 +161,18 @@ pub fn assign_roles(
             }
         }
     }
+    // The surface the location marker lies on is the shelf front, however
+    // tall it looks (seen from above, a board's front and the board's edge
+    // can come out as one surface taller than a band), never a container.
+    let mut shelf = shelf;
+    if let Some(at) = cfg.expect.and_then(|h| h.at) {
+        for s in surfaces.iter_mut() {
+            if s.vertical && s.role == Role::Other && holds_point(s, &at, &up) {
+                s.role = Role::ShelfFront;
+                shelf.get_or_insert(s.plane);
+            }
+        }
+    }
     let mut best: Option<(usize, f64)> = None;
     let d_min = surfaces
         .iter()
@@ -223,6 +235,17 @@ pub fn assign_roles(
             "no vertical plane found".into()
         }),
     }
+}
+
+/// Whether `p` lies on the surface: within 2 cm of its plane and inside its
+/// extent (1 cm margin) around its centroid. The extent is a percentile
+/// box, so this holds for points on it, not in holes beside it.
+fn holds_point(s: &Surface, p: &Vec3, up: &Vec3) -> bool {
+    let (hx, vx) = plane_axes(&s.plane.normal, up);
+    let r = p - s.centroid;
+    s.plane.signed_distance(p).abs() < 0.02
+        && r.dot(&hx).abs() < s.width / 2.0 + 0.01
+        && r.dot(&vx).abs() < s.height / 2.0 + 0.01
 }
 
 /// Deepest range bias of a glossy front's multipath near its edges, metres.

@@ -14,6 +14,7 @@
 //!
 //! Input clouds are in the camera optical frame (x right, y down, z forward).
 
+mod complete;
 pub mod container;
 pub mod debug;
 pub mod front;
@@ -158,19 +159,34 @@ pub fn locate(
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("grow", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);
-    let cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
-    let (container, reason) = match chosen {
-        Ok(i) => match container::fit_container(
+    // With a registered size: a front cut short is completed, two merged
+    // are split, a front no surface holds is looked for above its marker.
+    let fitted = match &cfg.container.expect {
+        Some(hint) => complete::fit_to_hint(
             &grid,
-            &surfaces[i],
-            &cell_surface,
-            i as u32,
+            &mut surfaces,
+            chosen,
+            hint,
             &cfg.ransac.threshold,
             &up,
-        ) {
-            Ok(c) => (Some(c), None),
-            Err(e) => (None, Some(e)),
-        },
+            cfg.ransac.seed,
+        ),
+        None => chosen.and_then(|i| {
+            let owners = regions::cell_owners(grid.pts.len(), &surfaces);
+            container::fit_container(
+                &grid,
+                &surfaces[i],
+                &owners,
+                i as u32,
+                &cfg.ransac.threshold,
+                &up,
+            )
+            .map(|c| (i, c))
+        }),
+    };
+    let cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
+    let (container, reason) = match fitted {
+        Ok((_, c)) => (Some(c), None),
         Err(e) => (None, Some(e)),
     };
     lap("container", &mut timing);

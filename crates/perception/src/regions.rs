@@ -550,7 +550,7 @@ struct Pt {
 /// Splits a component first across its columns (slices along the
 /// gravity-horizontal axis: gaps between containers), then across its rows
 /// (two shelf fronts joined by something standing between them).
-fn neck_split(
+pub(crate) fn neck_split(
     grid: &Grid,
     pl: &Plane,
     up: &Vec3,
@@ -868,7 +868,7 @@ fn neck_split_axis(
         .collect()
 }
 
-fn make_surface(
+pub(crate) fn make_surface(
     grid: &Grid,
     plane_index: usize,
     cells: Vec<u32>,
@@ -877,11 +877,39 @@ fn make_surface(
     kind: PlaneKind,
     up: &Vec3,
 ) -> Option<Surface> {
-    let n = cells.len();
     let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
-    let mean = pts.clone().fold(Vec3::zeros(), |a, p| a + p) / n as f64;
     let (plane, rms) = fit_kind(pts, kind, Some(up))?;
-    let plane = plane.facing_origin();
+    surface_on_plane(
+        grid,
+        plane_index,
+        plane.facing_origin(),
+        rms,
+        cells,
+        filled,
+        vertical,
+        up,
+    )
+}
+
+/// A surface of `cells` on a given `plane` (fitted to other points, e.g.
+/// without a glossy front's multipath band that belongs to it but reads long).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn surface_on_plane(
+    grid: &Grid,
+    plane_index: usize,
+    plane: Plane,
+    rms: f64,
+    cells: Vec<u32>,
+    filled: Vec<u32>,
+    vertical: bool,
+    up: &Vec3,
+) -> Option<Surface> {
+    let n = cells.len();
+    if n == 0 {
+        return None;
+    }
+    let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
+    let mean = pts.fold(Vec3::zeros(), |a, p| a + p) / n as f64;
     let (hx, vx) = plane_axes(&plane.normal, up);
     // Extents from the 1st to the 99th percentile: a few stray points must
     // not turn a shelf-front band into a tall surface.
