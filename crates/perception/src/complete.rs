@@ -768,3 +768,134 @@ pub(crate) fn find_front_at(
         })?;
     Some(complete_front(grid, &s, hint, thr, up).unwrap_or(s))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kitpick_geometry::{pose_from_axes, Plane};
+    use kitpick_sim::{DepthCamera, Object, ObjectKind, Scene};
+
+    /// Two fronts in the plane y = 0.04 (world), `gap` apart: the target
+    /// 0.24 m wide centred at x = 0, a neighbour 0.2 m wide to its right;
+    /// a back panel behind. The camera 0.35 m in front, level. Returns the
+    /// grid, up and the fronts' plane in the camera frame.
+    fn two_fronts(gap: f64) -> (Grid, Vec3, Plane) {
+        let mut s = Scene::default();
+        let front = |x: f64, w: f64| {
+            Object::cuboid(
+                Vec3::new(x, 0.04 + 0.14, 0.1),
+                0.0,
+                Vec3::new(w, 0.28, 0.2),
+                ObjectKind::Container,
+            )
+            .with_albedo(0.6)
+        };
+        s.add(front(0.0, 0.24));
+        s.add(front(0.12 + gap + 0.1, 0.2));
+        s.add(
+            Object::cuboid(
+                Vec3::new(0.0, 0.46, 0.5),
+                0.0,
+                Vec3::new(2.5, 0.02, 2.0),
+                ObjectKind::Structure,
+            )
+            .with_albedo(0.3),
+        );
+        s.build_index();
+        let t_world_camera = pose_from_axes(
+            Vec3::x(),
+            -Vec3::z(),
+            Vec3::y(),
+            Vec3::new(0.0, 0.04 - 0.35, 0.13),
+        );
+        let cloud = DepthCamera::hand_tof(t_world_camera).render(&s, 1).cloud;
+        let grid = Grid::from_cloud(&cloud, 1_500_000).unwrap();
+        let up = t_world_camera.rotation.inverse() * Vec3::z();
+        let n = t_world_camera.rotation.inverse() * -Vec3::y();
+        let p = t_world_camera.inverse() * nalgebra::Point3::new(0.0, 0.04, 0.1);
+        let pl = Plane::from_point_normal(&p.coords, &n)
+            .unwrap()
+            .facing_origin();
+        (grid, up, pl)
+    }
+
+    /// Every point of the plane's band as one surface: the two fronts merged.
+    fn merged(grid: &Grid, up: &Vec3, pl: &Plane, thr: &Threshold) -> Surface {
+        let cells: Vec<u32> = grid
+            .valid
+            .iter()
+            .copied()
+            .filter(|&c| {
+                let p = grid.point(c as usize).unwrap();
+                pl.signed_distance(&p).abs() < thr.at(p.z)
+            })
+            .collect();
+        make_surface(grid, 0, cells, Vec::new(), true, PlaneKind::Vertical, up).unwrap()
+    }
+
+    fn hint() -> FrontHint {
+        FrontHint {
+            size: [0.24, 0.2],
+            at: None,
+        }
+    }
+
+    #[test]
+    fn two_fronts_merged_across_a_centimetre_are_split_at_the_gap() {
+        let thr = crate::RansacConfig::default().threshold;
+        let (grid, up, pl) = two_fronts(0.01);
+        let s = merged(&grid, &up, &pl, &thr);
+        // The neighbour is in view in part.
+        assert!(s.width > 0.29, "the merged surface is {:.3} wide", s.width);
+        let parts = split_front(&grid, &s, &hint(), &thr, &up).expect("split");
+        let widths: Vec<f64> = parts.iter().map(|p| p.width).collect();
+        assert_eq!(widths.len(), 2, "{widths:?}");
+        // Left to right: the target, then the neighbour's visible part.
+        assert!((widths[0] - 0.24).abs() < 0.01, "{widths:?}");
+        assert!(parts[1].centroid.x > parts[0].centroid.x + 0.12);
+    }
+
+    #[test]
+    fn one_front_without_a_gap_is_not_split_and_a_fitting_one_not_completed() {
+        let thr = crate::RansacConfig::default().threshold;
+        let (grid, up, pl) = two_fronts(0.01);
+        let s = merged(&grid, &up, &pl, &thr);
+        let parts = split_front(&grid, &s, &hint(), &thr, &up).unwrap();
+        let target = parts
+            .into_iter()
+            .find(|p| (p.width - 0.24).abs() < 0.01)
+            .unwrap();
+        assert!(split_front(&grid, &target, &hint(), &thr, &up).is_none());
+        assert!(complete_front(&grid, &target, &hint(), &thr, &up).is_none());
+    }
+
+    #[test]
+    fn a_half_front_is_completed_up_to_the_gap_not_across_it() {
+        let thr = crate::RansacConfig::default().threshold;
+        let (grid, up, pl) = two_fronts(0.01);
+        let s = merged(&grid, &up, &pl, &thr);
+        // The target's right half only (camera x > 0 up to the gap).
+        let (hx, _) = plane_axes(&pl.normal, &up);
+        let half: Vec<u32> = s
+            .cells
+            .iter()
+            .copied()
+            .filter(|&c| {
+                let a = grid.point(c as usize).unwrap().dot(&hx);
+                (0.0..0.12).contains(&a)
+            })
+            .collect();
+        let half =
+            make_surface(&grid, 0, half, Vec::new(), true, PlaneKind::Vertical, &up).unwrap();
+        assert!(half.width < 0.13);
+        let full = complete_front(&grid, &half, &hint(), &thr, &up).expect("completed");
+        assert!((full.width - 0.24).abs() < 0.01, "{:.3}", full.width);
+        // Grown to the left (the target's other half), not over the gap to the right.
+        let a_max = full
+            .cells
+            .iter()
+            .map(|&c| grid.point(c as usize).unwrap().dot(&hx))
+            .fold(f64::MIN, f64::max);
+        assert!(a_max < 0.125, "reaches {a_max:.3}");
+    }
+}
