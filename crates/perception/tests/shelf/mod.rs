@@ -1,3 +1,4 @@
+#![allow(dead_code)] // each test binary uses a different subset
 //! The shelf the front tests stand their containers on: a board at z = 0
 //! (top) with its front strip, the board above at `clearance`, and a dark
 //! back panel; containers stand with their fronts at y = [`Y_FRONT`].
