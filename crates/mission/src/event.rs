@@ -96,6 +96,10 @@ pub struct MarkerSeen {
     /// not read (None: from the marker).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub from_depth: Option<DepthFront>,
+    /// The direction taken from the site map, not from the marker's pose
+    /// (too ambiguous, or further off the map than a rack stands).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub normal_from_map: bool,
 }
 
 /// A front found from depth where a marker was not read (the trolley's).

@@ -75,6 +75,12 @@ pub struct BehaviourConfig {
     /// Ambiguity ratio (IPPE) above which a marker pose's normal is not
     /// trusted (the prior's is used).
     pub ambiguity_limit: f64,
+    /// A rack or trolley marker's normal further than this from the site
+    /// map's direction is not trusted either (the map's is used), radians: a
+    /// single view at an angle can pick IPPE's wrong solution with a low
+    /// ambiguity ratio, and a bent shelf front tilts its marker; racks stand
+    /// as mapped to within a few degrees.
+    pub max_normal_deviation_rad: f64,
     /// Distance head-on in front of a marker's expected place from which it
     /// is looked for again when the approach point did not show it, metres:
     /// closer and square on, a worn or shadowed marker has more pixels per
@@ -152,6 +158,7 @@ impl Default for BehaviourConfig {
             refine_extra_m: 0.6,
             look_around_rad: 0.35,
             ambiguity_limit: 0.5,
+            max_normal_deviation_rad: 10f64.to_radians(),
             closer_look_m: 1.4,
             rack_from_location_markers: true,
             location_from_layout: true,

@@ -47,6 +47,14 @@ pub(super) struct Sighting {
     pub(super) from_depth: Option<DepthFront>,
 }
 
+/// Whether a marker pose's normal `n` (IPPE ambiguity ratio `amb`) is
+/// trusted over the `reference` direction (the site map's, or the last
+/// fix's): unambiguous, and no further from it than a rack stands from its
+/// mapped direction.
+fn normal_trusted(b: &BehaviourConfig, amb: f64, n: &Vec3, reference: &Vec3) -> bool {
+    amb <= b.ambiguity_limit && n.angle(reference) <= b.max_normal_deviation_rad
+}
+
 /// The rack's marker frame from location markers read in one image: their
 /// positions against their layout positions along the rack. Two columns or
 /// more give the rack's direction (a 5 cm marker's own normal is worth
@@ -234,7 +242,9 @@ impl Mission<'_> {
             );
         };
         let mut fix = Self::fix_from(&first.t_odom_marker);
-        if first.ambiguity > b.ambiguity_limit {
+        let trusted = |amb: f64, n: &Vec3| normal_trusted(&b, amb, n, &prior.normal);
+        let normal_from_map = !trusted(first.ambiguity, &fix.normal);
+        if normal_from_map {
             fix.normal = prior.normal;
         }
         let ev = self.evidence_png(&first.image.image, &format!("{step}_marker_approach"))?;
@@ -244,6 +254,7 @@ impl Mission<'_> {
             ambiguity: first.ambiguity,
             via_location_markers: first.via,
             from_depth: first.from_depth,
+            normal_from_map,
         };
         let detail = if step == Step::NavigateTrolley {
             StepDetail::NavigateTrolleyMarkerSeen(seen)
@@ -258,7 +269,7 @@ impl Mission<'_> {
         if let Some(s) = self.look_again(&front, target, &fix, by_depth) {
             let f2 = Self::fix_from(&s.t_odom_marker);
             fix.pos = f2.pos;
-            if s.ambiguity < b.ambiguity_limit {
+            if trusted(s.ambiguity, &f2.normal) {
                 fix.normal = f2.normal;
             }
         }
@@ -400,7 +411,7 @@ impl Mission<'_> {
         let mut f = match read {
             Some((tm, amb, _)) => {
                 let mut f = Self::fix_from(&tm);
-                if amb > self.cfg.behaviour.ambiguity_limit {
+                if !normal_trusted(&self.cfg.behaviour, amb, &f.normal, &fix.normal) {
                     f.normal = fix.normal;
                 }
                 f
@@ -422,5 +433,25 @@ impl Mission<'_> {
             }
         }
         Ok(f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_marker_normal_is_trusted_only_unambiguous_and_near_the_map() {
+        let b = BehaviourConfig::default();
+        let map = Vec3::new(0.0, -1.0, 0.0);
+        let turned = |deg: f64| {
+            let r = deg.to_radians();
+            Vec3::new(r.sin(), -r.cos(), 0.0)
+        };
+        assert!(normal_trusted(&b, 0.3, &turned(0.4), &map));
+        assert!(normal_trusted(&b, 0.3, &turned(-9.0), &map));
+        // IPPE's other solution, 63° off at an ambiguity of 0.48 (hard kit 1270).
+        assert!(!normal_trusted(&b, 0.48, &turned(63.0), &map));
+        assert!(!normal_trusted(&b, 0.6, &turned(0.4), &map));
     }
 }
