@@ -1,5 +1,6 @@
-//! The chosen front against its registered width: completed where a dark
-//! or glossy front broke apart, split where two coplanar fronts merged.
+//! The chosen front against its registered size: completed where a dark
+//! or glossy front broke apart, split where two coplanar fronts merged,
+//! and looked for above its location marker where no segment holds it.
 //!
 //! Both work on the front's *column profile*: every pixel's ray is
 //! intersected with the front's plane and binned along the plane's
@@ -11,7 +12,8 @@
 //! container). Only a bin that sees *behind* the plane separates two
 //! fronts; dropout and occluders do not. Region growing cannot tell these
 //! apart over more than a few pixels (a saturated disc is tens of pixels
-//! wide), the profile can, because it looks at whole columns.
+//! wide), the profile can, because it looks at whole columns. Rows are
+//! profiled the same way to complete a front's height.
 
 use crate::container::{fit_container, ContainerEstimate, FrontHint};
 use crate::grid::Grid;
@@ -54,6 +56,7 @@ struct Profile {
     a0: f64,
     /// Bin width, metres.
     bin: f64,
+    /// What each bin sees, in order along the axis.
     cols: Vec<Column>,
 }
 
