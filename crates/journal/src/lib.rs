@@ -317,15 +317,12 @@ impl Journal {
                 .map_err(db("cannot write the schema"))?;
         }
         // A hard link does not replace: another process that created the
-        // journal first keeps its file, and this one opens that.
-        let linked = std::fs::hard_link(&staging, path);
+        // journal first keeps its file, and this one opens that. Where it
+        // fails otherwise (a file system without hard links), the plain
+        // open that follows creates the journal, as before.
+        let _ = std::fs::hard_link(&staging, path);
         let _ = std::fs::remove_file(&staging);
-        match linked {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
-            // File systems without hard links: plain creation, as before.
-            Err(_) => Ok(()),
-        }
+        Ok(())
     }
 
     /// The journal file.

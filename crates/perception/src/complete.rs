@@ -269,8 +269,8 @@ pub(crate) fn complete_front(
         a_lo = a_lo.min(prof.a0 + left as f64 * bin);
         a_hi = a_hi.max(prof.a0 + (right + 1) as f64 * bin);
         // The plane again, from the completed front's middle.
-        let (lo, hi) = (a_lo + REFIT_INSET, a_hi - REFIT_INSET);
-        let inner = classify(grid, &pl, thr, up, (lo, hi), (nb_lo, nb_hi)).0;
+        let middle = (a_lo + REFIT_INSET, a_hi - REFIT_INSET);
+        let inner = classify(grid, &pl, thr, up, middle, (nb_lo, nb_hi)).0;
         let new = match kitpick_geometry::fit_vertical_plane(
             inner.iter().filter_map(|&c| grid.point(c as usize)),
             up,
@@ -322,10 +322,7 @@ pub(crate) fn complete_front(
         grew |= top > r0 || foot < l0;
         // Within the registered height, the foot cut back first.
         b_hi = b_hi.max(up_to);
-        b_lo = b_lo
-            .min(down_to)
-            .max(b_hi - hint.size[1] - GROW_MARGIN)
-            .min(b_lo);
+        b_lo = down_to.max(b_hi - hint.size[1] - GROW_MARGIN).min(b_lo);
     }
     let (nb_lo, nb_hi) = (b_lo - 2.0 * bin, b_hi + 2.0 * bin);
     if !grew {
@@ -441,7 +438,7 @@ fn split_front_at_gaps(
     let bin = pixel_pitch(grid, s);
     let prof = Profile::new(
         grid,
-        &s.plane,
+        &pl,
         thr,
         up,
         (a_lo, a_hi + bin),
@@ -526,20 +523,22 @@ const MISFIT: (f64, f64) = (0.025, 0.04);
 /// front cut short), and the front found above the location marker
 /// ([`find_front_at`]); the one whose fitted size and place match the hint
 /// best is taken (the first choice unless another matches better). Cells
-/// the taken front gained leave the other surfaces. Returns its index in
-/// the updated list and its fit.
+/// the taken front gained leave the other surfaces. `owners` is the
+/// surfaces' [`cell_owners`], on return the updated list's. Returns the
+/// front's index in the updated list and its fit.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn fit_to_hint(
     grid: &Grid,
     surfaces: &mut Vec<Surface>,
+    owners: &mut Vec<u32>,
     chosen: Result<usize, String>,
     hint: &FrontHint,
     thr: &Threshold,
     up: &Vec3,
     seed: u64,
 ) -> Result<(usize, ContainerEstimate), String> {
-    let fit = |ss: &[Surface], i: usize| {
-        let owners = cell_owners(grid.pts.len(), ss);
-        fit_container(grid, &ss[i], &owners, i as u32, thr, up).map(|e| (i, e))
+    let fit = |ss: &[Surface], owners: &[u32], i: usize| {
+        fit_container(grid, &ss[i], owners, i as u32, thr, up).map(|e| (i, e))
     };
     let matches = |e: &ContainerEstimate| {
         let (hx, _) = plane_axes(&e.normal, up);
@@ -548,7 +547,7 @@ pub(crate) fn fit_to_hint(
     let misfits = |e: &ContainerEstimate| {
         (e.width - hint.size[0]).abs() > MISFIT.0 || (e.height - hint.size[1]).abs() > MISFIT.1
     };
-    let first = chosen.clone().and_then(|i| fit(surfaces, i));
+    let first = chosen.clone().and_then(|i| fit(surfaces, owners, i));
     if first.as_ref().is_ok_and(|(_, e)| !misfits(e)) {
         return first;
     }
@@ -573,44 +572,39 @@ pub(crate) fn fit_to_hint(
     alternatives.extend(find_front_at(grid, hint, thr, up, seed).map(|p| (p, false)));
     let mut best = first;
     let mut best_match = best.as_ref().map_or(0.0, |(_, e)| matches(e));
-    let mut best_list: Option<Vec<Surface>> = None;
+    let mut best_list: Option<(Vec<Surface>, Vec<u32>)> = None;
     for (alt, replaces) in alternatives {
         let mut ss = surfaces.clone();
-        let replace = match chosen {
-            Ok(i) => {
-                ss[i].role = Role::Other;
-                if replaces {
-                    i
-                } else {
-                    usize::MAX
-                }
-            }
-            Err(_) => usize::MAX,
-        };
+        let replace = chosen.as_ref().ok().and_then(|&i| {
+            ss[i].role = Role::Other;
+            replaces.then_some(i)
+        });
         let k = install(grid, &mut ss, alt, replace, up);
-        if let Ok((k, e)) = fit(&ss, k) {
+        let oo = cell_owners(grid.pts.len(), &ss);
+        if let Ok((k, e)) = fit(&ss, &oo, k) {
             let m = matches(&e);
             if m > best_match {
                 best_match = m;
                 best = Ok((k, e));
-                best_list = Some(ss);
+                best_list = Some((ss, oo));
             }
         }
     }
-    if let Some(ss) = best_list {
+    if let Some((ss, oo)) = best_list {
         *surfaces = ss;
+        *owners = oo;
     }
     best
 }
 
-/// Puts `front` into the list as the container front, in place of
-/// `replace` if that is its index, and takes its cells from the others
+/// Puts `front` into the list as the container front, in place of the
+/// surface `replace` (else at the end), and takes its cells from the others
 /// (dropping those left with too few). Returns its index.
 fn install(
     grid: &Grid,
     surfaces: &mut Vec<Surface>,
     mut front: Surface,
-    replace: usize,
+    replace: Option<usize>,
     up: &Vec3,
 ) -> usize {
     front.role = Role::ContainerFront;
@@ -622,7 +616,7 @@ fn install(
     let mut front = Some(front);
     let mut index = usize::MAX;
     for (k, s) in old.into_iter().enumerate() {
-        if k == replace {
+        if Some(k) == replace {
             index = surfaces.len();
             surfaces.extend(front.take());
             continue;

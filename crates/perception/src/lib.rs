@@ -161,10 +161,12 @@ pub fn locate(
     let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);
     // With a registered size: a front cut short is completed, two merged
     // are split, a front no surface holds is looked for above its marker.
+    let mut cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
     let fitted = match &cfg.container.expect {
         Some(hint) => complete::fit_to_hint(
             &grid,
             &mut surfaces,
+            &mut cell_surface,
             chosen,
             hint,
             &cfg.ransac.threshold,
@@ -172,11 +174,10 @@ pub fn locate(
             cfg.ransac.seed,
         ),
         None => chosen.and_then(|i| {
-            let owners = regions::cell_owners(grid.pts.len(), &surfaces);
             container::fit_container(
                 &grid,
                 &surfaces[i],
-                &owners,
+                &cell_surface,
                 i as u32,
                 &cfg.ransac.threshold,
                 &up,
@@ -184,7 +185,6 @@ pub fn locate(
             .map(|c| (i, c))
         }),
     };
-    let cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
     let (container, reason) = match fitted {
         Ok((_, c)) => (Some(c), None),
         Err(e) => (None, Some(e)),

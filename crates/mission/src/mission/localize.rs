@@ -130,15 +130,14 @@ impl Mission<'_> {
         });
         // Every record of this localization carries its inputs and, in
         // simulation, the truth, so that it can be replayed and measured.
+        let truth = self.robot.ground_truth_grasp(label);
         let base = LocalizeRecord {
             query: Some(Box::new(LocateQuery {
                 up: [up.x, up.y, up.z],
                 expect_size_m: [size[0], size[2]],
                 expect_at_m: Some([at.x, at.y, at.z]),
             })),
-            truth_camera_grasp: self
-                .robot
-                .ground_truth_grasp(label)
+            truth_camera_grasp: truth
                 .map(|t| Box::new(PoseRecord::from(&(d.t_base_camera.inverse() * t)))),
             ..Default::default()
         };
@@ -171,7 +170,7 @@ impl Mission<'_> {
         // Plausibility: size as registered, grasp point in front of this location.
         let g_odom = self.t_odom_base() * t_base_grasp;
         let lateral = (g_odom.translation.vector - loc_fix.pos).dot(&loc_fix.right());
-        let (te, re) = match self.robot.ground_truth_grasp(label) {
+        let (te, re) = match truth {
             Some(truth) => (
                 Some(translation_error(&truth, &t_base_grasp)),
                 Some(orientation_error(&truth, &t_base_grasp)),
