@@ -88,10 +88,10 @@ fn locate(c: Common) -> Result<ExitCode, CliError> {
         reports.extend(lb::run(&cases, &timing).map_err(bad)?);
     }
     if c.json {
-        println!("{}", json!({"benchmark": "locate", "groups": reports}));
+        outln!("{}", json!({"benchmark": "locate", "groups": reports}));
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    outln!(
         "{:<40} {:>3} {:>5} {:>7} {:>9} {:>9}  {:<44} {:>7} {:>9} {:>9}",
         "group",
         "thr",
@@ -111,7 +111,7 @@ fn locate(c: Common) -> Result<ExitCode, CliError> {
             .filter(|s| s.0 != "total")
             .map(|(n, v)| format!("{n} {v:.2}"))
             .collect();
-        println!(
+        outln!(
             "{:<40} {:>3} {:>5} {:>7} {:>7.2}ms {:>7.2}ms  {:<44} {:>7} {:>9} {:>9}",
             r.group,
             r.threads,
@@ -143,10 +143,10 @@ fn markers(m: MarkersArgs) -> Result<ExitCode, CliError> {
         reports.extend(mb::run(&cases, &timing).map_err(bad)?);
     }
     if c.json {
-        println!("{}", json!({"benchmark": "markers", "groups": reports}));
+        outln!("{}", json!({"benchmark": "markers", "groups": reports}));
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    outln!(
         "{:<28} {:>3} {:>6} {:>9} {:>9} {:>9} {:>8} {:>7} {:>4} {:>8}",
         "group",
         "thr",
@@ -160,7 +160,7 @@ fn markers(m: MarkersArgs) -> Result<ExitCode, CliError> {
         "RMS px"
     );
     for r in &reports {
-        println!(
+        outln!(
             "{:<28} {:>3} {:>6} {:>7.2}ms {:>7.2}ms {:>7.2}ms {:>8} {:>7} {:>4} {:>8}",
             r.group,
             r.threads,

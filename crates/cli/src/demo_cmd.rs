@@ -289,7 +289,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         .as_ref()
         .is_some_and(|r| OrderProgress::from_records(r).finished())
     {
-        println!(
+        outln!(
             "order {order_id} is already finished in {}",
             jpath.display()
         );
@@ -316,7 +316,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         if !quiet {
             // Not a terminal (piped, logged): plain lines, no bar.
             if bar.is_hidden() {
-                println!("{s}");
+                outln!("{s}");
             } else {
                 bar.println(s);
             }
@@ -365,7 +365,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     let run = run?;
     let wall = t0.elapsed().as_secs_f64();
     let o = &run.outcome;
-    println!(
+    outln!(
         "order {}: {}/{} containers placed, {} retries, {} safety stops; {:.0} s simulated in {:.1} s ({} frames rendered)",
         o.order_id,
         o.lines.iter().filter(|l| l.ok).count(),
@@ -406,7 +406,7 @@ pub fn report_and_exit(
     let path = out.join("report.html");
     crate::report::write_kit_report(&path, order_id, &records, &outcomes, site)
         .map_err(|e| CliError::Output(format!("{}: {e}", path.display())))?;
-    println!(
+    outln!(
         "journal {}  report {}  head {}",
         jpath.display(),
         out.join("report.html").display(),

@@ -88,7 +88,7 @@ pub fn exit(command: &str, r: Result<ExitCode, CliError>) -> ExitCode {
     match r {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("kitpick {command}: {e}");
+            errln!("kitpick {command}: {e}");
             ExitCode::from(e.exit_code())
         }
     }

@@ -238,15 +238,19 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
             "translation_error_mm": {"mean": tm, "p95": tp}, "orientation_error_deg": {"mean": rm, "p95": rp},
             "rows": rows.iter().map(|r| json!({"placement": r.placement, "approach": r.approach, "container": r.label,
                 "translation_error_mm": r.te.map(|v| v * 1e3), "orientation_error_deg": r.re.map(f64::to_degrees), "retries": r.retries, "failure": r.failure})).collect::<Vec<_>>()});
-        println!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
+        outln!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
     } else {
-        println!(
+        outln!(
             "{:>9} {:>8} {:>9} {:>16} {:>16}",
-            "placement", "approach", "container", "translation mm", "orientation °"
+            "placement",
+            "approach",
+            "container",
+            "translation mm",
+            "orientation °"
         );
         for r in &rows {
             match (r.te, r.re) {
-                (Some(t), Some(o)) => println!(
+                (Some(t), Some(o)) => outln!(
                     "{:>9} {:>8} {:>9} {:>16.2} {:>16.3}",
                     r.placement,
                     r.approach,
@@ -254,7 +258,7 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
                     t * 1e3,
                     o.to_degrees()
                 ),
-                _ => println!(
+                _ => outln!(
                     "{:>9} {:>8} {:>9} {:>33}",
                     r.placement,
                     r.approach,
@@ -263,7 +267,7 @@ fn localization(a: LocArgs) -> Result<ExitCode, CliError> {
                 ),
             }
         }
-        println!("mean: {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs; study: 6 mm / 1.6°; {:.1} s", te.len(), rows.len(), t0.elapsed().as_secs_f64());
+        outln!("mean: {tm:.2} mm / {rm:.3}° (p95 {tp:.2} mm / {rp:.3}°) over {} of {} runs; study: 6 mm / 1.6°; {:.1} s", te.len(), rows.len(), t0.elapsed().as_secs_f64());
     }
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)
@@ -305,7 +309,7 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     let wall = t0.elapsed().as_secs_f64();
     // Wall time goes to stderr: the table on stdout depends on the seeds
     // alone, so a merged run prints the same.
-    eprintln!(
+    errln!(
         "kitpick eval kitting: {} kit{}{} in {wall:.1} s wall",
         records.len(),
         if records.len() == 1 { "" } else { "s" },
@@ -317,14 +321,14 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
     );
     let table = TableII::from_records(&records);
     if a.shard.is_some() && a.json {
-        println!(
+        outln!(
             "{}",
             ShardFile::new(a.kits, a.seed, a.world.tier(), shard, wall, records.clone()).to_json()
         );
     } else if a.json {
-        println!("{}", table.to_json());
+        outln!("{}", table.to_json());
     } else {
-        println!("{table}");
+        outln!("{table}");
     }
     if let Some(out) = &a.out {
         kitting_report(out, &table, &records, a.world, a.jobs)?;
@@ -348,7 +352,7 @@ fn merge(a: MergeArgs) -> Result<ExitCode, CliError> {
         shards.push((name, shard));
     }
     let merged = kitpick_eval::merge(&shards).map_err(|e| CliError::BadInput(e.to_string()))?;
-    eprintln!(
+    errln!(
         "kitpick eval merge: {} kits from {} shards ({:.1} s wall in all)",
         merged.kits_total,
         shards.len(),
@@ -356,9 +360,9 @@ fn merge(a: MergeArgs) -> Result<ExitCode, CliError> {
     );
     let table = TableII::from_records(&merged.records);
     if a.json {
-        println!("{}", table.to_json());
+        outln!("{}", table.to_json());
     } else {
-        println!("{table}");
+        outln!("{table}");
     }
     if let Some(out) = &a.out {
         let world = match merged.world {

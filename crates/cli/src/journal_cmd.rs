@@ -68,7 +68,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                 None => "no trusted key".into(),
             };
             if let Some((seq, why)) = r.first_bad {
-                eprintln!(
+                errln!(
                     "{}: TAMPERED — record {seq}: {why} ({} records before it verified; {trust})",
                     file.display(),
                     r.records
@@ -86,7 +86,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
             } else {
                 format!("all {} signed by the {trust}", r.signed)
             };
-            println!(
+            outln!(
                 "{}: OK — {} records, hash chain intact, {} evidence files match their SHA-256, {signatures}; head {}",
                 file.display(),
                 r.records,
@@ -94,7 +94,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                 r.head.as_deref().unwrap_or("-")
             );
             for o in &r.unfinished_orders {
-                println!("  order {o} has no order_finished record: interrupted (continue it with --resume), or records were cut off its end (check with --head HASH from its report)");
+                outln!("  order {o} has no order_finished record: interrupted (continue it with --resume), or records were cut off its end (check with --head HASH from its report)");
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -109,8 +109,8 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                 })?,
             };
             let k = kitpick_journal::RobotKey::load_or_create(&path).map_err(CliError::Key)?;
-            println!("{}", k.public().hex());
-            eprintln!(
+            outln!("{}", k.public().hex());
+            errln!(
                 "fingerprint {} ({})",
                 k.public().fingerprint(),
                 path.display()
@@ -122,7 +122,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                 Ok(records) => {
                     for r in &records {
                         if json {
-                            println!("{}", serde_json::to_string(r).unwrap_or_default());
+                            outln!("{}", serde_json::to_string(r).unwrap_or_default());
                         } else {
                             let h = kitpick_mission::Event::from_record(r)
                                 .map(|e| e.event.headline())
@@ -134,7 +134,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                                 None => "",
                             };
                             let reason = h.reason.map(|s| format!(" ({s})")).unwrap_or_default();
-                            println!(
+                            outln!(
                                 "{:>5} {} {} {}{}{}{}{}{}",
                                 r.seq,
                                 r.ts_utc,
@@ -153,7 +153,7 @@ pub fn run(a: JournalArgs) -> Result<ExitCode, CliError> {
                         }
                     }
                     if records.is_empty() {
-                        eprintln!(
+                        errln!(
                             "{}: no records{}",
                             file.display(),
                             order.map(|o| format!(" for order {o}")).unwrap_or_default()

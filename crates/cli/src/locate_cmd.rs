@@ -227,11 +227,11 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
         if let Some(ok) = journaled {
             out["journaled_accepted"] = json!(ok);
         }
-        println!("{out}");
+        outln!("{out}");
     } else {
         print_summary(&loc, truth.as_ref(), cloud.len());
         if let Some(ok) = journaled {
-            println!(
+            outln!(
                 "  as journaled  {}",
                 if ok { "accepted" } else { "rejected" }
             );
@@ -300,24 +300,25 @@ fn print_summary(loc: &Localization, truth: Option<&Pose>, n: usize) {
     match &loc.container {
         Some(c) => {
             let p = c.t_camera_grasp.translation.vector;
-            println!(
+            outln!(
                 "container front found ({} points of {n}, confidence {:.2})",
-                c.inliers, c.confidence
+                c.inliers,
+                c.confidence
             );
-            println!(
+            outln!(
                 "  grasp point   x {:+.1} mm  y {:+.1} mm  z {:+.1} mm (camera frame)",
                 p.x * 1e3,
                 p.y * 1e3,
                 p.z * 1e3
             );
             let (r, pch, y) = c.t_camera_grasp.rotation.euler_angles();
-            println!(
+            outln!(
                 "  grasp frame   roll {:+.2}°  pitch {:+.2}°  yaw {:+.2}°",
                 r.to_degrees(),
                 pch.to_degrees(),
                 y.to_degrees()
             );
-            println!(
+            outln!(
                 "  front         {:.0} mm wide, {:.0} mm high{}",
                 c.width * 1e3,
                 c.height * 1e3,
@@ -328,7 +329,7 @@ fn print_summary(loc: &Localization, truth: Option<&Pose>, n: usize) {
                 }
             );
         }
-        None => println!(
+        None => outln!(
             "no container found: {}",
             loc.reason.as_deref().unwrap_or("unknown")
         ),
@@ -338,13 +339,13 @@ fn print_summary(loc: &Localization, truth: Option<&Pose>, n: usize) {
         .iter()
         .map(|p| format!("{:?}({})", p.role, p.inliers))
         .collect();
-    println!("  surfaces      {}", roles.join(" "));
+    outln!("  surfaces      {}", roles.join(" "));
     if let Some((te, re)) = errors(loc, truth) {
-        println!(
+        outln!(
             "  vs. truth     {:.2} mm, {:.3}°",
             te * 1e3,
             re.to_degrees()
         );
     }
-    println!("  time          {total:.2} ms");
+    outln!("  time          {total:.2} ms");
 }

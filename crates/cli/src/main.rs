@@ -1,5 +1,8 @@
 //! `kitpick`: the command-line front end of the kitting system.
 
+// First, so that every module below has its print macros.
+#[macro_use]
+mod out;
 mod args;
 mod bench_cmd;
 mod demo_cmd;
@@ -89,14 +92,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // Like other Unix tools, end quietly when the reader of our output goes
-    // away (`kitpick … | head`) instead of panicking on a failed print.
-    #[cfg(unix)]
-    // SAFETY: restoring the default disposition of SIGPIPE before any thread
-    // starts; no handler is installed.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
+    // SIGPIPE is left ignored, as Rust sets it: see `out` for why.
     let cli = Cli::parse();
     // Every command's error becomes its exit code here, and only here.
     let (name, result) = match cli.command {

@@ -174,12 +174,12 @@ pub fn run(a: MarkersArgs) -> Result<ExitCode, CliError> {
                 v
             })
             .collect();
-        println!(
+        outln!(
             "{}",
             json!({"markers": list, "timing_ms": {"detect": detect_ms, "total": total_ms}})
         );
     } else {
-        println!(
+        outln!(
             "{} marker(s) of {} in {}",
             markers.len(),
             dict.name,
@@ -187,17 +187,21 @@ pub fn run(a: MarkersArgs) -> Result<ExitCode, CliError> {
         );
         for (m, p) in markers.iter().zip(&poses) {
             let c = m.corners[0];
-            print!("  id {:4}  top-left ({:.1}, {:.1})", m.id, c[0], c[1]);
+            out!("  id {:4}  top-left ({:.1}, {:.1})", m.id, c[0], c[1]);
             if let Some(p) = p {
                 let t = p.best.t_camera_marker.translation;
-                print!(
+                out!(
                     "  at ({:+.3}, {:+.3}, {:+.3}) m, reprojection {:.2} px, ambiguity {:.2}",
-                    t.x, t.y, t.z, p.best.reprojection_error_px, p.ambiguity
+                    t.x,
+                    t.y,
+                    t.z,
+                    p.best.reprojection_error_px,
+                    p.ambiguity
                 );
             }
-            println!();
+            outln!();
         }
-        println!("  detection {detect_ms:.2} ms");
+        outln!("  detection {detect_ms:.2} ms");
     }
     Ok(ExitCode::SUCCESS)
 }

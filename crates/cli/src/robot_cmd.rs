@@ -131,18 +131,18 @@ fn check(a: CheckArgs) -> Result<ExitCode, CliError> {
     let config = a.spot.config(&a.url)?;
     let r = kitpick_spot::SpotRobot::check(&config)
         .map_err(|e| CliError::Robot(format!("{}: {e}", config.url)))?;
-    println!("robot {} at {}", r.robot_id, config.url);
-    println!(
+    outln!("robot {} at {}", r.robot_id, config.url);
+    outln!(
         "clock: robot − this host = {:+.3} s (round trip {:.1} ms)",
         r.clock_skew,
         r.round_trip * 1e3
     );
-    println!("{}", r.power);
-    println!("services:");
+    outln!("{}", r.power);
+    outln!("services:");
     for (name, authority) in &r.services {
-        println!("  {name:<24} {authority}");
+        outln!("  {name:<24} {authority}");
     }
-    println!("cameras:");
+    outln!("cameras:");
     let mut failed = 0;
     for (name, cols, rows, k, depth_scale, outcome) in &r.cameras {
         let depth = if *depth_scale > 0.0 {
@@ -150,9 +150,12 @@ fn check(a: CheckArgs) -> Result<ExitCode, CliError> {
         } else {
             String::new()
         };
-        println!(
+        outln!(
             "  {name:<26} {cols}×{rows}  fx {:.1} fy {:.1} cx {:.1} cy {:.1}{depth}  — {outcome}",
-            k[0], k[1], k[2], k[3]
+            k[0],
+            k[1],
+            k[2],
+            k[3]
         );
         if !outcome.starts_with("ok") {
             failed += 1;

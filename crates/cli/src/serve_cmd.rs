@@ -70,7 +70,7 @@ fn positive(name: &str, v: f64) -> Result<Duration, String> {
 /// Runs `kitpick sim serve`.
 pub fn run(a: ServeArgs) -> ExitCode {
     let fail = |m: String| {
-        eprintln!("kitpick sim serve: {m}");
+        errln!("kitpick sim serve: {m}");
         ExitCode::from(2)
     };
     let scenario = match crate::sim_cmd::load_scenario(a.scenario.as_deref()) {
@@ -135,7 +135,7 @@ pub fn run(a: ServeArgs) -> ExitCode {
                 return fail(format!("{}: {e}", p.display()));
             }
         }
-        println!(
+        outln!(
             "serving simulated Spot {} on {} (CA certificate {})",
             running.robot_id,
             running.addr,
@@ -156,7 +156,7 @@ pub fn run(a: ServeArgs) -> ExitCode {
             if let Err(e) = running.shutdown().await {
                 return fail(e.to_string());
             }
-            eprintln!("kitpick sim serve: stopped");
+            errln!("kitpick sim serve: stopped");
         }
         ExitCode::SUCCESS
     })

@@ -114,7 +114,7 @@ pub fn run(a: SimArgs) -> ExitCode {
 
 fn render(a: RenderArgs) -> ExitCode {
     let fail = |m: String| {
-        eprintln!("kitpick sim render: {m}");
+        errln!("kitpick sim render: {m}");
         ExitCode::from(2)
     };
     let scenario = match load_scenario(a.scenario.as_deref()) {
@@ -154,7 +154,7 @@ fn render(a: RenderArgs) -> ExitCode {
     let written = kitpick_sim::export::write_render_set(&world, &a.out);
     match written {
         Ok(views) => {
-            println!(
+            outln!(
                 "rendered {} views of \"{}\" (seed {}) to {} in {:.1} s: {}",
                 views.len(),
                 scenario.name,
@@ -171,7 +171,7 @@ fn render(a: RenderArgs) -> ExitCode {
 
 fn scenario(a: ScenarioArgs) -> ExitCode {
     if a.print_default {
-        print!("{}", kitpick_sim::DEFAULT_SCENARIO);
+        out!("{}", kitpick_sim::DEFAULT_SCENARIO);
         return ExitCode::SUCCESS;
     }
     if let Some(p) = a.site_of {
@@ -179,23 +179,23 @@ fn scenario(a: ScenarioArgs) -> ExitCode {
         return match load_scenario(path) {
             Ok(s) => {
                 let site = crate::demo_cmd::site_from_world(&kitpick_sim::World::new(&s, 0));
-                print!("{}", site.to_toml());
+                out!("{}", site.to_toml());
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("kitpick sim scenario: {e}");
+                errln!("kitpick sim scenario: {e}");
                 ExitCode::from(2)
             }
         };
     }
     let Some(path) = a.check else {
-        eprintln!("kitpick sim scenario: give --print-default, --check FILE or --site-of SCENARIO");
+        errln!("kitpick sim scenario: give --print-default, --check FILE or --site-of SCENARIO");
         return ExitCode::from(2);
     };
     match load_scenario(Some(&path)) {
         Ok(s) => {
             let w = kitpick_sim::World::new(&s, 0);
-            println!(
+            outln!(
                 "{}: \"{}\" — {} rack(s), {} shelf locations, {} containers, trolley {} with {} slots, {} obstacle(s), {} person(s), {} scene objects",
                 path.display(),
                 s.name,
@@ -211,7 +211,7 @@ fn scenario(a: ScenarioArgs) -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("kitpick sim scenario: {e}");
+            errln!("kitpick sim scenario: {e}");
             ExitCode::from(2)
         }
     }
@@ -219,7 +219,7 @@ fn scenario(a: ScenarioArgs) -> ExitCode {
 
 fn markers(a: MarkerSetArgs) -> ExitCode {
     let fail = |m: String| {
-        eprintln!("kitpick sim markers: {m}");
+        errln!("kitpick sim markers: {m}");
         ExitCode::from(2)
     };
     let Some(dict) = Dictionary::by_name(&a.dictionary) else {
@@ -260,7 +260,7 @@ fn markers(a: MarkerSetArgs) -> ExitCode {
     ) {
         return fail(format!("{}: {e}", a.out.join("truth.json").display()));
     }
-    println!(
+    outln!(
         "wrote {} images of {} to {}",
         a.count,
         dict.name,

@@ -56,7 +56,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
 
     // The robot, started up to standing with the arm out.
     if !a.quiet {
-        println!("connecting to {} …", config.url);
+        outln!("connecting to {} …", config.url);
     }
     let mut robot = kitpick_spot::SpotRobot::connect(&config)
         .map_err(|e| CliError::Robot(format!("{}: {e}", config.url)))?;
@@ -80,7 +80,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
         .is_some_and(|r| OrderProgress::from_records(r).finished())
     {
         let _ = robot.close(a.spot.sit_on_exit);
-        println!(
+        outln!(
             "order {} is already finished in {}",
             order.order_id,
             jpath.display()
@@ -96,7 +96,7 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
     let t0 = std::time::Instant::now();
     let say = |s: &str| {
         if !quiet {
-            println!("{s}");
+            outln!("{s}");
         }
     };
     #[cfg(feature = "record")]
@@ -120,12 +120,12 @@ pub fn run(a: DemoArgs, url: &str) -> Result<ExitCode, CliError> {
     #[cfg(feature = "record")]
     recorded?;
     if let Some(f) = fault {
-        eprintln!("kitpick run: robot fault during the run: {f}");
+        errln!("kitpick run: robot fault during the run: {f}");
     }
     if let Err(e) = closed {
-        eprintln!("kitpick run: while handing the robot back: {e}");
+        errln!("kitpick run: while handing the robot back: {e}");
     }
-    println!(
+    outln!(
         "order {}: {}/{} containers placed, {} retries, {} safety stops; {:.0} s on the robot clock in {:.1} s",
         outcome.order_id,
         outcome.lines.iter().filter(|l| l.ok).count(),

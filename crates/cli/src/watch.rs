@@ -45,7 +45,7 @@ impl WatchArgs {
         })?;
         if let (Some(addr), Some(port)) = (self.live, sinks.live_port()) {
             // On stderr so scripts (and the live test) find the port chosen for port 0.
-            eprintln!("kitpick: live view on ws://{}:{port}", addr.ip());
+            errln!("kitpick: live view on ws://{}:{port}", addr.ip());
         }
         Ok(Some(MissionRecorder::new(sinks)))
     }

@@ -934,3 +934,41 @@ fn a_journaled_localization_replays_to_the_same_result() {
         &["hash mismatch"],
     );
 }
+
+/// Runs kitpick with its stdout a pipe nobody reads (the read end closed
+/// before it starts, as after `kitpick … | head` has gone).
+fn with_closed_stdout(args: &[&str]) -> std::process::Output {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    Command::new(env!("CARGO_BIN_EXE_kitpick"))
+        .args(args)
+        .env("XDG_CONFIG_HOME", common::config_home())
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_reader_that_goes_away_neither_kills_nor_panics_the_run() {
+    // SIGPIPE stays ignored (a robot's socket closing is a fault to handle,
+    // not death by signal), so printing must survive a closed stdout: the run
+    // goes on, places its kit and closes its journal.
+    let out = tmp("closed-stdout");
+    let o = with_closed_stdout(&["demo", "--seed", "3", "--out", out.to_str().unwrap()]);
+    let err = common::stderr(&o);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let j = out.join("journal.sqlite");
+    let v = kitpick(&["journal", "verify", j.to_str().unwrap()]);
+    assert!(v.status.success(), "{}", common::stderr(&v));
+    let recs = records(&j);
+    assert_eq!(
+        count(&recs, |r| r["kind"] == "line_outcome"
+            && r["payload"]["ok"] == true),
+        6
+    );
+    let o = with_closed_stdout(&["journal", "show", j.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(common::stderr(&o).is_empty(), "{}", common::stderr(&o));
+}

@@ -367,7 +367,15 @@ fn faults_over_the_wire_end_the_run_and_resume_finishes_it() {
         t_kill.elapsed().as_secs_f64(),
         common::stderr(&o)
     );
-    assert_eq!(o.status.code(), Some(3), "{}", common::stderr(&o));
+    // A socket write after the server is gone must be an error to handle,
+    // not SIGPIPE (which once ended this run with no word).
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{:?}: {}",
+        o.status,
+        common::stderr(&o)
+    );
     let err = common::stderr(&o);
     assert!(err.contains("robot fault"), "{err}");
     let ev = journal_events(&out);
