@@ -272,8 +272,11 @@ fn threshold(
     parallel: bool,
 ) {
     let (w, h) = (ii.w, ii.h);
-    out.clear();
-    out.resize(w * h, 0);
+    // Every byte is written below: a buffer of the right size needs no fill.
+    if out.len() != w * h {
+        out.clear();
+        out.resize(w * h, 0);
+    }
     if parallel {
         out.par_chunks_mut(w)
             .enumerate()
@@ -451,11 +454,19 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>)
         let first = runs.len();
         let mut x = 0;
         while x < w {
+            // Eight mask bytes (each 0 or 1) at a time through the long
+            // stretches of background and of dark: a fifth of the detector's
+            // time went on this scan byte by byte.
+            x = skip_word(row, x, 0);
+            if x >= w {
+                break;
+            }
             if row[x] == 0 {
                 x += 1;
                 continue;
             }
             let s = x;
+            x = skip_word(row, x, ONES);
             while x < w && row[x] != 0 {
                 x += 1;
             }
@@ -506,6 +517,24 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>)
         cm.count += e - s + 1;
     }
     (runs, run_comp, comps)
+}
+
+/// Eight mask bytes that are all 1.
+const ONES: u64 = 0x0101_0101_0101_0101;
+
+/// The first position from `x` on, in steps of eight, where the eight bytes
+/// of `row` are not all `word` (each byte 0 or 1), or where fewer than
+/// eight are left.
+#[inline]
+fn skip_word(row: &[u8], mut x: usize, word: u64) -> usize {
+    while let Some(chunk) = row.get(x..x + 8) {
+        let v = u64::from_ne_bytes(chunk.try_into().expect("eight bytes"));
+        if v != word {
+            break;
+        }
+        x += 8;
+    }
+    x
 }
 
 /// Moore-neighbour tracing of a component's outer border, clockwise, from
