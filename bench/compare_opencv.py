@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """kitpick's marker detector side by side with OpenCV's ArucoDetector
-(CORNER_REFINE_SUBPIX, one thread) on the same seeded synthetic images.
+(CORNER_REFINE_SUBPIX) on the same seeded synthetic images, both on one
+thread or both on all cores (`--threads 0`: kitpick's rayon pool and
+OpenCV's default threads).
 
-    python3 bench/compare_opencv.py [--count N] [--source sim opencv apriltag]
+    python3 bench/compare_opencv.py [--count N] [--threads N] [--source sim opencv apriltag]
 
 It builds kitpick, creates a venv with opencv-contrib-python-headless under
 target/, runs both detectors on every image and prints recall, false
@@ -37,7 +39,8 @@ DICTS = ["aruco_4x4_50", "aruco_5x5_100", "aruco_6x6_250", "aruco_7x7_1000", "ar
 
 OPENCV = r"""
 import sys, json, time, cv2
-cv2.setNumThreads(1)
+if int(sys.argv[3]) > 0:
+    cv2.setNumThreads(int(sys.argv[3]))
 A = cv2.aruco
 names = {"aruco_original": "DICT_ARUCO_ORIGINAL", "apriltag_36h11": "DICT_APRILTAG_36h11"}
 folder, dname = sys.argv[1], sys.argv[2]
@@ -174,25 +177,36 @@ def score(truth, dets):
     return found / max(total, 1), fp, (sq / max(n, 1)) ** 0.5, total
 
 
-def compare(kp, py, folder, d, label):
+def compare(kp, py, folder, d, label, threads):
     truth = json.load(open(os.path.join(folder, "truth.json")))
     ours = []
     for im in truth["images"]:
         # Both sides: the fastest of three runs after a warm-up.
-        o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json", "--repeat", "4"], capture_output=True, text=True, check=True)
+        o = subprocess.run([kp, "markers", "--image", os.path.join(folder, im["file"]), "--dictionary", d, "--json", "--repeat", "4"], capture_output=True, text=True, check=True, env=threads_env(threads))
         v = json.loads(o.stdout)
         ours.append({"file": im["file"], "ms": v["timing_ms"]["detect"], "markers": v["markers"]})
-    cv = json.loads(subprocess.run([py, "-c", OPENCV, folder, d], capture_output=True, text=True, check=True).stdout)
+    cv = json.loads(subprocess.run([py, "-c", OPENCV, folder, d, str(threads)], capture_output=True, text=True, check=True).stdout)
     r1, f1, e1, total = score(truth, ours)
     r2, f2, e2, _ = score(truth, cv)
     t1 = statistics.median(x["ms"] for x in ours)
     t2 = statistics.median(x["ms"] for x in cv)
-    print(f"{label:34s} {total:7d} | {r1 * 100:6.1f}% {f1:3d} {e1:7.3f} {t1:6.2f} | {r2 * 100:6.1f}% {f2:3d} {e2:7.3f} {t2:6.2f}")
+    print(f"{label:34s} {total:7d} | {r1 * 100:6.1f}% {f1:3d} {e1:7.3f} {t1:6.2f} | {r2 * 100:6.1f}% {f2:3d} {e2:7.3f} {t2:6.2f}", flush=True)
+    return [x["ms"] for x in ours], [x["ms"] for x in cv]
+
+
+def threads_env(threads):
+    """kitpick's environment: its rayon pool of `threads` (0: all cores)."""
+    env = dict(os.environ)
+    env.pop("RAYON_NUM_THREADS", None)
+    if threads > 0:
+        env["RAYON_NUM_THREADS"] = str(threads)
+    return env
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--count", type=int, default=15, help="images per dictionary and size")
+    ap.add_argument("--threads", type=int, default=1, help="threads on both sides (0: all cores, OpenCV's default)")
     ap.add_argument("--source", nargs="+", default=["sim", "opencv", "apriltag"], choices=["sim", "opencv", "apriltag"])
     args = ap.parse_args()
     subprocess.run(["cargo", "build", "--release", "-q"], cwd=ROOT, check=True)
@@ -200,12 +214,15 @@ def main():
     py = ensure_opencv()
     tmp = tempfile.mkdtemp(prefix="kitpick-markers-")
     print(f"{'set':34s} {'markers':>7s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s} | {'recall':>7s} {'FP':>3s} {'RMS px':>7s} {'ms':>6s}")
-    print(f"{'':34s} {'':7s} | {'kitpick':^27s} | {'OpenCV (SUBPIX, 1 thread)':^27s}")
+    on = "1 thread" if args.threads == 1 else ("all cores" if args.threads == 0 else f"{args.threads} threads")
+    print(f"{'':34s} {'':7s} | {'kitpick, ' + on:^27s} | {'OpenCV (SUBPIX, ' + on + ')':^27s}")
+    times = ([], [])
     for source in args.source:
         if source == "apriltag":
             folder = os.path.join(tmp, "apriltag")
             if apriltag_truth(folder):
-                compare(kp, py, folder, "apriltag_36h11", "apriltag photos (ground truth)")
+                for acc, t in zip(times, compare(kp, py, folder, "apriltag_36h11", "apriltag photos (ground truth)", args.threads)):
+                    acc.extend(t)
             continue
         for (w, h) in [(640, 480), (1280, 720)]:
             for d in DICTS:
@@ -215,7 +232,10 @@ def main():
                 else:
                     os.makedirs(folder)
                     subprocess.run([py, "-c", OPENCV_GEN, folder, d, str(w), str(h), str(args.count), str(7 + DICTS.index(d))], check=True)
-                compare(kp, py, folder, d, f"{source} {d} {w}x{h}")
+                for acc, t in zip(times, compare(kp, py, folder, d, f"{source} {d} {w}x{h}", args.threads)):
+                    acc.extend(t)
+    if times[0]:
+        print(f"median over all {len(times[0])} images: kitpick {statistics.median(times[0]):.2f} ms, OpenCV {statistics.median(times[1]):.2f} ms")
 
 
 if __name__ == "__main__":
