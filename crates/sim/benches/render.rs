@@ -49,6 +49,24 @@ fn bench(c: &mut Criterion) {
                     .unwrap()
             })
         });
+        // Most of the safety layer's frames come from a moving base (64 % on
+        // a nominal kit), so the cast cannot be reused: the base steps 5 cm
+        // to and fro between frames.
+        let t_a = robot.t_world_base;
+        let t_b = kitpick_geometry::Pose::translation(0.05, 0.0, 0.0) * t_a;
+        let mut flip = false;
+        c.bench_function(
+            &format!("{name}/frontleft_stereo_decimated_106x60_moving"),
+            |b| {
+                b.iter(|| {
+                    flip = !flip;
+                    robot.t_world_base = if flip { t_b } else { t_a };
+                    robot
+                        .render_depth_decimated(world, "frontleft_depth", 4)
+                        .unwrap()
+                })
+            },
+        );
     }
 }
 
