@@ -452,27 +452,10 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>)
     for y in 0..h {
         let row = &bin[y * w..(y + 1) * w];
         let first = runs.len();
-        let mut x = 0;
-        while x < w {
-            // Eight mask bytes (each 0 or 1) at a time through the long
-            // stretches of background and of dark: a fifth of the detector's
-            // time went on this scan byte by byte.
-            x = skip_word(row, x, 0);
-            if x >= w {
-                break;
-            }
-            if row[x] == 0 {
-                x += 1;
-                continue;
-            }
-            let s = x;
-            x = skip_word(row, x, ONES);
-            while x < w && row[x] != 0 {
-                x += 1;
-            }
-            runs.push((y, s, x - 1));
+        row_runs(row, |s, e| {
+            runs.push((y, s, e));
             parent.push((runs.len() - 1) as u32);
-        }
+        });
         // Join with overlapping runs of the row above (8-connected: one pixel of slack).
         let mut j = prev.start;
         for i in first..runs.len() {
@@ -519,22 +502,74 @@ fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>)
     (runs, run_comp, comps)
 }
 
-/// Eight mask bytes that are all 1.
-const ONES: u64 = 0x0101_0101_0101_0101;
-
-/// The first position from `x` on, in steps of eight, where the eight bytes
-/// of `row` are not all `word` (each byte 0 or 1), or where fewer than
-/// eight are left.
+/// Calls `emit(first, last)` for each run of non-zero bytes of `row` (each
+/// byte 0 or 1), left to right.
+///
+/// Sixty-four mask bytes at a time are packed into one word's bits, and the
+/// runs' ends are found by counting trailing zeros: the cost goes with the
+/// number of runs, not of pixels. A byte-by-byte scan was a fifth of the
+/// detector's time, and eight bytes at a time still a sixth on cluttered
+/// images (the 3-pixel window's mask is speckled).
 #[inline]
-fn skip_word(row: &[u8], mut x: usize, word: u64) -> usize {
-    while let Some(chunk) = row.get(x..x + 8) {
-        let v = u64::from_ne_bytes(chunk.try_into().expect("eight bytes"));
-        if v != word {
-            break;
+fn row_runs(row: &[u8], mut emit: impl FnMut(usize, usize)) {
+    let w = row.len();
+    let mut open: Option<usize> = None;
+    let mut base = 0;
+    while base < w {
+        let n = (w - base).min(64);
+        let block = &row[base..base + n];
+        let mut bits = 0u64;
+        let mut k = 0;
+        while k + 8 <= n {
+            let v = u64::from_le_bytes(block[k..k + 8].try_into().expect("eight bytes"));
+            bits |= pack8(v) << k;
+            k += 8;
         }
-        x += 8;
+        while k < n {
+            bits |= ((block[k] != 0) as u64) << k;
+            k += 1;
+        }
+        // Bits at and above `n` (past the row's end) stay 0 in `bits` and
+        // are masked out of its complement, so no run crosses the row's end.
+        let valid = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+        let mut from = 0u32;
+        while from < n as u32 {
+            let above = valid & (u64::MAX << from);
+            match open {
+                Some(s) => {
+                    let zeros = !bits & above;
+                    if zeros == 0 {
+                        break;
+                    }
+                    let e = zeros.trailing_zeros();
+                    emit(s, base + e as usize - 1);
+                    open = None;
+                    from = e;
+                }
+                None => {
+                    let ones = bits & above;
+                    if ones == 0 {
+                        break;
+                    }
+                    let s = ones.trailing_zeros();
+                    open = Some(base + s as usize);
+                    from = s;
+                }
+            }
+        }
+        base += 64;
     }
-    x
+    if let Some(s) = open {
+        emit(s, w - 1);
+    }
+}
+
+/// The low bit of each of the eight bytes of `v` (each byte 0 or 1, little
+/// endian) as bits 0 to 7: byte i times the constant's byte 7 − i, 2^i,
+/// lands on bit 56 + i, and no two products share a bit, so nothing carries.
+#[inline]
+fn pack8(v: u64) -> u64 {
+    v.wrapping_mul(0x0102_0408_1020_4080) >> 56
 }
 
 /// Moore-neighbour tracing of a component's outer border, clockwise, from
@@ -967,6 +1002,47 @@ fn intersect(l0: ([f64; 2], [f64; 2]), l1: ([f64; 2], [f64; 2])) -> Option<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Runs of a row, one byte at a time.
+    fn naive_runs(row: &[u8]) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        let mut x = 0;
+        while x < row.len() {
+            if row[x] == 0 {
+                x += 1;
+                continue;
+            }
+            let s = x;
+            while x < row.len() && row[x] != 0 {
+                x += 1;
+            }
+            out.push((s, x - 1));
+        }
+        out
+    }
+
+    #[test]
+    fn packed_run_scan_finds_the_runs_a_byte_scan_finds() {
+        // Rows of every length around the 8- and 64-byte steps, at densities
+        // from speckle to solid, and the all-0 / all-1 rows.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in (0..200).chain([639, 640, 1279, 1280]) {
+            for density in [0u64, 1, 8, 32, 56, 63, 64] {
+                for _ in 0..4 {
+                    let row: Vec<u8> = (0..len).map(|_| (next() % 64 < density) as u8).collect();
+                    let mut got = Vec::new();
+                    row_runs(&row, |s, e| got.push((s, e)));
+                    assert_eq!(got, naive_runs(&row), "len {len}, density {density}/64");
+                }
+            }
+        }
+    }
 
     #[test]
     fn otsu_splits_two_groups() {
