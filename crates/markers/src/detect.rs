@@ -86,11 +86,12 @@ pub struct MarkerDetector {
     windows: Vec<WindowBuffers>,
 }
 
-/// One threshold window's mask and component labels.
+/// One threshold window's mask, component labels and component tables.
 #[derive(Debug, Default)]
 struct WindowBuffers {
     bin: Vec<u8>,
     labels: Vec<u32>,
+    comps: Components,
 }
 
 impl MarkerDetector {
@@ -125,7 +126,14 @@ impl MarkerDetector {
                 buf.labels.clear();
                 buf.labels.resize((w * h) as usize, 0);
             }
-            quads_in(&buf.bin, w as usize, h as usize, cfg, &mut buf.labels)
+            quads_in(
+                &buf.bin,
+                w as usize,
+                h as usize,
+                cfg,
+                &mut buf.labels,
+                &mut buf.comps,
+            )
         };
         let quads: Vec<Quad> = if parallel {
             self.windows
@@ -156,6 +164,7 @@ fn decode_all(
     parallel: bool,
 ) -> Vec<Marker> {
     let max_err = (dict.max_correction as f64 * cfg.error_correction_rate).floor() as u32;
+    let quads = without_repeats(quads);
     let read = |quad: &Quad| read_candidate(img, quad, dict, cfg, max_err);
     let readings: Vec<Option<Marker>> = if parallel {
         quads.par_iter().map(read).collect()
@@ -178,6 +187,28 @@ fn decode_all(
     }
     found.sort_by_key(|m| m.id);
     found
+}
+
+/// The quadrilaterals in their order, each only the first time it occurs.
+///
+/// A clean marker's border is often the very same contour in two or three
+/// threshold windows (a third of all candidates, on the benchmark images).
+/// Its reading depends on the quad alone, so reading it again (decode,
+/// refine, decode: half the detector's time on a frame with many markers)
+/// could only give the same marker, which the merge would drop.
+fn without_repeats(quads: Vec<Quad>) -> Vec<Quad> {
+    let bits = |q: &Quad| q.map(|c| c.map(f64::to_bits));
+    let mut order: Vec<usize> = (0..quads.len()).collect();
+    order.sort_by_key(|&i| (bits(&quads[i]), i));
+    let mut repeat = vec![false; quads.len()];
+    for pair in order.windows(2) {
+        repeat[pair[1]] = bits(&quads[pair[0]]) == bits(&quads[pair[1]]);
+    }
+    quads
+        .into_iter()
+        .zip(repeat)
+        .filter_map(|(q, r)| (!r).then_some(q))
+        .collect()
 }
 
 /// Decodes one candidate, refining its corners; the marker if it reads as one.
@@ -246,14 +277,24 @@ struct Integral {
 impl Integral {
     fn new(img: &GrayImage, mut sum: Vec<u32>) -> Self {
         let (w, h) = (img.width() as usize, img.height() as usize);
-        sum.clear();
-        sum.resize((w + 1) * (h + 1), 0);
-        let raw = img.as_raw();
-        for y in 0..h {
+        let stride = w + 1;
+        // Every entry is written below: a buffer of the right size needs no
+        // fill (zeroing 3.7 MB for a 1280×720 frame was a quarter of the pass).
+        if sum.len() != stride * (h + 1) {
+            sum.clear();
+            sum.resize(stride * (h + 1), 0);
+        }
+        sum[..stride].fill(0);
+        for (y, px) in img.as_raw().chunks_exact(w).enumerate() {
+            let (above, here) = sum.split_at_mut((y + 1) * stride);
+            let above = &above[y * stride..];
+            here[0] = 0;
+            // Zipped slices: no bounds check in the loop, whose only chain is
+            // the row's running sum.
             let mut row = 0u32;
-            for x in 0..w {
-                row += raw[y * w + x] as u32;
-                sum[(y + 1) * (w + 1) + x + 1] = sum[y * (w + 1) + x + 1] + row;
+            for ((s, &a), &p) in here[1..stride].iter_mut().zip(&above[1..]).zip(px) {
+                row += p as u32;
+                *s = a + row;
             }
         }
         Self { w, h, sum }
@@ -349,14 +390,27 @@ fn threshold_row(img: &GrayImage, ii: &Integral, win: u32, offset: f32, y: usize
 /// Own connected components and border tracing rather than a general
 /// contour finder: a cluttered warehouse image has thousands of dark specks,
 /// and only components whose bounding box could hold a marker are traced.
-fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [u32]) -> Vec<Quad> {
+fn quads_in(
+    bin: &[u8],
+    w: usize,
+    h: usize,
+    cfg: &DetectorConfig,
+    labels: &mut [u32],
+    tables: &mut Components,
+) -> Vec<Quad> {
     let max_perimeter = 4.0 * w.max(h) as f64;
     let min_side = (cfg.min_perimeter / 4.0 * 0.6).max(4.0) as usize;
-    let (runs, run_comp, comps) = components(bin, w, h);
+    tables.find(bin, w, h);
+    let Components {
+        runs,
+        run_comp,
+        comps,
+        ..
+    } = &*tables;
     let keep: Vec<bool> = comps
         .iter()
         .map(|c| {
-            let (bw, bh) = (c.x1 - c.x0 + 1, c.y1 - c.y0 + 1);
+            let (bw, bh) = ((c.x1 - c.x0 + 1) as usize, (c.y1 - c.y0 + 1) as usize);
             // Big enough for a marker, and a border ring holds at least a
             // few pixels per unit of perimeter.
             bw >= min_side
@@ -367,9 +421,10 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [
         .collect();
     // Paint only the candidates' labels (the specks of a cluttered image are most of the runs).
     let paint = |labels: &mut [u32], clear: bool| {
-        for (&(y, s, e), &c) in runs.iter().zip(&run_comp) {
+        for (&(y, s, e), &c) in runs.iter().zip(run_comp) {
             if keep[c as usize] {
                 let v = if clear { 0 } else { c + 1 };
+                let (y, s, e) = (y as usize, s as usize, e as usize);
                 labels[y * w + s..=y * w + e]
                     .iter_mut()
                     .for_each(|l| *l = v);
@@ -382,7 +437,8 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [
         if !keep[id] {
             continue;
         }
-        let pts = trace(labels, w, h, id as u32 + 1, c.start);
+        let start = (c.start.0 as usize, c.start.1 as usize);
+        let pts = trace(labels, w, h, id as u32 + 1, start);
         let len = arc_length(&pts, true);
         if len < cfg.min_perimeter || len > max_perimeter {
             continue;
@@ -423,83 +479,111 @@ fn quads_in(bin: &[u8], w: usize, h: usize, cfg: &DetectorConfig, labels: &mut [
 }
 
 /// A horizontal run of mask pixels: (row, first column, last column).
-type Run = (usize, usize, usize);
+/// `u32`s: a cluttered frame's masks hold tens of thousands of runs, and
+/// the tables' size is what their passes cost.
+type Run = (u32, u32, u32);
 
 /// Bounding box, size and first (top-left-most) pixel of a component.
+#[derive(Debug, Clone, Copy)]
 struct Comp {
-    x0: usize,
-    x1: usize,
-    y0: usize,
-    y1: usize,
-    count: usize,
-    start: (usize, usize),
+    x0: u32,
+    x1: u32,
+    y0: u32,
+    y1: u32,
+    count: u32,
+    start: (u32, u32),
 }
 
-/// 8-connected components of the mask by runs and union–find. Returns the
-/// runs `(y, x0, x1)` with their component index, and the components.
-/// Labels are not painted here: only candidates are, later.
-fn components(bin: &[u8], w: usize, h: usize) -> (Vec<Run>, Vec<u32>, Vec<Comp>) {
-    let mut runs: Vec<Run> = Vec::new();
-    let mut parent: Vec<u32> = Vec::new();
-    fn find(p: &mut [u32], mut i: u32) -> u32 {
-        while p[i as usize] != i {
-            p[i as usize] = p[p[i as usize] as usize];
-            i = p[i as usize];
-        }
-        i
-    }
-    let mut prev: std::ops::Range<usize> = 0..0;
-    for y in 0..h {
-        let row = &bin[y * w..(y + 1) * w];
-        let first = runs.len();
-        row_runs(row, |s, e| {
-            runs.push((y, s, e));
-            parent.push((runs.len() - 1) as u32);
-        });
-        // Join with overlapping runs of the row above (8-connected: one pixel of slack).
-        let mut j = prev.start;
-        for i in first..runs.len() {
-            let (_, s, e) = runs[i];
-            while j < prev.end && runs[j].2 + 1 < s {
-                j += 1;
+/// The 8-connected components of a mask ([`Components::find`]), in tables
+/// kept from frame to frame so that their memory is not requested (and
+/// page-faulted in) anew for every window of every frame.
+#[derive(Debug, Default)]
+struct Components {
+    /// The runs `(y, x0, x1)`, in raster order.
+    runs: Vec<Run>,
+    /// Per run: its component.
+    run_comp: Vec<u32>,
+    /// The components, in the order of their first runs.
+    comps: Vec<Comp>,
+    /// Union–find parent per run.
+    parent: Vec<u32>,
+    /// Per root run: its component (`u32::MAX` before it has one).
+    comp_of: Vec<u32>,
+}
+
+impl Components {
+    /// The components of `bin` (`w` × `h`, bytes 0 or 1), by runs and
+    /// union–find. Labels are not painted here: only candidates are, later.
+    fn find(&mut self, bin: &[u8], w: usize, h: usize) {
+        let Self {
+            runs,
+            run_comp,
+            comps,
+            parent,
+            comp_of,
+        } = self;
+        runs.clear();
+        parent.clear();
+        comps.clear();
+        fn root(p: &mut [u32], mut i: u32) -> u32 {
+            while p[i as usize] != i {
+                p[i as usize] = p[p[i as usize] as usize];
+                i = p[i as usize];
             }
-            let mut k = j;
-            while k < prev.end && runs[k].1 <= e + 1 {
-                let (a, b) = (find(&mut parent, i as u32), find(&mut parent, k as u32));
-                if a != b {
-                    parent[a.max(b) as usize] = a.min(b);
-                }
-                k += 1;
-            }
+            i
         }
-        prev = first..runs.len();
-    }
-    let mut comp_of = vec![u32::MAX; runs.len()];
-    let mut run_comp = vec![0u32; runs.len()];
-    let mut comps: Vec<Comp> = Vec::new();
-    for (i, &(y, s, e)) in runs.iter().enumerate() {
-        let root = find(&mut parent, i as u32) as usize;
-        if comp_of[root] == u32::MAX {
-            comp_of[root] = comps.len() as u32;
-            // Runs come in raster order: the root's first run starts the component.
-            comps.push(Comp {
-                x0: s,
-                x1: e,
-                y0: y,
-                y1: y,
-                count: 0,
-                start: (s, y),
+        let mut prev: std::ops::Range<usize> = 0..0;
+        for (y, row) in bin.chunks_exact(w).take(h).enumerate() {
+            let first = runs.len();
+            row_runs(row, |s, e| {
+                parent.push(runs.len() as u32);
+                runs.push((y as u32, s as u32, e as u32));
             });
+            // Join with overlapping runs of the row above (8-connected: one pixel of slack).
+            let mut j = prev.start;
+            for i in first..runs.len() {
+                let (_, s, e) = runs[i];
+                while j < prev.end && runs[j].2 + 1 < s {
+                    j += 1;
+                }
+                let mut k = j;
+                while k < prev.end && runs[k].1 <= e + 1 {
+                    let (a, b) = (root(parent, i as u32), root(parent, k as u32));
+                    if a != b {
+                        parent[a.max(b) as usize] = a.min(b);
+                    }
+                    k += 1;
+                }
+            }
+            prev = first..runs.len();
         }
-        let c = comp_of[root];
-        run_comp[i] = c;
-        let cm = &mut comps[c as usize];
-        cm.x0 = cm.x0.min(s);
-        cm.x1 = cm.x1.max(e);
-        cm.y1 = y;
-        cm.count += e - s + 1;
+        comp_of.clear();
+        comp_of.resize(runs.len(), u32::MAX);
+        run_comp.clear();
+        run_comp.reserve(runs.len());
+        for (i, &(y, s, e)) in runs.iter().enumerate() {
+            let r = root(parent, i as u32) as usize;
+            if comp_of[r] == u32::MAX {
+                comp_of[r] = comps.len() as u32;
+                // Runs come in raster order: the root's first run starts the component.
+                comps.push(Comp {
+                    x0: s,
+                    x1: e,
+                    y0: y,
+                    y1: y,
+                    count: 0,
+                    start: (s, y),
+                });
+            }
+            let c = comp_of[r];
+            run_comp.push(c);
+            let cm = &mut comps[c as usize];
+            cm.x0 = cm.x0.min(s);
+            cm.x1 = cm.x1.max(e);
+            cm.y1 = y;
+            cm.count += e - s + 1;
+        }
     }
-    (runs, run_comp, comps)
 }
 
 /// Calls `emit(first, last)` for each run of non-zero bytes of `row` (each
@@ -1042,6 +1126,19 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_repeated_quad_is_kept_once_in_first_order() {
+        let a = [[1.0, 2.0], [3.0, 2.0], [3.0, 4.0], [1.0, 4.0]];
+        let mut b = a;
+        b[2][0] = 3.5;
+        // -0.0 and 0.0 differ in bits: kept apart, as a reading could be.
+        let c = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let mut d = c;
+        d[0][0] = -0.0;
+        let got = without_repeats(vec![b, a, c, a, b, d, a]);
+        assert_eq!(got, vec![b, a, c, d]);
     }
 
     #[test]
