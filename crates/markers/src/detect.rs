@@ -107,7 +107,7 @@ impl MarkerDetector {
             return Vec::new();
         }
         let parallel = rayon::current_num_threads() > 1;
-        let integral = Integral::new(img, std::mem::take(&mut self.integral));
+        let integral = Integral::new(img, std::mem::take(&mut self.integral), parallel);
         self.windows
             .resize_with(cfg.windows.len(), Default::default);
         // The same border found at several window sizes is decoded from each
@@ -275,29 +275,77 @@ struct Integral {
 }
 
 impl Integral {
-    fn new(img: &GrayImage, mut sum: Vec<u32>) -> Self {
+    /// The table of `img` in `sum`'s memory; in bands of rows in parallel
+    /// when `parallel`: every other step waits for it.
+    fn new(img: &GrayImage, mut sum: Vec<u32>, parallel: bool) -> Self {
         let (w, h) = (img.width() as usize, img.height() as usize);
         let stride = w + 1;
         // Every entry is written below: a buffer of the right size needs no
-        // fill (zeroing 3.7 MB for a 1280×720 frame was a quarter of the pass).
+        // fill (3.7 MB for a 1280×720 frame).
         if sum.len() != stride * (h + 1) {
             sum.clear();
             sum.resize(stride * (h + 1), 0);
         }
         sum[..stride].fill(0);
-        for (y, px) in img.as_raw().chunks_exact(w).enumerate() {
-            let (above, here) = sum.split_at_mut((y + 1) * stride);
-            let above = &above[y * stride..];
-            here[0] = 0;
-            // Zipped slices: no bounds check in the loop, whose only chain is
-            // the row's running sum.
-            let mut row = 0u32;
-            for ((s, &a), &p) in here[1..stride].iter_mut().zip(&above[1..]).zip(px) {
-                row += p as u32;
+        let raw = img.as_raw();
+        let bands = if parallel {
+            rayon::current_num_threads().min(h / 64).max(1)
+        } else {
+            1
+        };
+        if bands == 1 {
+            sum_rows(raw, w, &mut sum[stride..]);
+            return Self { w, h, sum };
+        }
+        // Each band is summed as if the image began at its first row; then
+        // each band in turn gets the true sums above it (the bottom row of
+        // the band before it, by then true) added to every row.
+        let rows_per = h.div_ceil(bands);
+        sum[stride..]
+            .par_chunks_mut(rows_per * stride)
+            .zip(raw.par_chunks(rows_per * w))
+            .for_each(|(dst, px)| sum_rows(px, w, dst));
+        for band in 1..h.div_ceil(rows_per) {
+            // Table rows: image row y is table row y + 1.
+            let top = band * rows_per;
+            let end = ((band + 1) * rows_per).min(h);
+            let (done, rest) = sum.split_at_mut((top + 1) * stride);
+            let offset = &done[top * stride..];
+            rest[..(end - top) * stride]
+                .par_chunks_mut(stride)
+                .for_each(|row| {
+                    for (s, &o) in row.iter_mut().zip(offset) {
+                        *s += o;
+                    }
+                });
+        }
+        Self { w, h, sum }
+    }
+}
+
+/// Sums the rows of `px` (`w` wide) into `dst` (rows of `w + 1`, the first
+/// entry 0) as a summed-area table whose row above the first is all zero.
+fn sum_rows(px: &[u8], w: usize, dst: &mut [u32]) {
+    let stride = w + 1;
+    for (y, p) in px.chunks_exact(w).enumerate() {
+        let (above, here) = dst.split_at_mut(y * stride);
+        let here = &mut here[..stride];
+        here[0] = 0;
+        // Zipped slices: no bounds check in the loop, whose only chain is
+        // the row's running sum.
+        let mut row = 0u32;
+        if y == 0 {
+            for (s, &v) in here[1..].iter_mut().zip(p) {
+                row += v as u32;
+                *s = row;
+            }
+        } else {
+            let above = &above[(y - 1) * stride + 1..];
+            for ((s, &a), &v) in here[1..].iter_mut().zip(above).zip(p) {
+                row += v as u32;
                 *s = a + row;
             }
         }
-        Self { w, h, sum }
     }
 }
 
@@ -1139,6 +1187,33 @@ mod tests {
         d[0][0] = -0.0;
         let got = without_repeats(vec![b, a, c, a, b, d, a]);
         assert_eq!(got, vec![b, a, c, d]);
+    }
+
+    #[test]
+    fn the_table_summed_in_bands_is_the_table_summed_at_once() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .expect("pool");
+        for (w, h) in [(8, 8), (37, 130), (64, 191), (1280, 720)] {
+            let img =
+                GrayImage::from_fn(w, h, |x, y| image::Luma([((x * 7 + y * 13) % 256) as u8]));
+            let one = Integral::new(&img, Vec::new(), false).sum;
+            let bands = pool.install(|| Integral::new(&img, vec![7; 3], true).sum);
+            assert_eq!(one, bands, "{w}x{h}");
+            // Against the definition, at a few entries.
+            for (x, y) in [(0, 0), (w, h), (w / 2, h - 1), (1, h / 3 + 1)] {
+                let direct: u32 = (0..y)
+                    .flat_map(|yy| (0..x).map(move |xx| (xx, yy)))
+                    .map(|(xx, yy)| img.get_pixel(xx, yy)[0] as u32)
+                    .sum();
+                assert_eq!(
+                    one[(y * (w + 1) + x) as usize],
+                    direct,
+                    "{w}x{h} at {x},{y}"
+                );
+            }
+        }
     }
 
     #[test]
