@@ -97,6 +97,8 @@ impl Plane {
 
     /// Where the ray from the origin through `dir` meets the plane, if it does
     /// in front of the origin.
+    // Inline: the localizer calls it per pixel from another crate.
+    #[inline]
     pub fn intersect_ray_from_origin(&self, dir: &Vec3) -> Option<Vec3> {
         let denom = self.normal.dot(dir);
         if denom.abs() < 1e-12 {

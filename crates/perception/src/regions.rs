@@ -19,6 +19,7 @@
 use crate::grid::Grid;
 use crate::ransac::{fit_kind, FoundPlane, PlaneKind, Threshold};
 use kitpick_geometry::{Plane, Vec3};
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// What a plane or surface is in the shelf scene.
@@ -264,7 +265,11 @@ pub fn cell_owners(cells: usize, surfaces: &[Surface]) -> Vec<u32> {
     owner
 }
 
-/// Splits the planes into surfaces.
+/// Splits the planes into surfaces, in plane order.
+///
+/// Each plane is split on its own (its scratch state is cleared after it),
+/// so on more than one rayon thread the planes are worked on in parallel,
+/// each worker with its own scratch buffers; the result is the same.
 pub fn extract_surfaces(
     grid: &Grid,
     planes: &[FoundPlane],
@@ -273,14 +278,7 @@ pub fn extract_surfaces(
     up: &Vec3,
     cfg: &SurfaceConfig,
 ) -> Vec<Surface> {
-    let mut out = Vec::new();
-    let (w, h) = (grid.width, grid.height);
-    let n_cells = w * h;
-    // 0 = nothing, 1 = on plane, 2 = occluder (in front, close)
-    let mut state = vec![0u8; n_cells];
-    let mut mask = vec![false; n_cells];
-    let mut comp = vec![NONE; n_cells];
-    let mut keep = vec![false; n_cells];
+    let n_cells = grid.width * grid.height;
     let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
     for &i in &grid.valid {
         let l = labels[i as usize] as usize;
@@ -288,14 +286,70 @@ pub fn extract_surfaces(
             by_plane[l].push(i);
         }
     }
-    for (k, fp) in planes.iter().enumerate() {
+    let split = |scratch: &mut Scratch, (k, members): (usize, Vec<u32>)| {
+        plane_surfaces(grid, k, &planes[k], members, labels, thr, up, cfg, scratch)
+    };
+    let jobs = by_plane.into_iter().enumerate();
+    if rayon::current_num_threads() > 1 {
+        jobs.collect::<Vec<_>>()
+            .into_par_iter()
+            .map_init(|| Scratch::new(n_cells), split)
+            .collect::<Vec<_>>()
+            .concat()
+    } else {
+        let mut scratch = Scratch::new(n_cells);
+        jobs.flat_map(|job| split(&mut scratch, job)).collect()
+    }
+}
+
+/// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
+struct Scratch {
+    /// 0 = nothing, 1 = on plane, 2 = occluder (in front, close), 3 = hole.
+    state: Vec<u8>,
+    mask: Vec<bool>,
+    comp: Vec<u32>,
+    keep: Vec<bool>,
+}
+
+impl Scratch {
+    fn new(n_cells: usize) -> Self {
+        Self {
+            state: vec![0; n_cells],
+            mask: vec![false; n_cells],
+            comp: vec![NONE; n_cells],
+            keep: vec![false; n_cells],
+        }
+    }
+}
+
+/// The surfaces of plane `k` (cells `members`), leaving `scratch` clear.
+#[allow(clippy::too_many_arguments)]
+fn plane_surfaces(
+    grid: &Grid,
+    k: usize,
+    fp: &FoundPlane,
+    members: Vec<u32>,
+    labels: &[u8],
+    thr: &Threshold,
+    up: &Vec3,
+    cfg: &SurfaceConfig,
+    scratch: &mut Scratch,
+) -> Vec<Surface> {
+    let mut out = Vec::new();
+    let (w, h) = (grid.width, grid.height);
+    let Scratch {
+        state,
+        mask,
+        comp,
+        keep,
+    } = scratch;
+    {
         let pl = fp.plane;
         let cos_up = pl.normal.dot(up).abs();
         let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
         let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
-        let members: Vec<u32> = std::mem::take(&mut by_plane[k]);
         if members.len() < cfg.min_points {
-            continue;
+            return out;
         }
         if !vertical {
             // Horizontal and oblique planes are not split: their role does not depend on it.
@@ -307,7 +361,7 @@ pub fn extract_surfaces(
                 };
                 out.push(s);
             }
-            continue;
+            return out;
         }
         // Work inside the members' bounding box, widened by the longest fill
         // run: everything this plane can touch lies there.
@@ -411,7 +465,7 @@ pub fn extract_surfaces(
             let i = i as usize;
             let c = [(0, -1), (1, 0), (0, 1), (-1, 0)]
                 .iter()
-                .filter(|&&(du, dv)| support(grid.step(i, du, dv), &state))
+                .filter(|&&(du, dv)| support(grid.step(i, du, dv), state))
                 .count();
             mask[i] = c >= 3;
         }
@@ -446,10 +500,10 @@ pub fn extract_surfaces(
                 }
             };
         for v in v0..=v1 {
-            fill_runs(u1 - u0 + 1, 1, v * w + u0, &mut mask, &mut filled);
+            fill_runs(u1 - u0 + 1, 1, v * w + u0, mask, &mut filled);
         }
         for u in u0..=u1 {
-            fill_runs(v1 - v0 + 1, w, v0 * w + u, &mut mask, &mut filled);
+            fill_runs(v1 - v0 + 1, w, v0 * w + u, mask, &mut filled);
         }
         // Morphological opening (3×3 cross): removes strips one or two
         // pixels thick, e.g. where the band crosses the shelf board right in
@@ -464,7 +518,7 @@ pub fn extract_surfaces(
                 mask[i]
                     && [(0, -1), (1, 0), (0, 1), (-1, 0)]
                         .iter()
-                        .all(|&(du, dv)| in_mask(grid.step(i, du, dv), &mask))
+                        .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
             })
             .collect();
         for &i in &eroded {
@@ -1231,16 +1285,15 @@ pub fn grow_fronts(
             grown[k] = cells;
         }
     }
-    let mut out = Vec::with_capacity(n);
-    for (k, s) in surfaces.into_iter().enumerate() {
+    // Each grown surface is fitted and split on its own: in parallel on
+    // more than one rayon thread, in surface order either way.
+    let finish = |(k, (s, cells)): (usize, (Surface, Vec<u32>))| -> Vec<Surface> {
         if absorbed_into[k] != NONE {
-            continue;
+            return Vec::new();
         }
-        if grown[k].is_empty() {
-            out.push(s);
-            continue;
+        if cells.is_empty() {
+            return vec![s];
         }
-        let cells = std::mem::take(&mut grown[k]);
         let filled = s.filled.clone();
         let Some(union) = make_surface(
             grid,
@@ -1251,23 +1304,32 @@ pub fn grow_fronts(
             PlaneKind::Vertical,
             up,
         ) else {
-            out.push(s);
-            continue;
+            return vec![s];
         };
         let pl = union.plane;
-        for part in neck_split(grid, &pl, up, thr, union.cells, &filled) {
-            if let Some(p) = make_surface(
-                grid,
-                s.plane_index,
-                part,
-                filled.clone(),
-                true,
-                PlaneKind::Vertical,
-                up,
-            ) {
-                out.push(p);
-            }
-        }
+        neck_split(grid, &pl, up, thr, union.cells, &filled)
+            .into_iter()
+            .filter_map(|part| {
+                make_surface(
+                    grid,
+                    s.plane_index,
+                    part,
+                    filled.clone(),
+                    true,
+                    PlaneKind::Vertical,
+                    up,
+                )
+            })
+            .collect()
+    };
+    let jobs = surfaces.into_iter().zip(grown).enumerate();
+    if rayon::current_num_threads() > 1 {
+        jobs.collect::<Vec<_>>()
+            .into_par_iter()
+            .map(finish)
+            .collect::<Vec<_>>()
+            .concat()
+    } else {
+        jobs.flat_map(finish).collect()
     }
-    out
 }
