@@ -39,9 +39,16 @@ impl Aabb {
             let ta = (self.min[a] - o[a]) * inv_d[a];
             let tb = (self.max[a] - o[a]) * inv_d[a];
             let (lo, hi) = if ta < tb { (ta, tb) } else { (tb, ta) };
-            // NaN (0 · ∞ on a slab face) must not reject: max/min ignore NaN.
-            t0 = t0.max(lo);
-            t1 = t1.min(hi);
+            // NaN (0 · ∞ on a slab face) must not reject: a comparison with
+            // NaN is false, so it leaves t0 and t1 as they are, as f64::max
+            // and min would, without their NaN handling (this test is a
+            // quarter of a safety frame's cast).
+            if lo > t0 {
+                t0 = lo;
+            }
+            if hi < t1 {
+                t1 = hi;
+            }
             if t0 > t1 {
                 return None;
             }

@@ -359,7 +359,11 @@ fn intersect_cuboid(half: &Vec3, o: &Vec3, d: &Vec3) -> Option<(f64, Vec3)> {
             axis = a;
             sign = s;
         }
-        t_far = t_far.min(hi);
+        // `hi` is finite here (|d| ≥ 1e-15): a plain comparison does what
+        // f64::min does, without its NaN handling.
+        if hi < t_far {
+            t_far = hi;
+        }
         if t_near > t_far {
             return None;
         }
