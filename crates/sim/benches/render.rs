@@ -55,6 +55,15 @@ fn bench(c: &mut Criterion) {
         let t_a = robot.t_world_base;
         let t_b = kitpick_geometry::Pose::translation(0.05, 0.0, 0.0) * t_a;
         let mut flip = false;
+        // The full body stereo frame from a moving base: the cast made anew
+        // (the bench above, at one pose, reuses it and measures the noise).
+        c.bench_function(&format!("{name}/frontleft_stereo_424x240_moving"), |b| {
+            b.iter(|| {
+                flip = !flip;
+                robot.t_world_base = if flip { t_b } else { t_a };
+                robot.render_depth(world, "frontleft_depth").unwrap()
+            })
+        });
         c.bench_function(
             &format!("{name}/frontleft_stereo_decimated_106x60_moving"),
             |b| {
