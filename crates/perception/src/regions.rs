@@ -343,249 +343,247 @@ fn plane_surfaces(
         comp,
         keep,
     } = scratch;
-    {
-        let pl = fp.plane;
-        let cos_up = pl.normal.dot(up).abs();
-        let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
-        let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
-        if members.len() < cfg.min_points {
-            return out;
-        }
-        if !vertical {
-            // Horizontal and oblique planes are not split: their role does not depend on it.
-            if let Some(mut s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
-                s.role = if horizontal {
-                    Role::Horizontal
-                } else {
-                    Role::Other
-                };
-                out.push(s);
-            }
-            return out;
-        }
-        // Work inside the members' bounding box, widened by the longest fill
-        // run: everything this plane can touch lies there.
-        let z_med = {
-            let mut zs: Vec<f32> = members
-                .iter()
-                .step_by((members.len() / 200).max(1))
-                .map(|&i| grid.pts[i as usize][2])
-                .collect();
-            zs.sort_by(f32::total_cmp);
-            zs[zs.len() / 2] as f64
-        };
-        let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
-        let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0usize, usize::MAX, 0usize);
-        for &i in &members {
-            let (u, v) = (i as usize % w, i as usize / w);
-            u0 = u0.min(u);
-            u1 = u1.max(u);
-            v0 = v0.min(v);
-            v1 = v1.max(v);
-        }
-        let (u0, u1) = (
-            u0.saturating_sub(max_run + 2),
-            (u1 + max_run + 2).min(w - 1),
-        );
-        let (v0, v1) = (
-            v0.saturating_sub(max_run + 2),
-            (v1 + max_run + 2).min(h - 1),
-        );
-        let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
-        // Per-cell state relative to this plane.
-        for i in bbox() {
-            if !grid.pts[i][2].is_finite() {
-                continue;
-            }
-            state[i] = if labels[i] == k as u8 {
-                1
+    let pl = fp.plane;
+    let cos_up = pl.normal.dot(up).abs();
+    let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
+    let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
+    if members.len() < cfg.min_points {
+        return out;
+    }
+    if !vertical {
+        // Horizontal and oblique planes are not split: their role does not depend on it.
+        if let Some(mut s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
+            s.role = if horizontal {
+                Role::Horizontal
             } else {
-                let p = grid.point(i).unwrap();
-                let s = pl.signed_distance(&p);
-                if s > thr.at(p.z) && s < 0.3 {
-                    2
-                } else {
-                    0
-                }
+                Role::Other
             };
+            out.push(s);
         }
-        // Holes: missing cells with this surface within a few pixels on both
-        // sides (along the row or the column) are dropout on it (dark or
-        // glossy fronts lose many pixels), not a gap: they join the surface
-        // as filled cells, so it stays in one piece. A gap between two fronts
-        // is a longer run, or shows what is behind.
-        let max_gap = dropout_run(grid, z_med);
-        let is_missing = |q: usize| {
-            if grid.pts[q][2].is_finite() {
-                0
-            } else {
-                3
-            }
-        };
-        let mut holes: Vec<u32> = Vec::new();
-        for i in bbox() {
-            if grid.pts[i][2].is_finite() {
-                continue;
-            }
-            // The run through this cell, end to end, is at most `max_gap` long.
-            let run = |du: i32, dv: i32| -> bool {
-                let mut n = 1;
-                let mut ends = [false; 2];
-                for (e, s) in [1, -1].into_iter().enumerate() {
-                    let mut q = i;
-                    loop {
-                        match grid.step(q, s * du, s * dv) {
-                            Some(r) if is_missing(r) == 3 => {
-                                n += 1;
-                                q = r;
-                                if n > max_gap {
-                                    return false;
-                                }
-                            }
-                            Some(r) => {
-                                ends[e] = state[r] == 1;
-                                break;
-                            }
-                            None => break,
-                        }
-                    }
-                }
-                ends[0] && ends[1]
-            };
-            if run(1, 0) || run(0, 1) {
-                holes.push(i as u32);
-            }
-        }
-        for &i in &holes {
-            state[i as usize] = 3;
-        }
-        // Core filter.
-        let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
-        for &i in &members {
-            let i = i as usize;
-            let c = [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                .iter()
-                .filter(|&&(du, dv)| support(grid.step(i, du, dv), state))
-                .count();
-            mask[i] = c >= 3;
-        }
-        // Occluder filling: short runs of occluders between core cells, along rows and columns.
-        let mut filled: Vec<u32> = holes;
-        for &i in &filled {
-            mask[i as usize] = true;
-        }
-        let fill_runs =
-            |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
-                let mut last_core: Option<usize> = None;
-                let mut run_ok = true;
-                for t in 0..len {
-                    let i = start + t * stride;
-                    if mask[i] && state[i] == 1 {
-                        if let Some(lc) = last_core {
-                            if run_ok && t - lc > 1 && t - lc - 1 <= max_run {
-                                for q in lc + 1..t {
-                                    let j = start + q * stride;
-                                    if !mask[j] {
-                                        mask[j] = true;
-                                        filled.push(j as u32);
-                                    }
-                                }
-                            }
-                        }
-                        last_core = Some(t);
-                        run_ok = true;
-                    } else if state[i] != 2 && state[i] != 3 {
-                        run_ok = false;
-                    }
-                }
-            };
-        for v in v0..=v1 {
-            fill_runs(u1 - u0 + 1, 1, v * w + u0, mask, &mut filled);
-        }
-        for u in u0..=u1 {
-            fill_runs(v1 - v0 + 1, w, v0 * w + u, mask, &mut filled);
-        }
-        // Morphological opening (3×3 cross): removes strips one or two
-        // pixels thick, e.g. where the band crosses the shelf board right in
-        // front of the container, while a rectangle keeps its straight edges.
-        let in_mask = |j: Option<usize>, m: &[bool]| j.is_none_or(|j| m[j]);
-        let eroded: Vec<u32> = members
+        return out;
+    }
+    // Work inside the members' bounding box, widened by the longest fill
+    // run: everything this plane can touch lies there.
+    let z_med = {
+        let mut zs: Vec<f32> = members
             .iter()
-            .chain(filled.iter())
-            .copied()
-            .filter(|&i| {
-                let i = i as usize;
-                mask[i]
-                    && [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                        .iter()
-                        .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
-            })
+            .step_by((members.len() / 200).max(1))
+            .map(|&i| grid.pts[i as usize][2])
             .collect();
-        for &i in &eroded {
+        zs.sort_by(f32::total_cmp);
+        zs[zs.len() / 2] as f64
+    };
+    let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
+    let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0usize, usize::MAX, 0usize);
+    for &i in &members {
+        let (u, v) = (i as usize % w, i as usize / w);
+        u0 = u0.min(u);
+        u1 = u1.max(u);
+        v0 = v0.min(v);
+        v1 = v1.max(v);
+    }
+    let (u0, u1) = (
+        u0.saturating_sub(max_run + 2),
+        (u1 + max_run + 2).min(w - 1),
+    );
+    let (v0, v1) = (
+        v0.saturating_sub(max_run + 2),
+        (v1 + max_run + 2).min(h - 1),
+    );
+    let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
+    // Per-cell state relative to this plane.
+    for i in bbox() {
+        if !grid.pts[i][2].is_finite() {
+            continue;
+        }
+        state[i] = if labels[i] == k as u8 {
+            1
+        } else {
+            let p = grid.point(i).unwrap();
+            let s = pl.signed_distance(&p);
+            if s > thr.at(p.z) && s < 0.3 {
+                2
+            } else {
+                0
+            }
+        };
+    }
+    // Holes: missing cells with this surface within a few pixels on both
+    // sides (along the row or the column) are dropout on it (dark or
+    // glossy fronts lose many pixels), not a gap: they join the surface
+    // as filled cells, so it stays in one piece. A gap between two fronts
+    // is a longer run, or shows what is behind.
+    let max_gap = dropout_run(grid, z_med);
+    let is_missing = |q: usize| {
+        if grid.pts[q][2].is_finite() {
+            0
+        } else {
+            3
+        }
+    };
+    let mut holes: Vec<u32> = Vec::new();
+    for i in bbox() {
+        if grid.pts[i][2].is_finite() {
+            continue;
+        }
+        // The run through this cell, end to end, is at most `max_gap` long.
+        let run = |du: i32, dv: i32| -> bool {
+            let mut n = 1;
+            let mut ends = [false; 2];
+            for (e, s) in [1, -1].into_iter().enumerate() {
+                let mut q = i;
+                loop {
+                    match grid.step(q, s * du, s * dv) {
+                        Some(r) if is_missing(r) == 3 => {
+                            n += 1;
+                            q = r;
+                            if n > max_gap {
+                                return false;
+                            }
+                        }
+                        Some(r) => {
+                            ends[e] = state[r] == 1;
+                            break;
+                        }
+                        None => break,
+                    }
+                }
+            }
+            ends[0] && ends[1]
+        };
+        if run(1, 0) || run(0, 1) {
+            holes.push(i as u32);
+        }
+    }
+    for &i in &holes {
+        state[i as usize] = 3;
+    }
+    // Core filter.
+    let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
+    for &i in &members {
+        let i = i as usize;
+        let c = [(0, -1), (1, 0), (0, 1), (-1, 0)]
+            .iter()
+            .filter(|&&(du, dv)| support(grid.step(i, du, dv), state))
+            .count();
+        mask[i] = c >= 3;
+    }
+    // Occluder filling: short runs of occluders between core cells, along rows and columns.
+    let mut filled: Vec<u32> = holes;
+    for &i in &filled {
+        mask[i as usize] = true;
+    }
+    let fill_runs =
+        |len: usize, stride: usize, start: usize, mask: &mut [bool], filled: &mut Vec<u32>| {
+            let mut last_core: Option<usize> = None;
+            let mut run_ok = true;
+            for t in 0..len {
+                let i = start + t * stride;
+                if mask[i] && state[i] == 1 {
+                    if let Some(lc) = last_core {
+                        if run_ok && t - lc > 1 && t - lc - 1 <= max_run {
+                            for q in lc + 1..t {
+                                let j = start + q * stride;
+                                if !mask[j] {
+                                    mask[j] = true;
+                                    filled.push(j as u32);
+                                }
+                            }
+                        }
+                    }
+                    last_core = Some(t);
+                    run_ok = true;
+                } else if state[i] != 2 && state[i] != 3 {
+                    run_ok = false;
+                }
+            }
+        };
+    for v in v0..=v1 {
+        fill_runs(u1 - u0 + 1, 1, v * w + u0, mask, &mut filled);
+    }
+    for u in u0..=u1 {
+        fill_runs(v1 - v0 + 1, w, v0 * w + u, mask, &mut filled);
+    }
+    // Morphological opening (3×3 cross): removes strips one or two
+    // pixels thick, e.g. where the band crosses the shelf board right in
+    // front of the container, while a rectangle keeps its straight edges.
+    let in_mask = |j: Option<usize>, m: &[bool]| j.is_none_or(|j| m[j]);
+    let eroded: Vec<u32> = members
+        .iter()
+        .chain(filled.iter())
+        .copied()
+        .filter(|&i| {
             let i = i as usize;
-            keep[i] = true;
+            mask[i]
+                && [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                    .iter()
+                    .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
+        })
+        .collect();
+    for &i in &eroded {
+        let i = i as usize;
+        keep[i] = true;
+        for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
+            if let Some(j) = grid.step(i, du, dv) {
+                if mask[j] {
+                    keep[j] = true;
+                }
+            }
+        }
+    }
+    for &i in members.iter().chain(filled.iter()) {
+        mask[i as usize] = keep[i as usize];
+    }
+    for i in bbox() {
+        keep[i] = false;
+    }
+    // Connected components (4-connected) over core + filled cells.
+    let mut stack: Vec<usize> = Vec::new();
+    let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
+    for &seed in &members {
+        let seed = seed as usize;
+        if !mask[seed] || comp[seed] != NONE || state[seed] != 1 {
+            continue;
+        }
+        let id = comps.len() as u32;
+        let mut cells = Vec::new();
+        let mut fill = Vec::new();
+        comp[seed] = id;
+        stack.push(seed);
+        while let Some(i) = stack.pop() {
+            if state[i] == 1 {
+                cells.push(i as u32);
+            } else {
+                fill.push(i as u32);
+            }
             for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
                 if let Some(j) = grid.step(i, du, dv) {
-                    if mask[j] {
-                        keep[j] = true;
+                    if mask[j] && comp[j] == NONE {
+                        comp[j] = id;
+                        stack.push(j);
                     }
                 }
             }
         }
-        for &i in members.iter().chain(filled.iter()) {
-            mask[i as usize] = keep[i as usize];
+        comps.push((cells, fill));
+    }
+    for (cells, fill) in comps {
+        if cells.len() < cfg.min_points {
+            continue;
         }
-        for i in bbox() {
-            keep[i] = false;
-        }
-        // Connected components (4-connected) over core + filled cells.
-        let mut stack: Vec<usize> = Vec::new();
-        let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
-        for &seed in &members {
-            let seed = seed as usize;
-            if !mask[seed] || comp[seed] != NONE || state[seed] != 1 {
-                continue;
-            }
-            let id = comps.len() as u32;
-            let mut cells = Vec::new();
-            let mut fill = Vec::new();
-            comp[seed] = id;
-            stack.push(seed);
-            while let Some(i) = stack.pop() {
-                if state[i] == 1 {
-                    cells.push(i as u32);
-                } else {
-                    fill.push(i as u32);
-                }
-                for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                    if let Some(j) = grid.step(i, du, dv) {
-                        if mask[j] && comp[j] == NONE {
-                            comp[j] = id;
-                            stack.push(j);
-                        }
-                    }
-                }
-            }
-            comps.push((cells, fill));
-        }
-        for (cells, fill) in comps {
-            if cells.len() < cfg.min_points {
-                continue;
-            }
-            for part in neck_split(grid, &pl, up, thr, cells, &fill) {
-                if part.len() >= cfg.min_points {
-                    if let Some(s) = make_surface(grid, k, part, fill.clone(), true, fp.kind, up) {
-                        out.push(s);
-                    }
+        for part in neck_split(grid, &pl, up, thr, cells, &fill) {
+            if part.len() >= cfg.min_points {
+                if let Some(s) = make_surface(grid, k, part, fill.clone(), true, fp.kind, up) {
+                    out.push(s);
                 }
             }
         }
-        // Reset the scratch buffers touched by this plane.
-        for i in bbox() {
-            mask[i] = false;
-            comp[i] = NONE;
-            state[i] = 0;
-        }
+    }
+    // Reset the scratch buffers touched by this plane.
+    for i in bbox() {
+        mask[i] = false;
+        comp[i] = NONE;
+        state[i] = 0;
     }
     out
 }
