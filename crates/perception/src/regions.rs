@@ -286,19 +286,35 @@ pub fn extract_surfaces(
             by_plane[l].push(i);
         }
     }
-    let split = |scratch: &mut Scratch, (k, members): (usize, Vec<u32>)| {
-        plane_surfaces(grid, k, &planes[k], members, labels, thr, up, cfg, scratch)
-    };
-    let jobs = by_plane.into_iter().enumerate();
+    in_order(
+        by_plane.into_iter().enumerate().collect(),
+        || Scratch::new(n_cells),
+        |scratch, (k, members)| {
+            plane_surfaces(grid, k, &planes[k], members, labels, thr, up, cfg, scratch)
+        },
+    )
+}
+
+/// `f` of each item, concatenated in the items' order. On more than one
+/// rayon thread the items are worked on in parallel, each worker with its
+/// own `init()` state; on one, in sequence with one state (no rayon
+/// overhead on the path a single-core robot takes). The result is the same.
+fn in_order<T: Send, S, R: Send>(
+    items: Vec<T>,
+    init: impl Fn() -> S + Sync + Send,
+    f: impl Fn(&mut S, T) -> Vec<R> + Sync + Send,
+) -> Vec<R> {
     if rayon::current_num_threads() > 1 {
-        jobs.collect::<Vec<_>>()
+        items
             .into_par_iter()
-            .map_init(|| Scratch::new(n_cells), split)
+            .map_init(init, f)
             .collect::<Vec<_>>()
-            .concat()
+            .into_iter()
+            .flatten()
+            .collect()
     } else {
-        let mut scratch = Scratch::new(n_cells);
-        jobs.flat_map(|job| split(&mut scratch, job)).collect()
+        let mut state = init();
+        items.into_iter().flat_map(|t| f(&mut state, t)).collect()
     }
 }
 
@@ -1285,7 +1301,7 @@ pub fn grow_fronts(
     }
     // Each grown surface is fitted and split on its own: in parallel on
     // more than one rayon thread, in surface order either way.
-    let finish = |(k, (s, cells)): (usize, (Surface, Vec<u32>))| -> Vec<Surface> {
+    let finish = |_: &mut (), (k, (s, cells)): (usize, (Surface, Vec<u32>))| -> Vec<Surface> {
         if absorbed_into[k] != NONE {
             return Vec::new();
         }
@@ -1320,14 +1336,9 @@ pub fn grow_fronts(
             })
             .collect()
     };
-    let jobs = surfaces.into_iter().zip(grown).enumerate();
-    if rayon::current_num_threads() > 1 {
-        jobs.collect::<Vec<_>>()
-            .into_par_iter()
-            .map(finish)
-            .collect::<Vec<_>>()
-            .concat()
-    } else {
-        jobs.flat_map(finish).collect()
-    }
+    in_order(
+        surfaces.into_iter().zip(grown).enumerate().collect(),
+        || (),
+        finish,
+    )
 }
