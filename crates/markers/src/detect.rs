@@ -1198,7 +1198,10 @@ mod tests {
         for (w, h) in [(8, 8), (37, 130), (64, 191), (1280, 720)] {
             let img =
                 GrayImage::from_fn(w, h, |x, y| image::Luma([((x * 7 + y * 13) % 256) as u8]));
-            let one = Integral::new(&img, Vec::new(), false).sum;
+            // A stale buffer of the right size (not filled again) and one of
+            // the wrong size (made anew).
+            let stale = vec![u32::MAX; (w as usize + 1) * (h as usize + 1)];
+            let one = Integral::new(&img, stale, false).sum;
             let bands = pool.install(|| Integral::new(&img, vec![7; 3], true).sum);
             assert_eq!(one, bands, "{w}x{h}");
             // Against the definition, at a few entries.
