@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 /// Noise of a stereo depth camera.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StereoNoise {
     /// Baseline between the two imagers, metres.
     pub baseline: f64,
@@ -58,21 +58,28 @@ pub struct StereoCamera {
 
 /// A stereo frame's ray cast before its noise: kept by the caller and
 /// handed back to [`StereoCamera::render_reusing`], which skips the cast
-/// when nothing the frame can see has moved ([`CastKey`]). The noise is
-/// drawn anew for each frame, so a reused cast gives the same frame, bit for
-/// bit, as casting again.
+/// when nothing the frame can see has moved ([`CastKey`]) and the noise
+/// model is the same. The noise is drawn anew for each frame, so a reused
+/// cast gives the same frame, bit for bit, as casting again.
 #[derive(Debug, Clone)]
 pub struct StereoCast {
     key: CastKey,
-    /// Depth of the hit per pixel (NaN: nothing hit).
-    z: Vec<f64>,
+    noise: StereoNoise,
     labels: Vec<u16>,
-    /// Hit, not grazing and not in the occlusion shadow: the matcher can
-    /// find the surface unless it is a plain one's hole.
-    matchable: Vec<bool>,
-    /// Hit point in the world on plain (untextured) surfaces, whose holes
-    /// depend on the frame's seed.
+    /// Per pixel: the true disparity `f·b / z` where the matcher can find the
+    /// surface (hit, not grazing, not in the occlusion shadow) unless it is a
+    /// plain one's hole; NaN elsewhere.
+    disparity: Vec<f64>,
+    /// Per pixel on plain (untextured) surfaces: the hit point in the world
+    /// over the hole pattern's scale (0.12 m); the holes depend on the seed.
     plain_at: Vec<Option<Vec3>>,
+    /// Ray direction per column and per row (camera frame, z = 1).
+    ray_x: Vec<f64>,
+    ray_y: Vec<f64>,
+    /// Measured depth per quantised disparity `m · step` (index `m`), NaN
+    /// out of range: the frame's one division per pixel looked up. Larger
+    /// `m` are computed.
+    depth_of_step: Vec<f64>,
 }
 
 impl StereoCamera {
@@ -93,41 +100,50 @@ impl StereoCamera {
         let (w, h) = (k.width as usize, k.height as usize);
         let fc = FrameCaster::new(scene, k, &self.t_world_camera);
         let key = fc.key();
-        if last.as_ref().is_none_or(|c| c.key != key) {
+        if last
+            .as_ref()
+            .is_none_or(|c| c.key != key || c.noise != self.noise)
+        {
             *last = Some(self.cast(&fc, scene, key));
         }
         let cast = last.as_ref().expect("cast just made");
         let nz = self.noise;
-        let z = &cast.z;
-        let f = nz.matcher_focal.unwrap_or(k.fx);
+        let fb = nz.matcher_focal.unwrap_or(k.fx) * nz.baseline;
+        let offset = Vec3::repeat(seed as f64 % 97.0);
         let unit = Normal::new(0.0, 1.0).expect("unit normal");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut pts = vec![[f32::NAN; 3]; w * h];
-        for (i, p) in pts.iter_mut().enumerate() {
-            // One draw per pixel, hit or not, so each pixel keeps its draw.
-            let eps = unit.sample(&mut rng);
-            if !cast.matchable[i] {
-                continue;
-            }
-            if let Some(p_world) = cast.plain_at[i] {
-                if smooth_noise(p_world / 0.12 + Vec3::repeat(seed as f64 % 97.0))
-                    < nz.untextured_holes
-                {
+        for (v, row) in pts.chunks_exact_mut(w.max(1)).enumerate() {
+            let ry = cast.ray_y[v];
+            for (u, p) in row.iter_mut().enumerate() {
+                let i = v * w + u;
+                // One draw per pixel, hit or not, so each pixel keeps its draw.
+                let eps = unit.sample(&mut rng);
+                let d = cast.disparity[i];
+                if d.is_nan() {
                     continue;
                 }
+                // Disparity in the matcher's steps: `m` steps of `step`.
+                let m = ((d + nz.disparity_sigma * eps) / nz.disparity_step).round();
+                let d_meas = m * nz.disparity_step;
+                if d_meas <= 0.0 {
+                    continue;
+                }
+                let zm = match cast.depth_of_step.get(m as usize) {
+                    Some(&zm) => zm,
+                    None => in_range(fb / d_meas, nz.range),
+                };
+                if zm.is_nan() {
+                    continue;
+                }
+                if let Some(q) = cast.plain_at[i] {
+                    if smooth_noise(q + offset) < nz.untextured_holes {
+                        continue;
+                    }
+                }
+                let rx = cast.ray_x[u];
+                *p = [(rx * zm) as f32, (ry * zm) as f32, zm as f32];
             }
-            let d = f * nz.baseline / z[i];
-            let d_meas =
-                ((d + nz.disparity_sigma * eps) / nz.disparity_step).round() * nz.disparity_step;
-            if d_meas <= 0.0 {
-                continue;
-            }
-            let zm = f * nz.baseline / d_meas;
-            if zm < nz.range.0 || zm > nz.range.1 {
-                continue;
-            }
-            let r = k.ray((i % w) as f64, (i / w) as f64) * zm;
-            *p = [r.x as f32, r.y as f32, r.z as f32];
         }
         DepthFrame::organized(pts, cast.labels.clone(), k)
     }
@@ -155,34 +171,61 @@ impl StereoCamera {
                 let cos = (hit.normal.dot(&dir) / dir.norm()).abs();
                 facing[i] = cos >= self.noise.grazing_cos;
                 if matches!(o.texture, Texture::Plain) {
-                    plain_at[i] = Some(fc.origin() + dir * hit.t);
+                    plain_at[i] = Some((fc.origin() + dir * hit.t) / 0.12);
                 }
             }
         }
         // Occlusion shadow: the right imager cannot see what a nearer object
         // to its side hides; the matcher finds nothing there.
         // (In this frame's pixels: a decimated frame's disparities are smaller.)
-        let (fk, baseline) = (k.fx, self.noise.baseline);
-        let shadow = |u: usize, v: usize| -> bool {
-            let zi = z[v * w + u];
-            let span = (fk * baseline / zi).ceil() as usize;
+        // Inverse depths once per pixel, not once per neighbour looked at.
+        let fkb = k.fx * self.noise.baseline;
+        let inv: Vec<f64> = z.iter().map(|&z| 1.0 / z).collect();
+        let shadow = |i: usize, u: usize| -> bool {
+            let zi = z[i];
+            let span = (fkb / zi).ceil() as usize;
             (1..=span.min(u)).any(|s| {
-                let zj = z[v * w + u - s];
-                zj.is_finite()
-                    && zj < zi * 0.95
-                    && fk * baseline * (1.0 / zj - 1.0 / zi) >= s as f64
+                let zj = z[i - s];
+                zj.is_finite() && zj < zi * 0.95 && fkb * (inv[i - s] - inv[i]) >= s as f64
             })
         };
-        let matchable = (0..w * h)
-            .map(|i| facing[i] && z[i].is_finite() && !shadow(i % w, i / w))
+        let nz = self.noise;
+        let fb = nz.matcher_focal.unwrap_or(k.fx) * nz.baseline;
+        let disparity = (0..w * h)
+            .map(|i| {
+                if facing[i] && z[i].is_finite() && !shadow(i, i % w) {
+                    fb / z[i]
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect();
+        // Up to the first step whose depth is nearer than the range (the
+        // table stops there, or at 2^16 steps for a range that starts at 0).
+        let steps = (fb / (nz.range.0 * nz.disparity_step)).clamp(0.0, 65_535.0) as usize + 2;
+        let depth_of_step = (0..steps)
+            .map(|m| in_range(fb / (m as f64 * nz.disparity_step), nz.range))
             .collect();
         StereoCast {
             key,
-            z,
+            noise: nz,
             labels,
-            matchable,
+            disparity,
             plain_at,
+            ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
+            ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
+            depth_of_step,
         }
+    }
+}
+
+/// `z` when it lies in the measurable `range`, NaN otherwise.
+#[inline]
+fn in_range(z: f64, range: (f64, f64)) -> f64 {
+    if z < range.0 || z > range.1 {
+        f64::NAN
+    } else {
+        z
     }
 }
 
@@ -230,6 +273,119 @@ mod tests {
                 .iter()
                 .zip(&b.cloud.points)
                 .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
+    }
+
+    /// The noise model as written out per pixel (one ray, its hit, the
+    /// shadow test and the noise, with every division done where the
+    /// model says): what the per-cast tables must reproduce bit for bit.
+    fn by_definition(cam: &StereoCamera, scene: &Scene, seed: u64) -> DepthFrame {
+        let k = &cam.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let nz = cam.noise;
+        let fc = FrameCaster::new(scene, k, &cam.t_world_camera);
+        let hits: Vec<_> = (0..w * h)
+            .map(|i| fc.cast(i % w, i / w, (i % w) as f64, (i / w) as f64))
+            .collect();
+        let z = |i: usize| hits[i].map_or(f64::NAN, |h| h.t);
+        let shadowed = |i: usize| {
+            let (u, zi) = (i % w, z(i));
+            let span = (k.fx * nz.baseline / zi).ceil() as usize;
+            (1..=span.min(u)).any(|s| {
+                let zj = z(i - s);
+                zj.is_finite()
+                    && zj < zi * 0.95
+                    && k.fx * nz.baseline * (1.0 / zj - 1.0 / zi) >= s as f64
+            })
+        };
+        let f = nz.matcher_focal.unwrap_or(k.fx);
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut labels = vec![u16::MAX; w * h];
+        let mut pts = vec![[f32::NAN; 3]; w * h];
+        for i in 0..w * h {
+            let eps = unit.sample(&mut rng);
+            let Some(hit) = hits[i] else { continue };
+            labels[i] = hit.object as u16;
+            let dir = fc.dir((i % w) as f64, (i / w) as f64);
+            if (hit.normal.dot(&dir) / dir.norm()).abs() < nz.grazing_cos || shadowed(i) {
+                continue;
+            }
+            if matches!(scene.objects[hit.object].texture, Texture::Plain) {
+                let p_world = fc.origin() + dir * hit.t;
+                if smooth_noise(p_world / 0.12 + Vec3::repeat(seed as f64 % 97.0))
+                    < nz.untextured_holes
+                {
+                    continue;
+                }
+            }
+            let d = f * nz.baseline / hit.t;
+            let d_meas =
+                ((d + nz.disparity_sigma * eps) / nz.disparity_step).round() * nz.disparity_step;
+            if d_meas <= 0.0 {
+                continue;
+            }
+            let zm = f * nz.baseline / d_meas;
+            if zm < nz.range.0 || zm > nz.range.1 {
+                continue;
+            }
+            let r = k.ray((i % w) as f64, (i / w) as f64) * zm;
+            pts[i] = [r.x as f32, r.y as f32, r.z as f32];
+        }
+        DepthFrame::organized(pts, labels, k)
+    }
+
+    #[test]
+    fn a_frame_is_the_noise_model_by_definition() {
+        let (mut s, mover) = scene();
+        // Near (deep occlusion shadows; nearer than the third camera's
+        // range, so past its depth table's end) and plain (holes) as well
+        // as textured surfaces.
+        s.set_pose(mover, Pose::translation(0.1, 0.5, 0.05));
+        let marker = Texture::Marker {
+            grid: std::sync::Arc::new(vec![vec![true, false], vec![false, true]]),
+            side: 0.2,
+            wear: 0.0,
+        };
+        for i in (0..s.objects.len()).step_by(3) {
+            s.objects[i].texture = marker.clone();
+        }
+        s.build_index();
+        let base = camera();
+        let decimated = StereoCamera {
+            intrinsics: PinholeIntrinsics::from_fov(53, 30, 1.4, 0.9),
+            noise: StereoNoise {
+                matcher_focal: Some(4.0 * base.intrinsics.fx),
+                ..StereoNoise::default()
+            },
+            ..base.clone()
+        };
+        let short_range = StereoCamera {
+            noise: StereoNoise {
+                range: (0.45, 3.0),
+                disparity_sigma: 3.0,
+                ..StereoNoise::default()
+            },
+            ..base.clone()
+        };
+        let mut plain = 0;
+        let mut shadow = 0;
+        for cam in [&base, &decimated, &short_range] {
+            let mut last = None;
+            for seed in [0, 1, 96, 97, 12_345] {
+                let f = cam.render_reusing(&s, seed, &mut last);
+                assert!(same(&f, &by_definition(cam, &s, seed)), "seed {seed}");
+            }
+            let cast = last.expect("cast kept");
+            plain += cast.plain_at.iter().flatten().count();
+            shadow += (0..cast.labels.len())
+                .filter(|&i| cast.labels[i] != u16::MAX && cast.disparity[i].is_nan())
+                .count();
+        }
+        // The scene exercises what the tables replace.
+        assert!(
+            plain > 1000 && shadow > 50,
+            "plain {plain}, shadow {shadow}"
+        );
     }
 
     #[test]
