@@ -83,6 +83,7 @@ impl<'a> FrameCaster<'a> {
         let mut buf = Vec::new();
         let fwd = r.column(2).into_owned();
         let mut near_bound = vec![f64::NAN; n];
+        let dynamic = scene.dynamic_boxes();
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
                 // Frustum through the tile's corners, widened by a pixel so
@@ -102,7 +103,7 @@ impl<'a> FrameCaster<'a> {
                 let planes: Vec<Vec3> = (0..4)
                     .map(|i| corners[i].cross(&corners[(i + 1) % 4]))
                     .collect();
-                scene.candidates_in_frustum(&origin, &planes, &mut buf);
+                scene.candidates_in_frustum(&origin, &planes, &dynamic, &mut buf);
                 // Rays have camera z = 1, so a hit's t is its depth, which is at
                 // least the depth of the nearest corner of the object's box:
                 // testing nearest-bound first lets a ray stop early.
@@ -123,11 +124,15 @@ impl<'a> FrameCaster<'a> {
                 // face, that face covers the whole tile (a convex face projects
                 // to a convex region), so only objects that reach into the
                 // pyramid between the camera and the face can be seen here.
+                // (Nearest bound first, a corner ray stops as a pixel's does.)
                 let corner_hits: Vec<Option<Hit>> = corners
                     .iter()
                     .map(|d| {
-                        let mut best = None;
-                        for &(_, i) in &c {
+                        let mut best: Option<Hit> = None;
+                        for &(lo, i) in &c {
+                            if best.is_some_and(|b| b.t <= lo) {
+                                break;
+                            }
                             scene.test_object(i, &prep, d, &mut best);
                         }
                         best

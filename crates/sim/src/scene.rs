@@ -657,12 +657,27 @@ impl Scene {
         self.cast_prepared(&prep, origin, dir)
     }
 
+    /// Boxes of the dynamic objects (the BVH holds only the static ones),
+    /// for [`Scene::candidates_in_frustum`]: made once per frame, not per tile.
+    pub(crate) fn dynamic_boxes(&self) -> Vec<(usize, Aabb)> {
+        match &self.bvh {
+            Some(_) => self
+                .dynamic_list
+                .iter()
+                .map(|&i| (i, self.objects[i].aabb()))
+                .collect(),
+            None => self.objects.iter().map(Object::aabb).enumerate().collect(),
+        }
+    }
+
     /// Objects whose bounding boxes may meet the convex cone with apex
-    /// `origin` bounded by `planes` (inward normals through the apex).
+    /// `origin` bounded by `planes` (inward normals through the apex);
+    /// `dynamic` is [`Scene::dynamic_boxes`].
     pub(crate) fn candidates_in_frustum(
         &self,
         origin: &Vec3,
         planes: &[Vec3],
+        dynamic: &[(usize, Aabb)],
         out: &mut Vec<usize>,
     ) {
         out.clear();
@@ -677,27 +692,14 @@ impl Scene {
                 n.dot(&(p - origin)) >= 0.0
             })
         };
-        match &self.bvh {
-            Some(bvh) => {
-                bvh.collect(&inside, |i| {
-                    if !self.dynamic[i] {
-                        out.push(i)
-                    }
-                });
-                for &i in &self.dynamic_list {
-                    if inside(&self.objects[i].aabb()) {
-                        out.push(i);
-                    }
+        if let Some(bvh) = &self.bvh {
+            bvh.collect(&inside, |i| {
+                if !self.dynamic[i] {
+                    out.push(i)
                 }
-            }
-            None => {
-                for (i, o) in self.objects.iter().enumerate() {
-                    if inside(&o.aabb()) {
-                        out.push(i);
-                    }
-                }
-            }
+            });
         }
+        out.extend(dynamic.iter().filter(|(_, b)| inside(b)).map(|&(i, _)| i));
     }
 }
 
