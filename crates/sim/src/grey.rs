@@ -89,6 +89,29 @@ pub struct GreyFrame {
     pub intrinsics: PinholeIntrinsics,
 }
 
+/// Working buffers of greyscale renders, kept between frames: a 640 × 480
+/// frame's three float images are 7 MB, and faulting in fresh pages for them
+/// every frame cost a tenth of its time.
+#[derive(Debug, Clone, Default)]
+pub struct GreyBuffers {
+    radiance: Vec<f64>,
+    keys: Vec<u64>,
+    blur: Vec<f64>,
+}
+
+/// Display gamma (1/2.2) of linear light in [0, 1], through a table of
+/// `GAMMA_STEPS + 1` entries: `powf` per pixel cost as much as the ray casting.
+const GAMMA_STEPS: usize = 4096;
+
+fn gamma_table() -> &'static [f64] {
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=GAMMA_STEPS)
+            .map(|i| 255.0 * (i as f64 / GAMMA_STEPS as f64).powf(1.0 / 2.2))
+            .collect()
+    })
+}
+
 impl GreyCamera {
     /// Radiance of a hit (before exposure and vignetting); `cache` holds (object, unevenness) of a nearby pixel. The
     /// lighting field varies over metres, so neighbours on the same object
@@ -145,11 +168,28 @@ impl GreyCamera {
     }
     /// Renders the image; `seed` fixes the sensor noise.
     pub fn render(&self, scene: &Scene, light: &Lighting, seed: u64) -> GreyFrame {
+        self.render_with(scene, light, seed, &mut GreyBuffers::default())
+    }
+
+    /// As [`GreyCamera::render`], in working buffers kept by the caller.
+    pub fn render_with(
+        &self,
+        scene: &Scene,
+        light: &Lighting,
+        seed: u64,
+        buffers: &mut GreyBuffers,
+    ) -> GreyFrame {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let fc = FrameCaster::new(scene, k, &self.t_world_camera);
-        let mut rad = vec![0.0f64; w * h];
-        let mut keys = vec![0u64; w * h];
+        let GreyBuffers {
+            radiance: rad,
+            keys,
+            blur: blur_tmp,
+        } = buffers;
+        // Every pixel of both is written by the first pass.
+        rad.resize(w * h, 0.0);
+        keys.resize(w * h, 0);
         let mut labels = vec![u16::MAX; w * h];
         let mut hint = None;
         let mut cache = None;
@@ -174,9 +214,10 @@ impl GreyCamera {
         // edge (geometry or print) crosses it: average 8 sub-samples in an
         // "8 rooks" pattern (8 levels along any near-axis edge, half the rays
         // of a 4 × 4 grid). Inside one object (a print edge) the sub-rays test
-        // only that object.
+        // only that object. A pixel's sub-samples do not read the first
+        // pass's radiance, so they replace it in place.
         const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
-        let mut out = rad.clone();
+        let out = rad;
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
@@ -236,22 +277,21 @@ impl GreyCamera {
         // sensor noise.
         let (cx, cy) = (k.cx, k.cy);
         let r2max = cx * cx + cy * cy;
-        for (i, x) in out.iter_mut().enumerate() {
-            let (u, v) = ((i % w) as f64, (i / w) as f64);
-            let r2 = ((u - cx).powi(2) + (v - cy).powi(2)) / r2max;
-            *x = (*x * self.look.exposure * (1.0 - self.look.vignetting * r2)).clamp(0.0, 1.0);
+        for (v, row) in out.chunks_exact_mut(w.max(1)).enumerate() {
+            let dv2 = (v as f64 - cy).powi(2);
+            for (u, x) in row.iter_mut().enumerate() {
+                let r2 = ((u as f64 - cx).powi(2) + dv2) / r2max;
+                *x = (*x * self.look.exposure * (1.0 - self.look.vignetting * r2)).clamp(0.0, 1.0);
+            }
         }
         if self.look.blur > 0.05 {
-            blur(&mut out, w, h, self.look.blur as f64);
+            blur(out, w, h, self.look.blur as f64, blur_tmp);
         }
-        const LUT: usize = 4096;
-        let gamma: Vec<f64> = (0..=LUT)
-            .map(|i| 255.0 * (i as f64 / LUT as f64).powf(1.0 / 2.2))
-            .collect();
+        let gamma = gamma_table();
         let sigma = self.look.noise.max(0.0);
         let mut img = GrayImage::new(k.width, k.height);
         for (i, px) in img.as_mut().iter_mut().enumerate() {
-            let g = gamma[(out[i] * LUT as f64) as usize];
+            let g = gamma[(out[i] * GAMMA_STEPS as f64) as usize];
             let n = if sigma > 0.0 {
                 sigma * gauss(seed, i as u64)
             } else {
@@ -267,8 +307,9 @@ impl GreyCamera {
     }
 }
 
-/// Separable Gaussian blur of σ pixels (radius 3σ, edges clamped), in place.
-fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64) {
+/// Separable Gaussian blur of σ pixels (radius 3σ, edges clamped), in place;
+/// `tmp` holds the horizontal pass.
+fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64, tmp: &mut Vec<f64>) {
     let r = (3.0 * sigma).ceil() as usize;
     let mut k: Vec<f64> = (0..=2 * r)
         .map(|i| {
@@ -282,7 +323,8 @@ fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64) {
         return;
     }
     let clamped = |x: isize, n: usize| x.clamp(0, n as isize - 1) as usize;
-    let mut tmp = vec![0.0; buf.len()];
+    // Every element is written by the horizontal pass.
+    tmp.resize(buf.len(), 0.0);
     for y in 0..h {
         let row = &buf[y * w..(y + 1) * w];
         let out = &mut tmp[y * w..(y + 1) * w];
@@ -326,4 +368,58 @@ fn gauss(seed: u64, i: u64) -> f64 {
     let s = (z & 0xFFFF) + ((z >> 16) & 0xFFFF) + ((z >> 32) & 0xFFFF) + (z >> 48);
     // Mean 2, variance 4/12 for the sum of four U(0,1).
     (s as f64 / 65536.0 - 2.0) * 3f64.sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Object, ObjectKind, Texture};
+    use kitpick_geometry::pose_from_axes;
+
+    #[test]
+    fn kept_buffers_give_the_frame_fresh_ones_give() {
+        let mut s = Scene::default();
+        for i in 0..6 {
+            let mut o = Object::cuboid(
+                Vec3::new(-0.5 + 0.2 * i as f64, 1.5 + 0.1 * (i % 2) as f64, 0.0),
+                0.2 * i as f64,
+                Vec3::new(0.08, 0.1, 0.3),
+                ObjectKind::Structure,
+            );
+            if i % 2 == 0 {
+                o.texture = Texture::Marker {
+                    grid: std::sync::Arc::new(vec![vec![false, true], vec![true, false]]),
+                    side: 0.1,
+                    wear: 0.0,
+                };
+            }
+            s.add(o);
+        }
+        s.build_index();
+        let cam = |w: u32, h: u32| GreyCamera {
+            intrinsics: PinholeIntrinsics::from_fov(w, h, 1.2, 0.9),
+            t_world_camera: pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), Vec3::zeros()),
+            look: GreyLook::default(),
+        };
+        let light = Lighting::default();
+        let mut buffers = GreyBuffers::default();
+        // Larger, then smaller, then larger again: stale contents and sizes.
+        for (seed, (w, h)) in [(160, 120), (64, 48), (160, 120), (161, 97)]
+            .into_iter()
+            .enumerate()
+        {
+            let c = cam(w, h);
+            let kept = c.render_with(&s, &light, seed as u64, &mut buffers);
+            let fresh = c.render(&s, &light, seed as u64);
+            assert_eq!(kept.image, fresh.image, "{w}×{h}");
+            assert_eq!(kept.labels, fresh.labels);
+        }
+        // The frames show something: edges and both print colours.
+        let f = cam(160, 120).render(&s, &light, 0);
+        let (lo, hi) = f
+            .image
+            .iter()
+            .fold((255, 0), |(l, h), &p| (l.min(p), h.max(p)));
+        assert!(hi - lo > 100, "contrast {lo}..{hi}");
+    }
 }

@@ -43,7 +43,7 @@ pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
 pub use caster::FrameCaster;
 pub use driver::{Faults, SimDriver, StopTruth};
-pub use grey::{GreyCamera, GreyFrame, GreyLook, Lighting};
+pub use grey::{GreyBuffers, GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};
 pub use scenario::{HardWorld, Scenario, ScenarioError, ScenarioFileError, Tier, DEFAULT_SCENARIO};
 pub use scene::{

@@ -10,7 +10,7 @@
 
 use crate::arm::{self, GripperPart};
 use crate::camera::{DepthCamera, DepthFrame};
-use crate::grey::{GreyCamera, GreyFrame, GreyLook};
+use crate::grey::{GreyBuffers, GreyCamera, GreyFrame, GreyLook};
 use crate::scene::{Object, ObjectKind, Shape};
 use crate::stereo::{StereoCamera, StereoCast, StereoNoise};
 use crate::world::{ContainerState, World};
@@ -285,6 +285,8 @@ pub struct SimRobot {
     /// The last stereo cast of each body camera at each decimation, reused
     /// while nothing it sees moves.
     stereo_casts: std::collections::HashMap<(String, u32), Option<StereoCast>>,
+    /// Working buffers of the greyscale renders.
+    grey_buffers: GreyBuffers,
 }
 
 pub use kitpick_geometry::yaw_of;
@@ -317,6 +319,7 @@ impl SimRobot {
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0D0F_00D0),
             frame_counter: 0,
             stereo_casts: Default::default(),
+            grey_buffers: GreyBuffers::default(),
         }
     }
 
@@ -706,7 +709,7 @@ impl SimRobot {
             t_world_camera: self.t_world_camera(&cam),
             look: GreyLook::default(),
         };
-        Some(gc.render(&world.scene, &world.lighting, seed))
+        Some(gc.render_with(&world.scene, &world.lighting, seed, &mut self.grey_buffers))
     }
 
     /// Renders a depth camera (stereo on the body, ToF on the hand).
