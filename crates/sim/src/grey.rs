@@ -90,8 +90,8 @@ pub struct GreyFrame {
 }
 
 /// Working buffers of greyscale renders, kept between frames: a 640 × 480
-/// frame's three float images are 7 MB, and faulting in fresh pages for them
-/// every frame cost a tenth of its time.
+/// frame's radiance, edge keys and blur pass (8 bytes a pixel each) are 7 MB,
+/// and faulting in fresh pages for them every frame cost a tenth of its time.
 #[derive(Debug, Clone, Default)]
 pub struct GreyBuffers {
     radiance: Vec<f64>,

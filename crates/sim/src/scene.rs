@@ -657,8 +657,9 @@ impl Scene {
         self.cast_prepared(&prep, origin, dir)
     }
 
-    /// Boxes of the dynamic objects (the BVH holds only the static ones),
-    /// for [`Scene::candidates_in_frustum`]: made once per frame, not per tile.
+    /// Boxes of the objects the BVH does not hold (the dynamic ones; every
+    /// object before the index is built), for [`Scene::candidates_in_frustum`]:
+    /// made once per frame, not once per tile.
     pub(crate) fn dynamic_boxes(&self) -> Vec<(usize, Aabb)> {
         match &self.bvh {
             Some(_) => self
