@@ -193,9 +193,10 @@ impl DepthCamera {
             surface = vec![(0.0, Default::default()); w * h];
         }
         let mut hint = None;
+        let vis = fc.visibility();
         for v in 0..h {
             for u in 0..w {
-                let hit = fc.cast_hinted(u, v, u as f64, v as f64, hint);
+                let hit = fc.cast_pixel(&vis, u, v, hint);
                 hint = hit.map(|h| h.object);
                 if let Some(hit) = hit {
                     let i = v * w + u;

@@ -6,6 +6,7 @@
 
 use crate::bvh::Aabb;
 use crate::scene::{Hit, Prepared, Scene, Shape};
+use crate::visibility::{rasterise, Face, MISS, UNSURE};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use nalgebra::Matrix3;
 
@@ -27,6 +28,25 @@ pub struct FrameCaster<'a> {
     /// Per tile: the one cuboid face (object, axis, sign) that covers it with
     /// nothing in front, when there is one.
     faces: Vec<Option<(usize, usize, f64)>>,
+}
+
+/// Which object each pixel centre of a frame sees, found for all pixels at
+/// once by rasterising the cuboids' front faces ([`FrameCaster::visibility`]);
+/// [`FrameCaster::cast_pixel`] turns it into the hits the rays would give.
+pub struct Visibility {
+    /// Per pixel: index into `faces`, or `MISS` / `UNSURE` (cast the ray).
+    owner: Vec<u32>,
+    /// The faces seen for sure.
+    faces: Vec<Face>,
+    /// Pixels whose ray is cast (diagnostics).
+    cast: usize,
+}
+
+impl Visibility {
+    /// Fraction of the frame's pixels whose ray is still cast (diagnostics).
+    pub fn cast_fraction(&self) -> f64 {
+        self.cast as f64 / self.owner.len().max(1) as f64
+    }
 }
 
 /// What a frame's ray cast depends on: the camera, and the state of every
@@ -264,6 +284,68 @@ impl<'a> FrameCaster<'a> {
         best
     }
 
+    /// Which object every pixel centre sees ([`Visibility`]), for
+    /// [`FrameCaster::cast_pixel`].
+    pub fn visibility(&self) -> Visibility {
+        let mut ids: Vec<usize> = self.candidates.iter().flatten().map(|&(_, i)| i).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        let (owner, faces) = rasterise(&self.prep, self.scene, &ids, &self.k, &self.r_world_camera);
+        let w = self.k.width as usize;
+        let cast = owner
+            .iter()
+            .enumerate()
+            .filter(|&(i, &o)| {
+                o == UNSURE
+                    && self.faces[(i / w / self.tile) * self.tiles_x + (i % w) / self.tile]
+                        .is_none()
+            })
+            .count();
+        Visibility { owner, faces, cast }
+    }
+
+    /// The hit through the centre of pixel (u, v): what
+    /// `cast_hinted(u, v, u, v, hint)` gives, bit for bit, but with the
+    /// object known from `vis` where it is sure, one shape test instead of
+    /// the tile's candidates.
+    #[inline]
+    pub fn cast_pixel(
+        &self,
+        vis: &Visibility,
+        u: usize,
+        v: usize,
+        hint: Option<usize>,
+    ) -> Option<Hit> {
+        let t = (v / self.tile) * self.tiles_x + u / self.tile;
+        if self.faces[t].is_some() {
+            return self.cast_hinted(u, v, u as f64, v as f64, hint);
+        }
+        match vis.owner[v * self.k.width as usize + u] {
+            MISS => None,
+            UNSURE => self.cast_hinted(u, v, u as f64, v as f64, hint),
+            f => {
+                // The slab test's hit on the face it enters, computed as it
+                // computes it (same operations on the same numbers), without
+                // the other axes' slabs: their bounds are what made it sure.
+                let f = &vis.faces[f as usize];
+                let p = &self.prep[f.object];
+                let d_local = p.r_object_world * self.dir(u as f64, v as f64);
+                let da = d_local[f.axis];
+                if da.abs() < 1e-15 {
+                    return self.cast_hinted(u, v, u as f64, v as f64, hint);
+                }
+                let t = (f.sign * f.half - p.origin_local[f.axis]) * (1.0 / da);
+                Some(Hit {
+                    t,
+                    normal: f.normal,
+                    object: f.object,
+                    p_local: p.origin_local + d_local * t,
+                    n_local: f.n_local,
+                })
+            }
+        }
+    }
+
     /// Hit of the ray through (u, v) with object `i` alone.
     #[inline]
     pub fn cast_object(&self, i: usize, u: f64, v: f64) -> Option<Hit> {
@@ -360,5 +442,147 @@ mod tests {
                 assert_eq!(a, b, "pixel {u},{v}");
             }
         }
+    }
+
+    /// Every field of two hits, bit for bit.
+    fn same(a: &Option<Hit>, b: &Option<Hit>) -> bool {
+        let bits = |v: &Vec3| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+        match (a, b) {
+            (None, None) => true,
+            (Some(a), Some(b)) => {
+                a.object == b.object
+                    && a.t.to_bits() == b.t.to_bits()
+                    && bits(&a.normal) == bits(&b.normal)
+                    && bits(&a.p_local) == bits(&b.p_local)
+                    && bits(&a.n_local) == bits(&b.n_local)
+            }
+            _ => false,
+        }
+    }
+
+    /// A cluttered scene of tilted boxes, boxes flush side by side (faces in
+    /// one plane), a floor reaching behind the camera, a box around the
+    /// last camera, cylinders (one beside the first camera, reaching behind
+    /// it) and a sphere.
+    fn cluttered() -> Scene {
+        let mut s = Scene::default();
+        let mut floor = Object::cuboid(
+            Vec3::new(0.0, 0.0, -0.55),
+            0.0,
+            Vec3::new(20.0, 20.0, 0.1),
+            ObjectKind::Structure,
+        );
+        floor.t_world_object.rotation = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2);
+        s.add(floor);
+        for i in 0..150 {
+            let f = i as f64;
+            let mut o = Object::cuboid(
+                Vec3::new(
+                    (f * 0.37).sin() * 3.0,
+                    2.5 + (f * 0.73).cos() * 1.5,
+                    (f * 0.11).sin() * 0.5,
+                ),
+                f * 0.3,
+                Vec3::new(
+                    0.05 + 0.3 * (f * 0.9).sin().abs(),
+                    0.3,
+                    0.02 + 0.4 * (f * 1.3).cos().abs(),
+                ),
+                ObjectKind::Structure,
+            );
+            if i % 3 == 0 {
+                o.t_world_object.rotation =
+                    nalgebra::UnitQuaternion::from_euler_angles(f * 0.2, f * 0.1, f * 0.3);
+            }
+            s.add(o);
+        }
+        // Flush neighbours: equal fronts in one plane, touching sides.
+        for j in 0..4 {
+            s.add(Object::cuboid(
+                Vec3::new(-0.6 + 0.3 * j as f64, 1.2, 0.1),
+                0.0,
+                Vec3::new(0.3, 0.2, 0.25),
+                ObjectKind::Container,
+            ));
+        }
+        // Around the camera at (0, -1, 0): not seen from inside.
+        s.add(Object::cuboid(
+            Vec3::new(0.0, -1.0, 3.0),
+            0.0,
+            Vec3::new(0.5, 0.5, 0.5),
+            ObjectKind::Structure,
+        ));
+        s.add(Object::upright_cylinder(
+            Vec3::new(0.3, 1.0, -0.2),
+            0.05,
+            0.4,
+            ObjectKind::Person,
+        ));
+        s.add(Object::sphere(
+            Vec3::new(-0.4, 1.5, 0.3),
+            0.1,
+            ObjectKind::Person,
+        ));
+        // Beside the first camera, reaching behind its image plane.
+        s.add(Object::upright_cylinder(
+            Vec3::new(0.45, -1.0, -0.3),
+            0.3,
+            0.6,
+            ObjectKind::Trolley,
+        ));
+        s.build_index();
+        s
+    }
+
+    #[test]
+    fn visibility_casts_equal_ray_casts_bit_for_bit() {
+        let s = cluttered();
+        let look_y =
+            |at: Vec3| kitpick_geometry::pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), at);
+        let tilted = {
+            let base = look_y(Vec3::new(0.2, -0.8, 0.4));
+            let r = nalgebra::UnitQuaternion::from_euler_angles(0.4, -0.3, 0.25);
+            Pose::from_parts(base.translation, r * base.rotation)
+        };
+        let cameras = [
+            (
+                PinholeIntrinsics::from_fov(160, 120, 1.4, 1.1),
+                look_y(Vec3::new(0.0, -1.0, 0.0)),
+            ),
+            (PinholeIntrinsics::from_fov(106, 60, 1.5, 0.9), tilted),
+            (
+                PinholeIntrinsics::from_fov(640, 480, 1.0, 0.8),
+                look_y(Vec3::new(0.05, 0.2, 0.0)),
+            ),
+            (
+                PinholeIntrinsics::from_fov(224, 171, 1.1, 0.9),
+                look_y(Vec3::new(0.0, -1.0, 3.0)),
+            ),
+        ];
+        let mut used = 0;
+        for (n, (k, pose)) in cameras.iter().enumerate() {
+            let fc = FrameCaster::new(&s, k, pose);
+            let vis = fc.visibility();
+            let (w, h) = (k.width as usize, k.height as usize);
+            let (mut h_ray, mut h_vis) = (None, None);
+            for v in 0..h {
+                for u in 0..w {
+                    let a = fc.cast_hinted(u, v, u as f64, v as f64, h_ray.map(|x: Hit| x.object));
+                    let b = fc.cast_pixel(&vis, u, v, h_vis.map(|x: Hit| x.object));
+                    assert!(same(&a, &b), "camera {n}, pixel {u},{v}: {a:?} vs {b:?}");
+                    (h_ray, h_vis) = (a, b);
+                }
+            }
+            if n < 3 {
+                // Most rays of a view into the clutter are not cast.
+                assert!(
+                    vis.cast_fraction() < 0.5,
+                    "camera {n}: {}",
+                    vis.cast_fraction()
+                );
+                used += 1;
+            }
+        }
+        assert_eq!(used, 3);
     }
 }

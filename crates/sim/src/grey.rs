@@ -193,10 +193,11 @@ impl GreyCamera {
         let mut labels = vec![u16::MAX; w * h];
         let mut hint = None;
         let mut cache = None;
+        let vis = fc.visibility();
         for v in 0..h {
             for u in 0..w {
                 let (uf, vf) = (u as f64, v as f64);
-                let hit = fc.cast_hinted(u, v, uf, vf, hint);
+                let hit = fc.cast_pixel(&vis, u, v, hint);
                 hint = hit.map(|h| h.object);
                 if u % 4 == 0 {
                     cache = None;

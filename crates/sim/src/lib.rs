@@ -37,11 +37,12 @@ mod scene;
 mod shelf;
 mod stereo;
 pub mod views;
+mod visibility;
 pub mod world;
 
 pub use bvh::Aabb;
 pub use camera::{DepthCamera, DepthFrame, TofNoise};
-pub use caster::FrameCaster;
+pub use caster::{FrameCaster, Visibility};
 pub use driver::{Faults, SimDriver, StopTruth};
 pub use grey::{GreyBuffers, GreyCamera, GreyFrame, GreyLook, Lighting};
 pub use robot::{CameraKind, CameraMount, GripReading, RobotConfig, SimRobot};

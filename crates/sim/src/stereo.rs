@@ -156,10 +156,11 @@ impl StereoCamera {
         let mut facing = vec![false; w * h];
         let mut plain_at = vec![None; w * h];
         let mut hint = None;
+        let vis = fc.visibility();
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
-                let hit = fc.cast_hinted(u, v, u as f64, v as f64, hint);
+                let hit = fc.cast_pixel(&vis, u, v, hint);
                 hint = hit.map(|h| h.object);
                 let Some(hit) = hit else {
                     continue;
