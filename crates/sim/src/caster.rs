@@ -2,7 +2,9 @@
 //! tiles, each tile's frustum is intersected with the BVH once, and every ray
 //! of the tile is tested only against the few objects its tile can see.
 //! This keeps a frame's cost close to one primitive test per pixel whatever
-//! the size of the warehouse.
+//! the size of the warehouse. A whole frame's pixels go through
+//! [`FrameCaster::visibility`] first (the cuboids rasterised, see
+//! `visibility`), so most of them need no search at all.
 
 use crate::bvh::Aabb;
 use crate::scene::{Hit, Prepared, Scene, Shape};
@@ -38,14 +40,15 @@ pub struct Visibility {
     owner: Vec<u32>,
     /// The faces seen for sure.
     faces: Vec<Face>,
-    /// Pixels whose ray is cast (diagnostics).
-    cast: usize,
+    /// Pixels left unsure (diagnostics).
+    unsure: usize,
 }
 
 impl Visibility {
-    /// Fraction of the frame's pixels whose ray is still cast (diagnostics).
-    pub fn cast_fraction(&self) -> f64 {
-        self.cast as f64 / self.owner.len().max(1) as f64
+    /// Fraction of the frame's pixels the rasterising leaves unsure: their
+    /// rays are cast, unless a tile's single face covers them (diagnostics).
+    pub fn unsure_fraction(&self) -> f64 {
+        self.unsure as f64 / self.owner.len().max(1) as f64
     }
 }
 
@@ -291,17 +294,12 @@ impl<'a> FrameCaster<'a> {
         ids.sort_unstable();
         ids.dedup();
         let (owner, faces) = rasterise(&self.prep, self.scene, &ids, &self.k, &self.r_world_camera);
-        let w = self.k.width as usize;
-        let cast = owner
-            .iter()
-            .enumerate()
-            .filter(|&(i, &o)| {
-                o == UNSURE
-                    && self.faces[(i / w / self.tile) * self.tiles_x + (i % w) / self.tile]
-                        .is_none()
-            })
-            .count();
-        Visibility { owner, faces, cast }
+        let unsure = owner.iter().filter(|&&o| o == UNSURE).count();
+        Visibility {
+            owner,
+            faces,
+            unsure,
+        }
     }
 
     /// The hit through the centre of pixel (u, v): what
@@ -576,9 +574,9 @@ mod tests {
             if n < 3 {
                 // Most rays of a view into the clutter are not cast.
                 assert!(
-                    vis.cast_fraction() < 0.5,
+                    vis.unsure_fraction() < 0.5,
                     "camera {n}: {}",
-                    vis.cast_fraction()
+                    vis.unsure_fraction()
                 );
                 used += 1;
             }
