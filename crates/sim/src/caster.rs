@@ -7,7 +7,7 @@
 //! `visibility`), so most of them need no search at all.
 
 use crate::bvh::Aabb;
-use crate::scene::{Hit, Prepared, Scene, Shape};
+use crate::scene::{box_meets_cone, Hit, Prepared, Scene, Shape};
 use crate::visibility::{rasterise, Face, MISS, UNSURE};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use nalgebra::Matrix3;
@@ -22,8 +22,8 @@ pub struct FrameCaster<'a> {
     tile: usize,
     tiles_x: usize,
     aabbs: Vec<Aabb>,
-    /// Per object: lower bound of its depth; NaN for the objects no tile
-    /// lists (their `prep` and `aabbs` entries are not made).
+    /// Per object: lower bound of its depth; NaN for the objects no tile's
+    /// BVH query returned (their `prep` and `aabbs` entries are not made).
     near_bound: Vec<f64>,
     /// Per tile: (lower bound of the hit depth, object), nearest bound first.
     candidates: Vec<Vec<(f64, usize)>>,
@@ -122,24 +122,33 @@ impl<'a> FrameCaster<'a> {
                     r * k.ray(u0, v1),
                 ];
                 // Inward normals of the four side planes (corners run clockwise
-                // in the image, which is counter-clockwise seen from behind).
-                let planes: Vec<Vec3> = (0..4)
-                    .map(|i| corners[i].cross(&corners[(i + 1) % 4]))
-                    .collect();
-                scene.candidates_in_frustum(&origin, &planes, &dynamic, &mut buf);
+                // in the image, which is counter-clockwise seen from behind),
+                // and of the camera plane.
+                let planes: [Vec3; 5] = [
+                    corners[0].cross(&corners[1]),
+                    corners[1].cross(&corners[2]),
+                    corners[2].cross(&corners[3]),
+                    corners[3].cross(&corners[0]),
+                    fwd,
+                ];
+                scene.candidates_in_frustum(&origin, &planes[..4], &dynamic, &mut buf);
                 // Rays have camera z = 1, so a hit's t is its depth, which is at
                 // least the depth of the nearest corner of the object's box:
                 // testing nearest-bound first lets a ray stop early.
                 // The bound does not depend on the tile: computed once per object.
+                // The BVH hands over a leaf's objects together: each one's own
+                // box is tested here, also against the camera plane (a box
+                // wholly behind the camera cannot be hit). Fewer candidates,
+                // and objects out of view left out of the frame's key.
                 let mut c: Vec<(f64, usize)> = buf
                     .iter()
-                    .map(|&i| {
+                    .filter_map(|&i| {
                         if near_bound[i].is_nan() {
                             aabbs[i] = scene.objects[i].aabb();
                             prep[i] = scene.prepare_one(i, &origin);
                             near_bound[i] = nearest_depth(&aabbs[i], &origin, &fwd);
                         }
-                        (near_bound[i], i)
+                        box_meets_cone(&aabbs[i], &origin, &planes).then_some((near_bound[i], i))
                     })
                     .collect();
                 c.sort_by(|a, b| a.0.total_cmp(&b.0));

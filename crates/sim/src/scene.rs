@@ -484,6 +484,21 @@ pub(crate) fn smooth_noise(p: Vec3) -> f64 {
     value_noise2(p.x + 0.71 * p.z, p.y - 0.37 * p.z)
 }
 
+/// Whether box `b` may meet the convex cone with apex `origin` bounded by
+/// `planes` (inward normals through the apex): for each plane, the box's
+/// corner farthest along its normal lies on its inner side. Conservative.
+#[inline]
+pub(crate) fn box_meets_cone(b: &Aabb, origin: &Vec3, planes: &[Vec3]) -> bool {
+    planes.iter().all(|n| {
+        let p = Vec3::new(
+            if n.x >= 0.0 { b.max.x } else { b.min.x },
+            if n.y >= 0.0 { b.max.y } else { b.min.y },
+            if n.z >= 0.0 { b.max.z } else { b.min.z },
+        );
+        n.dot(&(p - origin)) >= 0.0
+    })
+}
+
 /// A ray hit.
 #[derive(Debug, Clone, Copy)]
 pub struct Hit {
@@ -682,17 +697,7 @@ impl Scene {
         out: &mut Vec<usize>,
     ) {
         out.clear();
-        let inside = |b: &Aabb| {
-            planes.iter().all(|n| {
-                // The box corner farthest along n.
-                let p = Vec3::new(
-                    if n.x >= 0.0 { b.max.x } else { b.min.x },
-                    if n.y >= 0.0 { b.max.y } else { b.min.y },
-                    if n.z >= 0.0 { b.max.z } else { b.min.z },
-                );
-                n.dot(&(p - origin)) >= 0.0
-            })
-        };
+        let inside = |b: &Aabb| box_meets_cone(b, origin, planes);
         if let Some(bvh) = &self.bvh {
             bvh.collect(&inside, |i| {
                 if !self.dynamic[i] {
