@@ -592,4 +592,39 @@ mod tests {
         }
         assert_eq!(used, 3);
     }
+
+    #[test]
+    fn objects_out_of_view_stay_out_of_the_cast_key() {
+        // Two boxes share a BVH leaf: one in front of the camera, one behind it.
+        let mut s = Scene::default();
+        let front = s.add(Object::cuboid(
+            Vec3::new(0.0, 2.0, 0.0),
+            0.0,
+            Vec3::new(0.4, 0.4, 0.4),
+            ObjectKind::Structure,
+        ));
+        let behind = s.add(Object::cuboid(
+            Vec3::new(0.3, -1.5, 0.0),
+            0.0,
+            Vec3::new(0.4, 0.4, 0.4),
+            ObjectKind::Structure,
+        ));
+        s.build_index();
+        let k = PinholeIntrinsics::from_fov(106, 60, 1.5, 0.9);
+        let pose = kitpick_geometry::pose_from_axes(
+            Vec3::x(),
+            -Vec3::z(),
+            Vec3::y(),
+            Vec3::new(0.0, -0.5, 0.0),
+        );
+        let key = FrameCaster::new(&s, &k, &pose).key();
+        let ids: Vec<usize> = key.objects.iter().map(|o| o.0).collect();
+        assert_eq!(ids, vec![front]);
+        // Moving the box behind the camera leaves the key, so the cast, as it was.
+        s.set_pose(
+            behind,
+            Pose::translation(0.1, -1.6, 0.2) * s.objects[behind].t_world_object,
+        );
+        assert_eq!(FrameCaster::new(&s, &k, &pose).key(), key);
+    }
 }
