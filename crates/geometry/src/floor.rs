@@ -84,15 +84,21 @@ impl Footprint {
     /// Whether a floor point lies inside the rectangle grown by `margin`
     /// metres on every side (its edges count as inside).
     pub fn contains(&self, x: f64, y: f64, margin: f64) -> bool {
+        self.contains_turned(x, y, margin, self.yaw.cos(), self.yaw.sin())
+    }
+
+    /// [`Footprint::contains`], with the heading's cosine and sine given
+    /// (`yaw.cos()`, `yaw.sin()`): callers testing many points against one
+    /// rectangle compute them once (the safety layer tests every depth point).
+    pub fn contains_turned(&self, x: f64, y: f64, margin: f64, cos: f64, sin: f64) -> bool {
         // Outside the circle round the grown rectangle (with room for
-        // rounding) it cannot be inside: no rotation needed. Safety checks
-        // ask this of every depth point against every footprint.
+        // rounding) it cannot be inside: no rotation needed.
         let (dx, dy) = (x - self.center[0], y - self.center[1]);
         let (rx, ry) = (self.half[0] + margin, self.half[1] + margin);
         if dx * dx + dy * dy > (rx * rx + ry * ry) * (1.0 + 1e-9) + 1e-12 {
             return false;
         }
-        let (lx, ly) = self.local(x, y);
+        let (lx, ly) = (cos * dx + sin * dy, -sin * dx + cos * dy);
         lx.abs() <= self.half[0] + margin && ly.abs() <= self.half[1] + margin
     }
 }

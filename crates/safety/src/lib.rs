@@ -83,14 +83,6 @@ fn beyond(x: f64, y: f64, r: f64) -> bool {
     }
 }
 
-impl SceneContext {
-    fn is_static(&self, x: f64, y: f64, margin: f64) -> bool {
-        self.static_footprints
-            .iter()
-            .any(|f| f.contains(x, y, margin))
-    }
-}
-
 /// The detector shipped with kitpick (no model needed): people are what the
 /// depth shows standing upright where the site map has nothing — point
 /// clusters on the floor plan between 1.2 and 2.2 m tall and at most a metre
@@ -138,6 +130,25 @@ impl PersonDetector for DepthPersonDetector {
         let [ox, oy, oyaw] = ctx.t_odom_base;
         let (cs, sn) = (oyaw.cos(), oyaw.sin());
         let w = depth.cloud.width;
+        // The static footprints a point looked at can lie in (within range,
+        // grown by the widest margin), with their headings' cosines and sines,
+        // once per frame instead of once per point; in the map's order, so
+        // the answer is the same.
+        let (z_top, range) = (2.3, self.max_range * (1.0 + 1e-6));
+        let widest = self.static_margin + 0.02 * (range * range + z_top * z_top);
+        let near: Vec<(&Footprint, f64, f64)> = ctx
+            .static_footprints
+            .iter()
+            .filter(|f| {
+                let reach = (f.half[0] + widest).hypot(f.half[1] + widest);
+                (f.center[0] - ox).hypot(f.center[1] - oy) <= range + reach + 0.01
+            })
+            .map(|f| (f, f.yaw.cos(), f.yaw.sin()))
+            .collect();
+        let is_static = |x: f64, y: f64, margin: f64| {
+            near.iter()
+                .any(|&(f, c, s)| f.contains_turned(x, y, margin, c, s))
+        };
         // Points above the floor, not explained by the map, binned on the floor plan.
         let mut cells: std::collections::HashMap<(i32, i32), (usize, f64, Vec<usize>)> =
             Default::default();
@@ -147,7 +158,7 @@ impl PersonDetector for DepthPersonDetector {
             }
             let pb =
                 depth.t_base_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            if pb.z < 0.15 || pb.z > 2.3 || beyond(pb.x, pb.y, self.max_range) {
+            if pb.z < 0.15 || pb.z > z_top || beyond(pb.x, pb.y, self.max_range) {
                 continue;
             }
             let q = [pb.x, pb.y, pb.z];
@@ -162,7 +173,7 @@ impl PersonDetector for DepthPersonDetector {
             // Stereo depth scatters with the square of the range: widen the
             // margin around mapped structure to match (3σ at 0.08 px disparity noise).
             let r2 = pb.coords.norm_squared();
-            if ctx.is_static(x, y, self.static_margin + 0.02 * r2) {
+            if is_static(x, y, self.static_margin + 0.02 * r2) {
                 continue;
             }
             let key = (
