@@ -624,4 +624,38 @@ mod tests {
         let d = dets[0].distance.unwrap();
         assert!((d - 3.0).abs() < 0.05, "{d}");
     }
+
+    #[test]
+    fn a_footprint_centred_out_of_range_still_explains_its_points() {
+        // The person of the test above, 3 m ahead, inside a long mapped
+        // footprint whose centre lies 11.45 m from the base (beyond the 6 m
+        // range): its points are structure, not a person. The base stands
+        // turned in the odometry frame.
+        let depth = frame(|u, v| {
+            let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
+            let r = k.ray(u as f64, v as f64);
+            let (x, y) = (r.x * 3.0, -r.y * 3.0 + 0.5);
+            if x.abs() < 0.25 && (0.0..1.7).contains(&y) {
+                3.0
+            } else {
+                f64::NAN
+            }
+        });
+        let (ox, oy, yaw) = (10.0, -5.0, 0.7f64);
+        let at = |bx: f64, half_x: f64| SceneContext {
+            static_footprints: vec![Footprint {
+                center: [ox + yaw.cos() * bx, oy + yaw.sin() * bx],
+                yaw,
+                half: [half_x, 1.0],
+                what: "wall".into(),
+            }],
+            t_odom_base: [ox, oy, yaw],
+            own_load: Vec::new(),
+        };
+        let mut det = DepthPersonDetector::default();
+        assert!(det.detect(None, &depth, &at(11.45, 8.55)).is_empty());
+        // Moved 0.6 m away (its near end then 0.3 m beyond the person's back
+        // even with the margin), it explains nothing.
+        assert_eq!(det.detect(None, &depth, &at(12.05, 8.55)).len(), 1);
+    }
 }
