@@ -604,12 +604,10 @@ mod tests {
         );
     }
 
-    #[test]
-    fn the_depth_detector_measures_its_own_cluster() {
-        // A 1.6 m tall person 3 m ahead (the camera at 0.5 m sees from 0.5 m
-        // below to 1.1 m above itself at 3 m within its 0.9 rad field), and
-        // nothing else.
-        let depth = frame(|u, v| {
+    /// A person 3 m ahead, 0.5 m wide, seen up to 1.6 m (the top of the
+    /// view), and nothing else.
+    fn person_3m_ahead() -> DepthFrame {
+        frame(|u, v| {
             let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
             let r = k.ray(u as f64, v as f64);
             let (x, y) = (r.x * 3.0, -r.y * 3.0 + 0.5);
@@ -618,7 +616,15 @@ mod tests {
             } else {
                 f64::NAN
             }
-        });
+        })
+    }
+
+    #[test]
+    fn the_depth_detector_measures_its_own_cluster() {
+        // A 1.6 m tall person 3 m ahead (the camera at 0.5 m sees from 0.5 m
+        // below to 1.1 m above itself at 3 m within its 0.9 rad field), and
+        // nothing else.
+        let depth = person_3m_ahead();
         let dets = DepthPersonDetector::default().detect(None, &depth, &SceneContext::default());
         assert_eq!(dets.len(), 1, "{dets:?}");
         let d = dets[0].distance.unwrap();
@@ -631,16 +637,7 @@ mod tests {
         // footprint whose centre lies 11.45 m from the base (beyond the 6 m
         // range): its points are structure, not a person. The base stands
         // turned in the odometry frame.
-        let depth = frame(|u, v| {
-            let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
-            let r = k.ray(u as f64, v as f64);
-            let (x, y) = (r.x * 3.0, -r.y * 3.0 + 0.5);
-            if x.abs() < 0.25 && (0.0..1.7).contains(&y) {
-                3.0
-            } else {
-                f64::NAN
-            }
-        });
+        let depth = person_3m_ahead();
         let (ox, oy, yaw) = (10.0, -5.0, 0.7f64);
         let at = |bx: f64, half_x: f64| SceneContext {
             static_footprints: vec![Footprint {
