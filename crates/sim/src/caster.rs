@@ -40,15 +40,14 @@ pub struct Visibility {
     owner: Vec<u32>,
     /// The faces seen for sure.
     faces: Vec<Face>,
-    /// Pixels left unsure (diagnostics).
-    unsure: usize,
 }
 
 impl Visibility {
     /// Fraction of the frame's pixels the rasterising leaves unsure: their
     /// rays are cast, unless a tile's single face covers them (diagnostics).
     pub fn unsure_fraction(&self) -> f64 {
-        self.unsure as f64 / self.owner.len().max(1) as f64
+        let unsure = self.owner.iter().filter(|&&o| o == UNSURE).count();
+        unsure as f64 / self.owner.len().max(1) as f64
     }
 }
 
@@ -132,14 +131,14 @@ impl<'a> FrameCaster<'a> {
                     fwd,
                 ];
                 scene.candidates_in_frustum(&origin, &planes[..4], &dynamic, &mut buf);
-                // Rays have camera z = 1, so a hit's t is its depth, which is at
-                // least the depth of the nearest corner of the object's box:
-                // testing nearest-bound first lets a ray stop early.
-                // The bound does not depend on the tile: computed once per object.
                 // The BVH hands over a leaf's objects together: each one's own
                 // box is tested here, also against the camera plane (a box
                 // wholly behind the camera cannot be hit). Fewer candidates,
                 // and objects out of view left out of the frame's key.
+                // Rays have camera z = 1, so a hit's t is its depth, which is at
+                // least the depth of the nearest corner of the object's box:
+                // testing nearest-bound first lets a ray stop early.
+                // The bound does not depend on the tile: computed once per object.
                 let mut c: Vec<(f64, usize)> = buf
                     .iter()
                     .filter_map(|&i| {
@@ -299,16 +298,17 @@ impl<'a> FrameCaster<'a> {
     /// Which object every pixel centre sees ([`Visibility`]), for
     /// [`FrameCaster::cast_pixel`].
     pub fn visibility(&self) -> Visibility {
+        let ids = self.listed_objects();
+        let (owner, faces) = rasterise(&self.prep, self.scene, &ids, &self.k, &self.r_world_camera);
+        Visibility { owner, faces }
+    }
+
+    /// Every object in some tile's candidate list, by index, once.
+    fn listed_objects(&self) -> Vec<usize> {
         let mut ids: Vec<usize> = self.candidates.iter().flatten().map(|&(_, i)| i).collect();
         ids.sort_unstable();
         ids.dedup();
-        let (owner, faces) = rasterise(&self.prep, self.scene, &ids, &self.k, &self.r_world_camera);
-        let unsure = owner.iter().filter(|&&o| o == UNSURE).count();
-        Visibility {
-            owner,
-            faces,
-            unsure,
-        }
+        ids
     }
 
     /// The hit through the centre of pixel (u, v): what
@@ -375,10 +375,8 @@ impl<'a> FrameCaster<'a> {
     /// outside every list in both frames cannot be reached by either: the
     /// occlusion cull drops only objects behind a face that covers the tile.
     pub fn key(&self) -> CastKey {
-        let mut ids: Vec<usize> = self.candidates.iter().flatten().map(|&(_, i)| i).collect();
-        ids.sort_unstable();
-        ids.dedup();
-        let objects = ids
+        let objects = self
+            .listed_objects()
             .into_iter()
             .map(|i| {
                 let o = &self.scene.objects[i];
@@ -432,13 +430,7 @@ mod tests {
         }
         s.build_index();
         let k = PinholeIntrinsics::from_fov(120, 90, 1.4, 1.1);
-        // Camera looking along world +y: optical x = world x, y = -z, z = y.
-        let pose = kitpick_geometry::pose_from_axes(
-            Vec3::x(),
-            -Vec3::z(),
-            Vec3::y(),
-            Vec3::new(0.0, -1.0, 0.0),
-        );
+        let pose = looking_along_y(Vec3::new(0.0, -1.0, 0.0));
         let fc = FrameCaster::new(&s, &k, &pose);
         assert!(fc.mean_candidates() < 200.0);
         for v in 0..90 {
@@ -449,6 +441,11 @@ mod tests {
                 assert_eq!(a, b, "pixel {u},{v}");
             }
         }
+    }
+
+    /// A camera at `at` looking along world +y (optical x = world x, y = -z).
+    fn looking_along_y(at: Vec3) -> Pose {
+        kitpick_geometry::pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), at)
     }
 
     /// Every field of two hits, bit for bit.
@@ -544,26 +541,24 @@ mod tests {
     #[test]
     fn visibility_casts_equal_ray_casts_bit_for_bit() {
         let s = cluttered();
-        let look_y =
-            |at: Vec3| kitpick_geometry::pose_from_axes(Vec3::x(), -Vec3::z(), Vec3::y(), at);
         let tilted = {
-            let base = look_y(Vec3::new(0.2, -0.8, 0.4));
+            let base = looking_along_y(Vec3::new(0.2, -0.8, 0.4));
             let r = nalgebra::UnitQuaternion::from_euler_angles(0.4, -0.3, 0.25);
             Pose::from_parts(base.translation, r * base.rotation)
         };
         let cameras = [
             (
                 PinholeIntrinsics::from_fov(160, 120, 1.4, 1.1),
-                look_y(Vec3::new(0.0, -1.0, 0.0)),
+                looking_along_y(Vec3::new(0.0, -1.0, 0.0)),
             ),
             (PinholeIntrinsics::from_fov(106, 60, 1.5, 0.9), tilted),
             (
                 PinholeIntrinsics::from_fov(640, 480, 1.0, 0.8),
-                look_y(Vec3::new(0.05, 0.2, 0.0)),
+                looking_along_y(Vec3::new(0.05, 0.2, 0.0)),
             ),
             (
                 PinholeIntrinsics::from_fov(224, 171, 1.1, 0.9),
-                look_y(Vec3::new(0.0, -1.0, 3.0)),
+                looking_along_y(Vec3::new(0.0, -1.0, 3.0)),
             ),
         ];
         let mut used = 0;
@@ -611,12 +606,7 @@ mod tests {
         ));
         s.build_index();
         let k = PinholeIntrinsics::from_fov(106, 60, 1.5, 0.9);
-        let pose = kitpick_geometry::pose_from_axes(
-            Vec3::x(),
-            -Vec3::z(),
-            Vec3::y(),
-            Vec3::new(0.0, -0.5, 0.0),
-        );
+        let pose = looking_along_y(Vec3::new(0.0, -0.5, 0.0));
         let key = FrameCaster::new(&s, &k, &pose).key();
         let ids: Vec<usize> = key.objects.iter().map(|o| o.0).collect();
         assert_eq!(ids, vec![front]);

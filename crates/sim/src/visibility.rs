@@ -42,15 +42,11 @@ const DEPTH_TIE_ABS: f32 = 1e-9;
 /// than 1e-9 m, and on which side of the plane the camera is is rounding).
 const PLANE_CLEARANCE: f64 = 1e-6;
 
-/// Whether object `i` can be rasterised for a camera at `p.origin_local`
-/// (its own frame): a cuboid the camera is not too close to the planes of.
-fn rasterisable(scene: &Scene, i: usize, p: &Prepared) -> bool {
-    match scene.objects[i].shape {
-        Shape::Cuboid { half } => {
-            (0..3).all(|a| (p.origin_local[a].abs() - half[a]).abs() > PLANE_CLEARANCE)
-        }
-        _ => false,
-    }
+/// Whether a cuboid of half extents `half` can be rasterised for a camera
+/// at `p.origin_local` (its own frame): the camera is not too close to the
+/// planes of its faces.
+fn clear_of_planes(half: &Vec3, p: &Prepared) -> bool {
+    (0..3).all(|a| (p.origin_local[a].abs() - half[a]).abs() > PLANE_CLEARANCE)
 }
 
 /// Per-pixel working state, kept per thread between frames (a greyscale
@@ -62,6 +58,9 @@ struct Depths {
     best: Vec<f32>,
     /// Largest inverse depth of any other face that may cover the pixel.
     rival: Vec<f32>,
+    /// A face's clipped outline, and the next clip of it ([`rows`]).
+    poly: Vec<(f64, f64)>,
+    next: Vec<(f64, f64)>,
 }
 
 thread_local! {
@@ -117,8 +116,8 @@ impl Affine {
 
 /// The owner of every pixel centre of a `k` camera at `r_world_camera`
 /// (origin prepared in `prep`) among `objects`: an index into the faces
-/// returned, [`MISS`] or [`UNSURE`]; row-major. The [`rasterisable`] ones are rasterised; the
-/// others (cylinders, spheres) only bound: wherever the box around one may
+/// returned, [`MISS`] or [`UNSURE`]; row-major. Cuboids [`clear_of_planes`]
+/// are rasterised; the others (cylinders, spheres) only bound: wherever the box around one may
 /// be seen no farther than a pixel's nearest face, that pixel is unsure.
 pub(crate) fn rasterise(
     prep: &[Prepared],
@@ -141,7 +140,7 @@ pub(crate) fn rasterise(
             // axis as an affine function: r = ((u-cx)/fx, (v-cy)/fy, 1).
             let m = p.r_object_world * r_world_camera;
             let half = match scene.objects[i].shape {
-                Shape::Cuboid { half } if rasterisable(scene, i, p) => half,
+                Shape::Cuboid { half } if clear_of_planes(&half, p) => half,
                 _ => {
                     bound(&m, p, scene.objects[i].local_half(), k, d);
                     continue;
@@ -227,8 +226,8 @@ fn bound(
         hi = hi.sup(&q);
     }
     if hi.z <= 0.0 {
-        // Wholly behind the camera (a tile's frustum test can let such a
-        // box through): no ray meets it.
+        // Wholly behind the camera (the tiles test a looser, world-aligned
+        // box against the camera plane): no ray meets it.
         return;
     }
     // Rays are (x', y', 1)·t, t the depth: a point (x, y, t) of the box is
@@ -284,7 +283,7 @@ fn fill_face(
     d: &mut Depths,
 ) -> bool {
     let margin: [f64; 5] = std::array::from_fn(|k| EDGE_MARGIN_PX * fns[k].a.hypot(fns[k].b));
-    let Some((v_lo, v_hi)) = rows(fns, &margin, w, h) else {
+    let Some((v_lo, v_hi)) = rows(fns, &margin, w, h, &mut d.poly, &mut d.next) else {
         return false;
     };
     let mut took = false;
@@ -347,11 +346,19 @@ fn fill_face(
 }
 
 /// The rows (pixel centres) the region `fns ≥ -margin` can reach: the
-/// image's centre rectangle, widened by a pixel, clipped by each half-plane.
-fn rows(fns: &[Affine; 5], margin: &[f64; 5], w: usize, h: usize) -> Option<(usize, usize)> {
+/// image's centre rectangle, widened by a pixel, clipped by each half-plane
+/// (`poly` and `next` are scratch, kept between faces).
+fn rows(
+    fns: &[Affine; 5],
+    margin: &[f64; 5],
+    w: usize,
+    h: usize,
+    poly: &mut Vec<(f64, f64)>,
+    next: &mut Vec<(f64, f64)>,
+) -> Option<(usize, usize)> {
     let (x1, y1) = (w as f64, h as f64);
-    let mut poly: Vec<(f64, f64)> = vec![(-1.0, -1.0), (x1, -1.0), (x1, y1), (-1.0, y1)];
-    let mut next = Vec::with_capacity(10);
+    poly.clear();
+    poly.extend([(-1.0, -1.0), (x1, -1.0), (x1, y1), (-1.0, y1)]);
     for (f, &m) in fns.iter().zip(margin) {
         next.clear();
         let val = |p: &(f64, f64)| f.at(p.0, p.1) + m;
@@ -366,7 +373,7 @@ fn rows(fns: &[Affine; 5], margin: &[f64; 5], w: usize, h: usize) -> Option<(usi
                 next.push((p.0 + (q.0 - p.0) * t, p.1 + (q.1 - p.1) * t));
             }
         }
-        std::mem::swap(&mut poly, &mut next);
+        std::mem::swap(poly, next);
         if poly.is_empty() {
             return None;
         }
