@@ -104,6 +104,9 @@ pub struct FoundPlane {
     pub seeds: Vec<u32>,
 }
 
+/// Partial sums of the hypothesis score (see `find_planes`).
+const LANES: usize = 8;
+
 struct Sub {
     w: usize,
     h: usize,
@@ -193,14 +196,32 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
             );
             let mut count = 0usize;
             let mut score = 0.0f32;
+            // Eight partial sums (summed in a fixed order, so the result is
+            // still the same on every run): with one running sum each point
+            // waits for the last, with eight the loop is vectorised.
             let eval = |pts: &[[f32; 4]], count: &mut usize, score: &mut f32| {
-                for q in pts {
-                    let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
-                    if r.abs() < 1.0 {
-                        *count += 1;
-                        *score += 1.0 - r * r;
+                let mut n = [0u32; LANES];
+                let mut acc = [0.0f32; LANES];
+                let chunks = pts.chunks_exact(LANES);
+                let rest = chunks.remainder();
+                for c in chunks {
+                    for l in 0..LANES {
+                        let q = c[l];
+                        let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
+                        let inside = r.abs() < 1.0;
+                        n[l] += inside as u32;
+                        acc[l] += if inside { 1.0 - r * r } else { 0.0 };
                     }
                 }
+                for (l, q) in rest.iter().enumerate() {
+                    let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
+                    if r.abs() < 1.0 {
+                        n[l] += 1;
+                        acc[l] += 1.0 - r * r;
+                    }
+                }
+                *count += n.iter().sum::<u32>() as usize;
+                *score += acc.iter().sum::<f32>();
             };
             eval(&packed[..prefix], &mut count, &mut score);
             // Preemption: a hypothesis far behind the best on a quarter of
