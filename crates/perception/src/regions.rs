@@ -959,6 +959,17 @@ pub(crate) fn make_surface(
     )
 }
 
+/// The plane [`make_surface`] gives `cells` (and `None` where it gives no
+/// surface), for where only the plane is needed: a union that is split
+/// again at once needs no extents or area.
+fn plane_of(grid: &Grid, cells: &[u32], kind: PlaneKind, up: &Vec3) -> Option<Plane> {
+    if cells.is_empty() || cells.iter().any(|&i| !grid.pts[i as usize][2].is_finite()) {
+        return None;
+    }
+    let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
+    fit_kind(pts, kind, Some(up)).map(|(plane, _)| plane.facing_origin())
+}
+
 /// A surface of `cells` on a given `plane` (fitted to other points, e.g.
 /// without a glossy front's multipath band that belongs to it but reads long).
 #[allow(clippy::too_many_arguments)]
@@ -992,12 +1003,19 @@ pub(crate) fn surface_on_plane(
         let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
         area += p.z * p.z * inv_f / cos;
     }
-    // Selection, not sorting: O(n) (this runs for every surface).
+    // Selection, not sorting: O(n) (this runs for every surface). The upper
+    // percentile is selected among the values above the lower one only.
     let spread = |v: &mut Vec<f64>| {
         let k = v.len() / 100;
         let n = v.len();
-        let lo = *v.select_nth_unstable_by(k, f64::total_cmp).1;
-        let hi = *v.select_nth_unstable_by(n - 1 - k, f64::total_cmp).1;
+        let (_, &mut lo, above) = v.select_nth_unstable_by(k, f64::total_cmp);
+        let hi = if n - 1 - k > k {
+            *above
+                .select_nth_unstable_by(n - 2 - 2 * k, f64::total_cmp)
+                .1
+        } else {
+            lo
+        };
         hi - lo
     };
     let (a_ext, b_ext) = (spread(&mut av), spread(&mut bv));
@@ -1127,19 +1145,10 @@ pub fn merge_coplanar(
             .iter()
             .flat_map(|s| s.filled.iter().copied())
             .collect();
-        let Some(union) = make_surface(
-            grid,
-            plane_index,
-            cells,
-            filled.clone(),
-            true,
-            PlaneKind::Vertical,
-            up,
-        ) else {
+        let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
             continue;
         };
-        let pl = union.plane;
-        for part in neck_split(grid, &pl, up, thr, union.cells, &filled) {
+        for part in neck_split(grid, &pl, up, thr, cells, &filled) {
             if let Some(s) = make_surface(
                 grid,
                 plane_index,
@@ -1309,19 +1318,10 @@ pub fn grow_fronts(
             return vec![s];
         }
         let filled = s.filled.clone();
-        let Some(union) = make_surface(
-            grid,
-            s.plane_index,
-            cells,
-            filled.clone(),
-            true,
-            PlaneKind::Vertical,
-            up,
-        ) else {
+        let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
             return vec![s];
         };
-        let pl = union.plane;
-        neck_split(grid, &pl, up, thr, union.cells, &filled)
+        neck_split(grid, &pl, up, thr, cells, &filled)
             .into_iter()
             .filter_map(|part| {
                 make_surface(
