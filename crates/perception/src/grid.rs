@@ -28,6 +28,11 @@ pub struct Grid {
     /// organized cloud (fitted to the points), or the virtual camera that
     /// laid out an unorganized one.
     pub k: PinholeIntrinsics,
+    /// `k.ray`'s x per column and y per row: the splits intersect every
+    /// surface cell's ray with a plane, and two divisions per ray were a
+    /// good part of that.
+    ray_x: Vec<f64>,
+    ray_y: Vec<f64>,
 }
 
 impl Grid {
@@ -67,6 +72,8 @@ impl Grid {
                 height: h,
                 pts,
                 valid,
+                ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
+                ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
                 k,
             });
         }
@@ -150,6 +157,8 @@ impl Grid {
             height: h,
             pts,
             valid,
+            ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
+            ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
             k,
         })
     }
@@ -165,7 +174,8 @@ impl Grid {
     /// The viewing ray of cell `i` (z = 1).
     #[inline]
     pub fn ray(&self, i: usize) -> Vec3 {
-        self.k.ray((i % self.width) as f64, (i / self.width) as f64)
+        // The same numbers as `k.ray` of the cell's column and row.
+        Vec3::new(self.ray_x[i % self.width], self.ray_y[i / self.width], 1.0)
     }
 
     /// The 4-neighbour of cell `i` one step along (du, dv), if inside the grid.
