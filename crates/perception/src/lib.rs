@@ -143,16 +143,8 @@ pub fn locate(
     }
     let planes = ransac::find_planes(&grid, &cfg.ransac, Some(up));
     lap("ransac", &mut timing);
-    let labels = regions::label_cells(&grid, &planes, &cfg.ransac.threshold, cfg.surfaces.max_fill);
-    lap("label", &mut timing);
-    let surfaces = regions::extract_surfaces(
-        &grid,
-        &planes,
-        &labels,
-        &cfg.ransac.threshold,
-        &up,
-        &cfg.surfaces,
-    );
+    let surfaces =
+        regions::extract_surfaces(&grid, &planes, &cfg.ransac.threshold, &up, &cfg.surfaces);
     let surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
     lap("surfaces", &mut timing);
     let mut surfaces = regions::grow_fronts(&grid, surfaces, &cfg.ransac.threshold, &up);

@@ -86,9 +86,16 @@ pub fn plane_axes(n: &Vec3, up: &Vec3) -> (Vec3, Vec3) {
 /// grows from its RANSAC seeds over 4-connected cells within its band.
 /// Unlike "nearest plane wins", a plane cannot claim a patch of another
 /// surface that merely lies in its band (e.g. where two fronts' planes cross),
-/// so surfaces are not speckled with foreign labels. Returns `u8::MAX` for
-/// unassigned cells.
-pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill: f64) -> Vec<u8> {
+/// so surfaces are not speckled with foreign labels. Each plane's cells,
+/// in ascending order, go to `done` as soon as the plane has grown: a later
+/// plane cannot take them.
+pub fn label_cells(
+    grid: &Grid,
+    planes: &[FoundPlane],
+    thr: &Threshold,
+    max_fill: f64,
+    mut done: impl FnMut(usize, Vec<u32>),
+) {
     let mut labels = vec![u8::MAX; grid.pts.len()];
     let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
@@ -159,10 +166,12 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                     .count()
                     >= 3
         };
+        let mut members: Vec<u32> = Vec::new();
         for &s in &planes[k].seeds {
             let s = s as usize;
             if labels[s] == u8::MAX && within(s) {
                 labels[s] = k as u8;
+                members.push(s as u32);
                 stack.push(s);
             }
         }
@@ -194,12 +203,19 @@ pub fn label_cells(grid: &Grid, planes: &[FoundPlane], thr: &Threshold, max_fill
                 }
                 if labels[j] == u8::MAX && within(j) {
                     labels[j] = k as u8;
+                    members.push(j as u32);
                     stack.push(j);
                 }
             }
         }
+        // In ascending order: the range the plane grew over, scanned (a
+        // sort of the cells took longer).
+        if let (Some(&lo), Some(&hi)) = (members.iter().min(), members.iter().max()) {
+            members.clear();
+            members.extend((lo..=hi).filter(|&i| labels[i as usize] == k as u8));
+        }
+        done(k, members);
     }
-    labels
 }
 
 /// Longest run of missing pixels treated as dropout (not a gap), for a
@@ -265,34 +281,57 @@ pub fn cell_owners(cells: usize, surfaces: &[Surface]) -> Vec<u32> {
     owner
 }
 
-/// Splits the planes into surfaces, in plane order.
+/// Labels the cells ([`label_cells`]) and splits each plane into surfaces
+/// ([`plane_surfaces`]); the surfaces in plane order.
 ///
-/// Each plane is split on its own (its scratch state is cleared after it),
-/// so on more than one rayon thread the planes are worked on in parallel,
-/// each worker with its own scratch buffers; the result is the same.
+/// A plane's split needs only its own cells, so on more than one rayon
+/// thread each plane is split while the next ones grow, each split with
+/// scratch buffers of its own; the result is the same as in sequence.
 pub fn extract_surfaces(
     grid: &Grid,
     planes: &[FoundPlane],
-    labels: &[u8],
     thr: &Threshold,
     up: &Vec3,
     cfg: &SurfaceConfig,
 ) -> Vec<Surface> {
     let n_cells = grid.width * grid.height;
-    let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
-    for &i in &grid.valid {
-        let l = labels[i as usize] as usize;
-        if l < planes.len() {
-            by_plane[l].push(i);
-        }
+    if rayon::current_num_threads() == 1 {
+        let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
+        label_cells(grid, planes, thr, cfg.max_fill, |k, m| by_plane[k] = m);
+        let mut scratch = Scratch::new(n_cells);
+        return by_plane
+            .into_iter()
+            .enumerate()
+            .flat_map(|(k, m)| plane_surfaces(grid, k, &planes[k], m, thr, up, cfg, &mut scratch))
+            .collect();
     }
-    in_order(
-        by_plane.into_iter().enumerate().collect(),
-        || Scratch::new(n_cells),
-        |scratch, (k, members)| {
-            plane_surfaces(grid, k, &planes[k], members, labels, thr, up, cfg, scratch)
-        },
-    )
+    let results: Vec<std::sync::Mutex<Vec<Surface>>> =
+        planes.iter().map(|_| Default::default()).collect();
+    let spare: std::sync::Mutex<Vec<Scratch>> = Default::default();
+    rayon::scope(|scope| {
+        label_cells(grid, planes, thr, cfg.max_fill, |k, members| {
+            let (results, spare) = (&results, &spare);
+            scope.spawn(move |_| {
+                let mut scratch = lock(spare).pop().unwrap_or_else(|| Scratch::new(n_cells));
+                let out = plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, &mut scratch);
+                lock(spare).push(scratch);
+                *lock(&results[k]) = out;
+            });
+        });
+    });
+    results
+        .into_iter()
+        .flat_map(|m| {
+            m.into_inner()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        })
+        .collect()
+}
+
+/// The value behind `m` (a panic elsewhere is passed on by rayon's scope,
+/// so a poisoned lock still holds whole values).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// `f` of each item, concatenated in the items' order. On more than one
@@ -345,7 +384,6 @@ fn plane_surfaces(
     k: usize,
     fp: &FoundPlane,
     members: Vec<u32>,
-    labels: &[u8],
     thr: &Threshold,
     up: &Vec3,
     cfg: &SurfaceConfig,
@@ -407,22 +445,17 @@ fn plane_surfaces(
         (v1 + max_run + 2).min(h - 1),
     );
     let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
-    // Per-cell state relative to this plane.
+    // Per-cell state relative to this plane: its own cells, then the rest.
+    for &i in &members {
+        state[i as usize] = 1;
+    }
     for i in bbox() {
-        if !grid.pts[i][2].is_finite() {
+        if !grid.pts[i][2].is_finite() || state[i] == 1 {
             continue;
         }
-        state[i] = if labels[i] == k as u8 {
-            1
-        } else {
-            let p = grid.point(i).unwrap();
-            let s = pl.signed_distance(&p);
-            if s > thr.at(p.z) && s < 0.3 {
-                2
-            } else {
-                0
-            }
-        };
+        let p = grid.point(i).unwrap();
+        let s = pl.signed_distance(&p);
+        state[i] = if s > thr.at(p.z) && s < 0.3 { 2 } else { 0 };
     }
     // Holes: missing cells with this surface within a few pixels on both
     // sides (along the row or the column) are dropout on it (dark or
@@ -550,9 +583,6 @@ fn plane_surfaces(
     for &i in members.iter().chain(filled.iter()) {
         mask[i as usize] = keep[i as usize];
     }
-    for i in bbox() {
-        keep[i] = false;
-    }
     // Connected components (4-connected) over core + filled cells.
     let mut stack: Vec<usize> = Vec::new();
     let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
@@ -598,6 +628,7 @@ fn plane_surfaces(
     // Reset the scratch buffers touched by this plane.
     for i in bbox() {
         mask[i] = false;
+        keep[i] = false;
         comp[i] = NONE;
         state[i] = 0;
     }
@@ -1003,22 +1034,7 @@ pub(crate) fn surface_on_plane(
         let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
         area += p.z * p.z * inv_f / cos;
     }
-    // Selection, not sorting: O(n) (this runs for every surface). The upper
-    // percentile is selected among the values above the lower one only.
-    let spread = |v: &mut Vec<f64>| {
-        let k = v.len() / 100;
-        let n = v.len();
-        let (_, &mut lo, above) = v.select_nth_unstable_by(k, f64::total_cmp);
-        let hi = if n - 1 - k > k {
-            *above
-                .select_nth_unstable_by(n - 2 - 2 * k, f64::total_cmp)
-                .1
-        } else {
-            lo
-        };
-        hi - lo
-    };
-    let (a_ext, b_ext) = (spread(&mut av), spread(&mut bv));
+    let (a_ext, b_ext) = (tail_spread(&mut av), tail_spread(&mut bv));
     Some(Surface {
         plane_index,
         plane,
@@ -1032,6 +1048,26 @@ pub(crate) fn surface_on_plane(
         area,
         rms,
     })
+}
+
+/// The `k`-th largest minus the `k`-th smallest of `v` (`k` = 1 % of its
+/// length, so a few stray points do not count). Selection, not sorting:
+/// O(n), and the upper one is selected among the values above the lower one.
+fn tail_spread(v: &mut [f64]) -> f64 {
+    let n = v.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let k = n / 100;
+    let (_, &mut lo, above) = v.select_nth_unstable_by(k, f64::total_cmp);
+    let hi = if n - 1 - k > k {
+        *above
+            .select_nth_unstable_by(n - 2 - 2 * k, f64::total_cmp)
+            .1
+    } else {
+        lo
+    };
+    hi - lo
 }
 
 /// Merges touching vertical surfaces that lie in one plane. Two RANSAC
@@ -1341,4 +1377,42 @@ pub fn grow_fronts(
         || (),
         finish,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The spread as its definition says: sort, take the 1 % points.
+    fn spread_by_sorting(v: &[f64]) -> f64 {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let k = s.len() / 100;
+        s[s.len() - 1 - k] - s[k]
+    }
+
+    proptest! {
+        /// Exactly the sorted answer, for short and long vectors, with ties
+        /// (values from a few levels) and long runs of one value.
+        #[test]
+        fn tail_spread_is_the_sorted_spread(
+            len in 1usize..6000,
+            levels in 1u32..4000,
+            skew in 0usize..4,
+            seed in any::<u64>(),
+        ) {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut v: Vec<f64> = (0..len)
+                .map(|_| rng.gen_range(0..levels) as f64 * 1e-3 - 0.5)
+                .collect();
+            // A run of equal values.
+            for x in v.iter_mut().take(len * skew / 20) {
+                *x = -0.0;
+            }
+            let want = spread_by_sorting(&v);
+            prop_assert_eq!(tail_spread(&mut v).to_bits(), want.to_bits());
+        }
+    }
 }
