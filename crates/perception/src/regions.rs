@@ -100,9 +100,9 @@ pub fn label_cells(
     let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut stack: Vec<usize> = Vec::new();
-    let memo_plane: Vec<std::cell::Cell<u16>> =
-        vec![std::cell::Cell::new(u16::MAX); grid.pts.len()];
-    let memo_state: Vec<std::cell::Cell<i8>> = vec![std::cell::Cell::new(0); grid.pts.len()];
+    // Per cell: (plane + 1) << 2 | its band state for that plane, 0 = none
+    // yet (one load per look-up; planes are fewer than 250).
+    let memo: Vec<std::cell::Cell<u16>> = vec![std::cell::Cell::new(0); grid.pts.len()];
     for k in order {
         let pl = planes[k].plane;
         let max_gap = {
@@ -135,13 +135,14 @@ pub fn label_cells(
             }
         };
         // Each cell's band state is needed up to five times: compute it once per plane.
+        let tag = (k as u16 + 1) << 2;
         let band = |i: usize| -> i8 {
-            if memo_plane[i].get() == k as u16 {
-                memo_state[i].get()
+            let m = memo[i].get();
+            if m & !3 == tag {
+                (m & 3) as i8
             } else {
                 let b = band_raw(i);
-                memo_plane[i].set(k as u16);
-                memo_state[i].set(b);
+                memo[i].set(tag | b as u16);
                 b
             }
         };
