@@ -445,18 +445,22 @@ fn plane_surfaces(
         v0.saturating_sub(max_run + 2),
         (v1 + max_run + 2).min(h - 1),
     );
-    let bbox = || (v0..=v1).flat_map(move |v| (u0..=u1).map(move |u| v * w + u));
+    // The box's rows as index ranges (plain loops over them, not one
+    // flattened iterator, in the passes below).
+    let rows = || (v0..=v1).map(move |v| v * w + u0..v * w + u1 + 1);
     // Per-cell state relative to this plane: its own cells, then the rest.
     for &i in &members {
         state[i as usize] = 1;
     }
-    for i in bbox() {
-        if !grid.pts[i][2].is_finite() || state[i] == 1 {
-            continue;
+    for r in rows() {
+        for i in r {
+            if !grid.pts[i][2].is_finite() || state[i] == 1 {
+                continue;
+            }
+            let p = grid.point(i).unwrap();
+            let s = pl.signed_distance(&p);
+            state[i] = if s > thr.at(p.z) && s < 0.3 { 2 } else { 0 };
         }
-        let p = grid.point(i).unwrap();
-        let s = pl.signed_distance(&p);
-        state[i] = if s > thr.at(p.z) && s < 0.3 { 2 } else { 0 };
     }
     // Holes: missing cells with this surface within a few pixels on both
     // sides (along the row or the column) are dropout on it (dark or
@@ -472,7 +476,7 @@ fn plane_surfaces(
         }
     };
     let mut holes: Vec<u32> = Vec::new();
-    for i in bbox() {
+    for i in rows().flatten() {
         if grid.pts[i][2].is_finite() {
             continue;
         }
@@ -627,11 +631,11 @@ fn plane_surfaces(
         }
     }
     // Reset the scratch buffers touched by this plane.
-    for i in bbox() {
-        mask[i] = false;
-        keep[i] = false;
-        comp[i] = NONE;
-        state[i] = 0;
+    for r in rows() {
+        mask[r.clone()].fill(false);
+        keep[r.clone()].fill(false);
+        comp[r.clone()].fill(NONE);
+        state[r].fill(0);
     }
     out
 }
