@@ -1023,8 +1023,6 @@ pub(crate) fn surface_on_plane(
     if n == 0 {
         return None;
     }
-    let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
-    let mean = pts.fold(Vec3::zeros(), |a, p| a + p) / n as f64;
     let (hx, vx) = plane_axes(&plane.normal, up);
     // Extents from the 1st to the 99th percentile: a few stray points must
     // not turn a shelf-front band into a tall surface.
@@ -1032,13 +1030,16 @@ pub(crate) fn surface_on_plane(
     let mut bv: Vec<f64> = Vec::with_capacity(n);
     let mut area = 0.0;
     let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
+    let mut sum = Vec3::zeros();
     for &i in &cells {
         let p = grid.point(i as usize)?;
+        sum += p;
         av.push(p.dot(&hx));
         bv.push(p.dot(&vx));
         let cos = (plane.normal.dot(&p) / p.norm()).abs().max(0.2);
         area += p.z * p.z * inv_f / cos;
     }
+    let mean = sum / n as f64;
     let (a_ext, b_ext) = (tail_spread(&mut av), tail_spread(&mut bv));
     Some(Surface {
         plane_index,
