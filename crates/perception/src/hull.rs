@@ -9,7 +9,9 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
         .copied()
         .filter(|q| q[0].is_finite() && q[1].is_finite())
         .collect();
-    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    // Keys equal in both coordinates (total order) are equal points, so an
+    // unstable sort gives the same sequence, faster.
+    p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     p.dedup();
     if p.len() < 3 {
         return p;
