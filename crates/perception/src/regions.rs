@@ -562,18 +562,14 @@ fn plane_surfaces(
     // pixels thick, e.g. where the band crosses the shelf board right in
     // front of the container, while a rectangle keeps its straight edges.
     let in_mask = |j: Option<usize>, m: &[bool]| j.is_none_or(|j| m[j]);
-    let eroded: Vec<u32> = members
-        .iter()
-        .chain(filled.iter())
-        .copied()
-        .filter(|&i| {
-            let i = i as usize;
-            mask[i]
-                && [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                    .iter()
-                    .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
-        })
-        .collect();
+    let mut eroded: Vec<u32> = Vec::with_capacity(members.len() + filled.len());
+    eroded.extend(members.iter().chain(filled.iter()).copied().filter(|&i| {
+        let i = i as usize;
+        mask[i]
+            && [(0, -1), (1, 0), (0, 1), (-1, 0)]
+                .iter()
+                .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
+    }));
     for &i in &eroded {
         let i = i as usize;
         keep[i] = true;
@@ -668,17 +664,17 @@ pub(crate) fn neck_split(
         pl.intersect_ray_from_origin(&r)
             .map(|q| [q.dot(&hx), q.dot(&vx)])
     };
-    let pts: Vec<Pt> = cells
-        .iter()
-        .filter_map(|&c| {
-            Some(Pt {
-                c,
-                ab: ab(c)?,
-                res: pl.signed_distance(&grid.point(c as usize)?),
-            })
+    // Sized up front (a filtered collect grows by doubling, copying).
+    let mut pts: Vec<Pt> = Vec::with_capacity(cells.len());
+    pts.extend(cells.iter().filter_map(|&c| {
+        Some(Pt {
+            c,
+            ab: ab(c)?,
+            res: pl.signed_distance(&grid.point(c as usize)?),
         })
-        .collect();
-    let filled_ab: Vec<[f64; 2]> = filled.iter().filter_map(|&c| ab(c)).collect();
+    }));
+    let mut filled_ab: Vec<[f64; 2]> = Vec::with_capacity(filled.len());
+    filled_ab.extend(filled.iter().filter_map(|&c| ab(c)));
     let bin = slice_width(grid, pl, &cells);
     let mut out = Vec::new();
     for part in neck_split_axis(pl, 0, bin, Some(thr), pts, &filled_ab, 2) {
