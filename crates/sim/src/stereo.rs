@@ -112,6 +112,10 @@ impl StereoCamera {
         let offset = Vec3::repeat(seed as f64 % 97.0);
         let unit = Normal::new(0.0, 1.0).expect("unit normal");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // A matcher step that is a power of two (⅛ px by default) has an
+        // exact reciprocal: multiplying by it gives the quotient bit for bit
+        // (the same real number, rounded once), without a division per pixel.
+        let step_recip = exact_reciprocal(nz.disparity_step);
         let mut pts = vec![[f32::NAN; 3]; w * h];
         for (v, row) in pts.chunks_exact_mut(w.max(1)).enumerate() {
             let ry = cast.ray_y[v];
@@ -124,7 +128,12 @@ impl StereoCamera {
                     continue;
                 }
                 // Disparity in the matcher's steps: `m` steps of `step`.
-                let m = ((d + nz.disparity_sigma * eps) / nz.disparity_step).round();
+                let x = d + nz.disparity_sigma * eps;
+                let m = match step_recip {
+                    Some(r) => x * r,
+                    None => x / nz.disparity_step,
+                }
+                .round();
                 let d_meas = m * nz.disparity_step;
                 if d_meas <= 0.0 {
                     continue;
@@ -220,6 +229,14 @@ impl StereoCamera {
     }
 }
 
+/// `1 / x` when it is exact (`x` a power of two whose reciprocal is a
+/// normal number), so that `y * (1 / x) == y / x` for every `y`.
+fn exact_reciprocal(x: f64) -> Option<f64> {
+    const MANTISSA: u64 = (1 << 52) - 1;
+    let r = 1.0 / x;
+    (x.is_normal() && r.is_normal() && x.to_bits() & MANTISSA == 0).then_some(r)
+}
+
 /// `z` when it lies in the measurable `range`, NaN otherwise.
 #[inline]
 fn in_range(z: f64, range: (f64, f64)) -> f64 {
@@ -235,6 +252,26 @@ mod tests {
     use super::*;
     use crate::scene::{Object, ObjectKind};
     use kitpick_geometry::pose_from_axes;
+
+    proptest::proptest! {
+        /// Multiplying by the reciprocal of a power of two is dividing by
+        /// it, bit for bit, down to subnormal quotients; other steps divide.
+        #[test]
+        fn an_exact_reciprocal_divides_bit_for_bit(
+            y in proptest::num::f64::ANY,
+            e in -1030i32..1030,
+            m in 1.0f64..2.0,
+        ) {
+            let x = 2f64.powi(e);
+            match exact_reciprocal(x) {
+                Some(r) => proptest::prop_assert_eq!((y * r).to_bits(), (y / x).to_bits()),
+                None => proptest::prop_assert!(!x.is_normal() || !(1.0 / x).is_normal()),
+            }
+            if m != 1.0 {
+                proptest::prop_assert!(exact_reciprocal(m * x).is_none());
+            }
+        }
+    }
 
     /// A wall of boxes 2 m ahead of a camera looking along world +y, and a
     /// box that moves (index returned).
