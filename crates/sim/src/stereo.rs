@@ -178,8 +178,7 @@ impl StereoCamera {
                 z[i] = hit.t;
                 labels[i] = hit.object.min(u16::MAX as usize - 1) as u16;
                 let o = &scene.objects[hit.object];
-                let cos = (hit.normal.dot(&dir) / dir.norm()).abs();
-                facing[i] = cos >= self.noise.grazing_cos;
+                facing[i] = faces(hit.normal.dot(&dir), &dir, self.noise.grazing_cos);
                 if matches!(o.texture, Texture::Plain) {
                     plain_at[i] = Some((fc.origin() + dir * hit.t) / 0.12);
                 }
@@ -229,6 +228,25 @@ impl StereoCamera {
     }
 }
 
+/// Whether a surface is seen at least `cos_min` head-on: `|n·d| / |d| ≥
+/// cos_min` for `n_dot_d` = n·d, decided as written. Squared, the test needs
+/// no square root or division; it decides alone outside a relative 10⁻⁹ of
+/// the threshold (rounding moves either side by ~10⁻¹⁵), and within it, or
+/// for a threshold ≤ 0, the quotient is formed as written.
+#[inline]
+fn faces(n_dot_d: f64, d: &Vec3, cos_min: f64) -> bool {
+    if cos_min > 0.0 {
+        let (lhs, rhs) = (n_dot_d * n_dot_d, cos_min * cos_min * d.norm_squared());
+        if lhs > rhs * (1.0 + 1e-9) {
+            return true;
+        }
+        if lhs < rhs * (1.0 - 1e-9) {
+            return false;
+        }
+    }
+    (n_dot_d / d.norm()).abs() >= cos_min
+}
+
 /// `1 / x` when it is exact (`x` a power of two whose reciprocal is a
 /// normal number), so that `y * (1 / x) == y / x` for every `y`.
 fn exact_reciprocal(x: f64) -> Option<f64> {
@@ -254,6 +272,24 @@ mod tests {
     use kitpick_geometry::pose_from_axes;
 
     proptest::proptest! {
+        /// The squared facing test answers as the quotient does, also at
+        /// and next to the threshold.
+        #[test]
+        fn the_facing_test_is_the_quotient_test(
+            d in proptest::array::uniform3(-10.0f64..10.0),
+            n in proptest::array::uniform3(-1.0f64..1.0),
+            cos_min in -0.1f64..1.0,
+            nudge in -3i64..=3,
+        ) {
+            let d = Vec3::from(d);
+            let nd = Vec3::from(n).dot(&d);
+            let by_quotient = |nd: f64| (nd / d.norm()).abs() >= cos_min;
+            proptest::prop_assert_eq!(faces(nd, &d, cos_min), by_quotient(nd));
+            // n·d right at the threshold, and a few ulps either side.
+            let at = f64::from_bits((cos_min.abs() * d.norm()).to_bits().wrapping_add_signed(nudge));
+            proptest::prop_assert_eq!(faces(at, &d, cos_min), by_quotient(at));
+        }
+
         /// Multiplying by the reciprocal of a power of two is dividing by
         /// it, bit for bit, down to subnormal quotients; other steps divide.
         #[test]
