@@ -615,11 +615,16 @@ impl SpotModel {
     // ---- robot commands -------------------------------------------------
 
     /// `RobotCommand` (lease already checked). `has_timesync` says whether the
-    /// request's `clock_identifier` came from our time sync.
+    /// request's `clock_identifier` came from our time sync; `received` is the
+    /// robot clock (UNIX seconds) when the request arrived, against which a
+    /// velocity command's `end_time` is judged: a robot judges a command when
+    /// it arrives, and the time this server's request waited for the model
+    /// (behind a rendered image, say) is not the network's.
     pub fn robot_command(
         &mut self,
         command: Option<&api::RobotCommand>,
         has_timesync: bool,
+        received: f64,
     ) -> Result<u32, Refusal> {
         use api::robot_command_response::Status as S;
         let command = command
@@ -647,7 +652,8 @@ impl SpotModel {
             }
             api::robot_command::Command::SynchronizedCommand(sync) => {
                 if let Some(m) = &sync.mobility_command {
-                    cmd.mobility = Some(Part::new(self.mobility_part(m, has_timesync)?));
+                    cmd.mobility =
+                        Some(Part::new(self.mobility_part(m, has_timesync, received)?));
                 }
                 if let Some(a) = &sync.arm_command {
                     cmd.arm = Some(Part::new(self.arm_part(a)?));
@@ -678,6 +684,7 @@ impl SpotModel {
         &self,
         m: &api::mobility_command::Request,
         has_timesync: bool,
+        received: f64,
     ) -> Result<Mobility, Refusal> {
         use api::mobility_command::request::Command as M;
         use api::robot_command_response::Status as S;
@@ -698,7 +705,7 @@ impl SpotModel {
                     .and_then(convert::seconds)
                     .ok_or_else(|| refuse(S::InvalidRequest, "se2_velocity_request has no end_time"))?
                     - self.epoch;
-                let now = self.sim_time();
+                let now = received - self.epoch;
                 if end <= now {
                     return Err(refuse(S::Expired, "the velocity command's end_time has passed"));
                 }
@@ -1229,4 +1236,40 @@ fn distance(a: &Pose, b: &Pose) -> (f64, f64) {
         (a.translation.vector - b.translation.vector).norm(),
         a.rotation.angle_to(&b.rotation),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kitpick_sim::{Scenario, World};
+    use std::time::Duration;
+
+    fn velocity_command(end_time: f64) -> api::mobility_command::Request {
+        api::mobility_command::Request {
+            command: Some(api::mobility_command::request::Command::Se2VelocityRequest(
+                api::se2_velocity_command::Request {
+                    end_time: Some(convert::timestamp(end_time)),
+                    se2_frame_name: "body".into(),
+                    ..Default::default()
+                },
+            )),
+            ..Default::default()
+        }
+    }
+
+    /// A velocity command is judged on the robot clock when it arrived, not
+    /// after the request waited for the model: one that arrived in time is
+    /// taken even when the model's clock has passed its end since.
+    #[test]
+    fn a_velocity_command_is_judged_when_it_arrived() {
+        let epoch = 1.0e9;
+        let world = World::new(&Scenario::default_scenario(), 1);
+        let mut m = SpotModel::new(SimDriver::new(world, 1), epoch, 1, Duration::from_secs(5));
+        m.advance_to(2.0, Instant::now());
+        let now = m.robot_time();
+        let late = velocity_command(now - 0.1);
+        assert!(m.mobility_part(&late, true, now - 0.3).is_ok());
+        let refused = m.mobility_part(&late, true, now).unwrap_err();
+        assert_eq!(refused.status, api::robot_command_response::Status::Expired);
+    }
 }

@@ -941,7 +941,7 @@ impl api::robot_command_service_server::RobotCommandService for Spot {
                 ..Default::default()
             }));
         }
-        let out = match m.robot_command(r.command.as_ref(), has_timesync) {
+        let out = match m.robot_command(r.command.as_ref(), has_timesync, received) {
             Ok(id) => api::RobotCommandResponse {
                 header: Some(header),
                 lease_use_result: Some(lease),
