@@ -67,15 +67,7 @@ impl Grid {
                 .filter(|&i| pts[i as usize][2].is_finite())
                 .collect();
             let k = fit_intrinsics(&pts, w, h, &valid);
-            return Ok(Grid {
-                width: w,
-                height: h,
-                pts,
-                valid,
-                ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
-                ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
-                k,
-            });
+            return Ok(Grid::assemble(w, h, pts, valid, k));
         }
         // Unorganized: normalised image coordinates X = x/z, Y = y/z.
         let mut xy: Vec<(f64, f64, usize)> = Vec::new();
@@ -152,7 +144,18 @@ impl Grid {
             width: w as u32,
             height: h as u32,
         };
-        Ok(Grid {
+        Ok(Grid::assemble(w, h, pts, valid, k))
+    }
+
+    /// A `w` × `h` grid of `pts` seen through `k`, with its ray tables.
+    fn assemble(
+        w: usize,
+        h: usize,
+        pts: Vec<[f32; 3]>,
+        valid: Vec<u32>,
+        k: PinholeIntrinsics,
+    ) -> Grid {
+        Grid {
             width: w,
             height: h,
             pts,
@@ -160,7 +163,7 @@ impl Grid {
             ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
             ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
             k,
-        })
+        }
     }
 
     /// The point in cell `i`, if any.

@@ -167,12 +167,13 @@ pub fn label_cells(
                     .count()
                     >= 3
         };
-        let mut members: Vec<u32> = Vec::new();
+        // The range of cells the plane takes, for listing them afterwards.
+        let (mut lo, mut hi) = (usize::MAX, 0usize);
         for &s in &planes[k].seeds {
             let s = s as usize;
             if labels[s] == u8::MAX && within(s) {
                 labels[s] = k as u8;
-                members.push(s as u32);
+                (lo, hi) = (lo.min(s), hi.max(s));
                 stack.push(s);
             }
         }
@@ -204,17 +205,20 @@ pub fn label_cells(
                 }
                 if labels[j] == u8::MAX && within(j) {
                     labels[j] = k as u8;
-                    members.push(j as u32);
+                    (lo, hi) = (lo.min(j), hi.max(j));
                     stack.push(j);
                 }
             }
         }
         // In ascending order: the range the plane grew over, scanned (a
         // sort of the cells took longer).
-        if let (Some(&lo), Some(&hi)) = (members.iter().min(), members.iter().max()) {
-            members.clear();
-            members.extend((lo..=hi).filter(|&i| labels[i as usize] == k as u8));
-        }
+        let members: Vec<u32> = if lo <= hi {
+            (lo as u32..=hi as u32)
+                .filter(|&i| labels[i as usize] == k as u8)
+                .collect()
+        } else {
+            Vec::new()
+        };
         done(k, members);
     }
 }
