@@ -4,7 +4,7 @@
 use crate::{in_pool, median, shared_data_dir, BenchError, Source, Spread, Timing};
 use kitpick_cloud::{is_finite, read_cloud, PointCloud};
 use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
-use kitpick_perception::{locate, LocateConfig};
+use kitpick_perception::{LocateConfig, Locator};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -176,13 +176,14 @@ pub struct CaseResult {
     pub error: Option<(f64, f64)>,
 }
 
-/// Localizes in `case` once untimed and `repeat` times timed, in the current pool.
-pub fn run_case(case: &Case, repeat: usize) -> CaseResult {
+/// Localizes in `case` once untimed and `repeat` times timed, in the
+/// current pool, with `locator`'s buffers (as a robot's stream of clouds is).
+pub fn run_case(case: &Case, repeat: usize, locator: &mut Locator) -> CaseResult {
     let cfg = LocateConfig::default();
     let mut best: Option<(f64, kitpick_perception::Localization)> = None;
     for k in 0..=repeat.max(1) {
         let t = Instant::now();
-        let r = locate(&case.cloud, case.up, &cfg);
+        let r = locator.locate(&case.cloud, case.up, &cfg);
         let ms = t.elapsed().as_secs_f64() * 1e3;
         // Bad input is reported as no container (the CLI's locate names the reason).
         let Ok(loc) = r else {
@@ -193,7 +194,7 @@ pub fn run_case(case: &Case, repeat: usize) -> CaseResult {
             };
         };
         if k > 0 && best.as_ref().is_none_or(|b| ms < b.0) {
-            best = Some((ms, loc));
+            best = Some((ms, loc.clone()));
         }
     }
     let (_, loc) = best.expect("at least one timed run");
@@ -242,9 +243,10 @@ pub struct GroupReport {
 pub fn run(cases: &[Case], timing: &Timing) -> Result<Vec<GroupReport>, BenchError> {
     let groups = crate::groups_of(cases.iter().map(|c| c.group.as_str()));
     let results = in_pool(timing.threads, || {
+        let mut locator = Locator::new();
         cases
             .iter()
-            .map(|c| run_case(c, timing.repeat))
+            .map(|c| run_case(c, timing.repeat, &mut locator))
             .collect::<Vec<_>>()
     })?;
     Ok(groups

@@ -33,6 +33,33 @@ pub struct Grid {
     /// good part of that.
     ray_x: Vec<f64>,
     ray_y: Vec<f64>,
+    // Scratch of an unorganized layout: (x/z, y/z, point) and occupancy.
+    layout: Vec<(f64, f64, usize)>,
+    occupied: Vec<bool>,
+}
+
+impl Default for Grid {
+    /// An empty grid, to be filled by [`Grid::lay_out`].
+    fn default() -> Self {
+        Grid {
+            width: 0,
+            height: 0,
+            pts: Vec::new(),
+            valid: Vec::new(),
+            k: PinholeIntrinsics {
+                fx: 1.0,
+                fy: 1.0,
+                cx: 0.0,
+                cy: 0.0,
+                width: 0,
+                height: 0,
+            },
+            ray_x: Vec::new(),
+            ray_y: Vec::new(),
+            layout: Vec::new(),
+            occupied: Vec::new(),
+        }
+    }
 }
 
 impl Grid {
@@ -40,6 +67,14 @@ impl Grid {
     /// are projected into a virtual pinhole image with about two points per
     /// cell (the nearest one kept), capped at `max_cells`.
     pub fn from_cloud(cloud: &PointCloud, max_cells: usize) -> Result<Grid, LocateError> {
+        let mut g = Grid::default();
+        g.lay_out(cloud, max_cells)?;
+        Ok(g)
+    }
+
+    /// [`Grid::from_cloud`] into this grid's buffers, which are reused (a
+    /// [`crate::Locator`] lays out every cloud in the same grid).
+    pub fn lay_out(&mut self, cloud: &PointCloud, max_cells: usize) -> Result<(), LocateError> {
         let finite = cloud.points.iter().filter(|p| is_finite(p)).count();
         if finite == 0 {
             return Err(LocateError::NoFinitePoints {
@@ -47,6 +82,8 @@ impl Grid {
             });
         }
         let usable = |p: &[f32; 3]| is_finite(p) && p[2] > MIN_Z;
+        let pts = &mut self.pts;
+        pts.clear();
         if cloud.is_organized() {
             // Large organized clouds are decimated to about MAX_ORGANIZED
             // points by keeping every s-th row and column: 320 × 240 of a
@@ -54,7 +91,7 @@ impl Grid {
             // finer than the hand ToF, at a quarter of the cost.
             let s = ((finite as f64 / MAX_ORGANIZED as f64).sqrt().ceil() as usize).max(1);
             let (w, h) = (cloud.width.div_ceil(s), cloud.height.div_ceil(s));
-            let mut pts = Vec::with_capacity(w * h);
+            pts.reserve(w * h);
             for v in (0..cloud.height).step_by(s) {
                 let row = &cloud.points[v * cloud.width..(v + 1) * cloud.width];
                 pts.extend(
@@ -63,14 +100,14 @@ impl Grid {
                         .map(|p| if usable(p) { *p } else { [f32::NAN; 3] }),
                 );
             }
-            let valid: Vec<u32> = (0..pts.len() as u32)
-                .filter(|&i| pts[i as usize][2].is_finite())
-                .collect();
-            let k = fit_intrinsics(&pts, w, h, &valid);
-            return Ok(Grid::assemble(w, h, pts, valid, k));
+            self.find_valid();
+            let k = fit_intrinsics(&self.pts, w, h, &self.valid);
+            self.assemble(w, h, k);
+            return Ok(());
         }
         // Unorganized: normalised image coordinates X = x/z, Y = y/z.
-        let mut xy: Vec<(f64, f64, usize)> = Vec::new();
+        let xy = &mut self.layout;
+        xy.clear();
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for (i, p) in cloud.points.iter().enumerate() {
             if !usable(p) {
@@ -97,14 +134,16 @@ impl Grid {
         // Spacing: start from area / N, then shrink by the occupied fraction
         // (holes in the scan would otherwise make cells too coarse).
         let mut s = (span_x * span_y / n).sqrt().max(1e-6);
+        let occ = &mut self.occupied;
         for _ in 0..2 {
             let (w, h) = (
                 ((span_x / s) as usize + 1).min(1 << 14),
                 ((span_y / s) as usize + 1).min(1 << 14),
             );
-            let mut occ = vec![false; w * h];
+            occ.clear();
+            occ.resize(w * h, false);
             let mut m = 0usize;
-            for &(x, y, _) in &xy {
+            for &(x, y, _) in xy.iter() {
                 let c =
                     (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
                 if !occ[c] {
@@ -124,8 +163,8 @@ impl Grid {
             w = (span_x / s) as usize + 1;
             h = (span_y / s) as usize + 1;
         }
-        let mut pts = vec![[f32::NAN; 3]; w * h];
-        for &(x, y, i) in &xy {
+        pts.resize(w * h, [f32::NAN; 3]);
+        for &(x, y, i) in xy.iter() {
             let c = (((y - y0) / s) as usize).min(h - 1) * w + (((x - x0) / s) as usize).min(w - 1);
             let p = cloud.points[i];
             // Keep the nearest point of the cell (NaN = empty cell).
@@ -133,9 +172,7 @@ impl Grid {
                 pts[c] = p;
             }
         }
-        let valid: Vec<u32> = (0..pts.len() as u32)
-            .filter(|&i| pts[i as usize][2].is_finite())
-            .collect();
+        self.find_valid();
         let k = PinholeIntrinsics {
             fx: 1.0 / s,
             fy: 1.0 / s,
@@ -144,26 +181,33 @@ impl Grid {
             width: w as u32,
             height: h as u32,
         };
-        Ok(Grid::assemble(w, h, pts, valid, k))
+        self.assemble(w, h, k);
+        Ok(())
     }
 
-    /// A `w` × `h` grid of `pts` seen through `k`, with its ray tables.
-    fn assemble(
-        w: usize,
-        h: usize,
-        pts: Vec<[f32; 3]>,
-        valid: Vec<u32>,
-        k: PinholeIntrinsics,
-    ) -> Grid {
-        Grid {
-            width: w,
-            height: h,
-            pts,
-            valid,
-            ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
-            ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
-            k,
-        }
+    /// Lists the cells holding a point.
+    fn find_valid(&mut self) {
+        let pts = &self.pts;
+        self.valid.clear();
+        self.valid
+            .extend((0..pts.len() as u32).filter(|&i| pts[i as usize][2].is_finite()));
+    }
+
+    /// Makes this a `w` × `h` grid seen through `k`, with its ray tables.
+    fn assemble(&mut self, w: usize, h: usize, k: PinholeIntrinsics) {
+        self.width = w;
+        self.height = h;
+        self.ray_x.clear();
+        self.ray_x.extend((0..w).map(|u| k.ray(u as f64, 0.0).x));
+        self.ray_y.clear();
+        self.ray_y.extend((0..h).map(|v| k.ray(0.0, v as f64).y));
+        self.k = k;
+    }
+
+    /// Hands the point buffer over (for a result) and takes `spare` in
+    /// its place, to be filled by the next [`Grid::lay_out`].
+    pub(crate) fn swap_points(&mut self, spare: &mut Vec<[f32; 3]>) {
+        std::mem::swap(&mut self.pts, spare);
     }
 
     /// The point in cell `i`, if any.

@@ -75,7 +75,7 @@ pub struct PlaneReport {
 }
 
 /// The result of [`locate`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Localization {
     /// The container front, if found.
     pub container: Option<ContainerEstimate>,
@@ -97,18 +97,69 @@ pub struct Localization {
 const MAX_GRID_CELLS: usize = 1_500_000;
 
 /// Finds the container front and its grasp pose in `cloud`.
-/// `up` is gravity-up in the cloud's frame.
+/// `up` is gravity-up in the cloud's frame. One call with buffers of its
+/// own: a [`Locator`] keeps them for the next cloud.
 pub fn locate(
     cloud: &PointCloud,
     up: Vec3,
     cfg: &LocateConfig,
 ) -> Result<Localization, LocateError> {
+    let mut out = Localization::default();
+    run(&mut Workspace::default(), &mut out, cloud, up, cfg)?;
+    Ok(out)
+}
+
+/// [`locate`] for a stream of clouds: the grid, the per-cell buffers of
+/// every stage and the result's arrays are kept and reused, so a call on a
+/// cloud the size of the last one allocates only what depends on the scene
+/// (its surfaces), not a buffer per cell (like `MarkerDetector` for images).
+#[derive(Default)]
+pub struct Locator {
+    work: Workspace,
+    last: Localization,
+}
+
+impl Locator {
+    /// A locator with empty buffers (sized by the first cloud).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// [`locate`] on `cloud`: the result stays here until the next call.
+    pub fn locate(
+        &mut self,
+        cloud: &PointCloud,
+        up: Vec3,
+        cfg: &LocateConfig,
+    ) -> Result<&Localization, LocateError> {
+        run(&mut self.work, &mut self.last, cloud, up, cfg)?;
+        Ok(&self.last)
+    }
+}
+
+/// The buffers of every stage.
+#[derive(Default)]
+struct Workspace {
+    grid: grid::Grid,
+    ransac: ransac::Buffers,
+    regions: regions::Buffers,
+}
+
+/// The pipeline, into `out` (its arrays reused).
+fn run(
+    work: &mut Workspace,
+    out: &mut Localization,
+    cloud: &PointCloud,
+    up: Vec3,
+    cfg: &LocateConfig,
+) -> Result<(), LocateError> {
     let t0 = Instant::now();
     let up = up
         .try_normalize(1e-9)
         .filter(|u| u.iter().all(|v| v.is_finite()))
         .ok_or(LocateError::BadUp)?;
-    let mut timing = Vec::new();
+    let mut timing = std::mem::take(&mut out.timing_ms);
+    timing.clear();
     let mut lap = {
         let mut last = t0;
         move |name: &'static str, timing: &mut Vec<(&'static str, f64)>| {
@@ -117,64 +168,64 @@ pub fn locate(
             last = now;
         }
     };
-    let grid = grid::Grid::from_cloud(cloud, MAX_GRID_CELLS)?;
+    let grid = &mut work.grid;
+    grid.lay_out(cloud, MAX_GRID_CELLS)?;
     lap("grid", &mut timing);
-    let empty =
-        |reason: String, grid: &grid::Grid, timing: Vec<(&'static str, f64)>| Localization {
-            container: None,
-            reason: Some(reason),
-            planes: Vec::new(),
-            timing_ms: timing,
-            cell_surface: vec![u32::MAX; grid.pts.len()],
-            grid_size: (grid.width, grid.height),
-            grid_points: grid.pts.clone(),
-        };
-    if grid.valid.len() < 100 {
-        let mut timing = timing;
+    // The result takes the grid's points (the grid takes the result's old
+    // buffer for the next cloud), and its per-cell owners.
+    let finish = |out: &mut Localization,
+                  grid: &mut grid::Grid,
+                  container: Option<ContainerEstimate>,
+                  reason: Option<String>,
+                  mut timing: Vec<(&'static str, f64)>| {
         timing.push(("total", t0.elapsed().as_secs_f64() * 1e3));
-        return Ok(empty(
-            format!(
-                "only {} usable points (at least 100 needed)",
-                grid.valid.len()
-            ),
-            &grid,
-            timing,
-        ));
+        out.container = container;
+        out.reason = reason;
+        out.timing_ms = timing;
+        out.grid_size = (grid.width, grid.height);
+        grid.swap_points(&mut out.grid_points);
+    };
+    if grid.valid.len() < 100 {
+        out.planes.clear();
+        out.cell_surface.clear();
+        out.cell_surface.resize(grid.pts.len(), u32::MAX);
+        let reason = format!(
+            "only {} usable points (at least 100 needed)",
+            grid.valid.len()
+        );
+        finish(out, grid, None, Some(reason), timing);
+        return Ok(());
     }
-    let planes = ransac::find_planes(&grid, &cfg.ransac, Some(up));
+    let grid = &*grid;
+    let planes = ransac::find_planes_with(grid, &cfg.ransac, Some(up), &mut work.ransac);
     lap("ransac", &mut timing);
-    let surfaces =
-        regions::extract_surfaces(&grid, &planes, &cfg.ransac.threshold, &up, &cfg.surfaces);
-    let surfaces = regions::merge_coplanar(&grid, surfaces, &cfg.ransac.threshold, &up);
+    let thr = &cfg.ransac.threshold;
+    let b = &mut work.regions;
+    let surfaces = regions::extract_surfaces_with(grid, &planes, thr, &up, &cfg.surfaces, b);
+    let surfaces = regions::merge_coplanar_with(grid, surfaces, thr, &up, b);
     lap("surfaces", &mut timing);
-    let mut surfaces = regions::grow_fronts(&grid, surfaces, &cfg.ransac.threshold, &up);
+    let mut surfaces = regions::grow_fronts_with(grid, surfaces, thr, &up, b);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("grow", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);
     // With a registered size: a front cut short is completed, two merged
     // are split, a front no surface holds is looked for above its marker.
-    let mut cell_surface = regions::cell_owners(grid.pts.len(), &surfaces);
+    let cell_surface = &mut out.cell_surface;
+    regions::cell_owners_into(cell_surface, grid.pts.len(), &surfaces);
     let fitted = match &cfg.container.expect {
         Some(hint) => complete::fit_to_hint(
-            &grid,
+            grid,
             &mut surfaces,
-            &mut cell_surface,
+            cell_surface,
             chosen,
             hint,
-            &cfg.ransac.threshold,
+            thr,
             &up,
             cfg.ransac.seed,
         ),
         None => chosen.and_then(|i| {
-            container::fit_container(
-                &grid,
-                &surfaces[i],
-                &cell_surface,
-                i as u32,
-                &cfg.ransac.threshold,
-                &up,
-            )
-            .map(|c| (i, c))
+            container::fit_container(grid, &surfaces[i], cell_surface, i as u32, thr, &up)
+                .map(|c| (i, c))
         }),
     };
     let (container, reason) = match fitted {
@@ -182,25 +233,15 @@ pub fn locate(
         Err(e) => (None, Some(e)),
     };
     lap("container", &mut timing);
-    let planes = surfaces
-        .iter()
-        .map(|s| PlaneReport {
-            normal: s.plane.normal,
-            d: s.plane.d,
-            inliers: s.cells.len(),
-            role: s.role,
-            width: s.width,
-            height: s.height,
-        })
-        .collect();
-    timing.push(("total", t0.elapsed().as_secs_f64() * 1e3));
-    Ok(Localization {
-        container,
-        reason,
-        planes,
-        timing_ms: timing,
-        cell_surface,
-        grid_size: (grid.width, grid.height),
-        grid_points: grid.pts,
-    })
+    out.planes.clear();
+    out.planes.extend(surfaces.iter().map(|s| PlaneReport {
+        normal: s.plane.normal,
+        d: s.plane.d,
+        inliers: s.cells.len(),
+        role: s.role,
+        width: s.width,
+        height: s.height,
+    }));
+    finish(out, &mut work.grid, container, reason, timing);
+    Ok(())
 }

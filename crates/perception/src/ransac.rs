@@ -107,6 +107,7 @@ pub struct FoundPlane {
 /// Partial sums of the hypothesis score (see `find_planes`).
 const LANES: usize = 8;
 
+#[derive(Default)]
 struct Sub {
     w: usize,
     h: usize,
@@ -116,16 +117,54 @@ struct Sub {
     full: Vec<u32>,
 }
 
+/// The buffers of [`find_planes`], kept between calls by a [`crate::Locator`].
+#[derive(Default)]
+pub(crate) struct Buffers {
+    sub: Sub,
+    alive: Vec<usize>,
+    is_alive: Vec<bool>,
+    comp: Vec<u32>,
+    packed: Vec<[f32; 4]>,
+    band: Vec<usize>,
+    piece: Vec<usize>,
+    stack: Vec<usize>,
+    visited: Vec<usize>,
+}
+
 /// Finds up to `max_planes` planes in the grid.
 pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<FoundPlane> {
+    find_planes_with(grid, cfg, up, &mut Buffers::default())
+}
+
+/// [`find_planes`] with the buffers of `b`.
+pub(crate) fn find_planes_with(
+    grid: &Grid,
+    cfg: &RansacConfig,
+    up: Option<Vec3>,
+    b: &mut Buffers,
+) -> Vec<FoundPlane> {
     let snap = up.zip(cfg.gravity_snap);
     let step = ((grid.valid.len() as f64 / cfg.sample_points.max(10) as f64)
         .sqrt()
         .floor() as usize)
         .max(1);
     let (w, h) = (grid.width.div_ceil(step), grid.height.div_ceil(step));
-    let mut cells = vec![None; w * h];
-    let mut full = vec![0u32; w * h];
+    let Buffers {
+        sub,
+        alive,
+        is_alive,
+        comp: scratch,
+        packed,
+        band,
+        piece,
+        stack,
+        visited,
+    } = b;
+    let Sub { cells, full, .. } = sub;
+    cells.clear();
+    cells.resize(w * h, None);
+    full.clear();
+    full.resize(w * h, 0);
     for sv in 0..h {
         for su in 0..w {
             // Centre of the block, so the sub-grid is not biased to one border.
@@ -140,20 +179,22 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
             }
         }
     }
-    let sub = Sub { w, h, cells, full };
-    let mut alive: Vec<usize> = (0..sub.cells.len())
-        .filter(|&i| sub.cells[i].is_some())
-        .collect();
+    (sub.w, sub.h) = (w, h);
+    let sub = &*sub;
+    alive.clear();
+    alive.extend((0..sub.cells.len()).filter(|&i| sub.cells[i].is_some()));
     let total = alive.len();
     let min_inliers = ((total as f64 * cfg.min_fraction) as usize).max(12);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut is_alive = vec![false; sub.cells.len()];
-    for &i in &alive {
+    is_alive.clear();
+    is_alive.resize(sub.cells.len(), false);
+    for &i in alive.iter() {
         is_alive[i] = true;
     }
     let radius = (w.max(h) / 5).max(2) as i64;
     let mut planes = Vec::new();
-    let mut scratch = vec![u32::MAX; sub.cells.len()];
+    scratch.clear();
+    scratch.resize(sub.cells.len(), u32::MAX);
     for _ in 0..2 * cfg.max_planes {
         if planes.len() >= cfg.max_planes || alive.len() < min_inliers {
             break;
@@ -171,17 +212,16 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         };
         // A stride coprime with m visits every point exactly once.
         let stride = (7..).find(|&s| gcd(s, m.max(1)) == 1).unwrap_or(1);
-        let packed: Vec<[f32; 4]> = (0..m)
-            .map(|k| {
-                let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
-                [p.x as f32, p.y as f32, p.z as f32, (1.0 / t) as f32]
-            })
-            .collect();
+        packed.clear();
+        packed.extend((0..m).map(|k| {
+            let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
+            [p.x as f32, p.y as f32, p.z as f32, (1.0 / t) as f32]
+        }));
         let prefix = (m / 4).max(1);
         let mut it = 0;
         while it < iters {
             it += 1;
-            let Some((pl, centre)) = sample_plane(&sub, &alive, &is_alive, radius, &mut rng) else {
+            let Some((pl, centre)) = sample_plane(sub, alive, is_alive, radius, &mut rng) else {
                 continue;
             };
             let (pl, kind) = snap_plane(pl, &centre, snap);
@@ -248,33 +288,34 @@ pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<Fou
         // scene, so neighbours a few cm away get planes of their own. Later
         // rounds use a tighter band, which pulls the plane onto the surface
         // instead of a compromise with the one beside or in front of it.
-        let band_of = |pl: &Plane, band: f64| -> Vec<usize> {
-            alive
-                .iter()
-                .copied()
-                .filter(|&i| {
-                    let (p, t) = sub.cells[i].unwrap();
-                    pl.signed_distance(&p).abs() < band * t
-                })
-                .collect()
+        let band_of = |pl: &Plane, width: f64, band: &mut Vec<usize>| {
+            band.clear();
+            band.extend(alive.iter().copied().filter(|&i| {
+                let (p, t) = sub.cells[i].unwrap();
+                pl.signed_distance(&p).abs() < width * t
+            }));
         };
-        for band in [1.0, 0.6, 0.6] {
-            let piece = largest_component(&sub, &band_of(&pl, band), &mut scratch);
-            if let Some((refit, _)) = fit(&sub, &piece, kind, up.as_ref()) {
+        let mut component = |members: &[usize], piece: &mut Vec<usize>| {
+            largest_component(sub, members, scratch, stack, visited, piece)
+        };
+        for width in [1.0, 0.6, 0.6] {
+            band_of(&pl, width, band);
+            component(band, piece);
+            if let Some((refit, _)) = fit(sub, piece, kind, up.as_ref()) {
                 pl = refit;
             }
         }
-        let band = band_of(&pl, 1.0);
-        let piece = largest_component(&sub, &band, &mut scratch);
+        band_of(&pl, 1.0, band);
+        component(band, piece);
         if piece.len() < min_inliers {
             // Nothing coherent here: drop the band from the search and go on.
-            for &i in &band {
+            for &i in band.iter() {
                 is_alive[i] = false;
             }
             alive.retain(|&i| is_alive[i]);
             continue;
         }
-        for &i in &piece {
+        for &i in piece.iter() {
             is_alive[i] = false;
         }
         alive.retain(|&i| is_alive[i]);
@@ -366,24 +407,33 @@ fn sample_plane(
     Plane::from_points(&a, &b, &c).map(|p| (p, (a + b + c) / 3.0))
 }
 
-/// Largest 4-connected component of `members` on the sub-grid.
-fn largest_component(sub: &Sub, members: &[usize], comp: &mut [u32]) -> Vec<usize> {
+/// Largest 4-connected component of `members` on the sub-grid, into
+/// `best` (`visited` lists every component in turn, `stack` the frontier).
+fn largest_component(
+    sub: &Sub,
+    members: &[usize],
+    comp: &mut [u32],
+    stack: &mut Vec<usize>,
+    visited: &mut Vec<usize>,
+    best: &mut Vec<usize>,
+) {
     const IN: u32 = u32::MAX - 1;
     for &i in members {
         comp[i] = IN;
     }
-    let mut best: Vec<usize> = Vec::new();
-    let mut stack = Vec::new();
+    visited.clear();
+    // The largest so far as a range of `visited` (the first on a tie).
+    let mut top = 0..0;
     let mut id = 0u32;
     for &s0 in members {
         if comp[s0] != IN {
             continue;
         }
-        let mut cur = Vec::new();
+        let start = visited.len();
         comp[s0] = id;
         stack.push(s0);
         while let Some(i) = stack.pop() {
-            cur.push(i);
+            visited.push(i);
             let (u, v) = (i % sub.w, i / sub.w);
             let nbs = [
                 (u > 0).then(|| i - 1),
@@ -398,15 +448,16 @@ fn largest_component(sub: &Sub, members: &[usize], comp: &mut [u32]) -> Vec<usiz
                 }
             }
         }
-        if cur.len() > best.len() {
-            best = cur;
+        if visited.len() - start > top.len() {
+            top = start..visited.len();
         }
         id += 1;
     }
     for &i in members {
         comp[i] = u32::MAX;
     }
-    best
+    best.clear();
+    best.extend_from_slice(&visited[top]);
 }
 
 fn fit(sub: &Sub, idx: &[usize], kind: PlaneKind, up: Option<&Vec3>) -> Option<(Plane, f64)> {

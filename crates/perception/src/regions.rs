@@ -21,6 +21,7 @@ use crate::ransac::{fit_kind, FoundPlane, PlaneKind, Threshold};
 use kitpick_geometry::{Plane, Vec3};
 use rayon::prelude::*;
 use serde::Serialize;
+use std::ops::Range;
 
 /// What a plane or surface is in the shelf scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -94,16 +95,53 @@ pub fn label_cells(
     planes: &[FoundPlane],
     thr: &Threshold,
     max_fill: f64,
-    mut done: impl FnMut(usize, Vec<u32>),
+    done: impl FnMut(usize, Vec<u32>),
 ) {
-    let mut labels = vec![u8::MAX; grid.pts.len()];
-    let mut order: Vec<usize> = (0..planes.len().min(250)).collect();
-    order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
-    let mut stack: Vec<usize> = Vec::new();
+    label_cells_with(
+        grid,
+        planes,
+        thr,
+        max_fill,
+        &mut LabelBuffers::default(),
+        done,
+    )
+}
+
+/// The per-cell buffers of [`label_cells`].
+#[derive(Default)]
+struct LabelBuffers {
+    labels: Vec<u8>,
     // Per cell: (plane + 1) << 2 | its band state for that plane, 0 = none
     // yet (one load per look-up; planes are fewer than 250).
-    let memo: Vec<std::cell::Cell<u16>> = vec![std::cell::Cell::new(0); grid.pts.len()];
-    for k in order {
+    memo: Vec<std::cell::Cell<u16>>,
+    order: Vec<usize>,
+    stack: Vec<usize>,
+}
+
+/// [`label_cells`] with the buffers of `b`.
+fn label_cells_with(
+    grid: &Grid,
+    planes: &[FoundPlane],
+    thr: &Threshold,
+    max_fill: f64,
+    b: &mut LabelBuffers,
+    mut done: impl FnMut(usize, Vec<u32>),
+) {
+    let LabelBuffers {
+        labels,
+        memo,
+        order,
+        stack,
+    } = b;
+    labels.clear();
+    labels.resize(grid.pts.len(), u8::MAX);
+    memo.clear();
+    memo.resize(grid.pts.len(), std::cell::Cell::new(0));
+    let memo = &*memo;
+    order.clear();
+    order.extend(0..planes.len().min(250));
+    order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
+    for &k in order.iter() {
         let pl = planes[k].plane;
         let max_gap = {
             let z = planes[k]
@@ -168,12 +206,12 @@ pub fn label_cells(
                     >= 3
         };
         // The range of cells the plane takes, for listing them afterwards.
-        let (mut lo, mut hi) = (usize::MAX, 0usize);
+        let (mut lo, mut hi, mut taken) = (usize::MAX, 0usize, 0usize);
         for &s in &planes[k].seeds {
             let s = s as usize;
             if labels[s] == u8::MAX && within(s) {
                 labels[s] = k as u8;
-                (lo, hi) = (lo.min(s), hi.max(s));
+                (lo, hi, taken) = (lo.min(s), hi.max(s), taken + 1);
                 stack.push(s);
             }
         }
@@ -205,20 +243,17 @@ pub fn label_cells(
                 }
                 if labels[j] == u8::MAX && within(j) {
                     labels[j] = k as u8;
-                    (lo, hi) = (lo.min(j), hi.max(j));
+                    (lo, hi, taken) = (lo.min(j), hi.max(j), taken + 1);
                     stack.push(j);
                 }
             }
         }
-        // In ascending order: the range the plane grew over, scanned (a
-        // sort of the cells took longer).
-        let members: Vec<u32> = if lo <= hi {
-            (lo as u32..=hi as u32)
-                .filter(|&i| labels[i as usize] == k as u8)
-                .collect()
-        } else {
-            Vec::new()
-        };
+        // In ascending order: the range the plane grew over, scanned
+        // (sorting the cells took longer), into a list of the exact size.
+        let mut members: Vec<u32> = Vec::with_capacity(taken);
+        if lo <= hi {
+            members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
+        }
         done(k, members);
     }
 }
@@ -277,13 +312,32 @@ const NONE: u32 = u32::MAX;
 /// Which surface each grid cell belongs to (index into `surfaces`;
 /// `u32::MAX` for none).
 pub fn cell_owners(cells: usize, surfaces: &[Surface]) -> Vec<u32> {
-    let mut owner = vec![NONE; cells];
+    let mut owner = Vec::new();
+    cell_owners_into(&mut owner, cells, surfaces);
+    owner
+}
+
+/// [`cell_owners`] into `owner`'s buffer.
+pub(crate) fn cell_owners_into(owner: &mut Vec<u32>, cells: usize, surfaces: &[Surface]) {
+    owner.clear();
+    owner.resize(cells, NONE);
     for (k, s) in surfaces.iter().enumerate() {
         for &c in &s.cells {
             owner[c as usize] = k as u32;
         }
     }
-    owner
+}
+
+/// The buffers of surface extraction, merging and growing, kept between
+/// calls by a [`crate::Locator`].
+#[derive(Default)]
+pub(crate) struct Buffers {
+    labels: LabelBuffers,
+    // Split scratch, one per split running at once (all clear when here).
+    scratch: std::sync::Mutex<Vec<Scratch>>,
+    owner: Vec<u32>,
+    seen: Vec<u32>,
+    stack: Vec<usize>,
 }
 
 /// Labels the cells ([`label_cells`]) and splits each plane into surfaces
@@ -299,30 +353,56 @@ pub fn extract_surfaces(
     up: &Vec3,
     cfg: &SurfaceConfig,
 ) -> Vec<Surface> {
+    extract_surfaces_with(grid, planes, thr, up, cfg, &mut Buffers::default())
+}
+
+/// [`extract_surfaces`] with the buffers of `b`.
+pub(crate) fn extract_surfaces_with(
+    grid: &Grid,
+    planes: &[FoundPlane],
+    thr: &Threshold,
+    up: &Vec3,
+    cfg: &SurfaceConfig,
+    b: &mut Buffers,
+) -> Vec<Surface> {
     let n_cells = grid.width * grid.height;
+    let spare = &b.scratch;
+    let take = || {
+        let mut s = Pooled::take(spare);
+        s.get().fit(n_cells);
+        s
+    };
     if rayon::current_num_threads() == 1 {
         let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
-        label_cells(grid, planes, thr, cfg.max_fill, |k, m| by_plane[k] = m);
-        let mut scratch = Scratch::new(n_cells);
+        label_cells_with(grid, planes, thr, cfg.max_fill, &mut b.labels, |k, m| {
+            by_plane[k] = m
+        });
+        let mut scratch = take();
         return by_plane
             .into_iter()
             .enumerate()
-            .flat_map(|(k, m)| plane_surfaces(grid, k, &planes[k], m, thr, up, cfg, &mut scratch))
+            .flat_map(|(k, m)| plane_surfaces(grid, k, &planes[k], m, thr, up, cfg, scratch.get()))
             .collect();
     }
     let results: Vec<std::sync::Mutex<Vec<Surface>>> =
         planes.iter().map(|_| Default::default()).collect();
-    let spare: std::sync::Mutex<Vec<Scratch>> = Default::default();
     rayon::scope(|scope| {
-        label_cells(grid, planes, thr, cfg.max_fill, |k, members| {
-            let (results, spare) = (&results, &spare);
-            scope.spawn(move |_| {
-                let mut scratch = lock(spare).pop().unwrap_or_else(|| Scratch::new(n_cells));
-                let out = plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, &mut scratch);
-                lock(spare).push(scratch);
-                *lock(&results[k]) = out;
-            });
-        });
+        label_cells_with(
+            grid,
+            planes,
+            thr,
+            cfg.max_fill,
+            &mut b.labels,
+            |k, members| {
+                let (results, take) = (&results, &take);
+                scope.spawn(move |_| {
+                    let mut scratch = take();
+                    let out =
+                        plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, scratch.get());
+                    *lock(&results[k]) = out;
+                });
+            },
+        );
     });
     results
         .into_iter()
@@ -331,6 +411,31 @@ pub fn extract_surfaces(
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
         })
         .collect()
+}
+
+/// A scratch taken from a pool (or new), put back when dropped.
+struct Pooled<'a> {
+    pool: &'a std::sync::Mutex<Vec<Scratch>>,
+    scratch: Option<Scratch>,
+}
+
+impl<'a> Pooled<'a> {
+    fn take(pool: &'a std::sync::Mutex<Vec<Scratch>>) -> Self {
+        let scratch = Some(lock(pool).pop().unwrap_or_default());
+        Self { pool, scratch }
+    }
+
+    fn get(&mut self) -> &mut Scratch {
+        self.scratch.get_or_insert_with(Default::default)
+    }
+}
+
+impl Drop for Pooled<'_> {
+    fn drop(&mut self) {
+        if let Some(s) = self.scratch.take() {
+            lock(self.pool).push(s);
+        }
+    }
 }
 
 /// The value behind `m` (a panic elsewhere is passed on by rayon's scope,
@@ -363,22 +468,28 @@ fn in_order<T: Send, S, R: Send>(
 }
 
 /// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
+#[derive(Default)]
 struct Scratch {
     /// 0 = nothing, 1 = on plane, 2 = occluder (in front, close), 3 = hole.
     state: Vec<u8>,
     mask: Vec<bool>,
     comp: Vec<u32>,
     keep: Vec<bool>,
+    split: SplitBuffers,
+    // Connected components: their own and filled cells, as ranges of two lists.
+    stack: Vec<usize>,
+    comp_cells: Vec<u32>,
+    comp_fill: Vec<u32>,
+    comps: Vec<(Range<usize>, Range<usize>)>,
 }
 
 impl Scratch {
-    fn new(n_cells: usize) -> Self {
-        Self {
-            state: vec![0; n_cells],
-            mask: vec![false; n_cells],
-            comp: vec![NONE; n_cells],
-            keep: vec![false; n_cells],
-        }
+    /// Sizes the buffers for `n_cells` (they are clear, so clear they stay).
+    fn fit(&mut self, n_cells: usize) {
+        self.state.resize(n_cells, 0);
+        self.mask.resize(n_cells, false);
+        self.comp.resize(n_cells, NONE);
+        self.keep.resize(n_cells, false);
     }
 }
 
@@ -401,6 +512,11 @@ fn plane_surfaces(
         mask,
         comp,
         keep,
+        split,
+        stack,
+        comp_cells,
+        comp_fill,
+        comps,
     } = scratch;
     let pl = fp.plane;
     let cos_up = pl.normal.dot(up).abs();
@@ -589,23 +705,24 @@ fn plane_surfaces(
         mask[i as usize] = keep[i as usize];
     }
     // Connected components (4-connected) over core + filled cells.
-    let mut stack: Vec<usize> = Vec::new();
-    let mut comps: Vec<(Vec<u32>, Vec<u32>)> = Vec::new();
+    stack.clear();
+    comps.clear();
+    comp_cells.clear();
+    comp_fill.clear();
     for &seed in &members {
         let seed = seed as usize;
         if !mask[seed] || comp[seed] != NONE || state[seed] != 1 {
             continue;
         }
         let id = comps.len() as u32;
-        let mut cells = Vec::new();
-        let mut fill = Vec::new();
+        let (c0, f0) = (comp_cells.len(), comp_fill.len());
         comp[seed] = id;
         stack.push(seed);
         while let Some(i) = stack.pop() {
             if state[i] == 1 {
-                cells.push(i as u32);
+                comp_cells.push(i as u32);
             } else {
-                fill.push(i as u32);
+                comp_fill.push(i as u32);
             }
             for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
                 if let Some(j) = grid.step(i, du, dv) {
@@ -616,15 +733,16 @@ fn plane_surfaces(
                 }
             }
         }
-        comps.push((cells, fill));
+        comps.push((c0..comp_cells.len(), f0..comp_fill.len()));
     }
-    for (cells, fill) in comps {
+    for (cells, fill) in comps.iter() {
+        let (cells, fill) = (&comp_cells[cells.clone()], &comp_fill[fill.clone()]);
         if cells.len() < cfg.min_points {
             continue;
         }
-        for part in neck_split(grid, &pl, up, thr, cells, &fill) {
+        for part in neck_split_with(grid, &pl, up, thr, cells, fill, split) {
             if part.len() >= cfg.min_points {
-                if let Some(s) = make_surface(grid, k, part, fill.clone(), true, fp.kind, up) {
+                if let Some(s) = make_surface(grid, k, part, fill.to_vec(), true, fp.kind, up) {
                     out.push(s);
                 }
             }
@@ -644,7 +762,7 @@ fn plane_surfaces(
 /// ray's intersection with the plane, which removes the range noise) and its
 /// signed distance to the plane. Computed once per component: the splits
 /// below look at them many times.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Default)]
 struct Pt {
     c: u32,
     ab: [f64; 2],
@@ -662,14 +780,78 @@ pub(crate) fn neck_split(
     cells: Vec<u32>,
     filled: &[u32],
 ) -> Vec<Vec<u32>> {
+    neck_split_with(
+        grid,
+        pl,
+        up,
+        thr,
+        &cells,
+        filled,
+        &mut SplitBuffers::default(),
+    )
+}
+
+/// The buffers of the splits. Every split reorders its cells within their
+/// range of one list (stably, so each part keeps the order it had) and
+/// gives its parts as ranges of it.
+#[derive(Default)]
+pub(crate) struct SplitBuffers {
+    pts: Vec<Pt>,
+    filled_ab: Vec<[f64; 2]>,
+    // Ranges found at each of the four split levels.
+    levels: [Vec<Range<usize>>; 4],
+    // A split's own per-cell and per-slice working arrays.
+    tuw: Vec<(f64, f64, f64)>,
+    moments: Vec<[f64; 6]>,
+    count: Vec<usize>,
+    res_sum: Vec<f64>,
+    pre: Vec<usize>,
+    suf: Vec<usize>,
+    neck: Vec<bool>,
+    cuts: Vec<f64>,
+    part: Vec<u32>,
+    moved: Vec<Pt>,
+}
+
+/// Reorders `cells` stably by `part[i]` (below `parts`) and returns where
+/// each part starts (and, last, where the last one ends).
+fn stable_split(cells: &mut [Pt], part: &[u32], parts: usize, moved: &mut Vec<Pt>) -> Vec<usize> {
+    let mut start = vec![0usize; parts + 1];
+    for &k in part {
+        start[k as usize + 1] += 1;
+    }
+    for k in 0..parts {
+        start[k + 1] += start[k];
+    }
+    let mut next = start.clone();
+    moved.clear();
+    moved.resize(cells.len(), Pt::default());
+    for (q, &k) in cells.iter().zip(part) {
+        moved[next[k as usize]] = *q;
+        next[k as usize] += 1;
+    }
+    cells.copy_from_slice(moved);
+    start
+}
+
+/// [`neck_split`] with the buffers of `b`.
+pub(crate) fn neck_split_with(
+    grid: &Grid,
+    pl: &Plane,
+    up: &Vec3,
+    thr: &Threshold,
+    cells: &[u32],
+    filled: &[u32],
+    b: &mut SplitBuffers,
+) -> Vec<Vec<u32>> {
     let (hx, vx) = plane_axes(&pl.normal, up);
     let ab = |i: u32| -> Option<[f64; 2]> {
         let r = grid.ray(i as usize);
         pl.intersect_ray_from_origin(&r)
             .map(|q| [q.dot(&hx), q.dot(&vx)])
     };
-    // Sized up front (a filtered collect grows by doubling, copying).
-    let mut pts: Vec<Pt> = Vec::with_capacity(cells.len());
+    let mut pts = std::mem::take(&mut b.pts);
+    pts.clear();
     pts.extend(cells.iter().filter_map(|&c| {
         Some(Pt {
             c,
@@ -677,23 +859,35 @@ pub(crate) fn neck_split(
             res: pl.signed_distance(&grid.point(c as usize)?),
         })
     }));
-    let mut filled_ab: Vec<[f64; 2]> = Vec::with_capacity(filled.len());
+    let mut filled_ab = std::mem::take(&mut b.filled_ab);
+    filled_ab.clear();
     filled_ab.extend(filled.iter().filter_map(|&c| ab(c)));
-    let bin = slice_width(grid, pl, &cells);
+    let bin = slice_width(grid, pl, cells);
+    let mut levels = std::mem::take(&mut b.levels);
+    let [l1, l2, l3, l4] = &mut levels;
     let mut out = Vec::new();
-    for part in neck_split_axis(pl, 0, bin, Some(thr), pts, &filled_ab, 2) {
-        for p2 in kink_split(grid, pl, &hx, 0, part, 3) {
-            for p3 in neck_split_axis(pl, 1, bin, None, p2, &filled_ab, 2) {
+    l1.clear();
+    neck_split_axis(pl, 0, bin, Some(thr), &mut pts, 0, &filled_ab, 2, b, l1);
+    for r1 in l1.iter() {
+        l2.clear();
+        kink_split(grid, pl, &hx, 0, &mut pts[r1.clone()], r1.start, 3, b, l2);
+        for r2 in l2.iter() {
+            l3.clear();
+            let p2 = &mut pts[r2.clone()];
+            neck_split_axis(pl, 1, bin, None, p2, r2.start, &filled_ab, 2, b, l3);
+            for r3 in l3.iter() {
                 // Rows too: a shelf front crossing a turned container's band
                 // joins it from below, as a second plane.
+                l4.clear();
+                kink_split(grid, pl, &hx, 1, &mut pts[r3.clone()], r3.start, 2, b, l4);
                 out.extend(
-                    kink_split(grid, pl, &hx, 1, p3, 2)
-                        .into_iter()
-                        .map(|v| v.iter().map(|p| p.c).collect::<Vec<u32>>()),
+                    l4.iter()
+                        .map(|r| pts[r.clone()].iter().map(|p| p.c).collect::<Vec<u32>>()),
                 );
             }
         }
     }
+    (b.pts, b.filled_ab, b.levels) = (pts, filled_ab, levels);
     out
 }
 
@@ -715,43 +909,52 @@ fn slice_width(grid: &Grid, pl: &Plane, cells: &[u32]) -> f64 {
 /// straddles a container and a neighbour standing a little deeper (or turned
 /// a few degrees) is two line pieces. Moments per slice make every split
 /// position O(1) to test.
+/// The parts go to `out` as ranges (`cells` is `base..` of the list).
+#[allow(clippy::too_many_arguments)]
 fn kink_split(
     grid: &Grid,
     pl: &Plane,
     hx: &Vec3,
     along: usize,
-    cells: Vec<Pt>,
+    cells: &mut [Pt],
+    base: usize,
     depth: usize,
-) -> Vec<Vec<Pt>> {
+    b: &mut SplitBuffers,
+    out: &mut Vec<Range<usize>>,
+) {
+    let whole = base..base + cells.len();
     // Cheap exit first (most components are narrow or small).
     let (lo, hi) = cells.iter().fold((f64::MAX, f64::MIN), |(l, h), q| {
         (l.min(q.ab[along]), h.max(q.ab[along]))
     });
     if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
-        return vec![cells];
+        out.push(whole);
+        return;
     }
     let n_h = pl.normal;
     // (position along the split axis, top-view u, top-view w)
-    let pts: Vec<(f64, f64, f64)> = cells
-        .iter()
-        .map(|q| {
-            grid.point(q.c as usize)
-                .map(|p| (q.ab[along], p.dot(hx), p.dot(&n_h)))
-                .unwrap_or((f64::NAN, f64::NAN, f64::NAN))
-        })
-        .collect();
+    let pts = &mut b.tuw;
+    pts.clear();
+    pts.extend(cells.iter().map(|q| {
+        grid.point(q.c as usize)
+            .map(|p| (q.ab[along], p.dot(hx), p.dot(&n_h)))
+            .unwrap_or((f64::NAN, f64::NAN, f64::NAN))
+    }));
     let (lo, hi) = pts
         .iter()
         .filter(|p| p.0.is_finite())
         .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
     if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
-        return vec![cells];
+        out.push(whole);
+        return;
     }
     let bin = 0.005;
     let nb = (((hi - lo) / bin) as usize + 1).min(2048);
     // Per-slice moments: n, Σu, Σw, Σuu, Σuw, Σww.
-    let mut m = vec![[0.0f64; 6]; nb];
-    for &(t, u, w) in &pts {
+    let m = &mut b.moments;
+    m.clear();
+    m.resize(nb, [0.0f64; 6]);
+    for &(t, u, w) in pts.iter() {
         if !t.is_finite() {
             continue;
         }
@@ -830,51 +1033,65 @@ fn kink_split(
         }
     }
     match best {
-        Some((g, b)) if g > 3.0 => {
-            let cut = lo + (b + 1) as f64 * bin;
-            let (mut l, mut r) = (Vec::new(), Vec::new());
-            for (q, p) in cells.iter().zip(&pts) {
-                if p.0 < cut {
-                    l.push(*q);
-                } else {
-                    r.push(*q);
-                }
-            }
-            let mut out = kink_split(grid, pl, hx, along, l, depth - 1);
-            out.extend(kink_split(grid, pl, hx, along, r, depth - 1));
-            out
+        Some((g, at)) if g > 3.0 => {
+            let cut = lo + (at + 1) as f64 * bin;
+            b.part.clear();
+            // Left of the cut first (a point with no position goes right).
+            b.part.extend(b.tuw.iter().map(|p| if p.0 < cut { 0 } else { 1 }));
+            let start = stable_split(cells, &b.part, 2, &mut b.moved);
+            let (l, r) = cells.split_at_mut(start[1]);
+            kink_split(grid, pl, hx, along, l, base, depth - 1, b, out);
+            kink_split(grid, pl, hx, along, r, base + start[1], depth - 1, b, out);
         }
-        _ => vec![cells],
+        _ => out.push(whole),
     }
 }
 
 /// Splits where the profile of points per slice along `axis` has a valley
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
+/// The parts go to `out` as ranges (`cells` is `base..` of the list).
+#[allow(clippy::too_many_arguments)]
 fn neck_split_axis(
     pl: &Plane,
     axis: usize,
     bin: f64,
     groove: Option<&Threshold>,
-    cells: Vec<Pt>,
+    cells: &mut [Pt],
+    base: usize,
     filled: &[[f64; 2]],
     depth: usize,
-) -> Vec<Vec<Pt>> {
-    let a: Vec<f64> = cells.iter().map(|p| p.ab[axis]).collect();
-    let (lo, hi) = a
+    bufs: &mut SplitBuffers,
+    out: &mut Vec<Range<usize>>,
+) {
+    let whole = base..base + cells.len();
+    let (lo, hi) = cells
         .iter()
+        .map(|p| p.ab[axis])
         .filter(|v| v.is_finite())
-        .fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+        .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v), h.max(v)));
     if hi < lo || hi - lo <= 0.06 {
-        return vec![cells];
+        out.push(whole);
+        return;
     }
     let z = -pl.d / pl.normal.z.abs().max(0.2);
     let nb = (((hi - lo) / bin) as usize + 1).min(4096);
-    let mut count = vec![0usize; nb];
-    let mut res_sum = vec![0.0f64; nb];
+    let SplitBuffers {
+        count,
+        res_sum,
+        pre,
+        suf,
+        neck,
+        cuts,
+        ..
+    } = bufs;
+    count.clear();
+    count.resize(nb, 0);
+    res_sum.clear();
+    res_sum.resize(nb, 0.0);
     let to_bin = |v: f64| (((v - lo) / bin) as usize).min(nb - 1);
-    for (&v, q) in a.iter().zip(&cells) {
-        let b = to_bin(v);
+    for q in cells.iter() {
+        let b = to_bin(q.ab[axis]);
         count[b] += 1;
         res_sum[b] += q.res;
     }
@@ -885,8 +1102,10 @@ fn neck_split_axis(
         }
     }
     // Valley test against the fullest slice on each side.
-    let mut pre = vec![0usize; nb];
-    let mut suf = vec![0usize; nb];
+    pre.clear();
+    pre.resize(nb, 0);
+    suf.clear();
+    suf.resize(nb, 0);
     for b in 0..nb {
         pre[b] = count[b].max(if b > 0 { pre[b - 1] } else { 0 });
     }
@@ -897,20 +1116,19 @@ fn neck_split_axis(
     // camera sees a side face just behind them, inside the band; one point of
     // it is noise, a whole column of it lies behind the plane on average.
     let groove_depth = groove.map(|t| 0.3 * t.at(z.abs()));
-    let neck: Vec<bool> = (0..nb)
-        .map(|b| {
-            let c = count[b] as f64;
-            let side = pre[b].min(suf[b]) as f64;
-            let valley = c < 0.15 * side;
-            let grooved = groove_depth.is_some_and(|g| c >= 0.3 * side && res_sum[b] / c < -g);
-            valley || grooved
-        })
-        .collect();
+    neck.clear();
+    neck.extend((0..nb).map(|b| {
+        let c = count[b] as f64;
+        let side = pre[b].min(suf[b]) as f64;
+        let valley = c < 0.15 * side;
+        let grooved = groove_depth.is_some_and(|g| c >= 0.3 * side && res_sum[b] / c < -g);
+        valley || grooved
+    }));
     // Cut positions: neck runs with at least 3 cm of full columns on one side
     // and a few full columns on the other (slivers of a neighbour are cut off too).
     let min_side = (0.03 / bin) as usize;
     let min_sliver = 2usize;
-    let mut cuts: Vec<f64> = Vec::new();
+    cuts.clear();
     let mut b = 0;
     let mut last_cut_end = 0usize;
     while b < nb {
@@ -954,22 +1172,35 @@ fn neck_split_axis(
         }
     }
     if cuts.is_empty() {
-        return vec![cells];
+        out.push(whole);
+        return;
     }
-    let mut parts = vec![Vec::new(); cuts.len() + 1];
-    for (q, &v) in cells.iter().zip(&a) {
-        let p = cuts.iter().filter(|&&x| v > x).count();
-        parts[p].push(*q);
-    }
+    bufs.part.clear();
+    bufs.part.extend(cells.iter().map(|q| {
+        let v = q.ab[axis];
+        bufs.cuts.iter().filter(|&&x| v > x).count() as u32
+    }));
+    let start = stable_split(cells, &bufs.part, bufs.cuts.len() + 1, &mut bufs.moved);
     if depth == 0 {
-        return parts;
+        out.extend(start.windows(2).map(|w| base + w[0]..base + w[1]));
+        return;
     }
     // The pieces may hold further necks or steps of their own.
-    parts
-        .into_iter()
-        .filter(|p| !p.is_empty())
-        .flat_map(|p| neck_split_axis(pl, axis, bin, groove, p, filled, depth - 1))
-        .collect()
+    for w in start.windows(2).filter(|w| w[1] > w[0]) {
+        let p = &mut cells[w[0]..w[1]];
+        neck_split_axis(
+            pl,
+            axis,
+            bin,
+            groove,
+            p,
+            base + w[0],
+            filled,
+            depth - 1,
+            bufs,
+            out,
+        );
+    }
 }
 
 pub(crate) fn make_surface(
@@ -1087,11 +1318,23 @@ pub fn merge_coplanar(
     thr: &Threshold,
     up: &Vec3,
 ) -> Vec<Surface> {
+    merge_coplanar_with(grid, surfaces, thr, up, &mut Buffers::default())
+}
+
+/// [`merge_coplanar`] with the buffers of `b`.
+pub(crate) fn merge_coplanar_with(
+    grid: &Grid,
+    surfaces: Vec<Surface>,
+    thr: &Threshold,
+    up: &Vec3,
+    b: &mut Buffers,
+) -> Vec<Surface> {
     let n = surfaces.len();
     if n < 2 {
         return surfaces;
     }
-    let owner = cell_owners(grid.pts.len(), &surfaces);
+    cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
+    let owner = &b.owner;
     let mut touch: std::collections::HashMap<(u32, u32), usize> = std::collections::HashMap::new();
     for (k, s) in surfaces.iter().enumerate() {
         if !s.vertical {
@@ -1225,8 +1468,20 @@ pub fn grow_fronts(
     thr: &Threshold,
     up: &Vec3,
 ) -> Vec<Surface> {
+    grow_fronts_with(grid, surfaces, thr, up, &mut Buffers::default())
+}
+
+/// [`grow_fronts`] with the buffers of `b`.
+pub(crate) fn grow_fronts_with(
+    grid: &Grid,
+    surfaces: Vec<Surface>,
+    thr: &Threshold,
+    up: &Vec3,
+    b: &mut Buffers,
+) -> Vec<Surface> {
     let n = surfaces.len();
-    let mut owner = cell_owners(grid.pts.len(), &surfaces);
+    cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
+    let (owner, seen, stack) = (&mut b.owner, &mut b.seen, &mut b.stack);
     // Front-facing vertical surfaces no larger than a container front grow
     // (walls and back panels need not: they are never the container).
     let front = |s: &Surface| {
@@ -1240,8 +1495,9 @@ pub fn grow_fronts(
     order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
     let mut absorbed_into = vec![NONE; n];
     let mut grown: Vec<Vec<u32>> = vec![Vec::new(); n];
-    let mut seen = vec![NONE; grid.pts.len()];
-    let mut stack: Vec<usize> = Vec::new();
+    seen.clear();
+    seen.resize(grid.pts.len(), NONE);
+    stack.clear();
     for &k in &order {
         if absorbed_into[k] != NONE {
             continue;
@@ -1352,7 +1608,8 @@ pub fn grow_fronts(
     }
     // Each grown surface is fitted and split on its own: in parallel on
     // more than one rayon thread, in surface order either way.
-    let finish = |_: &mut (), (k, (s, cells)): (usize, (Surface, Vec<u32>))| -> Vec<Surface> {
+    let pool = &b.scratch;
+    let finish = |scratch: &mut Pooled, (k, (s, cells)): (usize, (Surface, Vec<u32>))| {
         if absorbed_into[k] != NONE {
             return Vec::new();
         }
@@ -1363,24 +1620,32 @@ pub fn grow_fronts(
         let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
             return vec![s];
         };
-        neck_split(grid, &pl, up, thr, cells, &filled)
-            .into_iter()
-            .filter_map(|part| {
-                make_surface(
-                    grid,
-                    s.plane_index,
-                    part,
-                    filled.clone(),
-                    true,
-                    PlaneKind::Vertical,
-                    up,
-                )
-            })
-            .collect()
+        neck_split_with(
+            grid,
+            &pl,
+            up,
+            thr,
+            &cells,
+            &filled,
+            &mut scratch.get().split,
+        )
+        .into_iter()
+        .filter_map(|part| {
+            make_surface(
+                grid,
+                s.plane_index,
+                part,
+                filled.clone(),
+                true,
+                PlaneKind::Vertical,
+                up,
+            )
+        })
+        .collect()
     };
     in_order(
         surfaces.into_iter().zip(grown).enumerate().collect(),
-        || (),
+        || Pooled::take(pool),
         finish,
     )
 }

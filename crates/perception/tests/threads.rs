@@ -1,9 +1,11 @@
 //! `locate` gives the same result, bit for bit, on one rayon thread (the
 //! sequential path) and on several (planes and grown fronts split in
 //! parallel): what runs in parallel is split into independent pieces whose
-//! results are put back in their order.
+//! results are put back in their order. And a [`Locator`] that has seen
+//! other clouds before gives the same result as a fresh `locate`.
 
-use kitpick_perception::{locate, Localization, LocateConfig};
+use kitpick_cloud::PointCloud;
+use kitpick_perception::{locate, Localization, LocateConfig, Locator};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 
 /// Everything a result says, as bits.
@@ -63,4 +65,57 @@ fn one_thread_and_several_give_the_same_localization() {
         }
     }
     assert!(found >= 16, "{found} of 18 scenes with a container");
+}
+
+/// The cloud's points in another order, as an unorganized cloud.
+fn unorganized(cloud: &PointCloud) -> PointCloud {
+    let mut points = cloud.points.clone();
+    points.reverse();
+    PointCloud::unorganized(points)
+}
+
+#[test]
+fn a_reused_locator_gives_what_a_fresh_locate_gives() {
+    // Clouds of changing sizes and kinds, each more than once, with and
+    // without a registered size: nothing a buffer kept from one cloud may
+    // leak into the next.
+    let mut clouds = Vec::new();
+    for (seed, vga) in [(1, false), (2, true), (3, false), (4, true)] {
+        let look = ShelfSceneConfig {
+            vga,
+            ..ShelfSceneConfig::default()
+        };
+        let scene = ShelfScene::generate(seed, &look);
+        let cloud = scene.render().cloud;
+        clouds.push((unorganized(&cloud), scene.up_in_camera()));
+        clouds.push((cloud, scene.up_in_camera()));
+    }
+    let plain = LocateConfig::default();
+    let mut hinted = LocateConfig::default();
+    hinted.container.expect = Some(kitpick_perception::FrontHint {
+        size: [0.17, 0.12],
+        at: None,
+    });
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool");
+        let mut locator = Locator::new();
+        for round in 0..2 {
+            for (k, (cloud, up)) in clouds.iter().enumerate() {
+                for cfg in [&plain, &hinted] {
+                    let fresh = pool.install(|| locate(cloud, *up, cfg)).expect("locate");
+                    let reused = pool
+                        .install(|| locator.locate(cloud, *up, cfg).map(fingerprint))
+                        .expect("locate");
+                    // (Not assert_eq: the fingerprints are long.)
+                    assert!(
+                        fingerprint(&fresh) == reused,
+                        "{threads} threads, round {round}, cloud {k}: the reused locator differs"
+                    );
+                }
+            }
+        }
+    }
 }
