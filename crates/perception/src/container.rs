@@ -348,7 +348,9 @@ pub fn fit_container(
     for &c in &s.cells {
         in_surface[c as usize] = true;
     }
-    let points: Vec<[f64; 2]> = s.cells.iter().filter_map(|&c| proj(c as usize)).collect();
+    // Sized up front (a filtered collect grows by doubling, copying).
+    let mut points: Vec<[f64; 2]> = Vec::with_capacity(s.cells.len());
+    points.extend(s.cells.iter().filter_map(|&c| proj(c as usize)));
     if points.len() < 20 {
         return Err("container front has too few points".into());
     }
@@ -489,8 +491,10 @@ pub fn fit_container(
     // An edge sample must lie near the front's extent on its side (2nd/98th
     // percentile, ±3 cm): a sliver of a neighbour on the left has "right
     // edges" too, far from the front's right edge.
-    let pct = |k: usize, q: f64| -> f64 {
-        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
+    let mut v: Vec<f64> = Vec::with_capacity(points.len());
+    let mut pct = |k: usize, q: f64| -> f64 {
+        v.clear();
+        v.extend(points.iter().map(|p| p[k]));
         let i = ((v.len() - 1) as f64 * q) as usize;
         *v.select_nth_unstable_by(i, f64::total_cmp).1
     };

@@ -4,11 +4,13 @@
 
 /// Convex hull, counter-clockwise, without collinear points.
 pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut p: Vec<[f64; 2]> = points
-        .iter()
-        .copied()
-        .filter(|q| q[0].is_finite() && q[1].is_finite())
-        .collect();
+    let mut p: Vec<[f64; 2]> = Vec::with_capacity(points.len());
+    p.extend(
+        points
+            .iter()
+            .copied()
+            .filter(|q| q[0].is_finite() && q[1].is_finite()),
+    );
     // Keys equal in both coordinates (total order) are equal points, so an
     // unstable sort gives the same sequence, faster.
     p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
@@ -19,7 +21,9 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let cross = |o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]| {
         (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
     };
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    // Room for every point and the first again (the list grows if ever a
+    // chain needs more).
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(p.len() + 1);
     for q in &p {
         while hull.len() >= 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], q) <= 0.0 {
             hull.pop();
@@ -35,6 +39,9 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
         hull.push(*q);
     }
     hull.pop();
+    // A hull is a few dozen points of thousands: kept in a result, it
+    // should not hold the room of all of them.
+    hull.shrink_to_fit();
     hull
 }
 

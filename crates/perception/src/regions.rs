@@ -338,6 +338,7 @@ pub(crate) struct Buffers {
     owner: Vec<u32>,
     seen: Vec<u32>,
     stack: Vec<usize>,
+    cells: Vec<u32>,
 }
 
 /// Labels the cells ([`label_cells`]) and splits each plane into surfaces
@@ -1037,7 +1038,8 @@ fn kink_split(
             let cut = lo + (at + 1) as f64 * bin;
             b.part.clear();
             // Left of the cut first (a point with no position goes right).
-            b.part.extend(b.tuw.iter().map(|p| if p.0 < cut { 0 } else { 1 }));
+            b.part
+                .extend(b.tuw.iter().map(|p| if p.0 < cut { 0 } else { 1 }));
             let start = stable_split(cells, &b.part, 2, &mut b.moved);
             let (l, r) = cells.split_at_mut(start[1]);
             kink_split(grid, pl, hx, along, l, base, depth - 1, b, out);
@@ -1257,8 +1259,47 @@ pub(crate) fn surface_on_plane(
     let (hx, vx) = plane_axes(&plane.normal, up);
     // Extents from the 1st to the 99th percentile: a few stray points must
     // not turn a shelf-front band into a tall surface.
-    let mut av: Vec<f64> = Vec::with_capacity(n);
-    let mut bv: Vec<f64> = Vec::with_capacity(n);
+    EXTENT_SCRATCH.with_borrow_mut(|(av, bv)| {
+        av.clear();
+        bv.clear();
+        measure(
+            grid,
+            plane_index,
+            plane,
+            rms,
+            cells,
+            filled,
+            vertical,
+            (hx, vx),
+            av,
+            bv,
+        )
+    })
+}
+
+thread_local! {
+    /// The in-plane coordinates [`surface_on_plane`] selects its extents
+    /// from, one pair of lists per thread: it is called from every stage,
+    /// on whichever rayon thread runs it, and should not allocate them
+    /// for every surface.
+    static EXTENT_SCRATCH: std::cell::RefCell<(Vec<f64>, Vec<f64>)> = Default::default();
+}
+
+/// [`surface_on_plane`] with its coordinate lists (empty) and plane axes.
+#[allow(clippy::too_many_arguments)]
+fn measure(
+    grid: &Grid,
+    plane_index: usize,
+    plane: Plane,
+    rms: f64,
+    cells: Vec<u32>,
+    filled: Vec<u32>,
+    vertical: bool,
+    (hx, vx): (Vec3, Vec3),
+    av: &mut Vec<f64>,
+    bv: &mut Vec<f64>,
+) -> Option<Surface> {
+    let n = cells.len();
     let mut area = 0.0;
     let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
     let mut sum = Vec3::zeros();
@@ -1271,7 +1312,7 @@ pub(crate) fn surface_on_plane(
         area += p.z * p.z * inv_f / cos;
     }
     let mean = sum / n as f64;
-    let (a_ext, b_ext) = (tail_spread(&mut av), tail_spread(&mut bv));
+    let (a_ext, b_ext) = (tail_spread(av), tail_spread(bv));
     Some(Surface {
         plane_index,
         plane,
@@ -1481,7 +1522,7 @@ pub(crate) fn grow_fronts_with(
 ) -> Vec<Surface> {
     let n = surfaces.len();
     cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
-    let (owner, seen, stack) = (&mut b.owner, &mut b.seen, &mut b.stack);
+    let (owner, seen, stack, cells) = (&mut b.owner, &mut b.seen, &mut b.stack, &mut b.cells);
     // Front-facing vertical surfaces no larger than a container front grow
     // (walls and back panels need not: they are never the container).
     let front = |s: &Surface| {
@@ -1538,8 +1579,11 @@ pub(crate) fn grow_fronts_with(
                 }
         };
         let mut verdict: std::collections::HashMap<u32, bool> = std::collections::HashMap::new();
-        let mut cells: Vec<u32> = surfaces[k].cells.clone();
-        for &c in &cells {
+        // A list kept from front to front; a front that grew gets a copy.
+        let cells = &mut *cells;
+        cells.clear();
+        cells.extend_from_slice(&surfaces[k].cells);
+        for &c in cells.iter() {
             seen[c as usize] = k as u32;
         }
         // Only the rim can grow: start from cells with a neighbour outside.
@@ -1599,11 +1643,11 @@ pub(crate) fn grow_fronts_with(
                 }
             }
         }
-        for &c in &cells {
+        for &c in cells.iter() {
             owner[c as usize] = k as u32;
         }
         if cells.len() > surfaces[k].cells.len() {
-            grown[k] = cells;
+            grown[k] = cells.clone();
         }
     }
     // Each grown surface is fitted and split on its own: in parallel on
