@@ -7,7 +7,7 @@ use kitpick_cloud::{
     depth_to_cloud, read_cloud, read_depth_png, write_pcd_file, PcdEncoding, PointCloud,
 };
 use kitpick_geometry::{orientation_error, translation_error, PinholeIntrinsics, Pose, Vec3};
-use kitpick_perception::{debug, locate, FrontHint, Localization, LocateConfig};
+use kitpick_perception::{debug, FrontHint, Localization, LocateConfig, Locator};
 use kitpick_sim::{ShelfScene, ShelfSceneConfig};
 use serde_json::{json, Value};
 use std::path::PathBuf;
@@ -188,18 +188,21 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
             Err(e) => return Err(bad(e)),
         }
     }
-    // With --repeat, keep the fastest run (warm caches, as a robot calls it in a loop).
-    let mut result = locate(&cloud, up, &cfg);
+    // With --repeat, keep the fastest run (warm caches and one Locator's
+    // buffers, as a robot calls it in a loop).
+    let mut locator = Locator::new();
+    let mut result = locator.locate(&cloud, up, &cfg).cloned();
+    let total = |r: &Result<Localization, _>| {
+        r.as_ref()
+            .ok()
+            .and_then(|l| l.timing_ms.last().map(|t| t.1))
+            .unwrap_or(f64::MAX)
+    };
     for _ in 1..a.repeat {
-        let again = locate(&cloud, up, &cfg);
-        let total = |r: &Result<kitpick_perception::Localization, _>| {
-            r.as_ref()
-                .ok()
-                .and_then(|l| l.timing_ms.last().map(|t| t.1))
-                .unwrap_or(f64::MAX)
-        };
-        if total(&again) < total(&result) {
-            result = again;
+        if let Ok(l) = locator.locate(&cloud, up, &cfg) {
+            if l.timing_ms.last().map_or(f64::MAX, |t| t.1) < total(&result) {
+                result = Ok(l.clone());
+            }
         }
     }
     let loc = match result {
