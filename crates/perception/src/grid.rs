@@ -225,6 +225,20 @@ impl Grid {
         Vec3::new(self.ray_x[i % self.width], self.ray_y[i / self.width], 1.0)
     }
 
+    /// The 4-neighbours of cell `i` in the order of [`DIRS`], `None`
+    /// outside the grid: [`Grid::step`] of each, for one division (the
+    /// loops over a cell's neighbours run tens of times per cell).
+    #[inline]
+    pub fn neighbours(&self, i: usize) -> [Option<usize>; 4] {
+        let (u, v, w) = (i % self.width, i / self.width, self.width);
+        [
+            (v > 0).then(|| i - w),
+            (u + 1 < w).then(|| i + 1),
+            (v + 1 < self.height).then(|| i + w),
+            (u > 0).then(|| i - 1),
+        ]
+    }
+
     /// The 4-neighbour of cell `i` one step along (du, dv), if inside the grid.
     #[inline]
     pub fn step(&self, i: usize, du: i32, dv: i32) -> Option<usize> {
@@ -236,6 +250,9 @@ impl Grid {
             .then(|| v as usize * self.width + u as usize)
     }
 }
+
+/// The steps (du, dv) to the 4-neighbours: up, right, down, left.
+pub const DIRS: [(i32, i32); 4] = [(0, -1), (1, 0), (0, 1), (-1, 0)];
 
 /// Fits u = fx·x/z + cx and v = fy·y/z + cy to the points of an organized
 /// cloud, recovering the sensor's pinhole model (exact for pinhole data).

@@ -16,7 +16,7 @@
 //! - **Neck split**: a few flying pixels can still bridge a gap; a column
 //!   profile across the surface with a near-empty column marks two surfaces.
 
-use crate::grid::Grid;
+use crate::grid::{Grid, DIRS};
 use crate::ransac::{fit_kind, FoundPlane, PlaneKind, Threshold};
 use kitpick_geometry::{Plane, Vec3};
 use rayon::prelude::*;
@@ -187,8 +187,8 @@ fn label_cells_with(
         // A missing neighbour supports a cell when the surface (or an
         // occluder) goes on just beyond it: dark or glossy fronts drop
         // pixels at random, a gap between two fronts drops a whole run.
-        let supports = |i: usize, du: i32, dv: i32| -> bool {
-            match grid.step(i, du, dv) {
+        let supports = |nb: Option<usize>, (du, dv): (i32, i32)| -> bool {
+            match nb {
                 None => true,
                 Some(j) => match band(j) {
                     1 | 2 => true,
@@ -199,9 +199,11 @@ fn label_cells_with(
         };
         let within = |i: usize| {
             band(i) == 1
-                && [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                    .iter()
-                    .filter(|&&(du, dv)| supports(i, du, dv))
+                && grid
+                    .neighbours(i)
+                    .into_iter()
+                    .zip(DIRS)
+                    .filter(|&(nb, dir)| supports(nb, dir))
                     .count()
                     >= 3
         };
@@ -216,8 +218,8 @@ fn label_cells_with(
             }
         }
         while let Some(i) = stack.pop() {
-            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                let Some(mut j) = grid.step(i, du, dv) else {
+            for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
+                let Some(mut j) = nb else {
                     continue;
                 };
                 // Jump over a short run of occluders (a strap or cable in
@@ -637,9 +639,10 @@ fn plane_surfaces(
     let support = |j: Option<usize>, state: &[u8]| j.is_none_or(|j| state[j] != 0);
     for &i in &members {
         let i = i as usize;
-        let c = [(0, -1), (1, 0), (0, 1), (-1, 0)]
-            .iter()
-            .filter(|&&(du, dv)| support(grid.step(i, du, dv), state))
+        let c = grid
+            .neighbours(i)
+            .into_iter()
+            .filter(|&j| support(j, state))
             .count();
         mask[i] = c >= 3;
     }
@@ -686,19 +689,14 @@ fn plane_surfaces(
     let mut eroded: Vec<u32> = Vec::with_capacity(members.len() + filled.len());
     eroded.extend(members.iter().chain(filled.iter()).copied().filter(|&i| {
         let i = i as usize;
-        mask[i]
-            && [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                .iter()
-                .all(|&(du, dv)| in_mask(grid.step(i, du, dv), mask))
+        mask[i] && grid.neighbours(i).into_iter().all(|j| in_mask(j, mask))
     }));
     for &i in &eroded {
         let i = i as usize;
         keep[i] = true;
-        for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-            if let Some(j) = grid.step(i, du, dv) {
-                if mask[j] {
-                    keep[j] = true;
-                }
+        for j in grid.neighbours(i).into_iter().flatten() {
+            if mask[j] {
+                keep[j] = true;
             }
         }
     }
@@ -725,12 +723,10 @@ fn plane_surfaces(
             } else {
                 comp_fill.push(i as u32);
             }
-            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                if let Some(j) = grid.step(i, du, dv) {
-                    if mask[j] && comp[j] == NONE {
-                        comp[j] = id;
-                        stack.push(j);
-                    }
+            for j in grid.neighbours(i).into_iter().flatten() {
+                if mask[j] && comp[j] == NONE {
+                    comp[j] = id;
+                    stack.push(j);
                 }
             }
         }
@@ -1588,14 +1584,14 @@ pub(crate) fn grow_fronts_with(
         }
         // Only the rim can grow: start from cells with a neighbour outside.
         stack.extend(cells.iter().map(|&c| c as usize).filter(|&c| {
-            [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                .iter()
-                .any(|&(du, dv)| grid.step(c, du, dv).is_some_and(|j| owner[j] != k as u32))
+            grid.neighbours(c)
+                .into_iter()
+                .any(|j| j.is_some_and(|j| owner[j] != k as u32))
         }));
         let mut absorbed: Vec<usize> = Vec::new();
         while let Some(i) = stack.pop() {
-            for (du, dv) in [(0, -1), (1, 0), (0, 1), (-1, 0)] {
-                let Some(mut j) = grid.step(i, du, dv) else {
+            for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
+                let Some(mut j) = nb else {
                     continue;
                 };
                 if in_band(j) == 3 {
@@ -1609,9 +1605,11 @@ pub(crate) fn grow_fronts_with(
                 }
                 let o = owner[j];
                 if o == NONE {
-                    let support = [(0, -1), (1, 0), (0, 1), (-1, 0)]
-                        .iter()
-                        .filter(|&&(eu, ev)| match grid.step(j, eu, ev) {
+                    let support = grid
+                        .neighbours(j)
+                        .into_iter()
+                        .zip(DIRS)
+                        .filter(|&(nb, (eu, ev))| match nb {
                             None => true,
                             Some(q) => match in_band(q) {
                                 1 | 2 => true,
