@@ -73,6 +73,23 @@ impl Mission<'_> {
         expected: &Expected,
         attempt: u32,
     ) -> Result<(Pose, f64, f64), StepError> {
+        // The locator is lent to the step, whose result is read beside
+        // `self` (journal, evidence, observers), and put back after it.
+        let mut locator = std::mem::take(&mut self.locator);
+        let r = self.localize_with(&mut locator, loc_fix, board, expected, attempt);
+        self.locator = locator;
+        r
+    }
+
+    /// [`Self::localize`] with the locator's buffers.
+    fn localize_with(
+        &mut self,
+        locator: &mut Locator,
+        loc_fix: &MarkerFix,
+        board: f64,
+        expected: &Expected,
+        attempt: u32,
+    ) -> Result<(Pose, f64, f64), StepError> {
         let Expected { label, size, rack } = *expected;
         // Camera at the expected container's mid-height (so the shelf front
         // stays in view below it); a retry (attempt > 0) looks from a little
@@ -141,19 +158,19 @@ impl Mission<'_> {
                 .map(|t| Box::new(PoseRecord::from(&(d.t_base_camera.inverse() * t)))),
             ..Default::default()
         };
-        let loc = match locate(&d.cloud, up, &cfg) {
+        let loc = match locator.locate(&d.cloud, up, &cfg) {
             Ok(l) => l,
             Err(e) => return fail(Step::Localize, Reason::LocalizationFailed, e.to_string()),
         };
         let mut ev = self.evidence_pcd(&d.cloud, "hand_depth")?;
         if self.keeps_evidence() {
             ev.extend(self.evidence_png(
-                &kitpick_perception::debug::render(&loc),
+                &kitpick_perception::debug::render(loc),
                 "localization_debug",
             )?);
         }
         let Some(c) = loc.container.as_ref() else {
-            self.show_localization(&d, &loc, None, label, false);
+            self.show_localization(&d, loc, None, label, false);
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationFailed),
                 detail: loc.reason.clone(),
@@ -192,7 +209,7 @@ impl Mission<'_> {
             || (c.height - size[2]).abs() > self.cfg.behaviour.height_tolerance_m
             || lateral.abs() > rack.location_width / 2.0;
         let accepted = !low_confidence && !implausible;
-        self.show_localization(&d, &loc, Some(t_base_grasp), label, accepted);
+        self.show_localization(&d, loc, Some(t_base_grasp), label, accepted);
         if low_confidence {
             let detail = StepDetail::Localize(LocalizeRecord {
                 reason: Some(Reason::LocalizationLowConfidence),

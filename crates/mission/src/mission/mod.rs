@@ -55,7 +55,7 @@ use crate::site::{SiteMap, SiteRack};
 use kitpick_geometry::{orientation_error, pose_from_axes, translation_error, Pose, Vec3};
 use kitpick_journal::{EvidenceRef, Journal, JournalError, NewRecord};
 use kitpick_markers::{estimate_pose, DetectorConfig, Dictionary, MarkerDetector};
-use kitpick_perception::{locate, LocateConfig};
+use kitpick_perception::{LocateConfig, Locator};
 use kitpick_robot::{CameraId, Capture, DepthFrame, Frame, GreyFrame, Robot, ARM_COLLISION_FAULT};
 use kitpick_safety::{SafetyMonitor, SceneContext};
 use nalgebra::UnitQuaternion;
@@ -86,6 +86,8 @@ pub struct Mission<'a> {
     detector: MarkerDetector,
     planner: Planner,
     locate_cfg: LocateConfig,
+    /// The localizer's buffers, kept from one hand depth frame to the next.
+    locator: Locator,
     last_check: f64,
     safety_stops: u32,
     /// Robot times of the protective stops, seconds.
@@ -148,6 +150,7 @@ impl<'a> Mission<'a> {
             detector: MarkerDetector::default(),
             planner,
             locate_cfg: LocateConfig::default(),
+            locator: Locator::new(),
             last_check: f64::NEG_INFINITY,
             safety_stops: 0,
             stop_times: Vec::new(),

@@ -189,9 +189,10 @@ impl Mission<'_> {
         };
         let ev = self.evidence_pcd(&d.cloud, "return_verification_depth")?;
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
-        let found = locate(&d.cloud, up, &self.locate_cfg)
+        let found = (self.locator)
+            .locate(&d.cloud, up, &self.locate_cfg)
             .ok()
-            .and_then(|l| l.container)
+            .and_then(|l| l.container.clone())
             .filter(|c| c.confidence >= self.cfg.min_confidence);
         self.move_hand(stow_pose())?;
         let Some(c) = found else {
