@@ -1,7 +1,7 @@
 //! Roles of the surfaces, and the container front's corners and grasp pose.
 
 use crate::grid::Grid;
-use crate::hull::{convex_hull, nearest_hull_corners};
+use crate::hull::{convex_hull_with, nearest_hull_corners};
 use crate::ransac::{fit_kind, PlaneKind, Threshold};
 use crate::regions::{plane_axes, Role, Surface};
 use kitpick_geometry::{pose_from_axes, Pose, Vec3};
@@ -328,6 +328,36 @@ pub fn fit_container(
     thr: &Threshold,
     up: &Vec3,
 ) -> Result<ContainerEstimate, String> {
+    FIT_SCRATCH.with_borrow_mut(|b| fit_with(grid, s, owner, own, thr, up, b))
+}
+
+/// The working lists of a fit: a cell mask, values to select a percentile
+/// from and the hull's sorted points and chain.
+#[derive(Default)]
+struct FitScratch {
+    in_surface: Vec<bool>,
+    values: Vec<f64>,
+    sorted: Vec<[f64; 2]>,
+    chain: Vec<[f64; 2]>,
+}
+
+thread_local! {
+    /// A fit's working lists, kept per thread: the fit runs from the
+    /// pipeline and from the completion with a registered size, on
+    /// whichever rayon thread, and should not allocate them every time.
+    static FIT_SCRATCH: std::cell::RefCell<FitScratch> = Default::default();
+}
+
+/// [`fit_container`] with the working lists of `b`.
+fn fit_with(
+    grid: &Grid,
+    s: &Surface,
+    owner: &[u32],
+    own: u32,
+    thr: &Threshold,
+    up: &Vec3,
+    b: &mut FitScratch,
+) -> Result<ContainerEstimate, String> {
     // An exactly vertical front (snapped to gravity) stands upright.
     let vertical = s.plane.normal.dot(up).abs() < 1e-6;
     let pl = s.plane;
@@ -344,7 +374,9 @@ pub fn fit_container(
     let proj_ray = |i: usize| -> Option<[f64; 2]> {
         pl.intersect_ray_from_origin(&grid.ray(i)).map(|q| to2d(&q))
     };
-    let mut in_surface = vec![false; grid.pts.len()];
+    let in_surface = &mut b.in_surface;
+    in_surface.clear();
+    in_surface.resize(grid.pts.len(), false);
     for &c in &s.cells {
         in_surface[c as usize] = true;
     }
@@ -491,7 +523,7 @@ pub fn fit_container(
     // An edge sample must lie near the front's extent on its side (2nd/98th
     // percentile, ±3 cm): a sliver of a neighbour on the left has "right
     // edges" too, far from the front's right edge.
-    let mut v: Vec<f64> = Vec::with_capacity(points.len());
+    let v = &mut b.values;
     let mut pct = |k: usize, q: f64| -> f64 {
         v.clear();
         v.extend(points.iter().map(|p| p[k]));
@@ -547,7 +579,7 @@ pub fn fit_container(
         b0 = b0.min(p[1]);
         b1 = b1.max(p[1]);
     }
-    let hull = convex_hull(&points);
+    let hull = convex_hull_with(&points, &mut b.sorted, &mut b.chain);
     let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
     // Lines: top/bottom as b(a), left/right as a(b).
     let fit_side = |side: usize| -> Option<Line> {
@@ -668,14 +700,7 @@ pub fn fit_container(
     // measured against the returns the camera gave (a dark or glossy front
     // loses many pixels at random; a well-measured one is still confident).
     let returns = rectangle_returns(
-        grid,
-        &pl,
-        &to2d,
-        &corners2,
-        &in_surface,
-        &s.cells,
-        thr,
-        pitch,
+        grid, &pl, &to2d, &corners2, in_surface, &s.cells, thr, pitch,
     );
     let c_support = (s.cells.len() as f64 / 400.0).min(1.0);
     let noise = thr.at(grasp.z) / 2.5;

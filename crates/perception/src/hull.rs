@@ -4,7 +4,17 @@
 
 /// Convex hull, counter-clockwise, without collinear points.
 pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut p: Vec<[f64; 2]> = Vec::with_capacity(points.len());
+    convex_hull_with(points, &mut Vec::new(), &mut Vec::new())
+}
+
+/// [`convex_hull`] sorting the points in `p` and building the chain in
+/// `hull` (both reused), returning a list of the hull's own length.
+pub(crate) fn convex_hull_with(
+    points: &[[f64; 2]],
+    p: &mut Vec<[f64; 2]>,
+    hull: &mut Vec<[f64; 2]>,
+) -> Vec<[f64; 2]> {
+    p.clear();
     p.extend(
         points
             .iter()
@@ -16,15 +26,13 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
     p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     p.dedup();
     if p.len() < 3 {
-        return p;
+        return p.clone();
     }
     let cross = |o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]| {
         (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
     };
-    // Room for every point and the first again (the list grows if ever a
-    // chain needs more).
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(p.len() + 1);
-    for q in &p {
+    hull.clear();
+    for q in p.iter() {
         while hull.len() >= 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], q) <= 0.0 {
             hull.pop();
         }
@@ -39,10 +47,7 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
         hull.push(*q);
     }
     hull.pop();
-    // A hull is a few dozen points of thousands: kept in a result, it
-    // should not hold the room of all of them.
-    hull.shrink_to_fit();
-    hull
+    hull.to_vec()
 }
 
 /// For each box corner, the hull vertex nearest to it (the study's corner estimate).

@@ -484,6 +484,9 @@ struct Scratch {
     comp_cells: Vec<u32>,
     comp_fill: Vec<u32>,
     comps: Vec<(Range<usize>, Range<usize>)>,
+    // Filled cells (holes, then occluder runs) and the opening's core.
+    filled: Vec<u32>,
+    eroded: Vec<u32>,
 }
 
 impl Scratch {
@@ -520,6 +523,8 @@ fn plane_surfaces(
         comp_cells,
         comp_fill,
         comps,
+        filled,
+        eroded,
     } = scratch;
     let pl = fp.plane;
     let cos_up = pl.normal.dot(up).abs();
@@ -598,7 +603,9 @@ fn plane_surfaces(
             3
         }
     };
-    let mut holes: Vec<u32> = Vec::new();
+    // The holes found here are the first filled cells.
+    let holes = &mut *filled;
+    holes.clear();
     for i in rows().flatten() {
         if grid.pts[i][2].is_finite() {
             continue;
@@ -632,7 +639,7 @@ fn plane_surfaces(
             holes.push(i as u32);
         }
     }
-    for &i in &holes {
+    for &i in holes.iter() {
         state[i as usize] = 3;
     }
     // Core filter.
@@ -647,8 +654,7 @@ fn plane_surfaces(
         mask[i] = c >= 3;
     }
     // Occluder filling: short runs of occluders between core cells, along rows and columns.
-    let mut filled: Vec<u32> = holes;
-    for &i in &filled {
+    for &i in filled.iter() {
         mask[i as usize] = true;
     }
     let fill_runs =
@@ -677,21 +683,21 @@ fn plane_surfaces(
             }
         };
     for v in v0..=v1 {
-        fill_runs(u1 - u0 + 1, 1, v * w + u0, mask, &mut filled);
+        fill_runs(u1 - u0 + 1, 1, v * w + u0, mask, filled);
     }
     for u in u0..=u1 {
-        fill_runs(v1 - v0 + 1, w, v0 * w + u, mask, &mut filled);
+        fill_runs(v1 - v0 + 1, w, v0 * w + u, mask, filled);
     }
     // Morphological opening (3×3 cross): removes strips one or two
     // pixels thick, e.g. where the band crosses the shelf board right in
     // front of the container, while a rectangle keeps its straight edges.
     let in_mask = |j: Option<usize>, m: &[bool]| j.is_none_or(|j| m[j]);
-    let mut eroded: Vec<u32> = Vec::with_capacity(members.len() + filled.len());
+    eroded.clear();
     eroded.extend(members.iter().chain(filled.iter()).copied().filter(|&i| {
         let i = i as usize;
         mask[i] && grid.neighbours(i).into_iter().all(|j| in_mask(j, mask))
     }));
-    for &i in &eroded {
+    for &i in eroded.iter() {
         let i = i as usize;
         keep[i] = true;
         for j in grid.neighbours(i).into_iter().flatten() {
