@@ -191,16 +191,11 @@ pub fn run(a: LocateArgs) -> Result<ExitCode, CliError> {
     // With --repeat, keep the fastest run (warm caches and one Locator's
     // buffers, as a robot calls it in a loop).
     let mut locator = Locator::new();
+    let total = |l: &Localization| l.timing_ms.last().map_or(f64::MAX, |t| t.1);
     let mut result = locator.locate(&cloud, up, &cfg).cloned();
-    let total = |r: &Result<Localization, _>| {
-        r.as_ref()
-            .ok()
-            .and_then(|l| l.timing_ms.last().map(|t| t.1))
-            .unwrap_or(f64::MAX)
-    };
     for _ in 1..a.repeat {
         if let Ok(l) = locator.locate(&cloud, up, &cfg) {
-            if l.timing_ms.last().map_or(f64::MAX, |t| t.1) < total(&result) {
+            if result.as_ref().ok().is_none_or(|r| total(l) < total(r)) {
                 result = Ok(l.clone());
             }
         }

@@ -750,7 +750,7 @@ pub(crate) fn find_front_at(
     // Split at necks (a strip of the board's edge in the plane joins the
     // front at its foot) and gaps, and keep the part the hint says.
     let pl = s.plane;
-    let s = neck_split(grid, &pl, up, thr, s.cells, &[])
+    let s = neck_split(grid, &pl, up, thr, &s.cells, &[])
         .into_iter()
         .filter(|p| p.len() >= 40)
         .filter_map(|p| make_surface(grid, 0, p, Vec::new(), true, PlaneKind::Vertical, up))

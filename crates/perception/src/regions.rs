@@ -419,25 +419,24 @@ pub(crate) fn extract_surfaces_with(
 /// A scratch taken from a pool (or new), put back when dropped.
 struct Pooled<'a> {
     pool: &'a std::sync::Mutex<Vec<Scratch>>,
-    scratch: Option<Scratch>,
+    scratch: Scratch,
 }
 
 impl<'a> Pooled<'a> {
     fn take(pool: &'a std::sync::Mutex<Vec<Scratch>>) -> Self {
-        let scratch = Some(lock(pool).pop().unwrap_or_default());
+        let scratch = lock(pool).pop().unwrap_or_default();
         Self { pool, scratch }
     }
 
     fn get(&mut self) -> &mut Scratch {
-        self.scratch.get_or_insert_with(Default::default)
+        &mut self.scratch
     }
 }
 
 impl Drop for Pooled<'_> {
     fn drop(&mut self) {
-        if let Some(s) = self.scratch.take() {
-            lock(self.pool).push(s);
-        }
+        // An empty scratch in its place allocates nothing.
+        lock(self.pool).push(std::mem::take(&mut self.scratch));
     }
 }
 
@@ -780,7 +779,7 @@ pub(crate) fn neck_split(
     pl: &Plane,
     up: &Vec3,
     thr: &Threshold,
-    cells: Vec<u32>,
+    cells: &[u32],
     filled: &[u32],
 ) -> Vec<Vec<u32>> {
     neck_split_with(
@@ -788,7 +787,7 @@ pub(crate) fn neck_split(
         pl,
         up,
         thr,
-        &cells,
+        cells,
         filled,
         &mut SplitBuffers::default(),
     )
@@ -912,6 +911,7 @@ fn slice_width(grid: &Grid, pl: &Plane, cells: &[u32]) -> f64 {
 /// straddles a container and a neighbour standing a little deeper (or turned
 /// a few degrees) is two line pieces. Moments per slice make every split
 /// position O(1) to test.
+///
 /// The parts go to `out` as ranges (`cells` is `base..` of the list).
 #[allow(clippy::too_many_arguments)]
 fn kink_split(
@@ -1054,6 +1054,7 @@ fn kink_split(
 /// Splits where the profile of points per slice along `axis` has a valley
 /// far below the fullest slices on both sides (or, with `groove`, a slice
 /// whose points lie behind the plane on average).
+///
 /// The parts go to `out` as ranges (`cells` is `base..` of the list).
 #[allow(clippy::too_many_arguments)]
 fn neck_split_axis(
@@ -1476,7 +1477,16 @@ pub(crate) fn merge_coplanar_with(
         let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
             continue;
         };
-        for part in neck_split(grid, &pl, up, thr, cells, &filled) {
+        let mut scratch = Pooled::take(&b.scratch);
+        for part in neck_split_with(
+            grid,
+            &pl,
+            up,
+            thr,
+            &cells,
+            &filled,
+            &mut scratch.get().split,
+        ) {
             if let Some(s) = make_surface(
                 grid,
                 plane_index,

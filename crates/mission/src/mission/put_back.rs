@@ -189,7 +189,8 @@ impl Mission<'_> {
         };
         let ev = self.evidence_pcd(&d.cloud, "return_verification_depth")?;
         let up = d.t_base_camera.rotation.inverse() * Vec3::z();
-        let found = (self.locator)
+        let found = self
+            .locator
             .locate(&d.cloud, up, &self.locate_cfg)
             .ok()
             .and_then(|l| l.container.clone())
