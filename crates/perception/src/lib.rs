@@ -197,10 +197,29 @@ fn run(
         return Ok(());
     }
     let grid = &*grid;
-    let planes = ransac::find_planes_with(grid, &cfg.ransac, Some(up), &mut work.ransac);
-    lap("ransac", &mut timing);
     let thr = &cfg.ransac.threshold;
-    let b = &mut work.regions;
+    let (b, ransac) = (&mut work.regions, &mut work.ransac);
+    b.ahead.clear();
+    let planes = if rayon::current_num_threads() > 1 {
+        // A plane with more sample inliers than all before it is labelled on
+        // the other thread while RANSAC looks for the rest: it would come
+        // first in the labelling order unless a later one beats it.
+        let (ahead, max_fill) = (&b.ahead, cfg.surfaces.max_fill);
+        let mut most = 0;
+        rayon::scope(|s| {
+            ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
+                if k == 0 || plane.sample_inliers > most {
+                    most = plane.sample_inliers;
+                    ahead.want(k);
+                    let plane = plane.clone();
+                    s.spawn(move |_| ahead.label(grid, k, &plane, thr, max_fill));
+                }
+            })
+        })
+    } else {
+        ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |_, _| {})
+    };
+    lap("ransac", &mut timing);
     let surfaces = regions::extract_surfaces_with(grid, &planes, thr, &up, &cfg.surfaces, b);
     let surfaces = regions::merge_coplanar_with(grid, surfaces, thr, &up, b);
     lap("surfaces", &mut timing);

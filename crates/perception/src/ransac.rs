@@ -133,15 +133,17 @@ pub(crate) struct Buffers {
 
 /// Finds up to `max_planes` planes in the grid.
 pub fn find_planes(grid: &Grid, cfg: &RansacConfig, up: Option<Vec3>) -> Vec<FoundPlane> {
-    find_planes_with(grid, cfg, up, &mut Buffers::default())
+    find_planes_with(grid, cfg, up, &mut Buffers::default(), |_, _| {})
 }
 
-/// [`find_planes`] with the buffers of `b`.
+/// [`find_planes`] with the buffers of `b`; `found(k, plane)` is called with
+/// each plane as soon as it is found, while the search goes on.
 pub(crate) fn find_planes_with(
     grid: &Grid,
     cfg: &RansacConfig,
     up: Option<Vec3>,
     b: &mut Buffers,
+    mut found: impl FnMut(usize, &FoundPlane),
 ) -> Vec<FoundPlane> {
     let snap = up.zip(cfg.gravity_snap);
     let step = ((grid.valid.len() as f64 / cfg.sample_points.max(10) as f64)
@@ -326,6 +328,7 @@ pub(crate) fn find_planes_with(
             sample_inliers: piece.len(),
             seeds,
         });
+        found(planes.len() - 1, &planes[planes.len() - 1]);
     }
     planes
 }

@@ -22,6 +22,8 @@ use kitpick_geometry::{Plane, Vec3};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::ops::Range;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 
 /// What a plane or surface is in the shelf scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -103,6 +105,7 @@ pub fn label_cells(
         thr,
         max_fill,
         &mut LabelBuffers::default(),
+        None,
         done,
     )
 }
@@ -118,146 +121,265 @@ struct LabelBuffers {
     stack: Vec<usize>,
 }
 
-/// [`label_cells`] with the buffers of `b`.
+/// Labellings made ahead, while RANSAC still looks for planes: a plane
+/// with more sample inliers than every one before it would be the first of
+/// the labelling order if no later one beat it, and the first plane's cells
+/// depend on that plane alone (no cell is taken yet). On two threads the
+/// other one labels it meanwhile (it had nothing to do); the labelling
+/// takes the one made for the plane that does come first, if any, and the
+/// result is the same.
+#[derive(Default)]
+pub(crate) struct Ahead {
+    /// Spare label buffers, one per labelling made ahead at once.
+    pool: Mutex<Vec<LabelBuffers>>,
+    /// The plane last asked for; a labelling asked for earlier is skipped
+    /// when it has not started yet.
+    latest: AtomicUsize,
+    /// (plane, its buffers, its cells) of each labelling made.
+    made: Mutex<Vec<(usize, LabelBuffers, Vec<u32>)>>,
+}
+
+impl Ahead {
+    /// Forgets the labellings of the last cloud (their buffers kept).
+    pub(crate) fn clear(&mut self) {
+        let made = self.made.get_mut().unwrap_or_else(PoisonError::into_inner);
+        let pool = self.pool.get_mut().unwrap_or_else(PoisonError::into_inner);
+        pool.extend(made.drain(..).map(|(_, l, _)| l));
+    }
+
+    /// Marks plane `k` as the one wanted, before [`Ahead::label`] is spawned for it.
+    pub(crate) fn want(&self, k: usize) {
+        self.latest.store(k, Ordering::Release);
+    }
+
+    /// Labels plane `k` (`plane`) as the first of the order would be, unless
+    /// a later plane is wanted by now.
+    pub(crate) fn label(
+        &self,
+        grid: &Grid,
+        k: usize,
+        plane: &FoundPlane,
+        thr: &Threshold,
+        max_fill: f64,
+    ) {
+        if self.latest.load(Ordering::Acquire) != k {
+            return;
+        }
+        let mut l = lock(&self.pool).pop().unwrap_or_default();
+        l.reset(grid.pts.len());
+        let members = grow_plane(
+            grid,
+            plane,
+            k,
+            thr,
+            max_fill,
+            &mut l.labels,
+            &l.memo,
+            &mut l.stack,
+        );
+        lock(&self.made).push((k, l, members));
+    }
+
+    /// The labelling made for plane `k`, if one was; the others go back to the pool.
+    fn take(&self, k: usize) -> Option<(LabelBuffers, Vec<u32>)> {
+        let mut made = lock(&self.made);
+        let found = made
+            .iter()
+            .position(|m| m.0 == k)
+            .map(|i| made.swap_remove(i));
+        lock(&self.pool).extend(made.drain(..).map(|(_, l, _)| l));
+        found.map(|(_, l, m)| (l, m))
+    }
+
+    fn give_back(&self, l: LabelBuffers) {
+        lock(&self.pool).push(l);
+    }
+}
+
+impl LabelBuffers {
+    /// No cell labelled, no band state known.
+    fn reset(&mut self, cells: usize) {
+        self.labels.clear();
+        self.labels.resize(cells, u8::MAX);
+        self.memo.clear();
+        self.memo.resize(cells, std::cell::Cell::new(0));
+    }
+}
+
+/// [`label_cells`] with the buffers of `b`, taking the first plane's
+/// labelling from `ahead` when one was made for it.
 fn label_cells_with(
     grid: &Grid,
     planes: &[FoundPlane],
     thr: &Threshold,
     max_fill: f64,
     b: &mut LabelBuffers,
+    ahead: Option<&Ahead>,
     mut done: impl FnMut(usize, Vec<u32>),
 ) {
-    let LabelBuffers {
-        labels,
-        memo,
-        order,
-        stack,
-    } = b;
-    labels.clear();
-    labels.resize(grid.pts.len(), u8::MAX);
-    memo.clear();
-    memo.resize(grid.pts.len(), std::cell::Cell::new(0));
-    let memo = &*memo;
+    let mut order = std::mem::take(&mut b.order);
     order.clear();
     order.extend(0..planes.len().min(250));
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
-    for &k in order.iter() {
-        let pl = planes[k].plane;
-        let max_gap = {
-            let z = planes[k]
-                .seeds
-                .first()
-                .and_then(|&c| grid.point(c as usize))
-                .map_or(0.5, |p| p.z);
-            dropout_run(grid, z)
-        };
-        // A cell joins when it is in the band and at least 3 of its 4
-        // neighbours are in the band or in front of it (outside the image
-        // counts as support). A one-pixel bridge of flying pixels across a gap
-        // has only 2 such neighbours, so growth does not leak into the
-        // coplanar neighbour; a strap in front does not stop it.
-        let band_raw = |i: usize| -> i8 {
-            match grid.point(i) {
-                Some(p) => {
-                    let sd = pl.signed_distance(&p);
-                    let t = thr.at(p.z);
-                    if sd.abs() < t {
-                        1
-                    } else if sd > 0.0 {
-                        2
-                    } else {
-                        0
-                    }
-                }
-                None => 3,
-            }
-        };
-        // Each cell's band state is needed up to five times: compute it once per plane.
-        let tag = (k as u16 + 1) << 2;
-        let band = |i: usize| -> i8 {
-            let m = memo[i].get();
-            if m & !3 == tag {
-                (m & 3) as i8
-            } else {
-                let b = band_raw(i);
-                memo[i].set(tag | b as u16);
-                b
-            }
-        };
-        // A missing neighbour supports a cell when the surface (or an
-        // occluder) goes on just beyond it: dark or glossy fronts drop
-        // pixels at random, a gap between two fronts drops a whole run.
-        let supports = |nb: Option<usize>, (du, dv): (i32, i32)| -> bool {
-            match nb {
-                None => true,
-                Some(j) => match band(j) {
-                    1 | 2 => true,
-                    3 => past_dropout(grid, j, du, dv, max_gap, band).is_some_and(|q| band(q) != 0),
-                    _ => false,
-                },
-            }
-        };
-        let within = |i: usize| {
-            band(i) == 1
-                && grid
-                    .neighbours(i)
-                    .into_iter()
-                    .zip(DIRS)
-                    .filter(|&(nb, dir)| supports(nb, dir))
-                    .count()
-                    >= 3
-        };
-        // The range of cells the plane takes, for listing them afterwards.
-        let (mut lo, mut hi, mut taken) = (usize::MAX, 0usize, 0usize);
-        for &s in &planes[k].seeds {
-            let s = s as usize;
-            if labels[s] == u8::MAX && within(s) {
-                labels[s] = k as u8;
-                (lo, hi, taken) = (lo.min(s), hi.max(s), taken + 1);
-                stack.push(s);
-            }
+    let mut todo = &order[..];
+    let made = order
+        .first()
+        .zip(ahead)
+        .and_then(|(&k, a)| Some((k, a, a.take(k)?)));
+    match made {
+        Some((k, a, (mut l, members))) => {
+            // Its labels and band states become this labelling's.
+            std::mem::swap(b, &mut l);
+            a.give_back(l);
+            done(k, members);
+            todo = &order[1..];
         }
-        while let Some(i) = stack.pop() {
-            for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
-                let Some(mut j) = nb else {
-                    continue;
-                };
-                // Jump over a short run of occluders (a strap or cable in
-                // front): the surface goes on behind it.
-                if band(j) == 2 {
-                    let z = grid.pts[i][2] as f64;
-                    let max_run = (max_fill * grid.k.fx / z.max(0.05)).ceil() as usize;
-                    let mut steps = 1;
-                    while steps <= max_run && band(j) == 2 {
-                        match grid.step(j, du, dv) {
-                            Some(n) => j = n,
-                            None => break,
-                        }
-                        steps += 1;
-                    }
-                }
-                // Jump over a few missing pixels (dropout), not over a gap.
-                if band(j) == 3 {
-                    match past_dropout(grid, j, du, dv, max_gap, band) {
-                        Some(n) => j = n,
-                        None => continue,
-                    }
-                }
-                if labels[j] == u8::MAX && within(j) {
-                    labels[j] = k as u8;
-                    (lo, hi, taken) = (lo.min(j), hi.max(j), taken + 1);
-                    stack.push(j);
-                }
-            }
-        }
-        // In ascending order: the range the plane grew over, scanned
-        // (sorting the cells took longer), into a list of the exact size.
-        let mut members: Vec<u32> = Vec::with_capacity(taken);
-        if lo <= hi {
-            members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
-        }
+        None => b.reset(grid.pts.len()),
+    }
+    for &k in todo {
+        let members = grow_plane(
+            grid,
+            &planes[k],
+            k,
+            thr,
+            max_fill,
+            &mut b.labels,
+            &b.memo,
+            &mut b.stack,
+        );
         done(k, members);
     }
+    b.order = order;
+}
+
+/// Grows plane `k` (`plane`) from its seeds over the cells no plane has
+/// taken yet, labelling them `k`; its cells in ascending order.
+#[allow(clippy::too_many_arguments)]
+fn grow_plane(
+    grid: &Grid,
+    plane: &FoundPlane,
+    k: usize,
+    thr: &Threshold,
+    max_fill: f64,
+    labels: &mut [u8],
+    memo: &[std::cell::Cell<u16>],
+    stack: &mut Vec<usize>,
+) -> Vec<u32> {
+    let pl = plane.plane;
+    let max_gap = {
+        let z = plane
+            .seeds
+            .first()
+            .and_then(|&c| grid.point(c as usize))
+            .map_or(0.5, |p| p.z);
+        dropout_run(grid, z)
+    };
+    // A cell joins when it is in the band and at least 3 of its 4
+    // neighbours are in the band or in front of it (outside the image
+    // counts as support). A one-pixel bridge of flying pixels across a gap
+    // has only 2 such neighbours, so growth does not leak into the
+    // coplanar neighbour; a strap in front does not stop it.
+    let band_raw = |i: usize| -> i8 {
+        match grid.point(i) {
+            Some(p) => {
+                let sd = pl.signed_distance(&p);
+                let t = thr.at(p.z);
+                if sd.abs() < t {
+                    1
+                } else if sd > 0.0 {
+                    2
+                } else {
+                    0
+                }
+            }
+            None => 3,
+        }
+    };
+    // Each cell's band state is needed up to five times: compute it once per plane.
+    let tag = (k as u16 + 1) << 2;
+    let band = |i: usize| -> i8 {
+        let m = memo[i].get();
+        if m & !3 == tag {
+            (m & 3) as i8
+        } else {
+            let b = band_raw(i);
+            memo[i].set(tag | b as u16);
+            b
+        }
+    };
+    // A missing neighbour supports a cell when the surface (or an
+    // occluder) goes on just beyond it: dark or glossy fronts drop
+    // pixels at random, a gap between two fronts drops a whole run.
+    let supports = |nb: Option<usize>, (du, dv): (i32, i32)| -> bool {
+        match nb {
+            None => true,
+            Some(j) => match band(j) {
+                1 | 2 => true,
+                3 => past_dropout(grid, j, du, dv, max_gap, band).is_some_and(|q| band(q) != 0),
+                _ => false,
+            },
+        }
+    };
+    let within = |i: usize| {
+        band(i) == 1
+            && grid
+                .neighbours(i)
+                .into_iter()
+                .zip(DIRS)
+                .filter(|&(nb, dir)| supports(nb, dir))
+                .count()
+                >= 3
+    };
+    // The range of cells the plane takes, for listing them afterwards.
+    let (mut lo, mut hi, mut taken) = (usize::MAX, 0usize, 0usize);
+    for &s in &plane.seeds {
+        let s = s as usize;
+        if labels[s] == u8::MAX && within(s) {
+            labels[s] = k as u8;
+            (lo, hi, taken) = (lo.min(s), hi.max(s), taken + 1);
+            stack.push(s);
+        }
+    }
+    while let Some(i) = stack.pop() {
+        for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
+            let Some(mut j) = nb else {
+                continue;
+            };
+            // Jump over a short run of occluders (a strap or cable in
+            // front): the surface goes on behind it.
+            if band(j) == 2 {
+                let z = grid.pts[i][2] as f64;
+                let max_run = (max_fill * grid.k.fx / z.max(0.05)).ceil() as usize;
+                let mut steps = 1;
+                while steps <= max_run && band(j) == 2 {
+                    match grid.step(j, du, dv) {
+                        Some(n) => j = n,
+                        None => break,
+                    }
+                    steps += 1;
+                }
+            }
+            // Jump over a few missing pixels (dropout), not over a gap.
+            if band(j) == 3 {
+                match past_dropout(grid, j, du, dv, max_gap, band) {
+                    Some(n) => j = n,
+                    None => continue,
+                }
+            }
+            if labels[j] == u8::MAX && within(j) {
+                labels[j] = k as u8;
+                (lo, hi, taken) = (lo.min(j), hi.max(j), taken + 1);
+                stack.push(j);
+            }
+        }
+    }
+    // In ascending order: the range the plane grew over, scanned
+    // (sorting the cells took longer), into a list of the exact size.
+    let mut members: Vec<u32> = Vec::with_capacity(taken);
+    if lo <= hi {
+        members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
+    }
+    members
 }
 
 /// Longest run of missing pixels treated as dropout (not a gap), for a
@@ -337,6 +459,8 @@ pub(crate) struct Buffers {
     labels: LabelBuffers,
     // Split scratch, one per split running at once (all clear when here).
     scratch: std::sync::Mutex<Vec<Scratch>>,
+    /// Labellings made while RANSAC runs.
+    pub(crate) ahead: Ahead,
     owner: Vec<u32>,
     seen: Vec<u32>,
     stack: Vec<usize>,
@@ -359,7 +483,8 @@ pub fn extract_surfaces(
     extract_surfaces_with(grid, planes, thr, up, cfg, &mut Buffers::default())
 }
 
-/// [`extract_surfaces`] with the buffers of `b`.
+/// [`extract_surfaces`] with the buffers of `b`, and the first plane's
+/// labelling when `b`'s [`Ahead`] made it.
 pub(crate) fn extract_surfaces_with(
     grid: &Grid,
     planes: &[FoundPlane],
@@ -368,6 +493,7 @@ pub(crate) fn extract_surfaces_with(
     cfg: &SurfaceConfig,
     b: &mut Buffers,
 ) -> Vec<Surface> {
+    let ahead = Some(&b.ahead);
     let n_cells = grid.width * grid.height;
     let spare = &b.scratch;
     let take = || {
@@ -377,9 +503,15 @@ pub(crate) fn extract_surfaces_with(
     };
     if rayon::current_num_threads() == 1 {
         let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
-        label_cells_with(grid, planes, thr, cfg.max_fill, &mut b.labels, |k, m| {
-            by_plane[k] = m
-        });
+        label_cells_with(
+            grid,
+            planes,
+            thr,
+            cfg.max_fill,
+            &mut b.labels,
+            ahead,
+            |k, m| by_plane[k] = m,
+        );
         let mut scratch = take();
         return by_plane
             .into_iter()
@@ -396,6 +528,7 @@ pub(crate) fn extract_surfaces_with(
             thr,
             cfg.max_fill,
             &mut b.labels,
+            ahead,
             |k, members| {
                 let (results, take) = (&results, &take);
                 scope.spawn(move |_| {
@@ -1711,7 +1844,112 @@ pub(crate) fn grow_fronts_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use kitpick_cloud::PointCloud;
     use proptest::prelude::*;
+
+    /// A wall 0.5 m ahead filling a 64 × 48 view, and two RANSAC planes
+    /// that compete for part of it: plane 0 is the wall's own plane (seeded
+    /// on the right), plane 1 a plane turned 6° about the vertical that
+    /// crosses the wall at x = −0.1 m, so only a strip 0.2 m wide lies in its
+    /// band. `inliers` are their sample inlier counts (the labelling order).
+    fn wall_with_two_planes(inliers: [usize; 2]) -> (Grid, Vec<FoundPlane>) {
+        let (w, h, f) = (64usize, 48usize, 60.0f32);
+        let points = (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as f32 - 31.5, (i / w) as f32 - 23.5);
+                [0.5 * u / f, 0.5 * v / f, 0.5]
+            })
+            .collect();
+        let cloud = PointCloud::organized(points, w, h).unwrap();
+        let grid = Grid::from_cloud(&cloud, 1 << 20).unwrap();
+        let wall = Plane {
+            normal: Vec3::new(0.0, 0.0, -1.0),
+            d: 0.5,
+        };
+        let (sin, cos) = 0.1f64.asin().sin_cos();
+        let turned = Plane {
+            normal: Vec3::new(sin, 0.0, -cos),
+            d: 0.5 * cos + 0.1 * sin,
+        };
+        // Columns 50–57 (x ≈ 0.16–0.22 m) and 18–25 (x ≈ −0.11 to −0.05 m).
+        let seeds = |u0: usize| (0..8).map(|k| (20 * w + u0 + k) as u32).collect();
+        let planes = vec![
+            FoundPlane {
+                plane: wall,
+                kind: PlaneKind::Vertical,
+                sample_inliers: inliers[0],
+                seeds: seeds(50),
+            },
+            FoundPlane {
+                plane: turned,
+                kind: PlaneKind::Vertical,
+                sample_inliers: inliers[1],
+                seeds: seeds(18),
+            },
+        ];
+        (grid, planes)
+    }
+
+    fn owners(surfaces: &[Surface]) -> Vec<(usize, Vec<u32>)> {
+        surfaces
+            .iter()
+            .map(|s| (s.plane_index, s.cells.clone()))
+            .collect()
+    }
+
+    /// A labelling made ahead is taken for the plane that comes first in
+    /// the order and thrown away for any other: the same surfaces as
+    /// without one. (With plane 1 first, plane 0's labelling ahead, taken
+    /// in its place, would give plane 0 the strip as well.)
+    #[test]
+    fn a_labelling_made_ahead_is_used_only_for_the_plane_that_comes_first() {
+        let (thr, up, cfg) = (
+            Threshold::Fixed(0.01),
+            Vec3::new(0.0, -1.0, 0.0),
+            SurfaceConfig::default(),
+        );
+        for inliers in [[30, 20], [20, 30], [30, 30]] {
+            let (grid, planes) = wall_with_two_planes(inliers);
+            let plain = extract_surfaces(&grid, &planes, &thr, &up, &cfg);
+            // Plane 0 first takes the whole wall; plane 1 first, its strip.
+            let mut got: Vec<usize> = plain.iter().map(|s| s.plane_index).collect();
+            got.dedup();
+            let want = if inliers[1] > inliers[0] {
+                vec![0, 1]
+            } else {
+                vec![0]
+            };
+            assert_eq!(got, want, "{inliers:?}");
+            // Made ahead for plane 0, for plane 1, for both; and a second
+            // cloud through the same buffers.
+            let mut b = Buffers::default();
+            for made in [&[0][..], &[1], &[0, 1], &[1, 0], &[]] {
+                b.ahead.clear();
+                for &k in made {
+                    b.ahead.want(k);
+                    b.ahead.label(&grid, k, &planes[k], &thr, cfg.max_fill);
+                }
+                let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
+                assert_eq!(
+                    owners(&got),
+                    owners(&plain),
+                    "{inliers:?}, made for {made:?}"
+                );
+            }
+        }
+    }
+
+    /// A labelling asked for is skipped once a later plane is wanted.
+    #[test]
+    fn a_superseded_labelling_is_not_made() {
+        let (grid, planes) = wall_with_two_planes([20, 30]);
+        let ahead = Ahead::default();
+        ahead.want(1);
+        ahead.label(&grid, 0, &planes[0], &Threshold::Fixed(0.01), 0.045);
+        assert!(ahead.take(0).is_none());
+        ahead.label(&grid, 1, &planes[1], &Threshold::Fixed(0.01), 0.045);
+        assert!(ahead.take(1).is_some_and(|(_, cells)| !cells.is_empty()));
+    }
 
     /// The spread as its definition says: sort, take the 1 % points.
     fn spread_by_sorting(v: &[f64]) -> f64 {
