@@ -19,7 +19,6 @@
 use crate::grid::{Grid, DIRS};
 use crate::ransac::{fit_kind, FoundPlane, PlaneKind, Threshold};
 use kitpick_geometry::{Plane, Vec3};
-use rayon::prelude::*;
 use serde::Serialize;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -132,8 +131,8 @@ struct LabelBuffers {
 pub(crate) struct Ahead {
     /// Spare label buffers, one per labelling made ahead at once.
     pool: Mutex<Vec<LabelBuffers>>,
-    /// The plane last asked for; a labelling asked for earlier is skipped
-    /// when it has not started yet.
+    /// The plane last asked for; a labelling asked for earlier is skipped,
+    /// or stopped when it has started.
     latest: AtomicUsize,
     /// (plane, its buffers, its cells) of each labelling made.
     made: Mutex<Vec<(usize, LabelBuffers, Vec<u32>)>>,
@@ -153,7 +152,7 @@ impl Ahead {
     }
 
     /// Labels plane `k` (`plane`) as the first of the order would be, unless
-    /// a later plane is wanted by now.
+    /// a later plane is wanted before it is done.
     pub(crate) fn label(
         &self,
         grid: &Grid,
@@ -162,12 +161,15 @@ impl Ahead {
         thr: &Threshold,
         max_fill: f64,
     ) {
-        if self.latest.load(Ordering::Acquire) != k {
+        let superseded = || self.latest.load(Ordering::Acquire) != k;
+        if superseded() {
             return;
         }
         let mut l = lock(&self.pool).pop().unwrap_or_default();
         l.reset(grid.pts.len());
-        let members = grow_plane(
+        // Stopped half way when a later plane is wanted: this thread is
+        // then free to label that one.
+        let labelled = grow_plane(
             grid,
             plane,
             k,
@@ -176,8 +178,12 @@ impl Ahead {
             &mut l.labels,
             &l.memo,
             &mut l.stack,
+            superseded,
         );
-        lock(&self.made).push((k, l, members));
+        match labelled {
+            Some(members) => lock(&self.made).push((k, l, members)),
+            None => self.give_back(l),
+        }
     }
 
     /// The labelling made for plane `k`, if one was; the others go back to the pool.
@@ -246,14 +252,17 @@ fn label_cells_with(
             &mut b.labels,
             &b.memo,
             &mut b.stack,
+            || false,
         );
-        done(k, members);
+        // Never stopped (`stop` is always false).
+        done(k, members.unwrap_or_default());
     }
     b.order = order;
 }
 
 /// Grows plane `k` (`plane`) from its seeds over the cells no plane has
-/// taken yet, labelling them `k`; its cells in ascending order.
+/// taken yet, labelling them `k`; its cells in ascending order. None when
+/// `stop()` says so (asked every 64 cells), with the labels half made.
 #[allow(clippy::too_many_arguments)]
 fn grow_plane(
     grid: &Grid,
@@ -264,7 +273,8 @@ fn grow_plane(
     labels: &mut [u8],
     memo: &[std::cell::Cell<u16>],
     stack: &mut Vec<usize>,
-) -> Vec<u32> {
+    stop: impl Fn() -> bool,
+) -> Option<Vec<u32>> {
     let pl = plane.plane;
     let max_gap = {
         let z = plane
@@ -340,7 +350,13 @@ fn grow_plane(
             stack.push(s);
         }
     }
+    let mut popped = 0u32;
     while let Some(i) = stack.pop() {
+        popped = popped.wrapping_add(1);
+        if popped.is_multiple_of(64) && stop() {
+            stack.clear();
+            return None;
+        }
         for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
             let Some(mut j) = nb else {
                 continue;
@@ -379,7 +395,7 @@ fn grow_plane(
     if lo <= hi {
         members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
     }
-    members
+    Some(members)
 }
 
 /// Longest run of missing pixels treated as dropout (not a gap), for a
@@ -521,7 +537,10 @@ pub(crate) fn extract_surfaces_with(
     }
     let results: Vec<std::sync::Mutex<Vec<Surface>>> =
         planes.iter().map(|_| Default::default()).collect();
-    rayon::scope(|scope| {
+    // First in, first out: a thread that is free takes the oldest split
+    // waiting, which is the largest plane's (labelled first); last in, first
+    // out left the largest for last and the other thread idle meanwhile.
+    rayon::scope_fifo(|scope| {
         label_cells_with(
             grid,
             planes,
@@ -531,7 +550,7 @@ pub(crate) fn extract_surfaces_with(
             ahead,
             |k, members| {
                 let (results, take) = (&results, &take);
-                scope.spawn(move |_| {
+                scope.spawn_fifo(move |_| {
                     let mut scratch = take();
                     let out =
                         plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, scratch.get());
@@ -580,26 +599,37 @@ fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 /// `f` of each item, concatenated in the items' order. On more than one
-/// rayon thread the items are worked on in parallel, each worker with its
-/// own `init()` state; on one, in sequence with one state (no rayon
-/// overhead on the path a single-core robot takes). The result is the same.
+/// rayon thread each item is a task of its own, with its own `init()`
+/// state, started in the order of `cost`, highest first: the items are few
+/// and of very different cost (a large front's split is most of the work),
+/// and a free thread takes the costliest one waiting. (Halves of the list
+/// per thread left one thread idle while the other had two large items.)
+/// On one thread, in sequence with one state (no rayon overhead on the
+/// path a single-core robot takes). The result is the same.
 fn in_order<T: Send, S, R: Send>(
     items: Vec<T>,
+    cost: impl Fn(&T) -> usize,
     init: impl Fn() -> S + Sync + Send,
     f: impl Fn(&mut S, T) -> Vec<R> + Sync + Send,
 ) -> Vec<R> {
-    if rayon::current_num_threads() > 1 {
-        items
-            .into_par_iter()
-            .map_init(init, f)
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .collect()
-    } else {
+    if rayon::current_num_threads() == 1 {
         let mut state = init();
-        items.into_iter().flat_map(|t| f(&mut state, t)).collect()
+        return items.into_iter().flat_map(|t| f(&mut state, t)).collect();
     }
+    let results: Vec<Mutex<Vec<R>>> = items.iter().map(|_| Default::default()).collect();
+    let mut queue: Vec<(usize, T)> = items.into_iter().enumerate().collect();
+    // Stable: equal costs keep the items' order.
+    queue.sort_by_key(|(_, t)| std::cmp::Reverse(cost(t)));
+    let (results_ref, init, f) = (&results, &init, &f);
+    rayon::scope_fifo(|scope| {
+        for (i, t) in queue {
+            scope.spawn_fifo(move |_| *lock(&results_ref[i]) = f(&mut init(), t));
+        }
+    });
+    results
+        .into_iter()
+        .flat_map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
+        .collect()
 }
 
 /// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
@@ -1836,6 +1866,10 @@ pub(crate) fn grow_fronts_with(
     };
     in_order(
         surfaces.into_iter().zip(grown).enumerate().collect(),
+        |(k, (s, cells))| match absorbed_into[*k] {
+            NONE => cells.len().max(s.cells.len()),
+            _ => 0,
+        },
         || Pooled::take(pool),
         finish,
     )
@@ -1937,6 +1971,41 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A labelling told to stop half way gives nothing, and one not told
+    /// to gives the plane's cells.
+    #[test]
+    fn a_labelling_stops_when_told() {
+        let (grid, planes) = wall_with_two_planes([30, 20]);
+        let mut l = LabelBuffers::default();
+        let mut grow = |stop_after: usize| {
+            l.reset(grid.pts.len());
+            let asked = std::cell::Cell::new(0);
+            let stop = || {
+                asked.set(asked.get() + 1);
+                asked.get() > stop_after
+            };
+            let (labels, memo, stack) = (&mut l.labels, &l.memo, &mut l.stack);
+            let out = grow_plane(
+                &grid,
+                &planes[0],
+                0,
+                &Threshold::Fixed(0.01),
+                0.045,
+                labels,
+                memo,
+                stack,
+                stop,
+            );
+            (out, asked.get())
+        };
+        let (all, asked) = grow(usize::MAX);
+        assert_eq!(all.map(|c| c.len()), Some(64 * 48));
+        assert!(asked > 10, "asked {asked} times");
+        let (stopped, _) = grow(3);
+        assert_eq!(stopped, None);
+        assert!(l.stack.is_empty());
     }
 
     /// A labelling asked for is skipped once a later plane is wanted.
