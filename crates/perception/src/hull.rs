@@ -9,18 +9,29 @@ pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
 
 /// [`convex_hull`] sorting the points in `p` and building the chain in
 /// `hull` (both reused), returning a list of the hull's own length.
+///
+/// Points well inside the octagon of the extreme points (least and most
+/// x, y, x + y and x − y) cannot be hull vertices and are left out before
+/// the sort (Akl–Toussaint): a container front's hull is its rim, and the
+/// sort of all its points was half of the container fit.
 pub(crate) fn convex_hull_with(
     points: &[[f64; 2]],
     p: &mut Vec<[f64; 2]>,
     hull: &mut Vec<[f64; 2]>,
 ) -> Vec<[f64; 2]> {
+    let finite = points
+        .iter()
+        .filter(|q| q[0].is_finite() && q[1].is_finite());
     p.clear();
-    p.extend(
-        points
-            .iter()
-            .copied()
-            .filter(|q| q[0].is_finite() && q[1].is_finite()),
-    );
+    match octagon(finite.clone()) {
+        Some(oct) => p.extend(finite.filter(|q| !oct.holds(q))),
+        None => p.extend(finite),
+    }
+    monotone_chain(p, hull)
+}
+
+/// Andrew's monotone chain over `p` (sorted and deduplicated here).
+fn monotone_chain(p: &mut Vec<[f64; 2]>, hull: &mut Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     // Keys equal in both coordinates (total order) are equal points, so an
     // unstable sort gives the same sequence, faster.
     p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
@@ -28,9 +39,6 @@ pub(crate) fn convex_hull_with(
     if p.len() < 3 {
         return p.clone();
     }
-    let cross = |o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
     hull.clear();
     for q in p.iter() {
         while hull.len() >= 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], q) <= 0.0 {
@@ -48,6 +56,83 @@ pub(crate) fn convex_hull_with(
     }
     hull.pop();
     hull.to_vec()
+}
+
+/// Twice the signed area of the triangle (o, a, b): positive for a left turn.
+fn cross(o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+}
+
+/// The convex polygon of a point set's extreme points in eight directions,
+/// as the lines of its edges.
+struct Octagon {
+    /// Per edge (a → b, counter-clockwise): `(n, c)` with `n·q + c` =
+    /// cross(a, b, q), positive inside.
+    edges: Vec<([f64; 2], f64)>,
+    /// How far inside every edge a point must lie to be left out (in units
+    /// of `cross`): far beyond rounding, so a point on or near the hull is
+    /// always kept.
+    margin: f64,
+}
+
+/// The octagon of `points`, None when it has fewer than three corners
+/// (then nothing can be left out).
+fn octagon<'a>(points: impl Iterator<Item = &'a [f64; 2]>) -> Option<Octagon> {
+    // Directions at 45° steps, counter-clockwise from −y: the point
+    // farthest along each, the first one found on ties.
+    const DIRS: [[f64; 2]; 8] = [
+        [0.0, -1.0],
+        [1.0, -1.0],
+        [1.0, 0.0],
+        [1.0, 1.0],
+        [0.0, 1.0],
+        [-1.0, 1.0],
+        [-1.0, 0.0],
+        [-1.0, -1.0],
+    ];
+    let mut best = [([f64::NAN; 2], f64::NEG_INFINITY); 8];
+    for q in points {
+        for (b, d) in best.iter_mut().zip(DIRS) {
+            let along = d[0] * q[0] + d[1] * q[1];
+            if along > b.1 {
+                *b = (*q, along);
+            }
+        }
+    }
+    if best[0].1 == f64::NEG_INFINITY {
+        return None;
+    }
+    let mut corners: Vec<[f64; 2]> = best.iter().map(|&(q, _)| q).collect();
+    corners.dedup();
+    while corners.len() > 1 && corners.first() == corners.last() {
+        corners.pop();
+    }
+    if corners.len() < 3 {
+        return None;
+    }
+    let span = (best[2].1 + best[6].1).max(best[0].1 + best[4].1);
+    let edges = corners
+        .iter()
+        .zip(corners.iter().cycle().skip(1))
+        .map(|(a, b)| {
+            let n = [a[1] - b[1], b[0] - a[0]];
+            (n, -(n[0] * a[0] + n[1] * a[1]))
+        })
+        .collect();
+    Some(Octagon {
+        edges,
+        margin: 1e-9 * span * span,
+    })
+}
+
+impl Octagon {
+    /// Whether `q` lies well inside every edge.
+    #[inline]
+    fn holds(&self, q: &[f64; 2]) -> bool {
+        self.edges
+            .iter()
+            .all(|(n, c)| n[0] * q[0] + n[1] * q[1] + c > self.margin)
+    }
 }
 
 /// For each box corner, the hull vertex nearest to it (the study's corner estimate).
@@ -85,7 +170,75 @@ mod tests {
         assert_eq!(c, [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]]);
     }
 
+    /// The hull of every finite point, by the chain alone.
+    fn full_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+        let mut p: Vec<[f64; 2]> = points
+            .iter()
+            .copied()
+            .filter(|q| q[0].is_finite() && q[1].is_finite())
+            .collect();
+        monotone_chain(&mut p, &mut Vec::new())
+    }
+
+    /// A front-like point set: a turned rectangle of `cols` × `rows` points
+    /// a pixel apart, each moved by up to `jitter` (in pixels), some missing.
+    fn front(cols: usize, rows: usize, turn: f64, jitter: f64, seed: u64) -> Vec<[f64; 2]> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (s, c) = turn.sin_cos();
+        let pitch = 0.002;
+        (0..cols * rows)
+            .filter_map(|i| {
+                if rng.gen_bool(0.05) {
+                    return None;
+                }
+                let (u, v) = ((i % cols) as f64, (i / cols) as f64);
+                let (u, v) = (
+                    u + jitter * rng.gen_range(-1.0..1.0),
+                    v + jitter * rng.gen_range(-1.0..1.0),
+                );
+                Some([
+                    0.3 + pitch * (c * u - s * v),
+                    -0.1 + pitch * (s * u + c * v),
+                ])
+            })
+            .collect()
+    }
+
     proptest! {
+        /// Leaving out the points inside the octagon changes nothing, bit
+        /// for bit: on scattered points, on fronts (exact grids with many
+        /// collinear rim points, and jittered ones, turned), with repeats
+        /// and non-finite points.
+        #[test]
+        fn the_octagon_leaves_the_hull_as_it_is(
+            scattered in proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0), 0..200),
+            cols in 1usize..90,
+            rows in 1usize..60,
+            turn in -0.3f64..0.3,
+            jitter in prop_oneof![Just(0.0), 0.0f64..0.6],
+            seed in any::<u64>(),
+        ) {
+            let mut sets: Vec<Vec<[f64; 2]>> = vec![
+                scattered.iter().map(|&(a, b)| [a, b]).collect(),
+                front(cols, rows, turn, jitter, seed),
+                front(cols, rows, 0.0, 0.0, seed),
+            ];
+            let mut with_repeats = sets[1].clone();
+            with_repeats.extend_from_within(..with_repeats.len() / 3);
+            with_repeats.push([f64::NAN, 0.0]);
+            with_repeats.push([0.0, f64::INFINITY]);
+            sets.push(with_repeats);
+            for pts in &sets {
+                let want = full_hull(pts);
+                let got = convex_hull(pts);
+                prop_assert_eq!(
+                    got.iter().map(|q| q.map(f64::to_bits)).collect::<Vec<_>>(),
+                    want.iter().map(|q| q.map(f64::to_bits)).collect::<Vec<_>>()
+                );
+            }
+        }
+
         #[test]
         fn every_point_is_inside_the_hull(pts in proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0), 3..60)) {
             let pts: Vec<[f64; 2]> = pts.into_iter().map(|(a, b)| [a, b]).collect();
