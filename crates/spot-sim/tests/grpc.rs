@@ -132,8 +132,10 @@ async fn clients(addr: std::net::SocketAddr, ca: &str, token: &str) -> Clients {
     }
 }
 
-/// Sets up the E-Stop as `force_simple_setup` does and checks in once; returns the endpoint.
-async fn estop_setup(c: &mut Clients) -> (api::EstopEndpoint, u64) {
+/// Sets up the E-Stop as `force_simple_setup` does, with an endpoint of
+/// `timeout_s` seconds, and checks in once; returns the endpoint and the
+/// challenge to answer next.
+async fn estop_setup(c: &mut Clients, timeout_s: f64) -> (api::EstopEndpoint, u64) {
     let cfg = c
         .estop
         .get_estop_config(api::GetEstopConfigRequest {
@@ -146,7 +148,7 @@ async fn estop_setup(c: &mut Clients) -> (api::EstopEndpoint, u64) {
     let endpoint = api::EstopEndpoint {
         role: "PDB_rooted".into(),
         name: "test".into(),
-        timeout: Some(convert::duration(9.0)),
+        timeout: Some(convert::duration(timeout_s)),
         ..Default::default()
     };
     let set = c
@@ -214,6 +216,37 @@ fn sub(lease: &api::Lease, n: u32) -> Option<api::Lease> {
     l.sequence.push(n);
     l.client_names.push("kitpick-test".into());
     Some(l)
+}
+
+/// Turns the motors on with `lease`; whether they came on within 4 s.
+async fn power_on(c: &mut Clients, lease: Option<api::Lease>) -> bool {
+    let p = c
+        .power
+        .power_command(api::PowerCommandRequest {
+            header: header(),
+            lease,
+            request: kitpick_spot_sim::model::REQUEST_ON_MOTORS,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(ok(&p.header));
+    for _ in 0..200 {
+        let f = c
+            .power
+            .power_command_feedback(api::PowerCommandFeedbackRequest {
+                header: header(),
+                power_command_id: p.power_command_id,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        if f.status == api::PowerCommandStatus::StatusSuccess as i32 {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    false
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -286,36 +319,8 @@ async fn kitting_client_sequence_over_tls() {
         seq += 1;
         sub(&lease, seq)
     };
-    let (_endpoint, _challenge) = estop_setup(&mut c).await;
-    let p = c
-        .power
-        .power_command(api::PowerCommandRequest {
-            header: header(),
-            lease: next(),
-            request: kitpick_spot_sim::model::REQUEST_ON_MOTORS,
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    assert!(ok(&p.header));
-    let mut on = false;
-    for _ in 0..200 {
-        let f = c
-            .power
-            .power_command_feedback(api::PowerCommandFeedbackRequest {
-                header: header(),
-                power_command_id: p.power_command_id,
-            })
-            .await
-            .unwrap()
-            .into_inner();
-        if f.status == api::PowerCommandStatus::StatusSuccess as i32 {
-            on = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(on, "motors on");
+    let (_endpoint, _challenge) = estop_setup(&mut c, 9.0).await;
+    assert!(power_on(&mut c, next()).await, "motors on");
 
     // Stand, then a velocity command whose end time is on the robot clock.
     let command = |lease, cmd: api::robot_command::Command, clock: &str| api::RobotCommandRequest {
@@ -730,6 +735,159 @@ async fn bad_requests_get_errors_not_crashes() {
         .unwrap()
         .into_inner();
     assert!(ok(&r.header));
+    running.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A client that goes away in the middle leaves the served robot answering
+/// others, and safe: a TLS handshake cut short, a connection that never
+/// says a word, an image request dropped while it renders, and then the
+/// whole client gone with the lease, the motors on and its E-Stop
+/// keep-alive: the E-Stop it no longer checks in cuts the motors, and its
+/// lease goes stale, so the next client can acquire it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
+    use std::io::Write;
+    let dir = tmp("vanish");
+    let mut cfg = config(&dir, 0.0);
+    cfg.lease_stale_after = Duration::from_millis(500);
+    let running = kitpick_spot_sim::start(cfg).await.unwrap();
+    let addr = running.addr;
+    let ca = std::fs::read_to_string(dir.join("ca.pem")).unwrap();
+    // Half a TLS ClientHello, then gone; and a connection left open, silent.
+    {
+        let mut cut = std::net::TcpStream::connect(addr).unwrap();
+        cut.write_all(&[0x16, 0x03, 0x01, 0x02, 0x00, 0x01, 0x00])
+            .unwrap();
+    }
+    let _silent = std::net::TcpStream::connect(addr).unwrap();
+
+    // The client that will vanish: lease, E-Stop kept alive, motors on.
+    let token = login(addr, &ca, "secret").await.unwrap();
+    let mut c = clients(addr, &ca, &token).await;
+    let lease = c
+        .lease
+        .acquire_lease(api::AcquireLeaseRequest {
+            header: header(),
+            resource: "body".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .lease
+        .unwrap();
+    let (endpoint, challenge) = estop_setup(&mut c, 1.5).await;
+    let mut estop = c.estop.clone();
+    let keep_alive = tokio::spawn(async move {
+        let mut challenge = challenge;
+        loop {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            let r = estop
+                .estop_check_in(api::EstopCheckInRequest {
+                    header: header(),
+                    endpoint: Some(endpoint.clone()),
+                    challenge,
+                    response: !challenge,
+                    stop_level: api::EstopStopLevel::EstopLevelNone as i32,
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            challenge = r.challenge;
+        }
+    });
+    assert!(power_on(&mut c, sub(&lease, 1)).await, "motors on");
+    // Six full images asked for and dropped while they render.
+    let sources = [
+        "hand_image",
+        "frontleft_fisheye_image",
+        "frontright_fisheye_image",
+        "left_fisheye_image",
+        "right_fisheye_image",
+        "back_fisheye_image",
+    ];
+    let images = c.image.get_image(api::GetImageRequest {
+        header: header(),
+        image_requests: sources
+            .iter()
+            .map(|s| api::ImageRequest {
+                image_source_name: s.to_string(),
+                ..Default::default()
+            })
+            .collect(),
+    });
+    assert!(
+        tokio::time::timeout(Duration::from_millis(2), images)
+            .await
+            .is_err(),
+        "six images rendered in 2 ms"
+    );
+    // Gone: its keep-alive and every channel.
+    keep_alive.abort();
+    let _ = keep_alive.await;
+    drop(c);
+    let gone = std::time::Instant::now();
+
+    // Another client is served at once, and sees the robot stop.
+    let quick = Duration::from_secs(20);
+    let token = tokio::time::timeout(quick, login(addr, &ca, "secret"))
+        .await
+        .expect("login answered")
+        .unwrap();
+    let mut d = clients(addr, &ca, &token).await;
+    let motors = |r: &api::RobotStateResponse| {
+        r.robot_state
+            .as_ref()
+            .and_then(|s| s.power_state.as_ref())
+            .map(|p| p.motor_power_state)
+    };
+    let estopped = |r: &api::RobotStateResponse| {
+        r.robot_state.as_ref().is_some_and(|s| {
+            s.estop_states
+                .iter()
+                .any(|e| e.state == api::e_stop_state::State::Estopped as i32)
+        })
+    };
+    let mut stopped = None;
+    while gone.elapsed() < quick {
+        let r = tokio::time::timeout(
+            quick,
+            d.state
+                .get_robot_state(api::RobotStateRequest { header: header() }),
+        )
+        .await
+        .expect("robot state answered")
+        .unwrap()
+        .into_inner();
+        assert!(ok(&r.header));
+        if estopped(&r) && motors(&r) == Some(kitpick_spot_api::spot::motor_power::OFF) {
+            stopped = Some(gone.elapsed());
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let stopped = stopped.expect("the E-Stop cut the motors");
+    // Not before the endpoint's 1.5 s without a check-in (the last one was
+    // at most 0.2 s before the client went).
+    assert!(
+        stopped > Duration::from_millis(1200),
+        "cut after {stopped:?}"
+    );
+    // The lease is stale by now: the next client acquires it.
+    let r = d
+        .lease
+        .acquire_lease(api::AcquireLeaseRequest {
+            header: header(),
+            resource: "body".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        r.status,
+        api::acquire_lease_response::Status::Ok as i32,
+        "{r:?}"
+    );
     running.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
