@@ -776,12 +776,17 @@ async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
         .into_inner()
         .lease
         .unwrap();
-    let (endpoint, challenge) = estop_setup(&mut c, 1.5).await;
+    const ESTOP_TIMEOUT: Duration = Duration::from_secs(3);
+    let (endpoint, challenge) = estop_setup(&mut c, ESTOP_TIMEOUT.as_secs_f64()).await;
+    // When the last check-in the robot answered was sent.
+    let checked_in = std::sync::Arc::new(std::sync::Mutex::new(std::time::Instant::now()));
     let mut estop = c.estop.clone();
+    let last = checked_in.clone();
     let keep_alive = tokio::spawn(async move {
         let mut challenge = challenge;
         loop {
             tokio::time::sleep(Duration::from_millis(200)).await;
+            let sent = std::time::Instant::now();
             let r = estop
                 .estop_check_in(api::EstopCheckInRequest {
                     header: header(),
@@ -793,6 +798,8 @@ async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
                 .await
                 .unwrap()
                 .into_inner();
+            assert_eq!(r.status, api::estop_check_in_response::Status::Ok as i32);
+            *last.lock().unwrap() = sent;
             challenge = r.challenge;
         }
     });
@@ -824,7 +831,10 @@ async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
     );
     // Gone: its keep-alive and every channel.
     keep_alive.abort();
-    let _ = keep_alive.await;
+    assert!(
+        keep_alive.await.unwrap_err().is_cancelled(),
+        "the keep-alive failed"
+    );
     drop(c);
     let gone = std::time::Instant::now();
 
