@@ -768,7 +768,7 @@ fn rectangle_returns(
 ) -> Returns {
     let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0, usize::MAX, 0);
     for &c in cells {
-        let (v, u) = grid.row_column(c as usize);
+        let (u, v) = (c as usize % grid.width, c as usize / grid.width);
         u0 = u0.min(u);
         u1 = u1.max(u);
         v0 = v0.min(v);

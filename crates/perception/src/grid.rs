@@ -6,7 +6,6 @@
 use crate::LocateError;
 use kitpick_cloud::{is_finite, PointCloud};
 use kitpick_geometry::{PinholeIntrinsics, Vec3};
-use strength_reduce::StrengthReducedU32;
 
 /// Closest depth kept; anything nearer is sensor garbage for a hand camera.
 const MIN_Z: f32 = 0.02;
@@ -34,11 +33,6 @@ pub struct Grid {
     /// good part of that.
     ray_x: Vec<f64>,
     ray_y: Vec<f64>,
-    /// Division by `width` as a multiply (the exact quotient and remainder
-    /// of every `u32`): a cell's column and row are asked for in every
-    /// neighbour look-up of the labelling and the splits, where the
-    /// hardware division drew about 5 % of their profile samples.
-    by_width: StrengthReducedU32,
     // Scratch of an unorganized layout: (x/z, y/z, point) and occupancy.
     layout: Vec<(f64, f64, usize)>,
     occupied: Vec<bool>,
@@ -62,7 +56,6 @@ impl Default for Grid {
             },
             ray_x: Vec::new(),
             ray_y: Vec::new(),
-            by_width: StrengthReducedU32::new(1),
             layout: Vec::new(),
             occupied: Vec::new(),
         }
@@ -204,8 +197,6 @@ impl Grid {
     fn assemble(&mut self, w: usize, h: usize, k: PinholeIntrinsics) {
         self.width = w;
         self.height = h;
-        // Cell indices are u32 throughout (see `valid`).
-        self.by_width = StrengthReducedU32::new(w.max(1) as u32);
         self.ray_x.clear();
         self.ray_x.extend((0..w).map(|u| k.ray(u as f64, 0.0).x));
         self.ray_y.clear();
@@ -231,8 +222,7 @@ impl Grid {
     #[inline]
     pub fn ray(&self, i: usize) -> Vec3 {
         // The same numbers as `k.ray` of the cell's column and row.
-        let (v, u) = self.row_column(i);
-        Vec3::new(self.ray_x[u], self.ray_y[v], 1.0)
+        Vec3::new(self.ray_x[i % self.width], self.ray_y[i / self.width], 1.0)
     }
 
     /// The 4-neighbours of cell `i` in the order of [`DIRS`], `None`
@@ -240,7 +230,7 @@ impl Grid {
     /// loops over a cell's neighbours run tens of times per cell).
     #[inline]
     pub fn neighbours(&self, i: usize) -> [Option<usize>; 4] {
-        let ((v, u), w) = (self.row_column(i), self.width);
+        let (u, v, w) = (i % self.width, i / self.width, self.width);
         [
             (v > 0).then(|| i - w),
             (u + 1 < w).then(|| i + 1),
@@ -252,19 +242,12 @@ impl Grid {
     /// The 4-neighbour of cell `i` one step along (du, dv), if inside the grid.
     #[inline]
     pub fn step(&self, i: usize, du: i32, dv: i32) -> Option<usize> {
-        let (v, u) = self.row_column(i);
-        let (u, v) = (u as i64 + du as i64, v as i64 + dv as i64);
+        let (u, v) = (
+            (i % self.width) as i64 + du as i64,
+            (i / self.width) as i64 + dv as i64,
+        );
         (u >= 0 && v >= 0 && (u as usize) < self.width && (v as usize) < self.height)
             .then(|| v as usize * self.width + u as usize)
-    }
-}
-
-impl Grid {
-    /// Row and column of cell `i` (`i / width`, `i % width`).
-    #[inline]
-    pub fn row_column(&self, i: usize) -> (usize, usize) {
-        let (v, u) = StrengthReducedU32::div_rem(i as u32, self.by_width);
-        (v as usize, u as usize)
     }
 }
 
@@ -318,51 +301,5 @@ fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> Pinhol
         cy,
         width: w as u32,
         height: h as u32,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use proptest::prelude::*;
-
-    fn grid_of(w: usize, h: usize) -> Grid {
-        let mut g = Grid::default();
-        g.assemble(w, h, Grid::default().k);
-        g
-    }
-
-    proptest! {
-        /// Row and column by the strength-reduced division are `/` and `%`,
-        /// and the neighbours and steps follow from them.
-        #[test]
-        fn rows_and_columns_are_the_division(w in 1usize..5000, h in 1usize..5000, i in any::<u32>()) {
-            let g = grid_of(w, h);
-            let i = i as usize;
-            prop_assert_eq!(g.row_column(i), (i / w, i % w));
-            let c = i % (w * h);
-            let (v, u) = (c / w, c % w);
-            let want = [
-                (v > 0).then(|| c - w),
-                (u + 1 < w).then(|| c + 1),
-                (v + 1 < h).then(|| c + w),
-                (u > 0).then(|| c - 1),
-            ];
-            prop_assert_eq!(g.neighbours(c), want);
-            for (k, (du, dv)) in DIRS.into_iter().enumerate() {
-                prop_assert_eq!(g.step(c, du, dv), want[k]);
-            }
-        }
-    }
-
-    #[test]
-    fn rows_and_columns_at_the_ends_of_u32() {
-        for w in [1usize, 2, 3, 7, 224, 640, 65_535, 65_536, 1 << 20] {
-            let g = grid_of(w, 1);
-            for i in [0u32, 1, w as u32 - 1, w as u32, u32::MAX - 1, u32::MAX] {
-                let i = i as usize;
-                assert_eq!(g.row_column(i), (i / w, i % w), "{i} / {w}");
-            }
-        }
     }
 }

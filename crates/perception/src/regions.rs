@@ -721,7 +721,7 @@ fn plane_surfaces(
     let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
     let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0usize, usize::MAX, 0usize);
     for &i in &members {
-        let (v, u) = grid.row_column(i as usize);
+        let (u, v) = (i as usize % w, i as usize / w);
         u0 = u0.min(u);
         u1 = u1.max(u);
         v0 = v0.min(v);
