@@ -218,6 +218,18 @@ fn sub(lease: &api::Lease, n: u32) -> Option<api::Lease> {
     Some(l)
 }
 
+/// `AcquireLease` of the body.
+async fn acquire_body(c: &mut Clients) -> api::AcquireLeaseResponse {
+    c.lease
+        .acquire_lease(api::AcquireLeaseRequest {
+            header: header(),
+            resource: "body".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
 /// Turns the motors on with `lease`; whether they came on within 4 s.
 async fn power_on(c: &mut Clients, lease: Option<api::Lease>) -> bool {
     let p = c
@@ -303,17 +315,7 @@ async fn kitting_client_sequence_over_tls() {
     let clock = ts.clock_identifier.clone();
 
     // Lease, E-Stop, power on.
-    let lease = c
-        .lease
-        .acquire_lease(api::AcquireLeaseRequest {
-            header: header(),
-            resource: "body".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .lease
-        .unwrap();
+    let lease = acquire_body(&mut c).await.lease.unwrap();
     let mut seq = 0;
     let mut next = || {
         seq += 1;
@@ -602,17 +604,7 @@ async fn bad_requests_get_errors_not_crashes() {
         r.lease_use_result.unwrap().status,
         api::lease_use_result::Status::InvalidLease as i32
     );
-    let lease = c
-        .lease
-        .acquire_lease(api::AcquireLeaseRequest {
-            header: header(),
-            resource: "body".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .lease
-        .unwrap();
+    let lease = acquire_body(&mut c).await.lease.unwrap();
     let r = c
         .command
         .robot_command(api::RobotCommandRequest {
@@ -765,17 +757,7 @@ async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
     // The client that will vanish: lease, E-Stop kept alive, motors on.
     let token = login(addr, &ca, "secret").await.unwrap();
     let mut c = clients(addr, &ca, &token).await;
-    let lease = c
-        .lease
-        .acquire_lease(api::AcquireLeaseRequest {
-            header: header(),
-            resource: "body".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .lease
-        .unwrap();
+    let lease = acquire_body(&mut c).await.lease.unwrap();
     const ESTOP_TIMEOUT: Duration = Duration::from_secs(3);
     let (endpoint, challenge) = estop_setup(&mut c, ESTOP_TIMEOUT.as_secs_f64()).await;
     // When the last check-in the robot answered was sent.
@@ -884,15 +866,7 @@ async fn a_client_that_vanishes_leaves_the_robot_serving_and_safe() {
         "cut after {stopped:?}"
     );
     // The lease is stale by now: the next client acquires it.
-    let r = d
-        .lease
-        .acquire_lease(api::AcquireLeaseRequest {
-            header: header(),
-            resource: "body".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let r = acquire_body(&mut d).await;
     assert_eq!(
         r.status,
         api::acquire_lease_response::Status::Ok as i32,
