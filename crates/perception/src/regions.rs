@@ -169,17 +169,7 @@ impl Ahead {
         l.reset(grid.pts.len());
         // Stopped half way when a later plane is wanted: this thread is
         // then free to label that one.
-        let labelled = grow_plane(
-            grid,
-            plane,
-            k,
-            thr,
-            max_fill,
-            &mut l.labels,
-            &l.memo,
-            &mut l.stack,
-            superseded,
-        );
+        let labelled = grow_plane(grid, plane, k, thr, max_fill, &mut l, superseded);
         match labelled {
             Some(members) => lock(&self.made).push((k, l, members)),
             None => self.give_back(l),
@@ -243,17 +233,7 @@ fn label_cells_with(
         None => b.reset(grid.pts.len()),
     }
     for &k in todo {
-        let members = grow_plane(
-            grid,
-            &planes[k],
-            k,
-            thr,
-            max_fill,
-            &mut b.labels,
-            &b.memo,
-            &mut b.stack,
-            || false,
-        );
+        let members = grow_plane(grid, &planes[k], k, thr, max_fill, b, || false);
         // Never stopped (`stop` is always false).
         done(k, members.unwrap_or_default());
     }
@@ -263,18 +243,16 @@ fn label_cells_with(
 /// Grows plane `k` (`plane`) from its seeds over the cells no plane has
 /// taken yet, labelling them `k`; its cells in ascending order. None when
 /// `stop()` says so (asked every 64 cells), with the labels half made.
-#[allow(clippy::too_many_arguments)]
 fn grow_plane(
     grid: &Grid,
     plane: &FoundPlane,
     k: usize,
     thr: &Threshold,
     max_fill: f64,
-    labels: &mut [u8],
-    memo: &[std::cell::Cell<u16>],
-    stack: &mut Vec<usize>,
+    b: &mut LabelBuffers,
     stop: impl Fn() -> bool,
 ) -> Option<Vec<u32>> {
+    let (labels, memo, stack) = (&mut b.labels, &b.memo, &mut b.stack);
     let pl = plane.plane;
     let max_gap = {
         let z = plane
@@ -517,17 +495,13 @@ pub(crate) fn extract_surfaces_with(
         s.get().fit(n_cells);
         s
     };
+    let labels = &mut b.labels;
+    let mut label = |done: &mut dyn FnMut(usize, Vec<u32>)| {
+        label_cells_with(grid, planes, thr, cfg.max_fill, labels, ahead, done)
+    };
     if rayon::current_num_threads() == 1 {
         let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
-        label_cells_with(
-            grid,
-            planes,
-            thr,
-            cfg.max_fill,
-            &mut b.labels,
-            ahead,
-            |k, m| by_plane[k] = m,
-        );
+        label(&mut |k, m| by_plane[k] = m);
         let mut scratch = take();
         return by_plane
             .into_iter()
@@ -535,37 +509,44 @@ pub(crate) fn extract_surfaces_with(
             .flat_map(|(k, m)| plane_surfaces(grid, k, &planes[k], m, thr, up, cfg, scratch.get()))
             .collect();
     }
-    let results: Vec<std::sync::Mutex<Vec<Surface>>> =
-        planes.iter().map(|_| Default::default()).collect();
+    let results = Slots::new(planes.len());
     // First in, first out: a thread that is free takes the oldest split
     // waiting, which is the largest plane's (labelled first); last in, first
     // out left the largest for last and the other thread idle meanwhile.
     rayon::scope_fifo(|scope| {
-        label_cells_with(
-            grid,
-            planes,
-            thr,
-            cfg.max_fill,
-            &mut b.labels,
-            ahead,
-            |k, members| {
-                let (results, take) = (&results, &take);
-                scope.spawn_fifo(move |_| {
-                    let mut scratch = take();
-                    let out =
-                        plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, scratch.get());
-                    *lock(&results[k]) = out;
-                });
-            },
-        );
+        label(&mut |k, members| {
+            let (results, take) = (&results, &take);
+            scope.spawn_fifo(move |_| {
+                let mut scratch = take();
+                results.put(
+                    k,
+                    plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, scratch.get()),
+                );
+            });
+        });
     });
-    results
-        .into_iter()
-        .flat_map(|m| {
-            m.into_inner()
-                .unwrap_or_else(std::sync::PoisonError::into_inner)
-        })
-        .collect()
+    results.concat()
+}
+
+/// The results of tasks that end in any order, kept in the tasks' order.
+struct Slots<R>(Vec<Mutex<Vec<R>>>);
+
+impl<R> Slots<R> {
+    fn new(n: usize) -> Self {
+        Self((0..n).map(|_| Mutex::new(Vec::new())).collect())
+    }
+
+    fn put(&self, i: usize, r: Vec<R>) {
+        *lock(&self.0[i]) = r;
+    }
+
+    /// Every task's results, in the tasks' order.
+    fn concat(self) -> Vec<R> {
+        self.0
+            .into_iter()
+            .flat_map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
+            .collect()
+    }
 }
 
 /// A scratch taken from a pool (or new), put back when dropped.
@@ -616,20 +597,17 @@ fn in_order<T: Send, S, R: Send>(
         let mut state = init();
         return items.into_iter().flat_map(|t| f(&mut state, t)).collect();
     }
-    let results: Vec<Mutex<Vec<R>>> = items.iter().map(|_| Default::default()).collect();
+    let results = Slots::new(items.len());
     let mut queue: Vec<(usize, T)> = items.into_iter().enumerate().collect();
     // Stable: equal costs keep the items' order.
     queue.sort_by_key(|(_, t)| std::cmp::Reverse(cost(t)));
     let (results_ref, init, f) = (&results, &init, &f);
     rayon::scope_fifo(|scope| {
         for (i, t) in queue {
-            scope.spawn_fifo(move |_| *lock(&results_ref[i]) = f(&mut init(), t));
+            scope.spawn_fifo(move |_| results_ref.put(i, f(&mut init(), t)));
         }
     });
-    results
-        .into_iter()
-        .flat_map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
-        .collect()
+    results.concat()
 }
 
 /// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
@@ -1986,16 +1964,13 @@ mod tests {
                 asked.set(asked.get() + 1);
                 asked.get() > stop_after
             };
-            let (labels, memo, stack) = (&mut l.labels, &l.memo, &mut l.stack);
             let out = grow_plane(
                 &grid,
                 &planes[0],
                 0,
                 &Threshold::Fixed(0.01),
                 0.045,
-                labels,
-                memo,
-                stack,
+                &mut l,
                 stop,
             );
             (out, asked.get())
