@@ -91,6 +91,11 @@ impl CameraId {
 pub enum Capture {
     /// The greyscale image.
     Grey,
+    /// The greyscale image, to find fiducial markers in and nothing else:
+    /// a simulator may render only the markers' surroundings exactly (what
+    /// a detector reads) and the rest coarsely; a real camera gives its
+    /// whole image, as for [`Capture::Grey`].
+    GreyForMarkers,
     /// The depth image as an organized cloud.
     Depth,
     /// Depth decimated by this factor per axis (for monitoring at a lower

@@ -1,5 +1,6 @@
 //! Render speed on one core: the hand ToF frame (target ≤ 2 ms), a 640 × 480
-//! greyscale frame (target ≤ 15 ms), a body stereo frame (≤ 5 ms) and the
+//! greyscale frame (target ≤ 15 ms; also rendered exact only around the
+//! markers, as the mission asks for it), a body stereo frame (≤ 5 ms) and the
 //! safety layer's decimated one, and the same
 //! frames in a warehouse of 20 racks × 30 locations (cost must grow gently).
 
@@ -31,12 +32,38 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("{name}/hand_grey_640x480"), |b| {
             b.iter(|| robot.render_grey(world, "hand_grey").unwrap())
         });
+        // The same frame exact only around the markers (what the mission
+        // asks for when it keeps no evidence).
+        c.bench_function(&format!("{name}/hand_grey_640x480_for_markers"), |b| {
+            b.iter(|| {
+                robot
+                    .render_grey_for_markers(world, "hand_grey", &[])
+                    .unwrap()
+            })
+        });
         let mut robot = setup(world, 0);
         c.bench_function(&format!("{name}/overview_hand_grey_640x480"), |b| {
             b.iter(|| robot.render_grey(world, "hand_grey").unwrap())
         });
+        c.bench_function(
+            &format!("{name}/overview_hand_grey_640x480_for_markers"),
+            |b| {
+                b.iter(|| {
+                    robot
+                        .render_grey_for_markers(world, "hand_grey", &[])
+                        .unwrap()
+                })
+            },
+        );
         c.bench_function(&format!("{name}/frontleft_grey_640x480"), |b| {
             b.iter(|| robot.render_grey(world, "frontleft_grey").unwrap())
+        });
+        c.bench_function(&format!("{name}/frontleft_grey_640x480_for_markers"), |b| {
+            b.iter(|| {
+                robot
+                    .render_grey_for_markers(world, "frontleft_grey", &[])
+                    .unwrap()
+            })
         });
         c.bench_function(&format!("{name}/frontleft_stereo_424x240"), |b| {
             b.iter(|| robot.render_depth(world, "frontleft_depth").unwrap())

@@ -201,16 +201,23 @@ impl SimDriver {
         }
         self.frames_rendered += 1;
         match what {
-            Capture::Grey => {
+            Capture::Grey | Capture::GreyForMarkers => {
                 let mount = self
                     .robot
                     .camera(grey_name)
                     .ok_or_else(|| RobotError::Camera(format!("no camera {grey_name}")))?
                     .clone();
-                let f = self
-                    .robot
-                    .render_grey(&self.world, grey_name)
-                    .ok_or_else(|| RobotError::Camera(grey_name.into()))?;
+                let f = if what == Capture::GreyForMarkers {
+                    // The covers' pixels are counted below: exact around them too.
+                    let covers: Vec<usize> = (self.covers.iter().map(|c| c.0))
+                        .chain(self.timed_covers.iter().map(|c| c.0))
+                        .collect();
+                    self.robot
+                        .render_grey_for_markers(&self.world, grey_name, &covers)
+                } else {
+                    self.robot.render_grey(&self.world, grey_name)
+                }
+                .ok_or_else(|| RobotError::Camera(grey_name.into()))?;
                 if camera == CameraId::Hand {
                     // A cover counts the hand images that would have shown its marker.
                     for (cover, left) in self.covers.iter_mut() {
@@ -349,7 +356,10 @@ impl Robot for SimDriver {
     }
 
     fn capture(&mut self, camera: CameraId, what: Capture) -> Result<Frame, RobotError> {
-        let key = (camera, matches!(what, Capture::Grey));
+        let key = (
+            camera,
+            matches!(what, Capture::Grey | Capture::GreyForMarkers),
+        );
         if let Some((cam, from, to)) = self.faults.stale_camera {
             let t = self.world.time;
             if cam == camera && t >= from && t < to {

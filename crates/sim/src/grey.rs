@@ -97,7 +97,34 @@ pub struct GreyBuffers {
     radiance: Vec<f64>,
     keys: Vec<u64>,
     blur: Vec<f64>,
+    /// Per pixel, how much of the full render it needs (a [`Need`] level).
+    need: Vec<u8>,
 }
+
+/// Fiducial detection reads a marker's pixels and its surroundings within
+/// this many pixels: the largest adaptive-threshold window's half (23 px in
+/// the detector's defaults), the corner refinement's reach past the border
+/// (at most 8 px out, a step more for the gradient) and a margin for a
+/// contour that runs a little way past the plate. A frame rendered
+/// [`GreyCamera::render_around`] is exact this far around each object.
+pub const DETAIL_MARGIN_PX: f64 = 24.0;
+
+/// Levels of what a pixel needs in a partial render, each including the ones
+/// below: nothing (coarse fill), its first-pass sample (a neighbour's
+/// anti-aliasing reads its key), its anti-aliasing (the blur reads it), and
+/// its exact value.
+mod need {
+    pub const COARSE: u8 = 0;
+    pub const SAMPLE: u8 = 1;
+    pub const ANTI_ALIASED: u8 = 2;
+    pub const EXACT: u8 = 3;
+}
+
+/// Side, pixels, of the blocks a partial render fills with one sample
+/// outside its exact parts. It is also the first pass's cache group (the
+/// lighting of a pixel may come from the pixels before it in its group of
+/// four), so a sampled span starts at a multiple of it.
+const COARSE_BLOCK: usize = 4;
 
 /// Display gamma (1/2.2) of linear light in [0, 1], through a table of
 /// `GAMMA_STEPS + 1` entries: `powf` per pixel cost as much as the ray casting.
@@ -179,6 +206,111 @@ impl GreyCamera {
         seed: u64,
         buffers: &mut GreyBuffers,
     ) -> GreyFrame {
+        self.render_needed(scene, light, seed, buffers, false)
+    }
+
+    /// A frame for a consumer that reads only the surroundings of some
+    /// objects (a fiducial detector: the marker plates): within
+    /// [`DETAIL_MARGIN_PX`] of where each of `objects` projects, the image
+    /// and the labels are those of [`GreyCamera::render_with`], bit for bit;
+    /// elsewhere each 4 × 4 block shows one sample of its scene, without
+    /// anti-aliasing (the lens blur, vignetting and noise still apply).
+    /// An object partly behind the camera makes the whole frame exact.
+    pub fn render_around(
+        &self,
+        scene: &Scene,
+        light: &Lighting,
+        seed: u64,
+        buffers: &mut GreyBuffers,
+        objects: &[usize],
+    ) -> GreyFrame {
+        self.mark_needs(scene, objects, &mut buffers.need);
+        self.render_needed(scene, light, seed, buffers, true)
+    }
+
+    /// Radius, pixels, of the lens blur's kernel (0 without blur).
+    fn blur_radius(&self) -> usize {
+        if self.look.blur > 0.05 {
+            (3.0 * self.look.blur as f64).ceil() as usize
+        } else {
+            0
+        }
+    }
+
+    /// Sets each pixel's [`need`] level for a render exact around `objects`.
+    fn mark_needs(&self, scene: &Scene, objects: &[usize], need: &mut Vec<u8>) {
+        let k = &self.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        need.clear();
+        need.resize(w * h, need::COARSE);
+        let t_camera_world = self.t_world_camera.inverse();
+        let r = self.blur_radius() as f64;
+        for &i in objects {
+            let Some(o) = scene.objects.get(i) else {
+                continue;
+            };
+            let half = o.local_half();
+            let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+            let mut behind = false;
+            for c in 0..8 {
+                let s = |b: usize| if c >> b & 1 == 1 { 1.0 } else { -1.0 };
+                let corner = Vec3::new(s(0) * half.x, s(1) * half.y, s(2) * half.z);
+                let p = t_camera_world * (o.t_world_object * nalgebra::Point3::from(corner));
+                match k.project(&p.coords) {
+                    // A near corner projects far out and rounding there is large:
+                    // keep such objects whole.
+                    Some((u, v)) if p.z > 1e-3 => {
+                        lo = [lo[0].min(u), lo[1].min(v)];
+                        hi = [hi[0].max(u), hi[1].max(v)];
+                    }
+                    _ => behind = true,
+                }
+            }
+            if behind {
+                (lo, hi) = ([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]);
+            }
+            // The exact pixels; the blur reads `r` further, the
+            // anti-aliasing one more, and a sample's lighting the pixels
+            // before it in its group.
+            for (level, grow) in [
+                (need::SAMPLE, DETAIL_MARGIN_PX + r + 1.0),
+                (need::ANTI_ALIASED, DETAIL_MARGIN_PX + r),
+                (need::EXACT, DETAIL_MARGIN_PX),
+            ] {
+                let span = |a: f64, b: f64, n: usize| -> Option<(usize, usize)> {
+                    let (a, b) = ((a - grow).floor(), (b + grow).ceil());
+                    (b >= 0.0 && a < n as f64)
+                        .then(|| (a.max(0.0) as usize, (b.min(n as f64 - 1.0)) as usize + 1))
+                };
+                let (Some((u0, u1)), Some((v0, v1))) =
+                    (span(lo[0], hi[0], w), span(lo[1], hi[1], h))
+                else {
+                    break;
+                };
+                let u0 = if level == need::SAMPLE {
+                    u0 / COARSE_BLOCK * COARSE_BLOCK
+                } else {
+                    u0
+                };
+                for row in need[v0 * w..v1 * w].chunks_exact_mut(w) {
+                    for x in &mut row[u0..u1] {
+                        *x = (*x).max(level);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The render; with `partial`, only as much of each pixel as
+    /// `buffers.need` says, the rest filled by coarse samples.
+    fn render_needed(
+        &self,
+        scene: &Scene,
+        light: &Lighting,
+        seed: u64,
+        buffers: &mut GreyBuffers,
+        partial: bool,
+    ) -> GreyFrame {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let fc = FrameCaster::new(scene, k, &self.t_world_camera);
@@ -186,7 +318,9 @@ impl GreyCamera {
             radiance: rad,
             keys,
             blur: blur_tmp,
+            need: need_buf,
         } = buffers;
+        let need: Option<&[u8]> = partial.then_some(&need_buf[..]);
         // Every pixel of both is written by the first pass.
         rad.resize(w * h, 0.0);
         keys.resize(w * h, 0);
@@ -196,6 +330,9 @@ impl GreyCamera {
         let vis = fc.visibility();
         for v in 0..h {
             for u in 0..w {
+                if need.is_some_and(|n| n[v * w + u] == need::COARSE) {
+                    continue;
+                }
                 let (uf, vf) = (u as f64, v as f64);
                 let hit = fc.cast_pixel(&vis, u, v, hint);
                 hint = hit.map(|h| h.object);
@@ -217,11 +354,17 @@ impl GreyCamera {
         // of a 4 × 4 grid). Inside one object (a print edge) the sub-rays test
         // only that object. A pixel's sub-samples do not read the first
         // pass's radiance, so they replace it in place.
+        if let Some(need) = need {
+            fill_coarse(self, &fc, &vis, scene, light, need, w, h, rad, &mut labels);
+        }
         const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
         let out = rad;
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
+                if need.is_some_and(|n| n[i] < need::ANTI_ALIASED) {
+                    continue;
+                }
                 let kk = keys[i];
                 let nb = [
                     (u > 0).then(|| keys[i - 1]),
@@ -285,8 +428,8 @@ impl GreyCamera {
                 *x = (*x * self.look.exposure * (1.0 - self.look.vignetting * r2)).clamp(0.0, 1.0);
             }
         }
-        if self.look.blur > 0.05 {
-            blur(out, w, h, self.look.blur as f64, blur_tmp);
+        if self.blur_radius() > 0 {
+            blur(out, w, h, self.look.blur as f64, blur_tmp, need);
         }
         let gamma = gamma_table();
         let sigma = self.look.noise.max(0.0);
@@ -308,9 +451,55 @@ impl GreyCamera {
     }
 }
 
+/// A partial render's coarse parts: each block of [`COARSE_BLOCK`]² pixels
+/// with a pixel left out gets, there, the radiance and label of one ray
+/// through the block (its pixel (1, 1)), shaded without anti-aliasing.
+#[allow(clippy::too_many_arguments)]
+fn fill_coarse(
+    cam: &GreyCamera,
+    fc: &FrameCaster,
+    vis: &crate::caster::Visibility,
+    scene: &Scene,
+    light: &Lighting,
+    need: &[u8],
+    w: usize,
+    h: usize,
+    rad: &mut [f64],
+    labels: &mut [u16],
+) {
+    let b = COARSE_BLOCK;
+    let mut hint = None;
+    for by in (0..h).step_by(b) {
+        for bx in (0..w).step_by(b) {
+            let (ys, xs) = (by..(by + b).min(h), bx..(bx + b).min(w));
+            let left_out = |i: usize| need[i] == need::COARSE;
+            if !ys.clone().any(|y| xs.clone().any(|x| left_out(y * w + x))) {
+                continue;
+            }
+            let (u, v) = ((bx + 1).min(w - 1), (by + 1).min(h - 1));
+            let hit = fc.cast_pixel(vis, u, v, hint);
+            hint = hit.map(|h| h.object);
+            let (r, _) =
+                cam.shade_cached(scene, &hit, &fc.dir(u as f64, v as f64), light, &mut None);
+            let label = hit.map_or(u16::MAX, |hh| hh.object.min(u16::MAX as usize - 1) as u16);
+            for y in ys {
+                for x in xs.clone() {
+                    if left_out(y * w + x) {
+                        rad[y * w + x] = r;
+                        labels[y * w + x] = label;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Separable Gaussian blur of σ pixels (radius 3σ, edges clamped), in place;
-/// `tmp` holds the horizontal pass.
-fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64, tmp: &mut Vec<f64>) {
+/// `tmp` holds the horizontal pass. With `need`, only the pixels it marks
+/// exact are blurred (the others keep their value), from the horizontal
+/// pass over the pixels it marks anti-aliased, which are all such a pixel's
+/// kernel reads; each blurred pixel is summed as in the whole frame.
+fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64, tmp: &mut Vec<f64>, need: Option<&[u8]>) {
     let r = (3.0 * sigma).ceil() as usize;
     let mut k: Vec<f64> = (0..=2 * r)
         .map(|i| {
@@ -324,21 +513,46 @@ fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64, tmp: &mut Vec<f64>) {
         return;
     }
     let clamped = |x: isize, n: usize| x.clamp(0, n as isize - 1) as usize;
-    // Every element is written by the horizontal pass.
+    // The spans of row `y` at `level` or above (the whole row without `need`).
+    let spans = |y: usize, level: u8, found: &mut Vec<(usize, usize)>| {
+        found.clear();
+        let Some(need) = need else {
+            found.push((0, w));
+            return;
+        };
+        let row = &need[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if row[x] < level {
+                x += 1;
+                continue;
+            }
+            let start = x;
+            while x < w && row[x] >= level {
+                x += 1;
+            }
+            found.push((start, x));
+        }
+    };
+    let mut runs = Vec::new();
+    // Every element read below is written by the horizontal pass.
     tmp.resize(buf.len(), 0.0);
     for y in 0..h {
         let row = &buf[y * w..(y + 1) * w];
         let out = &mut tmp[y * w..(y + 1) * w];
-        for x in 0..w {
-            if x >= r && x + r < w {
-                // Interior: no clamping, a straight dot product.
-                out[x] = row[x - r..=x + r].iter().zip(&k).map(|(a, b)| a * b).sum();
-            } else {
-                out[x] = k
-                    .iter()
-                    .enumerate()
-                    .map(|(j, kv)| kv * row[clamped(x as isize + j as isize - r as isize, w)])
-                    .sum();
+        spans(y, need::ANTI_ALIASED, &mut runs);
+        for &(a, b) in &runs {
+            for x in a..b {
+                if x >= r && x + r < w {
+                    // Interior: no clamping, a straight dot product.
+                    out[x] = row[x - r..=x + r].iter().zip(&k).map(|(a, b)| a * b).sum();
+                } else {
+                    out[x] = k
+                        .iter()
+                        .enumerate()
+                        .map(|(j, kv)| kv * row[clamped(x as isize + j as isize - r as isize, w)])
+                        .sum();
+                }
             }
         }
     }
@@ -347,10 +561,14 @@ fn blur(buf: &mut [f64], w: usize, h: usize, sigma: f64, tmp: &mut Vec<f64>) {
             .map(|j| clamped(y as isize + j as isize - r as isize, h) * w)
             .collect();
         let out = &mut buf[y * w..(y + 1) * w];
-        out.iter_mut().for_each(|v| *v = 0.0);
-        for (kv, &ro) in k.iter().zip(&rows) {
-            for (o, t) in out.iter_mut().zip(&tmp[ro..ro + w]) {
-                *o += kv * t;
+        spans(y, need::EXACT, &mut runs);
+        for &(a, b) in &runs {
+            let out = &mut out[a..b];
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for (kv, &ro) in k.iter().zip(&rows) {
+                for (o, t) in out.iter_mut().zip(&tmp[ro + a..ro + b]) {
+                    *o += kv * t;
+                }
             }
         }
     }
@@ -422,5 +640,96 @@ mod tests {
             .iter()
             .fold((255, 0), |(l, h), &p| (l.min(p), h.max(p)));
         assert!(hi - lo > 100, "contrast {lo}..{hi}");
+    }
+}
+
+/// Frames rendered exact only around the markers, against whole frames.
+#[cfg(test)]
+mod partial_tests {
+    use super::*;
+    use crate::scenario::{Scenario, Tier};
+    use crate::world::{MarkerRole, World};
+    use kitpick_geometry::pose_from_axes;
+    use kitpick_markers::{DetectorConfig, MarkerDetector};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A camera at `dist` from marker `m`'s centre, `angle` off its normal
+    /// (about the vertical), looking level at a point `aim` (marker frame)
+    /// beside it.
+    fn camera_at(
+        world: &World,
+        m: usize,
+        dist: f64,
+        angle: f64,
+        aim: Vec3,
+        hfov: f64,
+    ) -> GreyCamera {
+        let t = &world.markers[m].t_world_marker;
+        let c = t * nalgebra::Point3::new(dist * angle.sin(), 0.0, dist * angle.cos());
+        let at = t * nalgebra::Point3::from(aim);
+        let fwd = (at - c).normalize();
+        let right = fwd.cross(&Vec3::z()).normalize();
+        let down = fwd.cross(&right);
+        GreyCamera {
+            intrinsics: PinholeIntrinsics::from_fov(640, 480, hfov, hfov * 0.75),
+            t_world_camera: pose_from_axes(right, down, fwd, c.coords),
+            look: GreyLook::default(),
+        }
+    }
+
+    /// The views the mission takes markers from, drawn at random: rack and
+    /// trolley markers from the body cameras 1–3 m away and up to 35° off
+    /// head-on, location markers from the hand camera 0.25–0.8 m away.
+    /// Within the margin the partial frame is the whole frame bit for bit,
+    /// and the detector finds the same markers at the same corners.
+    #[test]
+    fn a_frame_exact_around_the_markers_reads_as_the_whole_frame() {
+        let mut detector = MarkerDetector::default();
+        let cfg = DetectorConfig::default();
+        let (mut frames, mut exact_px, mut all_px, mut found) = (0, 0usize, 0usize, 0);
+        for (tier, seed) in [(Tier::Nominal, 3), (Tier::Hard, 5), (Tier::Hard, 8)] {
+            let mut s = Scenario::default_scenario();
+            s.randomize.tier = tier;
+            let world = World::new(&s, seed);
+            let plates: Vec<usize> = world.markers.iter().map(|m| m.object).collect();
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            for m in (0..world.markers.len()).flat_map(|m| [m; 3]) {
+                let location = matches!(world.markers[m].role, MarkerRole::Location { .. });
+                let (dist, hfov) = if location {
+                    (rng.gen_range(0.25..0.8), 60f64.to_radians())
+                } else {
+                    (rng.gen_range(1.0..3.0), 100f64.to_radians())
+                };
+                let angle = rng.gen_range(-35f64..35.0).to_radians();
+                let aim = Vec3::new(rng.gen_range(-0.3..0.3), rng.gen_range(-0.2..0.2), 0.0) * dist;
+                let cam = camera_at(&world, m, dist, angle, aim, hfov);
+                let (light, seed) = (world.lighting, rng.gen());
+                let whole = cam.render(&world.scene, &light, seed);
+                let mut buffers = GreyBuffers::default();
+                let part = cam.render_around(&world.scene, &light, seed, &mut buffers, &plates);
+                for (i, &n) in buffers.need.iter().enumerate() {
+                    if n == need::EXACT {
+                        assert_eq!(part.image.as_raw()[i], whole.image.as_raw()[i], "pixel {i}");
+                        assert_eq!(part.labels[i], whole.labels[i], "label {i}");
+                        exact_px += 1;
+                    }
+                }
+                all_px += buffers.need.len();
+                let a = detector.detect(&whole.image, &world.dictionary, &cfg);
+                let b = detector.detect(&part.image, &world.dictionary, &cfg);
+                assert_eq!(a, b, "marker {m} of {tier:?} seed {seed}");
+                frames += 1;
+                found += a.iter().any(|d| d.id == world.markers[m].id) as usize;
+            }
+        }
+        // The check means something: the markers are read, and most of
+        // each frame is left out.
+        assert!(
+            found * 10 >= frames * 7,
+            "{found} of {frames} frames read their marker"
+        );
+        let share = exact_px as f64 / all_px as f64;
+        assert!(share < 0.5, "{:.0} % of the pixels exact", 100.0 * share);
     }
 }

@@ -11,7 +11,7 @@
 use crate::arm::{self, GripperPart};
 use crate::camera::{DepthCamera, DepthFrame};
 use crate::grey::{GreyBuffers, GreyCamera, GreyFrame, GreyLook};
-use crate::scene::{Object, ObjectKind, Shape};
+use crate::scene::{Object, ObjectKind, Shape, Texture};
 use crate::stereo::{StereoCamera, StereoCast, StereoNoise};
 use crate::world::{ContainerState, World};
 use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Pose, Vec3};
@@ -699,6 +699,12 @@ impl SimRobot {
 
     /// Renders a greyscale camera.
     pub fn render_grey(&mut self, world: &World, name: &str) -> Option<GreyFrame> {
+        let (gc, seed) = self.grey_camera(world, name)?;
+        Some(gc.render_with(&world.scene, &world.lighting, seed, &mut self.grey_buffers))
+    }
+
+    /// Greyscale camera `name` where it is now, and the next frame's noise seed.
+    fn grey_camera(&mut self, world: &World, name: &str) -> Option<(GreyCamera, u64)> {
         let cam = self.camera(name)?.clone();
         if cam.kind != CameraKind::Grey {
             return None;
@@ -709,7 +715,37 @@ impl SimRobot {
             t_world_camera: self.t_world_camera(&cam),
             look: GreyLook::default(),
         };
-        Some(gc.render_with(&world.scene, &world.lighting, seed, &mut self.grey_buffers))
+        Some((gc, seed))
+    }
+
+    /// Renders a greyscale camera for fiducial detection: exact around every
+    /// marker plate of the scene and around `also` (objects whose pixels the
+    /// caller counts), coarse elsewhere ([`GreyCamera::render_around`]).
+    /// Detection finds in it what it finds in [`SimRobot::render_grey`]'s
+    /// frame, which takes several times as long.
+    pub fn render_grey_for_markers(
+        &mut self,
+        world: &World,
+        name: &str,
+        also: &[usize],
+    ) -> Option<GreyFrame> {
+        let (gc, seed) = self.grey_camera(world, name)?;
+        let mut objects: Vec<usize> = world
+            .scene
+            .objects
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| matches!(o.texture, Texture::Marker { .. }))
+            .map(|(i, _)| i)
+            .collect();
+        objects.extend_from_slice(also);
+        Some(gc.render_around(
+            &world.scene,
+            &world.lighting,
+            seed,
+            &mut self.grey_buffers,
+            &objects,
+        ))
     }
 
     /// Renders a depth camera (stereo on the body, ToF on the hand).

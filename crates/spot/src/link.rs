@@ -1222,7 +1222,7 @@ impl SpotRobot {
 
     fn capture_once(&mut self, camera: CameraId, what: Capture) -> Result<Frame, RobotError> {
         let (name, depth, decimate) = match what {
-            Capture::Grey => (camera.spot_image_source(), false, 1),
+            Capture::Grey | Capture::GreyForMarkers => (camera.spot_image_source(), false, 1),
             Capture::Depth => (camera.spot_depth_source(), true, 1),
             Capture::DepthDecimated(n) => (camera.spot_depth_source(), true, n.max(1)),
         };

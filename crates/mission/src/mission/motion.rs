@@ -401,7 +401,14 @@ impl Mission<'_> {
     }
 
     pub(super) fn grey(&mut self, cam: CameraId) -> Option<GreyFrame> {
-        match self.robot.capture(cam, Capture::Grey) {
+        // Every image taken here is for finding markers; unless it is also
+        // kept as evidence or recorded, nothing else looks at it.
+        let what = if self.keeps_evidence() || self.observer.is_some() {
+            Capture::Grey
+        } else {
+            Capture::GreyForMarkers
+        };
+        match self.robot.capture(cam, what) {
             Ok(Frame::Grey(g)) => {
                 if let Some(o) = self.observer.as_deref_mut() {
                     o.grey(cam, &g);
