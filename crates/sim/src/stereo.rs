@@ -187,28 +187,11 @@ impl StereoCamera {
         // Occlusion shadow: the right imager cannot see what a nearer object
         // to its side hides; the matcher finds nothing there.
         // (In this frame's pixels: a decimated frame's disparities are smaller.)
-        // Inverse depths once per pixel, not once per neighbour looked at.
         let fkb = k.fx * self.noise.baseline;
-        let inv: Vec<f64> = z.iter().map(|&z| 1.0 / z).collect();
-        let shadow = |i: usize, u: usize| -> bool {
-            let zi = z[i];
-            let span = (fkb / zi).ceil() as usize;
-            (1..=span.min(u)).any(|s| {
-                let zj = z[i - s];
-                zj.is_finite() && zj < zi * 0.95 && fkb * (inv[i - s] - inv[i]) >= s as f64
-            })
-        };
         let nz = self.noise;
         let fb = nz.matcher_focal.unwrap_or(k.fx) * nz.baseline;
-        let disparity = (0..w * h)
-            .map(|i| {
-                if facing[i] && z[i].is_finite() && !shadow(i, i % w) {
-                    fb / z[i]
-                } else {
-                    f64::NAN
-                }
-            })
-            .collect();
+        let mut disparity = vec![f64::NAN; w * h];
+        unshadowed(&z, w, fkb, |i| facing[i], |i| disparity[i] = fb / z[i]);
         // Up to the first step whose depth is nearer than the range (the
         // table stops there, or at 2^16 steps for a range that starts at 0).
         let steps = (fb / (nz.range.0 * nz.disparity_step)).clamp(0.0, 65_535.0) as usize + 2;
@@ -224,6 +207,56 @@ impl StereoCamera {
             ray_x: (0..w).map(|u| k.ray(u as f64, 0.0).x).collect(),
             ray_y: (0..h).map(|v| k.ray(0.0, v as f64).y).collect(),
             depth_of_step,
+        }
+    }
+}
+
+/// Whether pixel `i` (column `u`) of a row-major depth image lies in the
+/// occlusion shadow: some pixel `s` to its left, nearer by 5 % or more,
+/// whose disparity (`fkb / z`, in pixels) exceeds this one's by `s` or more.
+fn in_shadow(z: &[f64], inv: &[f64], fkb: f64, i: usize, u: usize) -> bool {
+    let zi = z[i];
+    let span = (fkb / zi).ceil() as usize;
+    (1..=span.min(u)).any(|s| {
+        let zj = z[i - s];
+        zj.is_finite() && zj < zi * 0.95 && fkb * (inv[i - s] - inv[i]) >= s as f64
+    })
+}
+
+/// Calls `found` for each pixel with a finite depth that `wanted` and not in
+/// the occlusion shadow ([`in_shadow`]), rows of `w` pixels.
+///
+/// A pixel is in the shadow of one `s` to its left only if `inv[i - s] -
+/// s / fkb ≥ inv[i]`: the largest left-hand side over the row so far
+/// (`reach`, one subtraction a pixel) rules most pixels out without looking
+/// at their neighbours (that look was a fifth of a decimated frame). Its
+/// rounding is some 10⁻¹⁴ relative, far inside the 10⁻⁹ allowed before it
+/// rules a pixel out.
+fn unshadowed(
+    z: &[f64],
+    w: usize,
+    fkb: f64,
+    wanted: impl Fn(usize) -> bool,
+    mut found: impl FnMut(usize),
+) {
+    // Inverse depths once per pixel, not once per neighbour looked at.
+    let inv: Vec<f64> = z.iter().map(|&z| 1.0 / z).collect();
+    let step = 1.0 / fkb;
+    for (v, row) in z.chunks(w.max(1)).enumerate() {
+        let mut reach = f64::NEG_INFINITY;
+        for (u, &zi) in row.iter().enumerate() {
+            let i = v * w + u;
+            if zi.is_finite() && wanted(i) {
+                let may_shadow =
+                    reach.is_finite() && reach >= inv[i] - 1e-9 * (reach.abs() + inv[i].abs());
+                if !(may_shadow && in_shadow(z, &inv, fkb, i, u)) {
+                    found(i);
+                }
+            }
+            if zi.is_finite() {
+                reach = reach.max(inv[i]);
+            }
+            reach -= step;
         }
     }
 }
@@ -272,6 +305,30 @@ mod tests {
     use kitpick_geometry::pose_from_axes;
 
     proptest::proptest! {
+        /// The shadow's quick rule-out leaves the pixels the neighbour
+        /// test leaves, on rows of depths whose disparities lie on a grid of
+        /// quarter pixels (so on and next to the test's threshold), with
+        /// gaps, near and far.
+        #[test]
+        fn the_shadow_ruled_out_is_the_shadow_tested(
+            quarters in proptest::collection::vec(proptest::option::of(1u32..200), 1..64),
+            fkb in proptest::sample::select(vec![2.5, 5.0, 12.5, 31.25]),
+            rows in 1usize..4,
+        ) {
+            let w = quarters.len().div_ceil(rows);
+            let z: Vec<f64> = quarters
+                .iter()
+                .map(|q| q.map_or(f64::NAN, |q| fkb / (0.25 * q as f64)))
+                .collect();
+            let inv: Vec<f64> = z.iter().map(|&z| 1.0 / z).collect();
+            let mut kept = Vec::new();
+            unshadowed(&z, w, fkb, |_| true, |i| kept.push(i));
+            let plain: Vec<usize> = (0..z.len())
+                .filter(|&i| z[i].is_finite() && !in_shadow(&z, &inv, fkb, i, i % w))
+                .collect();
+            proptest::prop_assert_eq!(kept, plain);
+        }
+
         /// The squared facing test answers as the quotient does, also at
         /// and next to the threshold.
         #[test]
