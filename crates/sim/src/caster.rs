@@ -298,8 +298,23 @@ impl<'a> FrameCaster<'a> {
     /// Which object every pixel centre sees ([`Visibility`]), for
     /// [`FrameCaster::cast_pixel`].
     pub fn visibility(&self) -> Visibility {
+        self.visibility_in(None)
+    }
+
+    /// As [`FrameCaster::visibility`], for the pixels `rows[v].0..rows[v].1`
+    /// of each row `v` only: the others are left to be cast
+    /// ([`FrameCaster::cast_hinted`]), as [`FrameCaster::cast_pixel`] would
+    /// report them a miss.
+    pub fn visibility_in(&self, rows: Option<&[(usize, usize)]>) -> Visibility {
         let ids = self.listed_objects();
-        let (owner, faces) = rasterise(&self.prep, self.scene, &ids, &self.k, &self.r_world_camera);
+        let (owner, faces) = rasterise(
+            &self.prep,
+            self.scene,
+            &ids,
+            &self.k,
+            &self.r_world_camera,
+            rows,
+        );
         Visibility { owner, faces }
     }
 

@@ -102,12 +102,16 @@ pub struct GreyBuffers {
 }
 
 /// Fiducial detection reads a marker's pixels and its surroundings within
-/// this many pixels: the largest adaptive-threshold window's half (23 px in
-/// the detector's defaults), the corner refinement's reach past the border
-/// (at most 8 px out, a step more for the gradient) and a margin for a
-/// contour that runs a little way past the plate. A frame rendered
-/// [`GreyCamera::render_around`] is exact this far around each object.
-pub const DETAIL_MARGIN_PX: f64 = 24.0;
+/// this many pixels: a pixel's threshold is its window's mean, and the
+/// largest window (23 px in the detector's defaults) reaches 11 px; the
+/// corner refinement reaches at most 8 px past the border, and its
+/// interpolated samples a pixel more. So the contours inside a marker
+/// plate, and all the detector reads of them, are found as in the whole
+/// frame; a contour that runs out across the plate's edge could be shaped
+/// by anything beyond it, and no margin would make it exact. A frame
+/// rendered [`GreyCamera::render_around`] is exact this far around each
+/// object.
+pub const DETAIL_MARGIN_PX: f64 = 12.0;
 
 /// Levels of what a pixel needs in a partial render, each including the ones
 /// below: nothing (coarse fill), its first-pass sample (a neighbour's
@@ -215,7 +219,8 @@ impl GreyCamera {
     /// and the labels are those of [`GreyCamera::render_with`], bit for bit;
     /// elsewhere each 4 × 4 block shows one sample of its scene, without
     /// anti-aliasing (the lens blur, vignetting and noise still apply).
-    /// An object partly behind the camera makes the whole frame exact.
+    /// An object within a millimetre or two of the camera makes the whole
+    /// frame exact.
     pub fn render_around(
         &self,
         scene: &Scene,
@@ -237,38 +242,75 @@ impl GreyCamera {
         }
     }
 
+    /// The image rectangle (pixel coordinates, unclipped) that object `o`
+    /// can cover, None when it lies wholly behind the camera.
+    ///
+    /// The projection of the part of its box at least [`NEAR`] in front of
+    /// the camera is bounded by the projections of that part's corners: the
+    /// box's own and where its edges cross the plane at `NEAR`. Nearer than
+    /// that, only the tip of the view pyramid lies in the image; a box that
+    /// reaches into the tip takes the whole image.
+    fn image_bounds(&self, o: &crate::scene::Object) -> Option<([f64; 2], [f64; 2])> {
+        const NEAR: f64 = 1e-3;
+        let k = &self.intrinsics;
+        let whole = Some(([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]));
+        let half = o.local_half();
+        let t_camera_object = self.t_world_camera.inverse() * o.t_world_object;
+        // The tip: within NEAR·√(1 + a²) of the camera, a the widest ray's
+        // slope (to a pixel beyond the image's corners).
+        let a = [(-1.0, -1.0), (k.width as f64, k.height as f64)]
+            .iter()
+            .map(|&(u, v)| k.ray(u, v).xy().abs())
+            .fold(Vec3::zeros().xy(), |m, r| m.sup(&r))
+            .norm();
+        let camera_local = t_camera_object.inverse() * nalgebra::Point3::origin();
+        let nearest = camera_local.coords.sup(&-half).inf(&half);
+        if (camera_local.coords - nearest).norm() <= 1.01 * NEAR * (1.0 + a * a).sqrt() {
+            return whole;
+        }
+        let corners: [Vec3; 8] = std::array::from_fn(|c| {
+            let s = |b: usize| if c >> b & 1 == 1 { 1.0 } else { -1.0 };
+            (t_camera_object * nalgebra::Point3::new(s(0) * half.x, s(1) * half.y, s(2) * half.z))
+                .coords
+        });
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        let mut add = |p: &Vec3| {
+            let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+            lo = [lo[0].min(u), lo[1].min(v)];
+            hi = [hi[0].max(u), hi[1].max(v)];
+        };
+        for (c, p) in corners.iter().enumerate() {
+            if p.z >= NEAR {
+                add(p);
+            }
+            // The edges to the corners differing in one axis, each once.
+            for b in 0..3 {
+                let q = &corners[c | 1 << b];
+                if c & 1 << b == 0 && (p.z >= NEAR) != (q.z >= NEAR) {
+                    let t = (NEAR - p.z) / (q.z - p.z);
+                    let mut x = p + (q - p) * t;
+                    x.z = NEAR;
+                    add(&x);
+                }
+            }
+        }
+        (lo[0] <= hi[0]).then_some((lo, hi))
+    }
+
     /// Sets each pixel's [`need`] level for a render exact around `objects`.
     fn mark_needs(&self, scene: &Scene, objects: &[usize], need: &mut Vec<u8>) {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         need.clear();
         need.resize(w * h, need::COARSE);
-        let t_camera_world = self.t_world_camera.inverse();
         let r = self.blur_radius() as f64;
         for &i in objects {
             let Some(o) = scene.objects.get(i) else {
                 continue;
             };
-            let half = o.local_half();
-            let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-            let mut behind = false;
-            for c in 0..8 {
-                let s = |b: usize| if c >> b & 1 == 1 { 1.0 } else { -1.0 };
-                let corner = Vec3::new(s(0) * half.x, s(1) * half.y, s(2) * half.z);
-                let p = t_camera_world * (o.t_world_object * nalgebra::Point3::from(corner));
-                match k.project(&p.coords) {
-                    // A near corner projects far out and rounding there is large:
-                    // keep such objects whole.
-                    Some((u, v)) if p.z > 1e-3 => {
-                        lo = [lo[0].min(u), lo[1].min(v)];
-                        hi = [hi[0].max(u), hi[1].max(v)];
-                    }
-                    _ => behind = true,
-                }
-            }
-            if behind {
-                (lo, hi) = ([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]);
-            }
+            let Some((lo, hi)) = self.image_bounds(o) else {
+                continue;
+            };
             // The exact pixels; the blur reads `r` further, the
             // anti-aliasing one more, and a sample's lighting the pixels
             // before it in its group.
@@ -327,7 +369,18 @@ impl GreyCamera {
         let mut labels = vec![u16::MAX; w * h];
         let mut hint = None;
         let mut cache = None;
-        let vis = fc.visibility();
+        // A partial frame's first pass needs the visibility of its sampled
+        // pixels only: per row, from the first to the last.
+        let rows: Option<Vec<(usize, usize)>> = need.map(|n| {
+            n.chunks_exact(w.max(1))
+                .map(|row| {
+                    let first = row.iter().position(|&x| x != need::COARSE);
+                    let last = row.iter().rposition(|&x| x != need::COARSE);
+                    first.zip(last).map_or((0, 0), |(a, b)| (a, b + 1))
+                })
+                .collect()
+        });
+        let vis = fc.visibility_in(rows.as_deref());
         for v in 0..h {
             for u in 0..w {
                 if need.is_some_and(|n| n[v * w + u] == need::COARSE) {
@@ -355,7 +408,20 @@ impl GreyCamera {
         // only that object. A pixel's sub-samples do not read the first
         // pass's radiance, so they replace it in place.
         if let Some(need) = need {
-            fill_coarse(self, &fc, &vis, scene, light, need, w, h, rad, &mut labels);
+            let rows = rows.as_deref().unwrap_or_default();
+            fill_coarse(
+                self,
+                &fc,
+                &vis,
+                rows,
+                scene,
+                light,
+                need,
+                w,
+                h,
+                rad,
+                &mut labels,
+            );
         }
         const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
         let out = rad;
@@ -453,12 +519,14 @@ impl GreyCamera {
 
 /// A partial render's coarse parts: each block of [`COARSE_BLOCK`]² pixels
 /// with a pixel left out gets, there, the radiance and label of one ray
-/// through the block (its pixel (1, 1)), shaded without anti-aliasing.
+/// through the block (its pixel (1, 1)), shaded without anti-aliasing; the
+/// visibility covers `rows[v].0..rows[v].1` of each row `v`.
 #[allow(clippy::too_many_arguments)]
 fn fill_coarse(
     cam: &GreyCamera,
     fc: &FrameCaster,
     vis: &crate::caster::Visibility,
+    rows: &[(usize, usize)],
     scene: &Scene,
     light: &Lighting,
     need: &[u8],
@@ -477,7 +545,11 @@ fn fill_coarse(
                 continue;
             }
             let (u, v) = ((bx + 1).min(w - 1), (by + 1).min(h - 1));
-            let hit = fc.cast_pixel(vis, u, v, hint);
+            let hit = if (rows[v].0..rows[v].1).contains(&u) {
+                fc.cast_pixel(vis, u, v, hint)
+            } else {
+                fc.cast_hinted(u, v, u as f64, v as f64, hint)
+            };
             hint = hit.map(|h| h.object);
             let (r, _) =
                 cam.shade_cached(scene, &hit, &fc.dir(u as f64, v as f64), light, &mut None);
@@ -730,6 +802,6 @@ mod partial_tests {
             "{found} of {frames} frames read their marker"
         );
         let share = exact_px as f64 / all_px as f64;
-        assert!(share < 0.5, "{:.0} % of the pixels exact", 100.0 * share);
+        assert!(share < 0.2, "{:.0} % of the pixels exact", 100.0 * share);
     }
 }

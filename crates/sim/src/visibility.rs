@@ -119,12 +119,16 @@ impl Affine {
 /// returned, [`MISS`] or [`UNSURE`]; row-major. Cuboids [`clear_of_planes`]
 /// are rasterised; the others (cylinders, spheres) only bound: wherever the box around one may
 /// be seen no farther than a pixel's nearest face, that pixel is unsure.
+///
+/// With `rows`, only the pixels from `rows[v].0` up to (not including)
+/// `rows[v].1` of each row `v` are filled; the others are left [`MISS`].
 pub(crate) fn rasterise(
     prep: &[Prepared],
     scene: &Scene,
     objects: &[usize],
     k: &PinholeIntrinsics,
     r_world_camera: &Matrix3<f64>,
+    rows: Option<&[(usize, usize)]>,
 ) -> (Vec<u32>, Vec<Face>) {
     let (w, h) = (k.width as usize, k.height as usize);
     let mut owner = vec![MISS; w * h];
@@ -173,7 +177,7 @@ pub(crate) fn rasterise(
                     fns[n + 1] = q.scaled(half[b]).plus(&qp);
                     n += 2;
                 }
-                if fill_face(&fns, &q, faces.len() as u32, w, h, &mut owner, d) {
+                if fill_face(&fns, &q, faces.len() as u32, w, h, rows, &mut owner, d) {
                     let mut n_local = Vec3::zeros();
                     n_local[a] = s;
                     faces.push(Face {
@@ -273,12 +277,14 @@ fn bound(
 /// Fills the pixels where all `fns` are non-negative with face `id` of
 /// inverse depth `q`: sure inside, unsure within the margin of an edge.
 /// Returns whether any pixel took the face as its nearest so far.
+#[allow(clippy::too_many_arguments)]
 fn fill_face(
     fns: &[Affine; 5],
     q: &Affine,
     id: u32,
     w: usize,
     h: usize,
+    wanted: Option<&[(usize, usize)]>,
     owner: &mut [u32],
     d: &mut Depths,
 ) -> bool {
@@ -315,7 +321,14 @@ fn fill_face(
         if plo > phi {
             continue;
         }
-        let (pu0, pu1) = (plo.ceil() as usize, phi.floor() as usize);
+        let (mut pu0, mut pu1) = (plo.ceil() as usize, phi.floor() as usize);
+        if let Some(wanted) = wanted {
+            let (a, b) = wanted[v];
+            if a >= b {
+                continue;
+            }
+            (pu0, pu1) = (pu0.max(a), pu1.min(b - 1));
+        }
         let (su0, su1) = if slo <= shi {
             (slo.ceil() as usize, shi.floor() as usize)
         } else {
