@@ -356,10 +356,16 @@ impl Robot for SimDriver {
     }
 
     fn capture(&mut self, camera: CameraId, what: Capture) -> Result<Frame, RobotError> {
-        let key = (
-            camera,
-            matches!(what, Capture::Grey | Capture::GreyForMarkers),
-        );
+        let stale_camera = self
+            .faults
+            .stale_camera
+            .is_some_and(|(c, _, _)| c == camera);
+        // A frame kept to be handed out stale may go to any consumer: whole.
+        let what = match what {
+            Capture::GreyForMarkers if stale_camera => Capture::Grey,
+            w => w,
+        };
+        let key = (camera, what == Capture::Grey);
         if let Some((cam, from, to)) = self.faults.stale_camera {
             let t = self.world.time;
             if cam == camera && t >= from && t < to {
@@ -374,11 +380,7 @@ impl Robot for SimDriver {
             }
         }
         let f = self.render(camera, what)?;
-        if self
-            .faults
-            .stale_camera
-            .is_some_and(|(c, _, _)| c == camera)
-        {
+        if stale_camera {
             self.last_frames.insert(key, (self.world.time, f.clone()));
         }
         Ok(f)

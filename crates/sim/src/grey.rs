@@ -97,7 +97,7 @@ pub struct GreyBuffers {
     radiance: Vec<f64>,
     keys: Vec<u64>,
     blur: Vec<f64>,
-    /// Per pixel, how much of the full render it needs (a [`Need`] level).
+    /// Per pixel, how much of the full render it needs (a `need` level).
     need: Vec<u8>,
 }
 
@@ -401,14 +401,7 @@ impl GreyCamera {
                 }
             }
         }
-        // Anti-aliasing: where a pixel's key differs from a neighbour's, an
-        // edge (geometry or print) crosses it: average 8 sub-samples in an
-        // "8 rooks" pattern (8 levels along any near-axis edge, half the rays
-        // of a 4 × 4 grid). Inside one object (a print edge) the sub-rays test
-        // only that object. A pixel's sub-samples do not read the first
-        // pass's radiance, so they replace it in place.
-        if let Some(need) = need {
-            let rows = rows.as_deref().unwrap_or_default();
+        if let (Some(need), Some(rows)) = (need, rows.as_deref()) {
             fill_coarse(
                 self,
                 &fc,
@@ -423,6 +416,12 @@ impl GreyCamera {
                 &mut labels,
             );
         }
+        // Anti-aliasing: where a pixel's key differs from a neighbour's, an
+        // edge (geometry or print) crosses it: average 8 sub-samples in an
+        // "8 rooks" pattern (8 levels along any near-axis edge, half the rays
+        // of a 4 × 4 grid). Inside one object (a print edge) the sub-rays test
+        // only that object. A pixel's sub-samples do not read the first
+        // pass's radiance, so they replace it in place.
         const ROOKS: [usize; 8] = [5, 2, 7, 0, 3, 6, 1, 4];
         let out = rad;
         for v in 0..h {
