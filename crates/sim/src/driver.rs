@@ -365,7 +365,10 @@ impl Robot for SimDriver {
             Capture::GreyForMarkers if stale_camera => Capture::Grey,
             w => w,
         };
-        let key = (camera, what == Capture::Grey);
+        let key = (
+            camera,
+            matches!(what, Capture::Grey | Capture::GreyForMarkers),
+        );
         if let Some((cam, from, to)) = self.faults.stale_camera {
             let t = self.world.time;
             if cam == camera && t >= from && t < to {

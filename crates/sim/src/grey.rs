@@ -130,6 +130,10 @@ mod need {
 /// four), so a sampled span starts at a multiple of it.
 const COARSE_BLOCK: usize = 4;
 
+/// Distance (metres) of the plane in front of the camera that a partial
+/// render's object bounds are clipped at ([`GreyCamera::render_around`]).
+const NEAR_M: f64 = 1e-3;
+
 /// Display gamma (1/2.2) of linear light in [0, 1], through a table of
 /// `GAMMA_STEPS + 1` entries: `powf` per pixel cost as much as the ray casting.
 const GAMMA_STEPS: usize = 4096;
@@ -243,30 +247,27 @@ impl GreyCamera {
     }
 
     /// The image rectangle (pixel coordinates, unclipped) that object `o`
-    /// can cover, None when it lies wholly behind the camera.
+    /// can cover, None when it lies wholly behind the camera
+    /// (`t_camera_world`: this camera's inverse pose).
     ///
-    /// The projection of the part of its box at least [`NEAR`] in front of
+    /// The projection of the part of its box at least [`NEAR_M`] in front of
     /// the camera is bounded by the projections of that part's corners: the
-    /// box's own and where its edges cross the plane at `NEAR`. Nearer than
+    /// box's own and where its edges cross the plane at `NEAR_M`. Nearer than
     /// that, only the tip of the view pyramid lies in the image; a box that
-    /// reaches into the tip takes the whole image.
-    fn image_bounds(&self, o: &crate::scene::Object) -> Option<([f64; 2], [f64; 2])> {
-        const NEAR: f64 = 1e-3;
+    /// reaches into the tip ([`GreyCamera::tip_radius`]) takes the whole image.
+    fn image_bounds(
+        &self,
+        o: &crate::scene::Object,
+        t_camera_world: &Pose,
+        tip_radius: f64,
+    ) -> Option<([f64; 2], [f64; 2])> {
         let k = &self.intrinsics;
-        let whole = Some(([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]));
         let half = o.local_half();
-        let t_camera_object = self.t_world_camera.inverse() * o.t_world_object;
-        // The tip: within NEAR·√(1 + a²) of the camera, a the widest ray's
-        // slope (to a pixel beyond the image's corners).
-        let a = [(-1.0, -1.0), (k.width as f64, k.height as f64)]
-            .iter()
-            .map(|&(u, v)| k.ray(u, v).xy().abs())
-            .fold(Vec3::zeros().xy(), |m, r| m.sup(&r))
-            .norm();
+        let t_camera_object = t_camera_world * o.t_world_object;
         let camera_local = t_camera_object.inverse() * nalgebra::Point3::origin();
         let nearest = camera_local.coords.sup(&-half).inf(&half);
-        if (camera_local.coords - nearest).norm() <= 1.01 * NEAR * (1.0 + a * a).sqrt() {
-            return whole;
+        if (camera_local.coords - nearest).norm() <= tip_radius {
+            return Some(([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]));
         }
         let corners: [Vec3; 8] = std::array::from_fn(|c| {
             let s = |b: usize| if c >> b & 1 == 1 { 1.0 } else { -1.0 };
@@ -274,27 +275,43 @@ impl GreyCamera {
                 .coords
         });
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        // Every point added lies at least NEAR_M in front of the camera.
         let mut add = |p: &Vec3| {
-            let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
-            lo = [lo[0].min(u), lo[1].min(v)];
-            hi = [hi[0].max(u), hi[1].max(v)];
+            if let Some((u, v)) = k.project(p) {
+                lo = [lo[0].min(u), lo[1].min(v)];
+                hi = [hi[0].max(u), hi[1].max(v)];
+            }
         };
         for (c, p) in corners.iter().enumerate() {
-            if p.z >= NEAR {
+            if p.z >= NEAR_M {
                 add(p);
             }
             // The edges to the corners differing in one axis, each once.
             for b in 0..3 {
                 let q = &corners[c | 1 << b];
-                if c & 1 << b == 0 && (p.z >= NEAR) != (q.z >= NEAR) {
-                    let t = (NEAR - p.z) / (q.z - p.z);
+                if c & 1 << b == 0 && (p.z >= NEAR_M) != (q.z >= NEAR_M) {
+                    let t = (NEAR_M - p.z) / (q.z - p.z);
                     let mut x = p + (q - p) * t;
-                    x.z = NEAR;
+                    x.z = NEAR_M;
                     add(&x);
                 }
             }
         }
         (lo[0] <= hi[0]).then_some((lo, hi))
+    }
+
+    /// How near the camera (metres, a hundredth more for rounding) a box
+    /// must come to reach into the tip of the view pyramid in front of the
+    /// plane at [`NEAR_M`]: NEAR_M·√(1 + a²), `a` the slope of the widest ray
+    /// (to a pixel beyond the image's corners).
+    fn tip_radius(&self) -> f64 {
+        let k = &self.intrinsics;
+        let a = [(-1.0, -1.0), (k.width as f64, k.height as f64)]
+            .iter()
+            .map(|&(u, v)| k.ray(u, v).xy().abs())
+            .fold(Vec3::zeros().xy(), |m, r| m.sup(&r))
+            .norm();
+        1.01 * NEAR_M * (1.0 + a * a).sqrt()
     }
 
     /// Sets each pixel's [`need`] level for a render exact around `objects`.
@@ -304,11 +321,12 @@ impl GreyCamera {
         need.clear();
         need.resize(w * h, need::COARSE);
         let r = self.blur_radius() as f64;
+        let (t_camera_world, tip_radius) = (self.t_world_camera.inverse(), self.tip_radius());
         for &i in objects {
             let Some(o) = scene.objects.get(i) else {
                 continue;
             };
-            let Some((lo, hi)) = self.image_bounds(o) else {
+            let Some((lo, hi)) = self.image_bounds(o, &t_camera_world, tip_radius) else {
                 continue;
             };
             // The exact pixels; the blur reads `r` further, the
@@ -718,33 +736,34 @@ mod tests {
 #[cfg(test)]
 mod partial_tests {
     use super::*;
+    use crate::robot::{look_pose, spot_cameras};
     use crate::scenario::{Scenario, Tier};
     use crate::world::{MarkerRole, World};
-    use kitpick_geometry::pose_from_axes;
     use kitpick_markers::{DetectorConfig, MarkerDetector};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// A camera at `dist` from marker `m`'s centre, `angle` off its normal
-    /// (about the vertical), looking level at a point `aim` (marker frame)
-    /// beside it.
+    /// Camera `mount` of Spot's set at `dist` from marker `m`'s centre,
+    /// `angle` off its normal (about the vertical), looking at a point `aim`
+    /// (marker frame) beside it.
     fn camera_at(
         world: &World,
         m: usize,
         dist: f64,
         angle: f64,
         aim: Vec3,
-        hfov: f64,
+        mount: &str,
     ) -> GreyCamera {
         let t = &world.markers[m].t_world_marker;
         let c = t * nalgebra::Point3::new(dist * angle.sin(), 0.0, dist * angle.cos());
-        let at = t * nalgebra::Point3::from(aim);
-        let fwd = (at - c).normalize();
-        let right = fwd.cross(&Vec3::z()).normalize();
-        let down = fwd.cross(&right);
+        let fwd = (t * nalgebra::Point3::from(aim) - c).normalize();
+        let mount = spot_cameras()
+            .into_iter()
+            .find(|c| c.name == mount)
+            .expect("a Spot camera");
         GreyCamera {
-            intrinsics: PinholeIntrinsics::from_fov(640, 480, hfov, hfov * 0.75),
-            t_world_camera: pose_from_axes(right, down, fwd, c.coords),
+            intrinsics: mount.intrinsics,
+            t_world_camera: look_pose(c.coords, fwd.y.atan2(fwd.x), (-fwd.z).asin()),
             look: GreyLook::default(),
         }
     }
@@ -767,14 +786,14 @@ mod partial_tests {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             for m in (0..world.markers.len()).flat_map(|m| [m; 3]) {
                 let location = matches!(world.markers[m].role, MarkerRole::Location { .. });
-                let (dist, hfov) = if location {
-                    (rng.gen_range(0.25..0.8), 60f64.to_radians())
+                let (dist, mount) = if location {
+                    (rng.gen_range(0.25..0.8), "hand_grey")
                 } else {
-                    (rng.gen_range(1.0..3.0), 100f64.to_radians())
+                    (rng.gen_range(1.0..3.0), "frontleft_grey")
                 };
                 let angle = rng.gen_range(-35f64..35.0).to_radians();
                 let aim = Vec3::new(rng.gen_range(-0.3..0.3), rng.gen_range(-0.2..0.2), 0.0) * dist;
-                let cam = camera_at(&world, m, dist, angle, aim, hfov);
+                let cam = camera_at(&world, m, dist, angle, aim, mount);
                 let (light, seed) = (world.lighting, rng.gen());
                 let whole = cam.render(&world.scene, &light, seed);
                 let mut buffers = GreyBuffers::default();
