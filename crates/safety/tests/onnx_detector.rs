@@ -96,5 +96,7 @@ fn a_missing_or_broken_model_is_a_clear_error() {
     assert!(e.contains("/no/such/model.onnx"), "{e}");
     let p = std::env::temp_dir().join(format!("kitpick-bad-{}.onnx", std::process::id()));
     std::fs::write(&p, b"not a model").unwrap();
-    assert!(OnnxPersonDetector::load(&p, OnnxConfig::default()).is_err());
+    let broken = OnnxPersonDetector::load(&p, OnnxConfig::default());
+    let _ = std::fs::remove_file(&p);
+    assert!(broken.is_err());
 }

@@ -19,11 +19,41 @@ pub fn config_home() -> PathBuf {
     tmp("config")
 }
 
-/// A path in this test process's own temporary folder.
+/// A path in this test process's own temporary folder, under Cargo's
+/// folder for test files (so `cargo clean` removes it). The folders of
+/// earlier test processes that have ended go the first time: the journals
+/// and images the tests write come to about 200 MB a run.
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("kitpick-cli-{}", std::process::id()));
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    SWEPT.call_once(|| sweep_ended(root));
+    let d = root.join(format!("kitpick-cli-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d.join(name)
+}
+
+/// Removes the `kitpick-cli-PID` folders in `root` of processes that no
+/// longer run (where `/proc` tells; elsewhere they stay).
+fn sweep_ended(root: &Path) {
+    let proc = Path::new("/proc");
+    if !proc.join("self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let pid = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("kitpick-cli-"))
+            .and_then(|p| p.parse::<u32>().ok());
+        if let Some(pid) = pid {
+            if pid != std::process::id() && !proc.join(pid.to_string()).exists() {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
 }
 
 /// The process's stderr as text.
