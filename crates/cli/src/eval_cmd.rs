@@ -291,17 +291,23 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
             .map(|&k| {
                 let seed = a.seed.wrapping_add(k as u64);
                 let sc = kit_scenario(&base, a.world, seed);
-                let (result, needless_stops, frames_rendered) =
-                    match run_kit(eval_kit(&sc, seed, false), None, None, Default::default()) {
-                        Ok(r) => (KitResult::Outcome(r.outcome), r.needless_stops, r.frames),
-                        Err(e) => (KitResult::Error(e.to_string()), 0, 0),
-                    };
-                KitRecord {
-                    kit: k,
-                    seed,
-                    result,
-                    needless_stops,
-                    frames_rendered,
+                match run_kit(eval_kit(&sc, seed, false), None, None, Default::default()) {
+                    Ok(r) => KitRecord {
+                        kit: k,
+                        seed,
+                        result: KitResult::Outcome(r.outcome),
+                        needless_stops: r.needless_stops,
+                        frames_rendered: r.frames,
+                        near_motion: r.near_motion,
+                    },
+                    Err(e) => KitRecord {
+                        kit: k,
+                        seed,
+                        result: KitResult::Error(e.to_string()),
+                        needless_stops: 0,
+                        frames_rendered: 0,
+                        near_motion: Default::default(),
+                    },
                 }
             })
             .collect()
@@ -483,6 +489,7 @@ fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<P
                 format!("{}/{}", r.placed, r.lines).into(),
                 r.retries.to_string().into(),
                 r.safety_stops.to_string().into(),
+                r.late_stops.to_string().into(),
                 r.error.unwrap_or_default().into(),
                 Cell::check(r.complete),
             ]
@@ -495,6 +502,7 @@ fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<P
             "placed",
             "retries",
             "safety stops",
+            "late stops",
             "error",
             "",
         ],
@@ -679,6 +687,7 @@ mod tests {
             result: KitResult::Error(evil.into()),
             needless_stops: 0,
             frames_rendered: 0,
+            near_motion: Default::default(),
         };
         let table = TableII::from_records(std::slice::from_ref(&kit));
         let html = table_ii_page(&out, &table, &[kit]).unwrap().finish();

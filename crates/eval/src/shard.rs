@@ -337,6 +337,7 @@ mod tests {
                 result: KitResult::Error(format!("kit {k}")),
                 needless_stops: 0,
                 frames_rendered: 10,
+                near_motion: Default::default(),
             })
             .collect()
     }

@@ -3,6 +3,7 @@
 
 use crate::stats::{mean_p95, wilson};
 use kitpick_mission::KitOutcome;
+use kitpick_sim::motion_truth::NearMotionSummary;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -22,6 +23,10 @@ pub struct KitRecord {
     /// Frames the simulator rendered for the kit.
     #[serde(default)]
     pub frames_rendered: u64,
+    /// Commanded motion with a person within the protective distance, by
+    /// the simulator's ground truth.
+    #[serde(default)]
+    pub near_motion: NearMotionSummary,
 }
 
 /// What running one kit gave.
@@ -86,6 +91,18 @@ pub struct TableII {
     pub needless_stops_per_kit: f64,
     /// Frames the simulator rendered per kit (what a kit costs to simulate).
     pub frames_per_kit: f64,
+    /// Seconds per kit the robot was commanded to move (base or arm) while
+    /// a person was within the protective distance (simulator ground truth).
+    pub unprotected_motion_s_per_kit: f64,
+    /// Stretches of that motion per kit that lasted longer than one safety
+    /// check (and a tick): the safety layer saw the person late or not at all.
+    pub late_stops_per_kit: f64,
+    /// The nearest a person came to the base while the robot was commanded
+    /// to move, over all kits, metres (None: nobody came inside the distance).
+    pub nearest_person_in_motion_m: Option<f64>,
+    /// The nearest a person came during a late stop's motion, over all
+    /// kits, metres (None: no late stops).
+    pub nearest_person_in_late_stop_m: Option<f64>,
 }
 
 /// One row of the per-kit table of a report.
@@ -105,6 +122,8 @@ pub struct KitRow {
     pub retries: u32,
     /// Protective stops.
     pub safety_stops: u32,
+    /// Late stops (see [`TableII::late_stops_per_kit`]).
+    pub late_stops: u32,
     /// Why the kit could not run, if it could not.
     pub error: Option<String>,
 }
@@ -120,9 +139,19 @@ impl TableII {
         let mut failures: BTreeMap<String, usize> = BTreeMap::new();
         let mut recovered: BTreeMap<String, usize> = BTreeMap::new();
         let (mut retries, mut stops, mut needless, mut frames) = (0u64, 0u64, 0u64, 0u64);
+        let (mut unprotected_s, mut late) = (0.0, 0u64);
+        let (mut nearest, mut nearest_late) = (None::<f64>, None::<f64>);
+        let nearer = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
         for r in sorted {
             needless += u64::from(r.needless_stops);
             frames += r.frames_rendered;
+            unprotected_s += r.near_motion.seconds;
+            late += u64::from(r.near_motion.late);
+            nearest = nearer(nearest, r.near_motion.nearest_m);
+            nearest_late = nearer(nearest_late, r.near_motion.nearest_late_m);
             match &r.result {
                 KitResult::Outcome(o) => {
                     containers += o.lines.len();
@@ -167,6 +196,10 @@ impl TableII {
             safety_stops_per_kit: stops as f64 / n.max(1) as f64,
             needless_stops_per_kit: needless as f64 / n.max(1) as f64,
             frames_per_kit: frames as f64 / n.max(1) as f64,
+            unprotected_motion_s_per_kit: unprotected_s / n.max(1) as f64,
+            late_stops_per_kit: late as f64 / n.max(1) as f64,
+            nearest_person_in_motion_m: nearest,
+            nearest_person_in_late_stop_m: nearest_late,
         }
     }
 
@@ -214,6 +247,7 @@ impl TableII {
                     complete: o.complete,
                     retries: o.lines.iter().map(|l| l.retries).sum(),
                     safety_stops: o.safety_stops,
+                    late_stops: r.near_motion.late,
                     error: None,
                 },
                 KitResult::Error(e) => KitRow {
@@ -224,6 +258,7 @@ impl TableII {
                     complete: false,
                     retries: 0,
                     safety_stops: 0,
+                    late_stops: 0,
                     error: Some(e.clone()),
                 },
             })
@@ -231,6 +266,11 @@ impl TableII {
         rows.sort_by_key(|r| r.kit);
         rows
     }
+}
+
+/// A distance for the terminal, or "none".
+fn metres(d: Option<f64>) -> String {
+    d.map_or_else(|| "none".into(), |d| format!("{d:.2} m"))
 }
 
 impl std::fmt::Display for TableII {
@@ -272,6 +312,14 @@ impl std::fmt::Display for TableII {
             self.safety_stops_per_kit,
             self.needless_stops_per_kit,
             self.frames_per_kit
+        )?;
+        write!(
+            f,
+            "\nmoving with a person inside the protective distance: {:.2} s per kit (nearest {}), {:.2} late stops per kit (longer than one check; nearest {})",
+            self.unprotected_motion_s_per_kit,
+            metres(self.nearest_person_in_motion_m),
+            self.late_stops_per_kit,
+            metres(self.nearest_person_in_late_stop_m),
         )?;
         for (k, v) in &self.failures {
             write!(f, "\n  failed  {k}: {v}")?;

@@ -10,6 +10,7 @@ use crate::{
 use kitpick_journal::{Journal, Record};
 use kitpick_robot::CameraId;
 use kitpick_safety::{PersonDetector, SafetyConfig, SafetyMonitor};
+use kitpick_sim::motion_truth::{MotionWatch, NearMotionSummary};
 use kitpick_sim::{Scenario, SimDriver, World};
 
 /// Why a simulated kit could not run.
@@ -99,6 +100,19 @@ pub struct KitRun {
     pub frames: u64,
     /// Protective stops with nobody within the protective distance (simulator ground truth).
     pub needless_stops: u32,
+    /// Commanded motion with a person within the protective distance
+    /// (simulator ground truth): what the safety layer let happen.
+    pub near_motion: NearMotionSummary,
+}
+
+/// How long the robot may move under a command with a person inside the
+/// protective distance before that counts as late, seconds: the time from
+/// one safety check to the next (the mission checks on its ticks), plus a
+/// simulation step for where in it the person came in.
+pub fn late_after_s(safety: &SafetyConfig, mission: &MissionConfig) -> f64 {
+    // The mission checks at its first tick a period after the last check.
+    let ticks = (safety.check_period / mission.tick - 1e-9).ceil().max(1.0);
+    ticks * mission.tick + kitpick_sim::driver::STEP
 }
 
 /// What kit to run, and how.
@@ -218,7 +232,9 @@ pub fn run_kit(
     hooks: RunHooks,
 ) -> Result<KitRun, SimRunError> {
     let protective = spec.safety.protective_distance;
+    let late = late_after_s(&spec.safety, &spec.mission);
     let mut kit = kit_world(&spec, resume)?;
+    kit.driver.motion_watch = Some(MotionWatch::new(protective));
     let outcome = run_mission(
         &mut kit,
         spec.mission,
@@ -237,5 +253,11 @@ pub fn run_kit(
         outcome,
         frames: kit.driver.frames_rendered,
         needless_stops,
+        near_motion: kit
+            .driver
+            .motion_watch
+            .as_ref()
+            .map(|w| NearMotionSummary::of(&w.motions(), late))
+            .unwrap_or_default(),
     })
 }

@@ -13,7 +13,7 @@ use kitpick_robot::{
 };
 
 /// Simulation step inside `wait`, seconds.
-const STEP: f64 = 0.05;
+pub const STEP: f64 = 0.05;
 
 /// Faults to inject.
 #[derive(Debug, Clone, Default)]
@@ -53,6 +53,10 @@ pub struct SimDriver {
     /// Ground truth at every stop command, in order: what the evaluation
     /// holds the safety layer's protective stops to.
     pub stop_log: Vec<StopTruth>,
+    /// When set, the commanded motion with a person near the base is
+    /// watched step by step (what the evaluation holds the safety layer's
+    /// misses to).
+    pub motion_watch: Option<crate::motion_truth::MotionWatch>,
 }
 
 /// How many of the protective stops at `stop_times` (robot times) were
@@ -110,6 +114,7 @@ impl SimDriver {
             last_frames: Default::default(),
             frames_rendered: 0,
             stop_log: Vec::new(),
+            motion_watch: None,
         }
     }
 
@@ -293,7 +298,13 @@ impl Robot for SimDriver {
         let mut left = dt.max(0.0);
         while left > 1e-12 {
             let h = left.min(STEP);
+            let (start, commanded) = (self.world.time, self.robot.commanded());
             self.robot.step(&mut self.world, h);
+            if let Some(w) = self.motion_watch.as_mut() {
+                let t = self.robot.t_world_base.translation.vector;
+                let nearest = self.world.nearest_person_distance(t.x, t.y);
+                w.step(start, self.world.time, commanded, nearest);
+            }
             left -= h;
         }
     }
@@ -395,6 +406,9 @@ impl Robot for SimDriver {
             time: self.world.time,
             nearest_person_m: self.world.nearest_person_distance(t.x, t.y),
         });
+        if let Some(w) = self.motion_watch.as_mut() {
+            w.stopped();
+        }
         self.robot.stop();
     }
 

@@ -31,6 +31,7 @@ pub mod export;
 mod grey;
 mod hard;
 pub mod marker_images;
+pub mod motion_truth;
 pub mod robot;
 pub mod scenario;
 mod scene;

@@ -335,6 +335,12 @@ impl SimRobot {
         self.cmd_vel = [vx * k, vy * k, wz.clamp(-c.max_yaw_rate, c.max_yaw_rate)];
     }
 
+    /// Whether the robot is commanded to move: a base velocity other than
+    /// zero, or a hand target not yet reached (braking after a stop is not).
+    pub fn commanded(&self) -> bool {
+        self.cmd_vel.iter().any(|&v| v != 0.0) || self.hand_target.is_some()
+    }
+
     /// Current base velocity (vx, vy, wz) in the base frame.
     pub fn velocity(&self) -> [f64; 3] {
         self.vel
