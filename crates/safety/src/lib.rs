@@ -13,11 +13,12 @@
 //! towards the robot covers `K·T` while the robot notices (up to one check
 //! period plus processing) and stops (its speed over its deceleration), and
 //! `C` covers the measurement error. With the defaults — checks every
-//! 0.25 s, the simulated Spot braking from 1 m/s at 1 m/s² in 1 s — `T` ≈
-//! 1.3 s, so a person walking straight at a full-speed robot needs about
-//! 2.1 m + C; the 2 m default (the study's) is right for the slower speeds
+//! 0.25 s, which the mission's 0.1 s control ticks make 0.3 s while it
+//! moves, the simulated Spot braking from 1 m/s at 1 m/s² in 1 s — `T` ≈
+//! 1.35 s, so a person walking straight at a full-speed robot needs about
+//! 2.2 m + C; the 2 m default (the study's) is right for the slower speeds
 //! the mission drives near racks and the trolley (≤ 0.5 m/s there, `T` ≈
-//! 0.8 s, 1.3 m + C). Raise `protective_distance` for faster driving or a
+//! 0.85 s, 1.4 m + C). Raise `protective_distance` for faster driving or a
 //! longer check period.
 
 use kitpick_geometry::{Footprint, PinholeIntrinsics, Pose, Vec3};
@@ -85,8 +86,9 @@ fn beyond(x: f64, y: f64, r: f64) -> bool {
 
 /// The detector shipped with kitpick (no model needed): people are what the
 /// depth shows standing upright where the site map has nothing — point
-/// clusters on the floor plan between 1.2 and 2.2 m tall and at most a metre
-/// across, away from racks, trolley, obstacles and walls.
+/// clusters on the floor plan between 1.2 and 2.2 m tall (or at least
+/// 0.3 m where the frame does not show what is above them) and at most a
+/// metre across, away from racks, trolley, obstacles and walls.
 #[derive(Debug, Clone)]
 pub struct DepthPersonDetector {
     /// Floor-plan cell size, metres.
@@ -101,7 +103,16 @@ pub struct DepthPersonDetector {
     pub min_points: usize,
     /// Farthest range considered, metres.
     pub max_range: f64,
+    /// Lowest top of a cluster the frame cuts off (the image's edge, not the
+    /// object, ends it), metres: a close person's leg beside the image's
+    /// edge shows only up to about knee height.
+    pub min_cut_off_height: f64,
 }
+
+/// How far above a cluster's highest point the frame is asked whether it
+/// could have shown more, metres (well above the depth noise at the ranges
+/// where the frame cuts people off).
+const CUT_OFF_PROBE: f64 = 0.15;
 
 impl Default for DepthPersonDetector {
     fn default() -> Self {
@@ -112,6 +123,7 @@ impl Default for DepthPersonDetector {
             static_margin: 0.12,
             min_points: 25,
             max_range: 6.0,
+            min_cut_off_height: 0.3,
         }
     }
 }
@@ -150,8 +162,7 @@ impl PersonDetector for DepthPersonDetector {
                 .any(|&(f, c, s)| f.contains_turned(x, y, margin, c, s))
         };
         // Points above the floor, not explained by the map, binned on the floor plan.
-        let mut cells: std::collections::HashMap<(i32, i32), (usize, f64, Vec<usize>)> =
-            Default::default();
+        let mut cells: std::collections::HashMap<(i32, i32), FloorCell> = Default::default();
         for (i, p) in depth.cloud.points.iter().enumerate() {
             if !p[2].is_finite() {
                 continue;
@@ -180,13 +191,18 @@ impl PersonDetector for DepthPersonDetector {
                 (pb.x / self.cell).floor() as i32,
                 (pb.y / self.cell).floor() as i32,
             );
-            let e = cells.entry(key).or_insert((0, 0.0, Vec::new()));
-            e.0 += 1;
-            e.1 = e.1.max(pb.z);
-            e.2.push(i);
+            let e = cells.entry(key).or_insert(FloorCell {
+                top: f64::NEG_INFINITY,
+                top_index: i,
+                points: Vec::new(),
+            });
+            if pb.z > e.top {
+                (e.top, e.top_index) = (pb.z, i);
+            }
+            e.points.push(i);
         }
         // Sparse cells are scatter, not surfaces.
-        cells.retain(|_, c| c.0 >= 3);
+        cells.retain(|_, c| c.points.len() >= 3);
         // Connected cells (8-neighbourhood) form clusters.
         let mut seen = std::collections::HashSet::new();
         let mut out = Vec::new();
@@ -212,8 +228,11 @@ impl PersonDetector for DepthPersonDetector {
                     }
                 }
             }
-            let count: usize = members.iter().map(|c| cells[c].0).sum();
-            let top = members.iter().map(|c| cells[c].1).fold(0.0, f64::max);
+            let count: usize = members.iter().map(|c| cells[c].points.len()).sum();
+            let (top, top_index) = members
+                .iter()
+                .map(|c| (cells[c].top, cells[c].top_index))
+                .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a });
             let (x0, x1) = members
                 .iter()
                 .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.0), a.1.max(c.0)));
@@ -231,7 +250,7 @@ impl PersonDetector for DepthPersonDetector {
                 f64::NEG_INFINITY,
             );
             for c in &members {
-                for &i in &cells[c].2 {
+                for &i in &cells[c].points {
                     let (u, v) = ((i % w) as f64, (i / w) as f64);
                     u0 = u0.min(u);
                     v0 = v0.min(v);
@@ -240,8 +259,15 @@ impl PersonDetector for DepthPersonDetector {
                 }
             }
             // Close up, a person is cut off by the top of the image: then
-            // reaching up out of the frame counts as tall enough.
-            let cut_off = v0 <= 1.0 && top >= 0.5;
+            // reaching up out of the frame counts as tall enough. Beside the
+            // image's edges a camera pitched down sees even less of a close
+            // person (vertical lines lean outwards going up), and stereo
+            // loses plain clothes in blobs; so a cluster also counts when the
+            // frame does not show the place just above its highest point
+            // empty. (An unmapped object 0.3–1.2 m tall with nothing
+            // measurable above it then counts too: the conservative side.)
+            let cut_off = (v0 <= 1.0 && top >= 0.5)
+                || (top >= self.min_cut_off_height && !shows_above(depth, top_index));
             if top < self.min_height && !cut_off {
                 continue;
             }
@@ -249,7 +275,7 @@ impl PersonDetector for DepthPersonDetector {
                 (top / 1.7).min(1.0) * (count as f64 / (self.min_points as f64 * 4.0)).min(1.0);
             let mut ranges: Vec<f64> = members
                 .iter()
-                .flat_map(|c| cells[c].2.iter())
+                .flat_map(|c| cells[c].points.iter())
                 .filter_map(|&i| horizontal_range(depth, i))
                 .collect();
             out.push(Detection {
@@ -260,6 +286,38 @@ impl PersonDetector for DepthPersonDetector {
         }
         out
     }
+}
+
+/// The points of a depth frame that fall in one floor-plan cell.
+struct FloorCell {
+    /// The highest point's height above the floor, metres.
+    top: f64,
+    /// The highest point's index in the frame.
+    top_index: usize,
+    /// The points' indices in the frame.
+    points: Vec<usize>,
+}
+
+/// Whether `depth`'s frame shows the place [`CUT_OFF_PROBE`] straight above
+/// its point `i` to be empty: the place is in the image (a pixel inside its
+/// border) and that pixel measured a depth at or beyond it. If the place is
+/// out of the frame, hidden behind something nearer, or its pixel has no
+/// depth (stereo finds none on plain cloth), whatever point `i` is the top
+/// of may go on up unseen.
+fn shows_above(depth: &DepthFrame, i: usize) -> bool {
+    let p = depth.cloud.points[i];
+    let pb = depth.t_base_camera * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let above = depth.t_base_camera.inverse() * (pb + Vec3::z() * CUT_OFF_PROBE);
+    let (w, h) = (depth.cloud.width, depth.cloud.height);
+    let Some((u, v)) = depth.intrinsics.project(&above.coords) else {
+        return false;
+    };
+    if u < 1.0 || v < 1.0 || u > w as f64 - 2.0 || v > h as f64 - 2.0 {
+        return false;
+    }
+    let seen = depth.cloud.points[v.round() as usize * w + u.round() as usize][2] as f64;
+    // Stereo depth scatters with the square of the range (as for the margins above).
+    seen.is_finite() && seen >= above.z - (0.05 + 0.02 * above.z * above.z)
 }
 
 /// Horizontal distance from the base of point `i` of `depth`, metres (None
@@ -629,6 +687,50 @@ mod tests {
         assert_eq!(dets.len(), 1, "{dets:?}");
         let d = dets[0].distance.unwrap();
         assert!((d - 3.0).abs() < 0.05, "{d}");
+    }
+
+    /// A box 0.4 m wide and 0.45 m tall 1.5 m ahead, not on the map, and
+    /// behind it a mapped wall at 3 m (`wall`) or nothing measurable.
+    fn low_box_ahead(wall: bool) -> (DepthFrame, SceneContext) {
+        let depth = frame(|u, v| {
+            let k = PinholeIntrinsics::from_fov(80, 60, 1.2, 0.9);
+            let r = k.ray(u as f64, v as f64);
+            let (y, z) = (r.x * 1.5, 0.5 - r.y * 1.5);
+            if y.abs() < 0.2 && (0.0..0.45).contains(&z) {
+                1.5
+            } else if wall {
+                3.0
+            } else {
+                f64::NAN
+            }
+        });
+        let ctx = SceneContext {
+            static_footprints: vec![Footprint {
+                center: [3.1, 0.0],
+                yaw: 0.0,
+                half: [0.1, 5.0],
+                what: "wall".into(),
+            }],
+            ..SceneContext::default()
+        };
+        (depth, ctx)
+    }
+
+    #[test]
+    fn a_low_object_is_a_person_only_where_the_frame_hides_what_is_above_it() {
+        let mut det = DepthPersonDetector::default();
+        // The wall shows through the place above the box: the box ends there.
+        let (depth, ctx) = low_box_ahead(true);
+        assert!(det.detect(None, &depth, &ctx).is_empty());
+        // Nothing measurable above it: it may be the lower part of someone
+        // (the conservative side), at the box's distance.
+        let (depth, ctx) = low_box_ahead(false);
+        let dets = det.detect(None, &depth, &ctx);
+        assert_eq!(dets.len(), 1, "{dets:?}");
+        assert!((dets[0].distance.unwrap() - 1.5).abs() < 0.05, "{dets:?}");
+        // Lower than the cut-off floor, it is never a person.
+        det.min_cut_off_height = 0.5;
+        assert!(det.detect(None, &depth, &ctx).is_empty());
     }
 
     #[test]
