@@ -5,7 +5,9 @@
 //! holds, such as a trolley in front of someone far behind it); when anyone is
 //! closer than the protective distance the robot stops at once, and it
 //! resumes only after the area has been clear for a while. Fail-safe: a
-//! missing or stale frame counts as a person at distance zero.
+//! missing or stale frame counts as a person at distance zero, and a person
+//! coming closer whom the cameras lose sight of is held for a moment where
+//! they would be by then ([`track`]).
 //!
 //! # Choosing the protective distance
 //!
@@ -431,6 +433,10 @@ pub struct SafetyConfig {
     pub check_period: f64,
     /// Depth decimation per axis for the checks.
     pub decimate: u32,
+    /// How long a person coming closer whom the cameras lose sight of is
+    /// held where they would be by now, seconds (0: not at all; see
+    /// [`track`]).
+    pub lost_person_hold_s: f64,
 }
 
 impl Default for SafetyConfig {
@@ -441,6 +447,7 @@ impl Default for SafetyConfig {
             max_frame_age: 0.5,
             check_period: 0.25,
             decimate: 4,
+            lost_person_hold_s: 1.0,
         }
     }
 }
@@ -468,12 +475,14 @@ pub struct SafetyMonitor {
     /// The depth frames of the last check, kept (moved, not copied) so an
     /// observer can show what the check saw.
     last_frames: Vec<(CameraId, DepthFrame)>,
+    hold: track::LostPersonHold,
 }
 
 impl SafetyMonitor {
     /// A monitor with the given detector.
     pub fn new(config: SafetyConfig, detector: Box<dyn PersonDetector>) -> Self {
         Self {
+            hold: track::LostPersonHold::new(config.lost_person_hold_s),
             config,
             detector,
             last_frames: Vec::new(),
@@ -502,6 +511,8 @@ impl SafetyMonitor {
         let now = robot.now();
         self.last_frames.clear();
         let mut nearest: Option<(f64, CameraId, String, Option<[f64; 4]>)> = None;
+        // The nearest person seen (frame faults aside), for the hold.
+        let mut nearest_person: Option<(f64, CameraId)> = None;
         let mut consider = |d: f64, cam: CameraId, why: String, bbox: Option<[f64; 4]>| {
             if nearest.as_ref().is_none_or(|n| d < n.0) {
                 nearest = Some((d, cam, why, bbox));
@@ -558,6 +569,9 @@ impl SafetyMonitor {
             };
             for det in self.detector.detect(grey.as_ref(), &depth, ctx) {
                 if let Some(d) = det.distance.or_else(|| distance_in_box(&depth, &det.bbox)) {
+                    if nearest_person.is_none_or(|n| d < n.0) {
+                        nearest_person = Some((d, cam));
+                    }
                     consider(
                         d,
                         cam,
@@ -567,6 +581,17 @@ impl SafetyMonitor {
                 }
             }
             self.last_frames.push((cam, depth));
+        }
+        if let Some(h) = self.hold.update(now, nearest_person) {
+            consider(
+                h.distance,
+                h.camera,
+                format!(
+                    "person lost from view at {:.2} m, coming {:.1} m/s closer: held at {:.2} m",
+                    h.last_seen, h.closing, h.distance
+                ),
+                None,
+            );
         }
         match nearest {
             Some((d, cam, why, bbox)) => CheckResult {
@@ -589,6 +614,7 @@ impl SafetyMonitor {
 
 #[cfg(feature = "onnx")]
 pub mod onnx;
+pub mod track;
 
 #[cfg(test)]
 mod tests {
