@@ -366,12 +366,14 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
     let wall = t0.elapsed().as_secs_f64();
     let o = &run.outcome;
     outln!(
-        "order {}: {}/{} containers placed, {} retries, {} safety stops; {:.0} s simulated in {:.1} s ({} frames rendered)",
+        "order {}: {}/{} containers placed, {} retries, {} safety stops ({} needless, {} late by the simulator's ground truth); {:.0} s simulated in {:.1} s ({} frames rendered)",
         o.order_id,
         o.lines.iter().filter(|l| l.ok).count(),
         o.lines.len(),
         o.lines.iter().map(|l| l.retries).sum::<u32>(),
         o.safety_stops,
+        run.needless_stops,
+        run.near_motion.late,
         o.end_time_s,
         wall,
         run.frames
