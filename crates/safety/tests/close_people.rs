@@ -1,7 +1,8 @@
 //! A person close to the robot is stopped for wherever they stand in a body
-//! camera's view, including where the frame shows only a leg: beside the
+//! camera's view, including where the frame shows only a leg (beside the
 //! image's edges a camera pitched down sees a close person's legs only up to
-//! knee height, and the detector must not take that for something low.
+//! knee height, and the detector must not take that for something low), and
+//! while they cross a gap between two cameras' views.
 
 use kitpick_geometry::Pose2;
 use kitpick_robot::Robot;
@@ -126,4 +127,62 @@ fn person_points(d: &mut SimDriver, name: &str) -> usize {
             person && q[2].is_finite() && (0.3..=2.3).contains(&z)
         })
         .count()
+}
+
+/// The safety checks, every 0.3 s for 6 s, of a robot standing in the aisle
+/// facing the racks while a person walks from its right, 2.2 m away, round
+/// its rear right corner (1.2 m at the nearest) to behind it: whether each
+/// check stopped the robot, with the person's distance then.
+fn checks_of_a_walk_round_the_rear_corner(hold_s: f64) -> Vec<(f64, f64, bool, String)> {
+    let text = kitpick_sim::DEFAULT_SCENARIO
+        .replace(
+            "path = [[7.5, 0.9], [0.6, 0.9]]",
+            "path = [[6.7, 2.0], [4.6, 0.1]]",
+        )
+        .replace("start_s = 20.0", "start_s = 0.0");
+    let world = World::new(&Scenario::parse(&text).unwrap(), 1);
+    let mut d = SimDriver::new(world, 1);
+    d.robot.t_world_base = Pose2::new(4.5, 1.6, std::f64::consts::FRAC_PI_2).to_pose();
+    d.robot.t_odom_base = d.robot.t_world_base;
+    let mut m = SafetyMonitor::new(
+        SafetyConfig {
+            lost_person_hold_s: hold_s,
+            ..SafetyConfig::default()
+        },
+        Box::new(DepthPersonDetector::default()),
+    );
+    let mut out = Vec::new();
+    for _ in 0..20 {
+        d.wait(0.3);
+        let ctx = SceneContext {
+            static_footprints: d.world.footprints.clone(),
+            t_odom_base: d.odometry(),
+            own_load: vec![],
+        };
+        let r = m.check(&mut d, &ctx);
+        let truth = d
+            .world
+            .nearest_person_distance(4.5, 1.6)
+            .unwrap_or(f64::INFINITY);
+        out.push((d.now(), truth, r.unsafe_now, r.reason));
+    }
+    out
+}
+
+#[test]
+fn a_person_lost_in_the_gap_at_the_rear_corner_is_held() {
+    // Checks that let the robot go with the person clearly inside the 2 m.
+    let missed = |hold: f64| -> Vec<String> {
+        checks_of_a_walk_round_the_rear_corner(hold)
+            .into_iter()
+            .filter(|(_, truth, stop, _)| *truth < 1.8 && !stop)
+            .map(|(t, truth, _, why)| format!("t {t:.2}: person at {truth:.2} m, {why}"))
+            .collect()
+    };
+    // Without the hold the walk crosses a gap between the right and the
+    // back camera (what the hold is for) ...
+    assert!(!missed(0.0).is_empty());
+    // ... with it, every check stops the robot.
+    let m = missed(SafetyConfig::default().lost_person_hold_s);
+    assert!(m.is_empty(), "{m:?}");
 }
