@@ -373,11 +373,14 @@ pub fn run(a: DemoArgs) -> Result<ExitCode, CliError> {
         o.lines.iter().map(|l| l.retries).sum::<u32>(),
         o.safety_stops,
         run.needless_stops,
-        run.near_motion.late,
+        run.near_motion.late.len(),
         o.end_time_s,
         wall,
         run.frames
     );
+    for m in &run.near_motion.late {
+        outln!("  late stop {m}");
+    }
     report_and_exit(&a.out, &jpath, &order_id, Some(&site))
 }
 

@@ -489,7 +489,20 @@ fn table_ii_page(out: &Path, table: &TableII, records: &[KitRecord]) -> Result<P
                 format!("{}/{}", r.placed, r.lines).into(),
                 r.retries.to_string().into(),
                 r.safety_stops.to_string().into(),
-                r.late_stops.to_string().into(),
+                if r.late_stops.is_empty() {
+                    "0".to_string().into()
+                } else {
+                    format!(
+                        "{}: {}",
+                        r.late_stops.len(),
+                        r.late_stops
+                            .iter()
+                            .map(|m| m.to_string())
+                            .collect::<Vec<_>>()
+                            .join("; ")
+                    )
+                    .into()
+                },
                 r.error.unwrap_or_default().into(),
                 Cell::check(r.complete),
             ]

@@ -177,6 +177,15 @@ fn a_hard_kit_replays_in_the_demo_and_its_failed_lines_are_shown() {
         text.contains(&format!("{placed}/6 containers placed")),
         "{text}"
     );
+    // It holds its stops to the ground truth, and lists each late one.
+    let late = text
+        .lines()
+        .filter(|l| l.starts_with("  late stop at "))
+        .count();
+    assert!(
+        text.contains(&format!("{late} late by the simulator's ground truth")),
+        "{text}"
+    );
     assert_eq!(o.status.code(), Some(1), "an incomplete kit exits 1");
     // An unknown world is bad input.
     let o = kitpick(&["eval", "kitting", "--world", "easy", "--kits", "1"]);

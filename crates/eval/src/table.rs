@@ -3,7 +3,7 @@
 
 use crate::stats::{mean_p95, wilson};
 use kitpick_mission::KitOutcome;
-use kitpick_sim::motion_truth::NearMotionSummary;
+use kitpick_sim::motion_truth::{NearMotion, NearMotionSummary};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -122,8 +122,8 @@ pub struct KitRow {
     pub retries: u32,
     /// Protective stops.
     pub safety_stops: u32,
-    /// Late stops (see [`TableII::late_stops_per_kit`]).
-    pub late_stops: u32,
+    /// Late stops (see [`TableII::late_stops_per_kit`]), in time order.
+    pub late_stops: Vec<NearMotion>,
     /// Why the kit could not run, if it could not.
     pub error: Option<String>,
 }
@@ -149,9 +149,9 @@ impl TableII {
             needless += u64::from(r.needless_stops);
             frames += r.frames_rendered;
             unprotected_s += r.near_motion.seconds;
-            late += u64::from(r.near_motion.late);
+            late += r.near_motion.late.len() as u64;
             nearest = nearer(nearest, r.near_motion.nearest_m);
-            nearest_late = nearer(nearest_late, r.near_motion.nearest_late_m);
+            nearest_late = nearer(nearest_late, r.near_motion.nearest_late_m());
             match &r.result {
                 KitResult::Outcome(o) => {
                     containers += o.lines.len();
@@ -247,7 +247,7 @@ impl TableII {
                     complete: o.complete,
                     retries: o.lines.iter().map(|l| l.retries).sum(),
                     safety_stops: o.safety_stops,
-                    late_stops: r.near_motion.late,
+                    late_stops: r.near_motion.late.clone(),
                     error: None,
                 },
                 KitResult::Error(e) => KitRow {
@@ -258,7 +258,7 @@ impl TableII {
                     complete: false,
                     retries: 0,
                     safety_stops: 0,
-                    late_stops: 0,
+                    late_stops: Vec::new(),
                     error: Some(e.clone()),
                 },
             })

@@ -24,6 +24,17 @@ pub struct NearMotion {
     pub nearest_m: f64,
 }
 
+impl std::fmt::Display for NearMotion {
+    /// One line for the terminal and the report.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "at {:.2}–{:.2} s: {:.2} s under a command, a person {:.2} m away",
+            self.start_s, self.end_s, self.commanded_s, self.nearest_m
+        )
+    }
+}
+
 /// Collects [`NearMotion`] step by step.
 #[derive(Debug, Clone)]
 pub struct MotionWatch {
@@ -82,36 +93,38 @@ impl MotionWatch {
 }
 
 /// A kit's commanded motion with a person inside the protective distance.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct NearMotionSummary {
     /// Seconds of it in all.
     pub seconds: f64,
-    /// Motions (see [`NearMotion`]) of more than `late_after_s` under a
-    /// command: the safety layer let at least one whole check go by with the
-    /// person inside the distance, or did not see them at all.
-    pub late: u32,
     /// The nearest a person came while the robot was commanded to move,
     /// metres (None: nobody came inside the distance).
     pub nearest_m: Option<f64>,
-    /// The nearest a person came during a late motion, metres.
-    pub nearest_late_m: Option<f64>,
+    /// The late ones, in time order: motions (see [`NearMotion`]) of more
+    /// than `late_after_s` under a command, in which the safety layer let at
+    /// least one whole check go by with the person inside the distance, or
+    /// did not see them at all.
+    pub late: Vec<NearMotion>,
 }
 
 impl NearMotionSummary {
     /// The summary of `motions`, counting those commanded for longer than
     /// `late_after_s` as late.
     pub fn of(motions: &[NearMotion], late_after_s: f64) -> Self {
-        let late = || {
-            motions
-                .iter()
-                .filter(move |m| m.commanded_s > late_after_s + 1e-9)
-        };
         Self {
             seconds: motions.iter().map(|m| m.commanded_s).sum(),
-            late: late().count() as u32,
             nearest_m: motions.iter().map(|m| m.nearest_m).min_by(f64::total_cmp),
-            nearest_late_m: late().map(|m| m.nearest_m).min_by(f64::total_cmp),
+            late: motions
+                .iter()
+                .filter(|m| m.commanded_s > late_after_s + 1e-9)
+                .copied()
+                .collect(),
         }
+    }
+
+    /// The nearest a person came during a late motion, metres.
+    pub fn nearest_late_m(&self) -> Option<f64> {
+        self.late.iter().map(|m| m.nearest_m).min_by(f64::total_cmp)
     }
 }
 
@@ -144,9 +157,9 @@ mod tests {
         assert_eq!((m[1].nearest_m, m[2].nearest_m), (1.2, 1.8));
         let s = NearMotionSummary::of(&m, 0.06);
         assert!((s.seconds - 0.2).abs() < 1e-12);
-        assert_eq!(s.late, 1);
+        assert_eq!(s.late, vec![m[0]]);
         assert_eq!(s.nearest_m, Some(1.2));
-        assert_eq!(s.nearest_late_m, Some(1.4));
+        assert_eq!(s.nearest_late_m(), Some(1.4));
         assert_eq!(
             NearMotionSummary::of(&[], 0.5),
             NearMotionSummary::default()
