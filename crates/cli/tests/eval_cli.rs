@@ -67,6 +67,16 @@ fn twenty_kits_keep_their_success_rates() {
     for (key, _) in j["failures"].as_object().unwrap() {
         assert!(key.contains(':') && !key.starts_with("setup"), "{key}");
     }
+    // The safety layer misses nobody inside a metre (by ground truth) and
+    // seldom anyone inside the protective distance: these kits had late
+    // stops with a person 0.12 m away (0.8 per kit) before the detector took
+    // legs cut off by the frame for a person and held people lost between
+    // cameras; 0.2 per kit, none nearer than 1.5 m, after.
+    let late = j["late_stops_per_kit"].as_f64().unwrap();
+    assert!(late <= 0.5, "late stops per kit {late}");
+    if let Some(d) = j["nearest_person_in_late_stop_m"].as_f64() {
+        assert!(d >= 1.0, "a late stop with a person {d:.2} m away");
+    }
 }
 
 #[test]
