@@ -482,7 +482,7 @@ impl SafetyMonitor {
     /// A monitor with the given detector.
     pub fn new(config: SafetyConfig, detector: Box<dyn PersonDetector>) -> Self {
         Self {
-            hold: track::LostPersonHold::new(config.lost_person_hold_s),
+            hold: track::LostPersonHold::default(),
             config,
             detector,
             last_frames: Vec::new(),
@@ -582,7 +582,10 @@ impl SafetyMonitor {
             }
             self.last_frames.push((cam, depth));
         }
-        if let Some(h) = self.hold.update(now, nearest_person) {
+        if let Some(h) = self
+            .hold
+            .update(now, nearest_person, self.config.lost_person_hold_s)
+        {
             consider(
                 h.distance,
                 h.camera,

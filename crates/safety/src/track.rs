@@ -48,29 +48,25 @@ pub struct HeldPerson {
 }
 
 /// Follows the nearest person from check to check (see the module).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct LostPersonHold {
-    hold_s: f64,
     track: Option<Track>,
 }
 
 impl LostPersonHold {
-    /// Holds a lost person for up to `hold_s` seconds after they were last
-    /// seen (0: never).
-    pub fn new(hold_s: f64) -> Self {
-        Self {
-            hold_s,
-            track: None,
-        }
-    }
-
     /// One check at `now`: the nearest person it saw, if any (distance and
     /// camera). Returns the person to hold, when the nearest person of the
-    /// last checks was coming closer and this check did not see them.
-    pub fn update(&mut self, now: f64, seen: Option<(f64, CameraId)>) -> Option<HeldPerson> {
+    /// last checks was coming closer, was seen at most `hold_s` seconds ago
+    /// (0: never held) and this check did not see them.
+    pub fn update(
+        &mut self,
+        now: f64,
+        seen: Option<(f64, CameraId)>,
+        hold_s: f64,
+    ) -> Option<HeldPerson> {
         let live = self
             .track
-            .filter(|t| self.hold_s > 0.0 && now - t.time <= self.hold_s + 1e-9);
+            .filter(|t| hold_s > 0.0 && now - t.time <= hold_s + 1e-9);
         let held = |t: Track| HeldPerson {
             distance: t.distance_at(now),
             camera: t.camera,
@@ -114,40 +110,40 @@ mod tests {
 
     #[test]
     fn a_person_coming_closer_is_held_where_they_would_be_until_the_hold_ends() {
-        let mut h = LostPersonHold::new(1.0);
-        assert_eq!(h.update(0.0, Some((2.6, CameraId::Right))), None);
-        assert_eq!(h.update(0.3, Some((2.3, CameraId::Right))), None);
+        let mut h = LostPersonHold::default();
+        assert_eq!(h.update(0.0, Some((2.6, CameraId::Right)), 1.0), None);
+        assert_eq!(h.update(0.3, Some((2.3, CameraId::Right)), 1.0), None);
         // Lost at the next check: 1 m/s closer, so 0.3 m nearer by now.
-        let p = h.update(0.6, None).unwrap();
+        let p = h.update(0.6, None, 1.0).unwrap();
         assert!(
             (p.distance - 2.0).abs() < 1e-9 && p.camera == CameraId::Right,
             "{p:?}"
         );
         assert!((p.closing - 1.0).abs() < 1e-9 && (p.last_seen - 2.3).abs() < 1e-9);
         // Someone else far away does not end the hold.
-        let p = h.update(0.9, Some((4.0, CameraId::Left))).unwrap();
+        let p = h.update(0.9, Some((4.0, CameraId::Left)), 1.0).unwrap();
         assert!((p.distance - 1.7).abs() < 1e-9, "{p:?}");
         // Seen again, by another camera: followed from there.
-        assert_eq!(h.update(1.2, Some((1.4, CameraId::Back))), None);
+        assert_eq!(h.update(1.2, Some((1.4, CameraId::Back)), 1.0), None);
         // A hold ends a second after the last sighting.
-        assert!(h.update(2.2, None).is_some());
-        assert_eq!(h.update(2.3, None), None);
-        assert_eq!(h.update(2.4, None), None);
+        assert!(h.update(2.2, None, 1.0).is_some());
+        assert_eq!(h.update(2.3, None, 1.0), None);
+        assert_eq!(h.update(2.4, None, 1.0), None);
     }
 
     #[test]
     fn a_person_standing_or_walking_away_is_not_held() {
-        let mut h = LostPersonHold::new(1.0);
-        h.update(0.0, Some((1.5, CameraId::Back)));
-        h.update(0.3, Some((1.5, CameraId::Back)));
-        assert_eq!(h.update(0.6, None), None);
-        h.update(1.0, Some((1.5, CameraId::Back)));
-        h.update(1.3, Some((1.9, CameraId::Back)));
-        assert_eq!(h.update(1.6, None), None);
+        let mut h = LostPersonHold::default();
+        h.update(0.0, Some((1.5, CameraId::Back)), 1.0);
+        h.update(0.3, Some((1.5, CameraId::Back)), 1.0);
+        assert_eq!(h.update(0.6, None, 1.0), None);
+        h.update(1.0, Some((1.5, CameraId::Back)), 1.0);
+        h.update(1.3, Some((1.9, CameraId::Back)), 1.0);
+        assert_eq!(h.update(1.6, None, 1.0), None);
         // A hold of 0 never holds.
-        let mut h = LostPersonHold::new(0.0);
-        h.update(0.0, Some((2.6, CameraId::Right)));
-        h.update(0.3, Some((2.3, CameraId::Right)));
-        assert_eq!(h.update(0.6, None), None);
+        let mut h = LostPersonHold::default();
+        h.update(0.0, Some((2.6, CameraId::Right)), 0.0);
+        h.update(0.3, Some((2.3, CameraId::Right)), 0.0);
+        assert_eq!(h.update(0.6, None, 0.0), None);
     }
 }
