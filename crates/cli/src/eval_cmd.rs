@@ -291,23 +291,23 @@ fn kitting(a: KitArgs) -> Result<ExitCode, CliError> {
             .map(|&k| {
                 let seed = a.seed.wrapping_add(k as u64);
                 let sc = kit_scenario(&base, a.world, seed);
-                match run_kit(eval_kit(&sc, seed, false), None, None, Default::default()) {
-                    Ok(r) => KitRecord {
-                        kit: k,
-                        seed,
-                        result: KitResult::Outcome(r.outcome),
-                        needless_stops: r.needless_stops,
-                        frames_rendered: r.frames,
-                        near_motion: r.near_motion,
-                    },
-                    Err(e) => KitRecord {
-                        kit: k,
-                        seed,
-                        result: KitResult::Error(e.to_string()),
-                        needless_stops: 0,
-                        frames_rendered: 0,
-                        near_motion: Default::default(),
-                    },
+                let (result, needless_stops, frames_rendered, near_motion) =
+                    match run_kit(eval_kit(&sc, seed, false), None, None, Default::default()) {
+                        Ok(r) => (
+                            KitResult::Outcome(r.outcome),
+                            r.needless_stops,
+                            r.frames,
+                            r.near_motion,
+                        ),
+                        Err(e) => (KitResult::Error(e.to_string()), 0, 0, Default::default()),
+                    };
+                KitRecord {
+                    kit: k,
+                    seed,
+                    result,
+                    needless_stops,
+                    frames_rendered,
+                    near_motion,
                 }
             })
             .collect()

@@ -94,8 +94,10 @@ pub struct TableII {
     /// Seconds per kit the robot was commanded to move (base or arm) while
     /// a person was within the protective distance (simulator ground truth).
     pub unprotected_motion_s_per_kit: f64,
-    /// Stretches of that motion per kit that lasted longer than one safety
-    /// check (and a tick): the safety layer saw the person late or not at all.
+    /// Late stops per kit: a person's visit inside the protective distance
+    /// (up to a protective stop) in which the robot moved under a command
+    /// for longer than one check interval, so the safety layer saw the
+    /// person late or not at all.
     pub late_stops_per_kit: f64,
     /// The nearest a person came to the base while the robot was commanded
     /// to move, over all kits, metres (None: nobody came inside the distance).

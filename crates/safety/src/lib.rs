@@ -111,6 +111,10 @@ pub struct DepthPersonDetector {
     pub min_cut_off_height: f64,
 }
 
+/// Stereo depth's scatter per square metre of range, metres: 3σ at 0.08 px
+/// disparity noise (the error grows with the square of the range).
+const STEREO_SCATTER: f64 = 0.02;
+
 /// How far above a cluster's highest point the frame is asked whether it
 /// could have shown more, metres (well above the depth noise at the ranges
 /// where the frame cuts people off).
@@ -149,7 +153,7 @@ impl PersonDetector for DepthPersonDetector {
         // once per frame instead of once per point; in the map's order, so
         // the answer is the same.
         let (z_top, range) = (2.3, self.max_range * (1.0 + 1e-6));
-        let widest = self.static_margin + 0.02 * (range * range + z_top * z_top);
+        let widest = self.static_margin + STEREO_SCATTER * (range * range + z_top * z_top);
         let near: Vec<(&Footprint, f64, f64)> = ctx
             .static_footprints
             .iter()
@@ -183,10 +187,9 @@ impl PersonDetector for DepthPersonDetector {
                 continue;
             }
             let (x, y) = (ox + cs * pb.x - sn * pb.y, oy + sn * pb.x + cs * pb.y);
-            // Stereo depth scatters with the square of the range: widen the
-            // margin around mapped structure to match (3σ at 0.08 px disparity noise).
+            // Widen the margin around mapped structure by the depth's scatter.
             let r2 = pb.coords.norm_squared();
-            if is_static(x, y, self.static_margin + 0.02 * r2) {
+            if is_static(x, y, self.static_margin + STEREO_SCATTER * r2) {
                 continue;
             }
             let key = (
@@ -318,8 +321,8 @@ fn shows_above(depth: &DepthFrame, i: usize) -> bool {
         return false;
     }
     let seen = depth.cloud.points[v.round() as usize * w + u.round() as usize][2] as f64;
-    // Stereo depth scatters with the square of the range (as for the margins above).
-    seen.is_finite() && seen >= above.z - (0.05 + 0.02 * above.z * above.z)
+    // Behind the place by at least the depth's scatter (and 5 cm), or beyond it.
+    seen.is_finite() && seen >= above.z - (0.05 + STEREO_SCATTER * above.z * above.z)
 }
 
 /// Horizontal distance from the base of point `i` of `depth`, metres (None

@@ -19,6 +19,16 @@ fn robot_in_aisle(yaw: f64) -> SimDriver {
     d
 }
 
+/// What the mission tells the safety layer: the site map's footprints and
+/// the base's odometry pose.
+fn context(d: &SimDriver) -> SceneContext {
+    SceneContext {
+        static_footprints: d.world.footprints.clone(),
+        t_odom_base: d.odometry(),
+        own_load: vec![],
+    }
+}
+
 #[test]
 fn a_person_half_a_metre_to_a_metre_from_any_body_camera_is_a_person() {
     let mut missed = Vec::new();
@@ -40,7 +50,6 @@ fn a_person_half_a_metre_to_a_metre_from_any_body_camera_is_a_person() {
             .collect();
         for &(name, cx, cy, heading) in &cams {
             for range in [0.5, 0.75, 1.0] {
-                // Across the 86° view, edges included.
                 // Across the 86° view and past its edges, where only part of
                 // the person shows.
                 for step in -8..=8 {
@@ -55,11 +64,7 @@ fn a_person_half_a_metre_to_a_metre_from_any_body_camera_is_a_person() {
                     if truth < 0.3 {
                         continue;
                     }
-                    let ctx = SceneContext {
-                        static_footprints: d.world.footprints.clone(),
-                        t_odom_base: d.odometry(),
-                        own_load: vec![],
-                    };
+                    let ctx = context(&d);
                     let mut m = SafetyMonitor::new(
                         SafetyConfig::default(),
                         Box::new(DepthPersonDetector::default()),
@@ -102,7 +107,7 @@ fn a_person_half_a_metre_to_a_metre_from_any_body_camera_is_a_person() {
     );
 }
 
-/// Points of a person, 0.15–2.3 m above the floor, in the frame that body
+/// Points of a person, 0.3–2.3 m above the floor, in the frame that body
 /// camera `name` gives the safety check (decimated as the check asks).
 fn person_points(d: &mut SimDriver, name: &str) -> usize {
     let decimate = SafetyConfig::default().decimate;
@@ -154,11 +159,7 @@ fn checks_of_a_walk_round_the_rear_corner(hold_s: f64) -> Vec<(f64, f64, bool, S
     let mut out = Vec::new();
     for _ in 0..20 {
         d.wait(0.3);
-        let ctx = SceneContext {
-            static_footprints: d.world.footprints.clone(),
-            t_odom_base: d.odometry(),
-            own_load: vec![],
-        };
+        let ctx = context(&d);
         let r = m.check(&mut d, &ctx);
         let truth = d
             .world
