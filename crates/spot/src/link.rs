@@ -1300,7 +1300,7 @@ impl SpotRobot {
             k.principal_point.unwrap_or_default(),
         );
         let (cols, rows) = (img.cols.max(0) as usize, img.rows.max(0) as usize);
-        let mut intrinsics = PinholeIntrinsics {
+        let intrinsics = PinholeIntrinsics {
             fx: f.x,
             fy: f.y,
             cx: pp.x,
@@ -1344,40 +1344,10 @@ impl SpotRobot {
             } else {
                 1000.0
             };
-            let step = local_decimate.max(1) as usize;
-            let (w, h) = (cols / step, rows / step);
-            let mut points = Vec::with_capacity(w * h);
-            if step > 1 {
-                let s = step as f64;
-                intrinsics = PinholeIntrinsics {
-                    fx: f.x / s,
-                    fy: f.y / s,
-                    cx: (pp.x + 0.5) / s - 0.5,
-                    cy: (pp.y + 0.5) / s - 0.5,
-                    width: w as u32,
-                    height: h as u32,
-                };
-            }
-            for v in 0..h {
-                for u in 0..w {
-                    let i = (v * step * cols + u * step) * 2;
-                    let raw = u16::from_le_bytes([img.data[i], img.data[i + 1]]);
-                    if raw == 0 || raw == u16::MAX {
-                        points.push([f32::NAN; 3]);
-                        continue;
-                    }
-                    let z = raw as f64 / scale;
-                    let x = (u as f64 - intrinsics.cx) / intrinsics.fx * z;
-                    let y = (v as f64 - intrinsics.cy) / intrinsics.fy * z;
-                    points.push([x as f32, y as f32, z as f32]);
-                }
-            }
+            let (cloud, intrinsics) =
+                depth_cloud(&img.data, intrinsics, scale, local_decimate.max(1) as usize);
             Ok(Frame::Depth(DepthFrame {
-                cloud: PointCloud {
-                    points,
-                    width: w,
-                    height: h,
-                },
+                cloud,
                 intrinsics,
                 t_base_camera,
                 stamp,
@@ -1429,6 +1399,53 @@ fn check_lease(r: Option<&api::LeaseUseResult>) -> Result<(), String> {
         }
         _ => Ok(()),
     }
+}
+
+/// A RAW `DEPTH_U16` image (`data`, little-endian, `full`'s size; 0 and
+/// 65535 mean no depth) as an organized cloud in the optical frame, taking
+/// every `step`-th pixel per axis (a robot that cannot decimate); with the
+/// intrinsics of exactly the pixels taken: a sampled pixel `u` is the full
+/// image's `u·step`, so the principal point scales as `c/step` (not as the
+/// centre of a `step`-wide block, which would aim every point 1.5 full
+/// pixels off at a step of 4).
+fn depth_cloud(
+    data: &[u8],
+    full: PinholeIntrinsics,
+    scale: f64,
+    step: usize,
+) -> (PointCloud, PinholeIntrinsics) {
+    let (cols, rows) = (full.width as usize, full.height as usize);
+    let (w, h) = (cols / step, rows / step);
+    let s = step as f64;
+    let k = PinholeIntrinsics {
+        fx: full.fx / s,
+        fy: full.fy / s,
+        cx: full.cx / s,
+        cy: full.cy / s,
+        width: w as u32,
+        height: h as u32,
+    };
+    let mut points = Vec::with_capacity(w * h);
+    for v in 0..h {
+        for u in 0..w {
+            let i = (v * step * cols + u * step) * 2;
+            let raw = u16::from_le_bytes([data[i], data[i + 1]]);
+            if raw == 0 || raw == u16::MAX {
+                points.push([f32::NAN; 3]);
+                continue;
+            }
+            let z = raw as f64 / scale;
+            let x = (u as f64 - k.cx) / k.fx * z;
+            let y = (v as f64 - k.cy) / k.fy * z;
+            points.push([x as f32, y as f32, z as f32]);
+        }
+    }
+    let cloud = PointCloud {
+        points,
+        width: w,
+        height: h,
+    };
+    (cloud, k)
 }
 
 fn mobility(m: api::mobility_command::request::Command) -> api::robot_command::Command {
@@ -1834,5 +1851,59 @@ impl Drop for SpotRobot {
         // SAFETY: the runtime is taken once, here, and not used afterwards.
         let rt = unsafe { std::mem::ManuallyDrop::take(&mut self.rt) };
         rt.shutdown_timeout(Duration::from_millis(500));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kitpick_geometry::Vec3;
+
+    #[test]
+    fn a_depth_image_taken_every_fourth_pixel_keeps_each_pixels_ray() {
+        let full = PinholeIntrinsics {
+            fx: 220.0,
+            fy: 221.0,
+            cx: 211.3,
+            cy: 119.6,
+            width: 424,
+            height: 240,
+        };
+        // Depth rising along the rows and columns, with one pixel without depth.
+        let raw = |u: usize, v: usize| (1000 + u + 3 * v) as u16;
+        let mut data = Vec::new();
+        for v in 0..240 {
+            for u in 0..424 {
+                let r = if (u, v) == (8, 4) { 0 } else { raw(u, v) };
+                data.extend_from_slice(&r.to_le_bytes());
+            }
+        }
+        for step in [1, 4] {
+            let (cloud, k) = depth_cloud(&data, full, 1000.0, step);
+            assert_eq!((cloud.width, cloud.height), (424 / step, 240 / step));
+            assert_eq!((k.width, k.height), (424 / step as u32, 240 / step as u32));
+            for (v, u) in [(0, 0), (3, 17), (59, 105)] {
+                let (fu, fv) = (u * step, v * step);
+                if fu >= 424 || fv >= 240 {
+                    continue;
+                }
+                let p = cloud.points[v * cloud.width + u];
+                let z = raw(fu, fv) as f64 / 1000.0;
+                // The full image's pixel (u·step, v·step), unprojected.
+                let x = (fu as f64 - full.cx) / full.fx * z;
+                let y = (fv as f64 - full.cy) / full.fy * z;
+                for (got, want) in [(p[0], x), (p[1], y), (p[2], z)] {
+                    assert!(
+                        (got as f64 - want).abs() < 1e-6,
+                        "step {step} ({u}, {v}): {p:?}"
+                    );
+                }
+                // And the intrinsics project it back onto its pixel.
+                let (pu, pv) = k.project(&Vec3::new(x, y, z)).unwrap();
+                assert!((pu - u as f64).abs() < 1e-9 && (pv - v as f64).abs() < 1e-9);
+            }
+            let hole = cloud.points[(4 / step) * cloud.width + 8 / step];
+            assert!(hole[2].is_nan(), "step {step}");
+        }
     }
 }
