@@ -772,11 +772,12 @@ fn open_read_only(path: &Path) -> Result<Connection, JournalError> {
 mod tests {
     use super::*;
 
-    fn tmpdir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("kitpick-journal-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+    /// A fresh folder, removed when the test ends.
+    fn tmpdir(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("kitpick-journal-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     fn rec(kind: &str, line: Option<u32>) -> NewRecord {
@@ -791,7 +792,8 @@ mod tests {
 
     #[test]
     fn chain_verifies_and_survives_reopening() {
-        let d = tmpdir("chain");
+        let d_dir = tmpdir("chain");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         {
             let mut j = Journal::open(&p, "spot-01").unwrap();
@@ -820,7 +822,8 @@ mod tests {
 
     #[test]
     fn a_new_journal_appears_with_its_tables_and_leaves_no_staging_file() {
-        let d = tmpdir("whole");
+        let d_dir = tmpdir("whole");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         let j = Journal::open(&p, "spot-01").unwrap();
         // A second reader sees an empty journal, not "not a kitpick journal".
@@ -835,7 +838,8 @@ mod tests {
 
     #[test]
     fn corrections_are_new_records_with_a_reason() {
-        let d = tmpdir("correct");
+        let d_dir = tmpdir("correct");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         let mut j = Journal::open(&p, "spot-01").unwrap();
         j.append(rec("step", Some(1))).unwrap();
@@ -860,7 +864,8 @@ mod tests {
 
     #[test]
     fn updates_and_deletes_are_refused() {
-        let d = tmpdir("append-only");
+        let d_dir = tmpdir("append-only");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         let mut j = Journal::open(&p, "spot-01").unwrap();
         j.append(rec("step", Some(1))).unwrap();
@@ -871,7 +876,8 @@ mod tests {
 
     #[test]
     fn tampering_is_found_at_the_first_bad_record() {
-        let d = tmpdir("tamper");
+        let d_dir = tmpdir("tamper");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         let mut j = Journal::open(&p, "spot-01").unwrap();
         for i in 0..5 {
@@ -891,7 +897,8 @@ mod tests {
         let v = verify(&p).unwrap();
         assert_eq!(v.first_bad.as_ref().map(|b| b.0), Some(3), "{v:?}");
         // An evidence file changed.
-        let d2 = tmpdir("tamper2");
+        let d2_dir = tmpdir("tamper2");
+        let d2 = d2_dir.path();
         let p2 = d2.join("journal.sqlite");
         let mut j = Journal::open(&p2, "spot-01").unwrap();
         let ev = j.store_evidence(b"depth", "pcd", "hand_depth").unwrap();
@@ -907,7 +914,8 @@ mod tests {
 
     #[test]
     fn an_injected_storage_fault_fails_every_write_after_n_and_loses_nothing_before() {
-        let d = tmpdir("fault");
+        let d_dir = tmpdir("fault");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         let mut j = Journal::open(&p, "spot-01").unwrap();
         j.append(rec("step", Some(1))).unwrap();
@@ -935,9 +943,11 @@ mod tests {
         assert!(verify(&p).unwrap().first_bad.is_none());
     }
 
-    /// A signed journal of one finished order (journal in `d/kit/`, key in `d/keys/`).
-    fn signed_journal(name: &str) -> (PathBuf, RobotKey, Vec<Record>) {
-        let d = tmpdir(name);
+    /// A signed journal of one finished order (journal in `d/kit/`, key in
+    /// `d/keys/`), with its folder `d`, which the caller keeps while it works.
+    fn signed_journal(name: &str) -> (tempfile::TempDir, PathBuf, RobotKey, Vec<Record>) {
+        let d_dir = tmpdir(name);
+        let d = d_dir.path();
         let key = RobotKey::load_or_create(&d.join("keys").join("robot.key")).unwrap();
         let p = d.join("kit").join("journal.sqlite");
         let mut j = Journal::open(&p, "spot-01").unwrap();
@@ -959,7 +969,7 @@ mod tests {
         j.append(rec("line_outcome", Some(1))).unwrap();
         j.append(rec(ORDER_FINISHED, None)).unwrap();
         let recs = j.records(None).unwrap();
-        (p, key, recs)
+        (d_dir, p, key, recs)
     }
 
     /// The forgery an auditor fears: triggers dropped, `change` applied to
@@ -1033,7 +1043,7 @@ mod tests {
 
     #[test]
     fn every_record_is_signed_and_verifies_against_the_robot_key_only() {
-        let (p, key, recs) = signed_journal("signed");
+        let (_dir, p, key, recs) = signed_journal("signed");
         assert!(recs.iter().all(|r| r.signature.is_some()));
         let v = check(&p, &key);
         assert_eq!(
@@ -1055,7 +1065,7 @@ mod tests {
 
     #[test]
     fn a_rechained_forgery_with_the_triggers_dropped_fails_at_the_changed_record() {
-        let (p, key, _) = signed_journal("forged");
+        let (_dir, p, key, _) = signed_journal("forged");
         // Without signatures the forgery passes: the chain is unkeyed.
         forge(&p, 3, "UPDATE records SET payload = '{\"step\":\"localize\",\"translation_error_mm\":0.1}' WHERE seq = 3", None);
         assert_eq!(verify(&p).unwrap().first_bad, None);
@@ -1067,7 +1077,7 @@ mod tests {
 
     #[test]
     fn a_forgery_re_signed_with_another_key_fails_at_the_first_record_it_signed() {
-        let (p, key, _) = signed_journal("resigned");
+        let (_dir, p, key, _) = signed_journal("resigned");
         let other =
             RobotKey::load_or_create(&p.parent().unwrap().join("../keys/other.key")).unwrap();
         forge(&p, 3, "UPDATE records SET payload = '{\"step\":\"localize\",\"translation_error_mm\":0.1}' WHERE seq = 3", Some(&other));
@@ -1084,7 +1094,7 @@ mod tests {
 
     #[test]
     fn an_evidence_file_swapped_along_with_its_hash_fails_at_its_record() {
-        let (p, key, recs) = signed_journal("evidence-swap");
+        let (_dir, p, key, recs) = signed_journal("evidence-swap");
         let old = &recs[1].evidence[0];
         let bytes = b"another depth frame";
         let sha = sha256_hex(bytes);
@@ -1113,7 +1123,7 @@ mod tests {
 
     #[test]
     fn records_cut_off_the_end_are_found_by_the_head_hash() {
-        let (p, key, recs) = signed_journal("tail-cut");
+        let (_dir, p, key, recs) = signed_journal("tail-cut");
         let head = recs.last().unwrap().hash.clone();
         let c = Connection::open(&p).unwrap();
         c.execute_batch(
@@ -1142,7 +1152,8 @@ mod tests {
 
     #[test]
     fn an_old_unsigned_journal_verifies_as_unsigned_and_goes_on_signed() {
-        let d = tmpdir("old-unsigned");
+        let d_dir = tmpdir("old-unsigned");
+        let d = d_dir.path();
         let p = d.join("journal.sqlite");
         // The schema and records of a journal from before signing.
         let c = Connection::open(&p).unwrap();

@@ -230,8 +230,11 @@ mod tests {
 
     #[test]
     fn a_key_is_created_once_owner_only_and_signs_what_its_public_part_verifies() {
-        let d = std::env::temp_dir().join(format!("kitpick-key-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
+        let d_dir = tempfile::Builder::new()
+            .prefix("kitpick-key-")
+            .tempdir()
+            .unwrap();
+        let d = d_dir.path();
         let p = d.join("cfg").join("robot.key");
         let k = RobotKey::load_or_create(&p).unwrap();
         #[cfg(unix)]
@@ -259,8 +262,11 @@ mod tests {
 
     #[test]
     fn robots_started_at_once_end_up_with_one_key() {
-        let d = std::env::temp_dir().join(format!("kitpick-key-race-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
+        let d_dir = tempfile::Builder::new()
+            .prefix("kitpick-key-race-")
+            .tempdir()
+            .unwrap();
+        let d = d_dir.path();
         let p = d.join("robot.key");
         let keys: Vec<PublicKey> = std::thread::scope(|s| {
             let handles: Vec<_> = (0..8)

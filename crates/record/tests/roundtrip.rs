@@ -29,9 +29,11 @@ fn grey(stamp: f64) -> GreyFrame {
 
 #[test]
 fn what_the_mission_shows_is_in_the_file_on_its_topics() {
-    let dir = std::env::temp_dir().join(format!("kitpick-record-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("t.mcap");
+    let dir = tempfile::Builder::new()
+        .prefix("kitpick-record-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("t.mcap");
     let mut rec = MissionRecorder::new(Sinks::open(Some(&path), None).unwrap());
     let hand = Pose::translation(0.5, 0.1, 0.6);
     rec.robot_state(10.0, &Pose::translation(1.0, 2.0, 0.0), &hand);

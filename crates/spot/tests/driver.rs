@@ -11,25 +11,35 @@ use kitpick_spot::{EstopMode, SpotConfig, SpotRobot, Step};
 
 const SKEW: f64 = 3.7;
 
-fn serve(rt: &tokio::runtime::Runtime, name: &str, scale: f64) -> kitpick_spot_sim::Running {
-    let dir =
-        std::env::temp_dir().join(format!("kitpick-spot-driver-{name}-{}", std::process::id()));
-    rt.block_on(kitpick_spot_sim::start(kitpick_spot_sim::ServeConfig {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        scenario: kitpick_sim::Scenario::default_scenario(),
-        seed: 5,
-        time_scale: scale,
-        clock_skew: SKEW,
-        credentials: kitpick_spot_sim::Credentials {
-            user: "user".into(),
-            password: "pw".into(),
-            token_lifetime: Duration::from_secs(3600),
-        },
-        tls_dir: dir,
-        lease_stale_after: Duration::from_secs(5),
-        truth_log: None,
-    }))
-    .unwrap()
+/// The simulator served as a Spot, with its TLS folder (removed when the
+/// caller drops it).
+fn serve(
+    rt: &tokio::runtime::Runtime,
+    name: &str,
+    scale: f64,
+) -> (kitpick_spot_sim::Running, tempfile::TempDir) {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("kitpick-spot-driver-{name}-"))
+        .tempdir()
+        .unwrap();
+    let running = rt
+        .block_on(kitpick_spot_sim::start(kitpick_spot_sim::ServeConfig {
+            addr: "127.0.0.1:0".parse().unwrap(),
+            scenario: kitpick_sim::Scenario::default_scenario(),
+            seed: 5,
+            time_scale: scale,
+            clock_skew: SKEW,
+            credentials: kitpick_spot_sim::Credentials {
+                user: "user".into(),
+                password: "pw".into(),
+                token_lifetime: Duration::from_secs(3600),
+            },
+            tls_dir: dir.path().to_path_buf(),
+            lease_stale_after: Duration::from_secs(5),
+            truth_log: None,
+        }))
+        .unwrap();
+    (running, dir)
 }
 
 fn config(s: &kitpick_spot_sim::Running, password: &str) -> SpotConfig {
@@ -55,7 +65,7 @@ fn runtime() -> tokio::runtime::Runtime {
 #[test]
 fn driver_calls_match_the_simulators_ground_truth() {
     let rt = runtime();
-    let served = serve(&rt, "calls", 4.0);
+    let (served, _tls) = serve(&rt, "calls", 4.0);
     let e = SpotRobot::connect(&config(&served, "wrong")).err().unwrap();
     assert_eq!(e.step, Step::Authenticate, "{e}");
 
@@ -191,7 +201,7 @@ fn driver_calls_match_the_simulators_ground_truth() {
 #[test]
 fn a_lost_server_becomes_a_fault_within_a_second() {
     let rt = runtime();
-    let served = serve(&rt, "lost", 1.0);
+    let (served, _tls) = serve(&rt, "lost", 1.0);
     let mut robot = SpotRobot::connect(&config(&served, "pw")).unwrap();
     robot.command_base_velocity(0.2, 0.0, 0.0);
     rt.block_on(served.shutdown()).unwrap();
@@ -213,7 +223,7 @@ fn a_lost_server_becomes_a_fault_within_a_second() {
 #[test]
 fn a_missed_estop_release_refuses_power() {
     let rt = runtime();
-    let served = serve(&rt, "estop", 1.0);
+    let (served, _tls) = serve(&rt, "estop", 1.0);
     // External E-Stop that nobody runs: the robot is E-Stopped.
     let e = SpotRobot::connect(&SpotConfig {
         estop: EstopMode::External,
