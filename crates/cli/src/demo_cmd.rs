@@ -442,11 +442,13 @@ mod tests {
 
     const SEED: u64 = 1;
 
-    fn tmpdir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("kitpick-storage-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+    /// A fresh folder, removed when the test ends (a kit's evidence is
+    /// hundreds of megabytes).
+    fn tmpdir(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("kitpick-storage-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     fn scenario() -> &'static Scenario {
@@ -487,7 +489,8 @@ mod tests {
     fn reference() -> &'static [Record] {
         static R: OnceLock<Vec<Record>> = OnceLock::new();
         R.get_or_init(|| {
-            let d = tmpdir("reference");
+            let d_dir = tmpdir("reference");
+            let d = d_dir.path();
             let mut j = Journal::open(&d.join("journal.sqlite"), "spot-01").unwrap();
             let mut kit = kit_world(&spec(), None).unwrap();
             assert!(run(&mut kit, &mut j, None).unwrap().complete);
@@ -522,7 +525,8 @@ mod tests {
     /// the same simulated robot and checks the finished kit. `failing` is the
     /// reference record whose write (or whose evidence) fails.
     fn fail_then_resume(name: &str, fault: StorageFault, failing: &Record) {
-        let d = tmpdir(name);
+        let d_dir = tmpdir(name);
+        let d = d_dir.path();
         let jp = d.join("journal.sqlite");
         let mut kit = kit_world(&spec(), None).unwrap();
         let mut j = Journal::open(&jp, "spot-01").unwrap();
@@ -635,6 +639,13 @@ mod tests {
             .filter(|r| step_is(r, Step::Pick) || step_is(r, Step::Place))
             .collect();
         assert_eq!(picks.len(), 12);
+        // Every line's when KITPICK_EVERY_RECORD is set; else the first
+        // line's, a middle one's and the last one's (the lines between go the
+        // same way: each a kit run, about 8 s of CPU).
+        let last = picks.iter().filter_map(|r| r.line).max().unwrap();
+        let picks = picks
+            .into_iter()
+            .filter(|r| every() || matches!(r.line, Some(l) if l == 1 || l == 3 || l == last));
         for r in picks {
             let fault = StorageFault {
                 records_before_failure: Some(r.seq as u64 - 1),
