@@ -829,7 +829,7 @@ mod tests {
         // A second reader sees an empty journal, not "not a kitpick journal".
         assert_eq!(read(&p, None).unwrap().len(), 0);
         drop(j);
-        let names: Vec<String> = std::fs::read_dir(&d)
+        let names: Vec<String> = std::fs::read_dir(d)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();

@@ -276,7 +276,7 @@ mod tests {
         });
         assert!(keys.iter().all(|k| *k == keys[0]), "one key for all");
         assert_eq!(RobotKey::load(&p).unwrap().public(), keys[0]);
-        let left: Vec<_> = std::fs::read_dir(&d).unwrap().collect();
+        let left: Vec<_> = std::fs::read_dir(d).unwrap().collect();
         assert_eq!(left.len(), 1, "no temporary files left");
     }
 }
