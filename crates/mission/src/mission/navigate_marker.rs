@@ -422,14 +422,24 @@ impl Mission<'_> {
         // normal is good to about a degree, which on a slot 45 cm in is a
         // centimetre; the front's plane, 90 cm wide, to a few hundredths.
         // Its place stays the marker's, unless the marker was not read on
-        // the way in and here neither.
+        // the way in and here neither (then it is the front's middle).
+        // Not read here but on the way in, from 2 m or more, its place
+        // along the normal is poor (a marker's range comes from its size
+        // in the image: half a pixel there is 3 cm; hard kit 7007 put its
+        // containers 2.5–7 cm short of their slots): there the front's plane
+        // gives that, the marker the rest (the front's middle is off to the
+        // side where an end of it is hidden).
         let front = self.trolley_from_depth(&f);
         self.trolley_front = front.as_ref().and_then(|s| s.from_depth);
         if let Some(s) = front {
             let d = Self::fix_from(&s.t_odom_marker);
             f.normal = d.normal;
-            if read.is_none() && self.trolley_by_depth {
-                f.pos = d.pos;
+            if read.is_none() {
+                f.pos = if self.trolley_by_depth {
+                    d.pos
+                } else {
+                    f.pos + d.normal * (d.pos - f.pos).dot(&d.normal)
+                };
             }
         }
         Ok(f)

@@ -696,14 +696,16 @@ fn an_arm_collision_in_the_place_fails_it_and_keeps_the_container_carried_over_t
     assert!(translation_error(&m.robot.hand_pose(), &carried) < 1e-3);
 }
 
-/// The trolley's direction at the reach, where the place is planned from:
-/// from its front in depth it is within 0.1° of the truth (its marker's
-/// normal alone was 0.5–1.2° off in these worlds); its place stays the
-/// marker's, within a millimetre.
+/// The trolley's frame at the reach, where the place is planned from: its
+/// direction from its front in depth is within 0.1° of the truth (its
+/// marker's normal alone was 0.5–1.2° off in these worlds); its place is
+/// the marker's across the front, and along the normal within 3 mm, also
+/// where the marker was read only from afar (hard kit 7007: 61 mm off from
+/// the far marker's range, its containers put 2.5–7 cm short of their slots).
 #[test]
-fn at_the_reach_the_trolley_direction_is_its_fronts_in_depth() {
+fn at_the_reach_the_trolley_is_placed_and_turned_by_its_front_in_depth() {
     let mut found = 0;
-    for seed in 1003..1009 {
+    for seed in (1003..1009).chain([7007]) {
         let mut sc = Scenario::default_scenario();
         sc.randomize.tier = kitpick_sim::Tier::Hard;
         let world = World::new(&sc, seed);
@@ -724,22 +726,30 @@ fn at_the_reach_the_trolley_direction_is_its_fronts_in_depth() {
         let t_odom_trolley = t_odom_world * t_world_trolley;
         let normal = t_odom_trolley.rotation * -Vec3::y();
         let off = fix.normal.xy().angle(&normal.xy()).to_degrees();
-        let lateral = (fix.pos - t_odom_trolley.translation.vector).dot(&fix.right());
-        assert!(lateral.abs() < 0.002, "seed {seed}: {lateral} m");
+        let rel = fix.pos - t_odom_trolley.translation.vector;
+        let (lateral, along) = (rel.dot(&fix.right()), rel.dot(&normal));
+        // The marker read from afar only (7007) is a centimetre off to the side.
+        let side = if seed == 7007 { 0.015 } else { 0.002 };
+        assert!(lateral.abs() < side, "seed {seed}: {lateral} m");
         eprintln!(
-            "seed {seed}: trolley direction {off:.3}° off ({}), place {:.1} mm",
+            "seed {seed}: trolley direction {off:.3}° off ({}), place {:.1} mm across, {:.1} mm along",
             if front.is_some() {
                 "its front in depth"
             } else {
                 "its marker"
             },
-            lateral * 1e3
+            lateral * 1e3,
+            along * 1e3
         );
         if let Some(d) = front {
             found += 1;
             assert!((d.width_m - 0.9).abs() < 0.04, "seed {seed}: {d:?}");
             assert!(off < 0.1, "seed {seed}: {off}°");
+            assert!(
+                along.abs() < 0.003,
+                "seed {seed}: {along} m along the normal"
+            );
         }
     }
-    assert!(found >= 5, "the front found at {found} of 6 reaches");
+    assert!(found >= 6, "the front found at {found} of 7 reaches");
 }
