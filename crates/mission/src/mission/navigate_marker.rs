@@ -425,7 +425,8 @@ impl Mission<'_> {
         // the way in and here neither (then it is the front's middle).
         // Not read here but on the way in, from 2 m or more, its place
         // along the normal is poor (a marker's range comes from its size
-        // in the image: half a pixel there is 3 cm; hard kit 7007 put its
+        // in the image: at 2.2 m a 15 cm one is 18 px wide in a body camera,
+        // so half a pixel is 6 cm; hard kit 7007 put its
         // containers 2.5–7 cm short of their slots): there the front's plane
         // gives that, the marker the rest (the front's middle is off to the
         // side where an end of it is hidden).
