@@ -149,21 +149,21 @@ fn a_hard_kit_replays_in_the_demo_and_its_failed_lines_are_shown() {
         "--kits",
         "1",
         "--seed",
-        "1065",
+        "1068",
         "--json",
         "--out",
         out.to_str().unwrap(),
     ]);
     let placed = j["placed_containers"].as_u64().unwrap();
-    println!("hard kit seed 1065: {placed}/6, failures {}", j["failures"]);
-    // Line 5 of this kit fails (its container touches its neighbour on the
-    // tight hard trolley, twice, and goes back to its shelf). If kitpick
-    // learns to place it, take a seed that still fails (the evaluation's
-    // report lists them).
-    assert!(placed < 6, "hard kit seed 1065 placed everything");
+    println!("hard kit seed 1068: {placed}/6, failures {}", j["failures"]);
+    // Line 4 of this kit fails (its pick collides with the rack). If
+    // kitpick learns to pick it, take a seed that still fails (the
+    // evaluation's report lists them; 1065, this test's seed before, was
+    // placed once a trolley read only from afar was placed by its front).
+    assert!(placed < 6, "hard kit seed 1068 placed everything");
     // The report shows the failed lines with their pictures and the replay command.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("replay with kitpick demo --world hard --seed 1065"));
+    assert!(html.contains("replay with kitpick demo --world hard --seed 1068"));
     let figure = html
         .split("<img src=\"")
         .nth(1)
@@ -177,7 +177,7 @@ fn a_hard_kit_replays_in_the_demo_and_its_failed_lines_are_shown() {
         "--world",
         "hard",
         "--seed",
-        "1065",
+        "1068",
         "--quiet",
         "--out",
         demo.to_str().unwrap(),
