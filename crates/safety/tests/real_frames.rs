@@ -151,11 +151,8 @@ fn floor(cloud: &PointCloud) -> Option<(Vec3, f64)> {
         .max_by(|a, b| a.1.total_cmp(&b.1))
 }
 
-/// A view of `cloud` as a body camera's safety frame: the pixels from
-/// column `left` and row `top` on, `width` × `height` of them (what a camera
-/// with the same centre and a narrower view would see), sampled every `step`
-/// pixels per axis as a driver decimates; the base on the floor below the
-/// camera, its x axis the optical axis's heading.
+/// Part of a frame: `width` × `height` pixels from column `left` and row
+/// `top` on (what a camera with the same centre and a narrower view sees).
 struct View {
     left: usize,
     top: usize,
@@ -163,6 +160,9 @@ struct View {
     height: usize,
 }
 
+/// `view` of `cloud` as a body camera's safety frame: sampled every `step`
+/// pixels per axis (as a driver decimates), with the base on the floor
+/// `camera_height` below the camera, its x axis the optical axis's heading.
 fn safety_frame(
     cloud: &PointCloud,
     view: &View,
