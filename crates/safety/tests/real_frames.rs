@@ -13,7 +13,7 @@
 //! notice, when the folder is not there.
 
 use kitpick_cloud::{depth_to_cloud, read_cloud, read_depth_png, DepthImage, PointCloud};
-use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
+use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Vec3};
 use kitpick_perception::grid::Grid;
 use kitpick_perception::ransac::{find_planes, RansacConfig, Threshold};
 use kitpick_robot::DepthFrame;
@@ -187,20 +187,15 @@ fn safety_frame(
         width: w as u32,
         height: h as u32,
     };
-    // Base axes in the optical frame: z up, x the optical axis on the floor.
+    // The base in the optical frame: z up, x the optical axis on the floor,
+    // its origin on the floor below the camera.
     let z = up;
     let x = (Vec3::z() - z * z.dot(&Vec3::z())).normalize();
-    let y = z.cross(&x);
-    let r_camera_base = nalgebra::Matrix3::from_columns(&[x, y, z]);
-    let r_base_camera = nalgebra::Rotation3::from_matrix_unchecked(r_camera_base.transpose());
-    let t_base_camera = Pose::from_parts(
-        nalgebra::Translation3::new(0.0, 0.0, camera_height),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&r_base_camera),
-    );
+    let t_camera_base = pose_from_axes(x, z.cross(&x), z, -z * camera_height);
     DepthFrame {
         cloud: PointCloud::organized(points, w, h).expect("w × h points"),
         intrinsics,
-        t_base_camera,
+        t_base_camera: t_camera_base.inverse(),
         stamp: 0.0,
     }
 }
