@@ -77,8 +77,10 @@ pub fn varied_scenario(base: &Scenario, seed: u64) -> Scenario {
 /// picks take about 300 s):
 /// - someone standing 0.3–0.9 m beside the rack's end, 10–40 s (a picker
 ///   at the next bay);
-/// - someone squeezing along the rack front, 0.3–0.5 m from it, between
-///   the rack and the robot (the simulator does not stop them for the robot);
+/// - someone squeezing along the rack front, 0.15–0.3 m from it, between
+///   the rack and the robot (whose nose is 0.45 m from the rack when it
+///   stands 1 m in front: a body 0.12 m deep passes it with 3–18 cm to
+///   spare; the simulator does not stop them for the robot);
 /// - someone crouching 0.3–0.6 m in front of a location, 15–45 s.
 fn people_at_rack(r: &RackSpec, floor: [f64; 2], rng: &mut ChaCha8Rng) -> Vec<PersonSpec> {
     let yaw = r.yaw_deg.to_radians();
@@ -109,7 +111,7 @@ fn people_at_rack(r: &RackSpec, floor: [f64; 2], rng: &mut ChaCha8Rng) -> Vec<Pe
         out.push(still(at, start, rng.gen_range(10.0..40.0), false));
     }
     if rng.gen_bool(0.5) {
-        let y = -rng.gen_range(0.3..0.5);
+        let y = -rng.gen_range(0.15..0.3);
         let reach = half_w + 1.5;
         let (a, b) = if rng.gen_bool(0.5) {
             (world(-reach, y), world(reach, y))

@@ -14,7 +14,7 @@ use crate::grey::{GreyBuffers, GreyCamera, GreyFrame, GreyLook};
 use crate::scene::{Object, ObjectKind, Shape, Texture};
 use crate::stereo::{StereoCamera, StereoCast, StereoNoise};
 use crate::world::{ContainerState, World};
-use kitpick_geometry::{pose_from_axes, PinholeIntrinsics, Pose, Vec3};
+use kitpick_geometry::{pose_from_axes, Footprint, PinholeIntrinsics, Pose, Vec3};
 use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -456,6 +456,13 @@ impl SimRobot {
                 self.arm_collided = Some(what);
             }
         }
+        let b = self.t_world_base.translation.vector;
+        world.robot_base = Some(Footprint {
+            center: [b.x, b.y],
+            yaw: yaw_of(&self.t_world_base),
+            half: c.footprint_half,
+            what: String::new(),
+        });
         world.set_time(world.time + dt);
         self.carry(world);
         self.sync_gripper(world);

@@ -178,6 +178,12 @@ pub struct Person {
     pub start_s: f64,
     /// When the person leaves, seconds.
     pub end_s: f64,
+    /// Seconds the person's arrival was held back because the robot's base
+    /// stood where they would have appeared (their walk and stay then start
+    /// that much later): nobody steps into the robot's body.
+    pub delay: f64,
+    /// Whether the person has been in the warehouse (arrivals are held, not walks).
+    arrived: bool,
     /// Scene objects (legs, torso, arms, head) and their offsets in the person frame.
     parts: Vec<(usize, Pose)>,
 }
@@ -185,7 +191,8 @@ pub struct Person {
 impl Person {
     /// Position (x, y) and heading at time `t`, or `None` before the walk starts.
     pub fn pose_at(&self, t: f64) -> Option<(f64, f64, f64)> {
-        if t < self.start_s || t >= self.end_s {
+        let (start, end) = (self.start_s + self.delay, self.end_s + self.delay);
+        if t < start || t >= end {
             return None;
         }
         let seg: Vec<f64> = self
@@ -198,7 +205,7 @@ impl Person {
             return Some((self.path[0][0], self.path[0][1], 0.0));
         }
         // Back and forth: distance along the path folded into [0, total].
-        let s = ((t - self.start_s) * self.speed) % (2.0 * total);
+        let s = ((t - start) * self.speed) % (2.0 * total);
         let (s, dir) = if s <= total {
             (s, 1.0)
         } else {
@@ -307,7 +314,19 @@ pub struct World {
     pub footprints: Vec<Footprint>,
     /// Simulated time, seconds.
     pub time: f64,
+    /// The robot's base on the floor, set by the robot each step: a person
+    /// does not arrive within [`PERSON_KEEP_CLEAR`] of the circle it sweeps
+    /// when it turns on the spot (None: no robot).
+    pub robot_base: Option<Footprint>,
 }
+
+/// How close to the circle the robot's base sweeps when it turns (its
+/// corners' circle) a person's centre may arrive, metres: a body reaches
+/// 0.28 m from its centre (arms; a crouching person's knees 0.2 m), and a
+/// few centimetres more. The hard tier's people come close to the robot,
+/// but from outside its reach: before this, a person could crouch or appear
+/// where the robot stood, inside its body, or at its side as it turned.
+pub const PERSON_KEEP_CLEAR: f64 = 0.33;
 
 fn yaw_pose(x: f64, y: f64, z: f64, yaw: f64) -> Pose {
     Pose::from_parts(
@@ -772,6 +791,8 @@ impl World {
                 speed: p.speed,
                 start_s: p.start_s,
                 end_s: p.end_s.unwrap_or(f64::INFINITY),
+                delay: 0.0,
+                arrived: false,
                 parts,
             });
         }
@@ -799,6 +820,7 @@ impl World {
             lighting,
             footprints,
             time: 0.0,
+            robot_base: None,
         };
         world.set_time(0.0);
         world
@@ -813,6 +835,8 @@ impl World {
             speed: 1e-6,
             start_s: from,
             end_s: to,
+            delay: 0.0,
+            arrived: false,
             parts,
         });
         self.set_time(self.time);
@@ -833,9 +857,28 @@ impl World {
         (rz.tier == crate::scenario::Tier::Hard).then_some(&rz.hard)
     }
 
-    /// Moves the people to where they are at time `t` (seconds).
+    /// Moves the people to where they are at time `t` (seconds). A person
+    /// who would arrive (appear in the warehouse) within the robot's reach
+    /// ([`World::robot_base`]) waits outside until the base has moved: their
+    /// arrival is held for the time since the last call, and so is
+    /// everything after it. Once arrived, people keep to their paths.
     pub fn set_time(&mut self, t: f64) {
+        let dt = t - self.time;
         self.time = t;
+        for p in &mut self.people {
+            if p.arrived {
+                continue;
+            }
+            if let (Some(base), Some((x, y, _))) = (&self.robot_base, p.pose_at(t)) {
+                let (dx, dy) = (x - base.center[0], y - base.center[1]);
+                if dt > 0.0 && dx.hypot(dy) < base.half[0].hypot(base.half[1]) + PERSON_KEEP_CLEAR {
+                    // Now `t` is before the held arrival (the last call's
+                    // time was before the old one).
+                    p.delay += dt;
+                }
+            }
+            p.arrived = p.pose_at(t).is_some();
+        }
         for p in &self.people {
             let base = match p.pose_at(t) {
                 Some((x, y, heading)) => yaw_pose(x, y, 0.0, heading),
@@ -1042,6 +1085,47 @@ mod tests {
             // Grasp z points into the rack (world +y for the default rack).
             assert!((g.rotation * Vec3::z()).y > 0.99);
         }
+    }
+
+    #[test]
+    fn a_person_does_not_arrive_within_the_robots_reach_but_waits_until_it_has_gone() {
+        let mut w = World::new(&Scenario::default_scenario(), 1);
+        w.people.clear();
+        let (x, y) = (3.0, 1.0);
+        w.add_standing_person(x, y, 10.0, 20.0);
+        let base = |cx: f64| Footprint {
+            center: [cx, y],
+            yaw: 0.0,
+            half: [0.55, 0.25],
+            what: String::new(),
+        };
+        // The base's nose 0.05 m from the person: they would stand in its body.
+        w.robot_base = Some(base(x - 0.6));
+        let mut t = 9.0;
+        while t < 15.0 - 1e-9 {
+            t += 0.05;
+            w.set_time(t);
+            assert!(
+                w.people_positions().is_empty(),
+                "arrived at {t} s inside the robot's reach"
+            );
+        }
+        // Corners' circle 0.60 m + 0.33 m: at 0.95 m from its centre they may come.
+        w.robot_base = Some(base(x - 0.95));
+        w.set_time(t + 0.05);
+        assert_eq!(
+            w.people_positions().len(),
+            1,
+            "the base has gone: they arrive"
+        );
+        let held = w.people[0].delay;
+        assert!((held - 5.05).abs() < 1e-6, "held {held} s");
+        // They stay their 10 s, and once there the robot does not move them.
+        w.robot_base = Some(base(x - 0.6));
+        w.set_time(t + 0.05 + 9.9);
+        assert_eq!(w.people_positions().len(), 1);
+        w.set_time(t + 0.05 + 10.1);
+        assert!(w.people_positions().is_empty());
     }
 
     #[test]
