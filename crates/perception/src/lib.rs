@@ -223,7 +223,8 @@ fn run(
     let surfaces = regions::extract_surfaces_with(grid, &planes, thr, &up, &cfg.surfaces, b);
     let surfaces = regions::merge_coplanar_with(grid, surfaces, thr, &up, b);
     lap("surfaces", &mut timing);
-    let mut surfaces = regions::grow_fronts_with(grid, surfaces, thr, &up, b);
+    let min_points = cfg.surfaces.min_points;
+    let mut surfaces = regions::grow_fronts_with(grid, surfaces, thr, &up, min_points, b);
     surfaces.sort_by_key(|s| std::cmp::Reverse(s.cells.len()));
     lap("grow", &mut timing);
     let chosen = container::assign_roles(&mut surfaces, &cfg.container, &up);

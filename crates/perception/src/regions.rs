@@ -1655,14 +1655,20 @@ const MAX_FRONT_SIDE: f64 = 0.6;
 /// stays in the plane's band and needs 3 supporting neighbours per cell
 /// (as in [`label_cells`]), so it does not cross a gap that shows what is
 /// behind, nor a run of missing pixels longer than dropout; a grown surface
-/// is split again at necks and grooves (a divider standing in a gap).
+/// is split again at necks and grooves (a divider standing in a gap) when
+/// what it took could hold a surface of its own: another surface, or at
+/// least `min_points` cells ([`SurfaceConfig::min_points`]). A rim of fewer
+/// cells cannot have brought a neighbour along, and the surface was split
+/// before (most fronts grow by a fraction of a percent, and the split was a
+/// tenth of the pipeline's time); it is only fitted and measured again.
 pub fn grow_fronts(
     grid: &Grid,
     surfaces: Vec<Surface>,
     thr: &Threshold,
     up: &Vec3,
+    min_points: usize,
 ) -> Vec<Surface> {
-    grow_fronts_with(grid, surfaces, thr, up, &mut Buffers::default())
+    grow_fronts_with(grid, surfaces, thr, up, min_points, &mut Buffers::default())
 }
 
 /// [`grow_fronts`] with the buffers of `b`.
@@ -1671,6 +1677,7 @@ pub(crate) fn grow_fronts_with(
     surfaces: Vec<Surface>,
     thr: &Threshold,
     up: &Vec3,
+    min_points: usize,
     b: &mut Buffers,
 ) -> Vec<Surface> {
     let n = surfaces.len();
@@ -1689,6 +1696,7 @@ pub(crate) fn grow_fronts_with(
     order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
     let mut absorbed_into = vec![NONE; n];
     let mut grown: Vec<Vec<u32>> = vec![Vec::new(); n];
+    let mut split_again = vec![false; n];
     seen.clear();
     seen.resize(grid.pts.len(), NONE);
     stack.clear();
@@ -1803,6 +1811,8 @@ pub(crate) fn grow_fronts_with(
         }
         if cells.len() > surfaces[k].cells.len() {
             grown[k] = cells.clone();
+            split_again[k] =
+                !absorbed.is_empty() || cells.len() - surfaces[k].cells.len() >= min_points;
         }
     }
     // Each grown surface is fitted and split on its own: in parallel on
@@ -1816,6 +1826,11 @@ pub(crate) fn grow_fronts_with(
             return vec![s];
         }
         let filled = s.filled.clone();
+        if !split_again[k] {
+            let (k, kind) = (s.plane_index, PlaneKind::Vertical);
+            return make_surface(grid, k, cells, filled, true, kind, up)
+                .map_or(vec![s], |g| vec![g]);
+        }
         let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
             return vec![s];
         };
