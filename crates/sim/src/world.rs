@@ -182,8 +182,6 @@ pub struct Person {
     /// stood where they would have appeared (their walk and stay then start
     /// that much later): nobody steps into the robot's body.
     pub delay: f64,
-    /// Whether the person has been in the warehouse (arrivals are held, not walks).
-    arrived: bool,
     /// Scene objects (legs, torso, arms, head) and their offsets in the person frame.
     parts: Vec<(usize, Pose)>,
 }
@@ -792,7 +790,6 @@ impl World {
                 start_s: p.start_s,
                 end_s: p.end_s.unwrap_or(f64::INFINITY),
                 delay: 0.0,
-                arrived: false,
                 parts,
             });
         }
@@ -836,7 +833,6 @@ impl World {
             start_s: from,
             end_s: to,
             delay: 0.0,
-            arrived: false,
             parts,
         });
         self.set_time(self.time);
@@ -863,21 +859,20 @@ impl World {
     /// arrival is held for the time since the last call, and so is
     /// everything after it. Once arrived, people keep to their paths.
     pub fn set_time(&mut self, t: f64) {
-        let dt = t - self.time;
-        self.time = t;
+        let last = std::mem::replace(&mut self.time, t);
         for p in &mut self.people {
-            if p.arrived {
+            // Only an arrival that falls in this step is held (walks are not).
+            let arrival = p.start_s + p.delay;
+            if !(last < arrival && arrival <= t) {
                 continue;
             }
             if let (Some(base), Some((x, y, _))) = (&self.robot_base, p.pose_at(t)) {
                 let (dx, dy) = (x - base.center[0], y - base.center[1]);
-                if dt > 0.0 && dx.hypot(dy) < base.half[0].hypot(base.half[1]) + PERSON_KEEP_CLEAR {
-                    // Now `t` is before the held arrival (the last call's
-                    // time was before the old one).
-                    p.delay += dt;
+                if dx.hypot(dy) < base.half[0].hypot(base.half[1]) + PERSON_KEEP_CLEAR {
+                    // The arrival moves past `t`, into a later step.
+                    p.delay += t - last;
                 }
             }
-            p.arrived = p.pose_at(t).is_some();
         }
         for p in &self.people {
             let base = match p.pose_at(t) {
