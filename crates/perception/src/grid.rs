@@ -75,12 +75,10 @@ impl Grid {
     /// [`Grid::from_cloud`] into this grid's buffers, which are reused (a
     /// [`crate::Locator`] lays out every cloud in the same grid).
     pub fn lay_out(&mut self, cloud: &PointCloud, max_cells: usize) -> Result<(), LocateError> {
-        let finite = cloud.points.iter().filter(|p| is_finite(p)).count();
-        if finite == 0 {
-            return Err(LocateError::NoFinitePoints {
-                total: cloud.points.len(),
-            });
-        }
+        let no_finite = || LocateError::NoFinitePoints {
+            total: cloud.points.len(),
+        };
+        let finite = || cloud.points.iter().filter(|p| is_finite(p)).count();
         let usable = |p: &[f32; 3]| is_finite(p) && p[2] > MIN_Z;
         let pts = &mut self.pts;
         pts.clear();
@@ -88,19 +86,31 @@ impl Grid {
             // Large organized clouds are decimated to about MAX_ORGANIZED
             // points by keeping every s-th row and column: 320 × 240 of a
             // 640 × 480 camera still samples a container front every 2–3 mm,
-            // finer than the hand ToF, at a quarter of the cost.
-            let s = ((finite as f64 / MAX_ORGANIZED as f64).sqrt().ceil() as usize).max(1);
+            // finer than the hand ToF, at a quarter of the cost. A cloud of
+            // no more cells than that is kept whole, without counting.
+            let s = if cloud.points.len() <= MAX_ORGANIZED {
+                1
+            } else {
+                ((finite() as f64 / MAX_ORGANIZED as f64).sqrt().ceil() as usize).max(1)
+            };
             let (w, h) = (cloud.width.div_ceil(s), cloud.height.div_ceil(s));
             pts.reserve(w * h);
+            let valid = &mut self.valid;
+            valid.clear();
             for v in (0..cloud.height).step_by(s) {
                 let row = &cloud.points[v * cloud.width..(v + 1) * cloud.width];
-                pts.extend(
-                    row.iter()
-                        .step_by(s)
-                        .map(|p| if usable(p) { *p } else { [f32::NAN; 3] }),
-                );
+                for p in row.iter().step_by(s) {
+                    if usable(p) {
+                        valid.push(pts.len() as u32);
+                        pts.push(*p);
+                    } else {
+                        pts.push([f32::NAN; 3]);
+                    }
+                }
             }
-            self.find_valid();
+            if valid.is_empty() && finite() == 0 {
+                return Err(no_finite());
+            }
             let k = fit_intrinsics(&self.pts, w, h, &self.valid);
             self.assemble(w, h, k);
             return Ok(());
@@ -125,9 +135,8 @@ impl Grid {
             xy.push((x, y, i));
         }
         if xy.is_empty() {
-            return Err(LocateError::NoFinitePoints {
-                total: cloud.points.len(),
-            });
+            // No usable point (an unorganized cloud has no grid to report it on).
+            return Err(no_finite());
         }
         let n = xy.len() as f64;
         let (span_x, span_y) = ((x1 - x0).max(1e-6), (y1 - y0).max(1e-6));
@@ -257,7 +266,9 @@ pub const DIRS: [(i32, i32); 4] = [(0, -1), (1, 0), (0, 1), (-1, 0)];
 /// Fits u = fx·x/z + cx and v = fy·y/z + cy to the points of an organized
 /// cloud, recovering the sensor's pinhole model (exact for pinhole data).
 fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> PinholeIntrinsics {
-    let stride = (valid.len() / 20000).max(1);
+    // A few thousand points pin two parameters per axis down (the data is
+    // a pinhole image): more were a third of laying out a ToF frame.
+    let stride = (valid.len() / 4000).max(1);
     let (mut sx, mut su, mut sxx, mut sxu) = (0.0, 0.0, 0.0, 0.0);
     let (mut sy, mut sv, mut syy, mut syv) = (0.0, 0.0, 0.0, 0.0);
     let mut n = 0.0;
