@@ -1403,9 +1403,7 @@ pub(crate) fn surface_on_plane(
     let (hx, vx) = plane_axes(&plane.normal, up);
     // Extents from the 1st to the 99th percentile: a few stray points must
     // not turn a shelf-front band into a tall surface.
-    EXTENT_SCRATCH.with_borrow_mut(|(av, bv)| {
-        av.clear();
-        bv.clear();
+    EXTENT_SCRATCH.with_borrow_mut(|lists| {
         measure(
             grid,
             plane_index,
@@ -1415,21 +1413,21 @@ pub(crate) fn surface_on_plane(
             filled,
             vertical,
             (hx, vx),
-            av,
-            bv,
+            lists,
         )
     })
 }
 
 thread_local! {
     /// The in-plane coordinates [`surface_on_plane`] selects its extents
-    /// from, one pair of lists per thread: it is called from every stage,
+    /// from and their tails, one set of lists per thread: it is called from every stage,
     /// on whichever rayon thread runs it, and should not allocate them
     /// for every surface.
-    static EXTENT_SCRATCH: std::cell::RefCell<(Vec<f64>, Vec<f64>)> = Default::default();
+    static EXTENT_SCRATCH: std::cell::RefCell<[Vec<f64>; 4]> = Default::default();
 }
 
-/// [`surface_on_plane`] with its coordinate lists (empty) and plane axes.
+/// [`surface_on_plane`] with its plane axes and lists (two for the
+/// coordinates, two for [`tail_spread`]'s tails).
 #[allow(clippy::too_many_arguments)]
 fn measure(
     grid: &Grid,
@@ -1440,10 +1438,11 @@ fn measure(
     filled: Vec<u32>,
     vertical: bool,
     (hx, vx): (Vec3, Vec3),
-    av: &mut Vec<f64>,
-    bv: &mut Vec<f64>,
+    [av, bv, lo, hi]: &mut [Vec<f64>; 4],
 ) -> Option<Surface> {
     let n = cells.len();
+    av.clear();
+    bv.clear();
     let mut area = 0.0;
     let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
     let mut sum = Vec3::zeros();
@@ -1456,7 +1455,7 @@ fn measure(
         area += p.z * p.z * inv_f / cos;
     }
     let mean = sum / n as f64;
-    let (a_ext, b_ext) = (tail_spread(av), tail_spread(bv));
+    let (a_ext, b_ext) = (tail_spread(av, lo, hi), tail_spread(bv, lo, hi));
     Some(Surface {
         plane_index,
         plane,
@@ -1473,18 +1472,64 @@ fn measure(
 }
 
 /// The `k`-th largest minus the `k`-th smallest of `v` (`k` = 1 % of its
-/// length, so a few stray points do not count). Selection, not sorting:
-/// O(n), and the upper one is selected among the values above the lower one.
-fn tail_spread(v: &mut [f64]) -> f64 {
+/// length, so a few stray points do not count), exactly as sorting would
+/// give it (`f64::total_cmp`). Every surface is measured, so this runs on
+/// tens of thousands of values per cloud, and two selections over all of
+/// `v` were 5 % of `locate`: the 3rd and 97th percentiles of every 32nd
+/// value bound the two tails, one pass collects the values beyond them
+/// into `lo` and `hi` (about 3 % each), and the ranks are selected there.
+/// When a tail holds too few values (or a value is NaN) all of `v` is
+/// selected among, as for short lists.
+fn tail_spread(v: &mut [f64], lo: &mut Vec<f64>, hi: &mut Vec<f64>) -> f64 {
     let n = v.len();
     if n == 0 {
         return 0.0;
     }
     let k = n / 100;
-    let (_, &mut lo, above) = v.select_nth_unstable_by(k, f64::total_cmp);
-    let hi = if n - 1 - k > k {
+    if n < 2048 {
+        return select_spread(v, k, n - 1 - k);
+    }
+    lo.clear();
+    lo.extend(v.iter().step_by(32));
+    let m = lo.len();
+    let q = m * 3 / 100;
+    let (t_lo, t_hi) = (
+        *lo.select_nth_unstable_by(q, f64::total_cmp).1,
+        *lo.select_nth_unstable_by(m - 1 - q, f64::total_cmp).1,
+    );
+    lo.clear();
+    hi.clear();
+    let mut nan = false;
+    for &x in v.iter() {
+        if x > t_lo && x < t_hi {
+            continue;
+        }
+        if x <= t_lo {
+            lo.push(x);
+        } else if x >= t_hi {
+            hi.push(x);
+        } else {
+            nan = true;
+        }
+    }
+    // A tail with more than `k` values holds the rank sought: every value
+    // on its side of the bound is in it.
+    if nan || lo.len() <= k || hi.len() <= k {
+        return select_spread(v, k, n - 1 - k);
+    }
+    let h = hi.len();
+    let low = *lo.select_nth_unstable_by(k, f64::total_cmp).1;
+    let high = *hi.select_nth_unstable_by(h - 1 - k, f64::total_cmp).1;
+    high - low
+}
+
+/// The value of rank `r_hi` minus that of rank `r_lo` in `v` (`r_lo <= r_hi`):
+/// the upper one selected among the values above the lower one.
+fn select_spread(v: &mut [f64], r_lo: usize, r_hi: usize) -> f64 {
+    let (_, &mut lo, above) = v.select_nth_unstable_by(r_lo, f64::total_cmp);
+    let hi = if r_hi > r_lo {
         *above
-            .select_nth_unstable_by(n - 2 - 2 * k, f64::total_cmp)
+            .select_nth_unstable_by(r_hi - r_lo - 1, f64::total_cmp)
             .1
     } else {
         lo
@@ -2020,12 +2065,13 @@ mod tests {
 
     proptest! {
         /// Exactly the sorted answer, for short and long vectors, with ties
-        /// (values from a few levels) and long runs of one value.
+        /// (values from a few levels), long runs of one value and a few values far out.
         #[test]
         fn tail_spread_is_the_sorted_spread(
             len in 1usize..6000,
             levels in 1u32..4000,
             skew in 0usize..4,
+            far in 0usize..4,
             seed in any::<u64>(),
         ) {
             use rand::{Rng, SeedableRng};
@@ -2037,8 +2083,13 @@ mod tests {
             for x in v.iter_mut().take(len * skew / 20) {
                 *x = -0.0;
             }
+            // Values far out, which crowd the rest into one bin of a histogram.
+            for (i, x) in v.iter_mut().rev().take(far).enumerate() {
+                *x = if i % 2 == 0 { 1e3 } else { -1e3 } * (i + 1) as f64;
+            }
             let want = spread_by_sorting(&v);
-            prop_assert_eq!(tail_spread(&mut v).to_bits(), want.to_bits());
+            let (mut lo, mut hi) = (Vec::new(), Vec::new());
+            prop_assert_eq!(tail_spread(&mut v, &mut lo, &mut hi).to_bits(), want.to_bits());
         }
     }
 }
