@@ -579,37 +579,6 @@ fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// `f` of each item, concatenated in the items' order. On more than one
-/// rayon thread each item is a task of its own, with its own `init()`
-/// state, started in the order of `cost`, highest first: the items are few
-/// and of very different cost (a large front's split is most of the work),
-/// and a free thread takes the costliest one waiting. (Halves of the list
-/// per thread left one thread idle while the other had two large items.)
-/// On one thread, in sequence with one state (no rayon overhead on the
-/// path a single-core robot takes). The result is the same.
-fn in_order<T: Send, S, R: Send>(
-    items: Vec<T>,
-    cost: impl Fn(&T) -> usize,
-    init: impl Fn() -> S + Sync + Send,
-    f: impl Fn(&mut S, T) -> Vec<R> + Sync + Send,
-) -> Vec<R> {
-    if rayon::current_num_threads() == 1 {
-        let mut state = init();
-        return items.into_iter().flat_map(|t| f(&mut state, t)).collect();
-    }
-    let results = Slots::new(items.len());
-    let mut queue: Vec<(usize, T)> = items.into_iter().enumerate().collect();
-    // Stable: equal costs keep the items' order.
-    queue.sort_by_key(|(_, t)| std::cmp::Reverse(cost(t)));
-    let (results_ref, init, f) = (&results, &init, &f);
-    rayon::scope_fifo(|scope| {
-        for (i, t) in queue {
-            scope.spawn_fifo(move |_| results_ref.put(i, f(&mut init(), t)));
-        }
-    });
-    results.concat()
-}
-
 /// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
 #[derive(Default)]
 struct Scratch {
@@ -1740,176 +1709,206 @@ pub(crate) fn grow_fronts_with(
     let mut order: Vec<usize> = (0..n).filter(|&k| front(&surfaces[k])).collect();
     order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
     let mut absorbed_into = vec![NONE; n];
-    let mut grown: Vec<Vec<u32>> = vec![Vec::new(); n];
-    let mut split_again = vec![false; n];
     seen.clear();
     seen.resize(grid.pts.len(), NONE);
     stack.clear();
-    for &k in &order {
-        if absorbed_into[k] != NONE {
-            continue;
-        }
-        let pl = surfaces[k].plane;
-        let z = surfaces[k].centroid.z;
-        let max_gap = dropout_run(grid, z);
-        let in_band = |i: usize| -> i8 {
-            match grid.point(i) {
-                Some(p) => {
-                    let sd = pl.signed_distance(&p);
-                    if sd.abs() < thr.at(p.z) {
-                        1
-                    } else if sd > 0.0 {
-                        2
-                    } else {
-                        0
-                    }
+    // What each front that grew becomes (None: it stays as it was). A
+    // front is refitted or split as soon as it is final, on the other
+    // thread while the next fronts grow when there is one.
+    let finished: Vec<Mutex<Option<Vec<Surface>>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let (pool, all, done) = (&b.scratch, &surfaces, &finished);
+    let finish = move |k: usize, cells: Vec<u32>, split: bool| {
+        let mut scratch = Pooled::take(pool);
+        let r = refit_or_split(
+            grid,
+            &all[k],
+            cells,
+            split,
+            thr,
+            up,
+            &mut scratch.get().split,
+        );
+        *lock(&done[k]) = r;
+    };
+    let mut grow_all = |release: &mut dyn FnMut(usize, Vec<u32>, bool)| {
+        // Fronts that grew, largest first, not yet final.
+        let mut pending: Vec<(usize, Vec<u32>, bool)> = Vec::new();
+        for &k in &order {
+            // Only a front at least as large may absorb a front that grew: once
+            // the fronts left are smaller, those that grew are final.
+            let len = surfaces[k].cells.len();
+            let larger = pending.partition_point(|&(p, _, _)| surfaces[p].cells.len() > len);
+            for (p, cells, split) in pending.drain(..larger) {
+                if absorbed_into[p] == NONE {
+                    release(p, cells, split);
                 }
-                None => 3,
             }
-        };
-        // Whether surface `t` lies in this one's plane (and may be absorbed).
-        let coplanar = |t: &Surface| {
-            t.vertical
-                && t.cells.len() <= surfaces[k].cells.len()
-                && t.plane.normal.dot(&pl.normal) > 3f64.to_radians().cos()
-                && {
-                    let step = (t.cells.len() / 100).max(1);
-                    let (mut s, mut m) = (0.0, 0usize);
-                    for &c in t.cells.iter().step_by(step) {
-                        if let Some(p) = grid.point(c as usize) {
-                            s += pl.signed_distance(&p).abs() / thr.at(p.z);
-                            m += 1;
+            if absorbed_into[k] != NONE {
+                continue;
+            }
+            let pl = surfaces[k].plane;
+            let z = surfaces[k].centroid.z;
+            let max_gap = dropout_run(grid, z);
+            let in_band = |i: usize| -> i8 {
+                match grid.point(i) {
+                    Some(p) => {
+                        let sd = pl.signed_distance(&p);
+                        if sd.abs() < thr.at(p.z) {
+                            1
+                        } else if sd > 0.0 {
+                            2
+                        } else {
+                            0
                         }
                     }
-                    m > 0 && s / (m as f64) < 0.4
+                    None => 3,
                 }
-        };
-        let mut verdict: std::collections::HashMap<u32, bool> = std::collections::HashMap::new();
-        // A list kept from front to front; a front that grew gets a copy.
-        let cells = &mut *cells;
-        cells.clear();
-        cells.extend_from_slice(&surfaces[k].cells);
-        for &c in cells.iter() {
-            seen[c as usize] = k as u32;
-        }
-        // Only the rim can grow: start from cells with a neighbour outside.
-        stack.extend(cells.iter().map(|&c| c as usize).filter(|&c| {
-            grid.neighbours(c)
-                .into_iter()
-                .any(|j| j.is_some_and(|j| owner[j] != k as u32))
-        }));
-        let mut absorbed: Vec<usize> = Vec::new();
-        while let Some(i) = stack.pop() {
-            for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
-                let Some(mut j) = nb else {
-                    continue;
-                };
-                if in_band(j) == 3 {
-                    match past_dropout(grid, j, du, dv, max_gap, in_band) {
-                        Some(q) => j = q,
-                        None => continue,
+            };
+            // Whether surface `t` lies in this one's plane (and may be absorbed).
+            let coplanar = |t: &Surface| {
+                t.vertical
+                    && t.cells.len() <= surfaces[k].cells.len()
+                    && t.plane.normal.dot(&pl.normal) > 3f64.to_radians().cos()
+                    && {
+                        let step = (t.cells.len() / 100).max(1);
+                        let (mut s, mut m) = (0.0, 0usize);
+                        for &c in t.cells.iter().step_by(step) {
+                            if let Some(p) = grid.point(c as usize) {
+                                s += pl.signed_distance(&p).abs() / thr.at(p.z);
+                                m += 1;
+                            }
+                        }
+                        m > 0 && s / (m as f64) < 0.4
                     }
-                }
-                if seen[j] == k as u32 || in_band(j) != 1 {
-                    continue;
-                }
-                let o = owner[j];
-                if o == NONE {
-                    let support = grid
-                        .neighbours(j)
-                        .into_iter()
-                        .zip(DIRS)
-                        .filter(|&(nb, (eu, ev))| match nb {
-                            None => true,
-                            Some(q) => match in_band(q) {
-                                1 | 2 => true,
-                                3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
-                                    .is_some_and(|r| in_band(r) != 0),
-                                _ => false,
-                            },
-                        })
-                        .count();
-                    if support >= 3 {
-                        seen[j] = k as u32;
-                        cells.push(j as u32);
-                        stack.push(j);
+            };
+            let mut verdict: std::collections::HashMap<u32, bool> =
+                std::collections::HashMap::new();
+            // A list kept from front to front; a front that grew gets a copy.
+            let cells = &mut *cells;
+            cells.clear();
+            cells.extend_from_slice(&surfaces[k].cells);
+            for &c in cells.iter() {
+                seen[c as usize] = k as u32;
+            }
+            // Only the rim can grow: start from cells with a neighbour outside.
+            stack.extend(cells.iter().map(|&c| c as usize).filter(|&c| {
+                grid.neighbours(c)
+                    .into_iter()
+                    .any(|j| j.is_some_and(|j| owner[j] != k as u32))
+            }));
+            let mut absorbed: Vec<usize> = Vec::new();
+            while let Some(i) = stack.pop() {
+                for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
+                    let Some(mut j) = nb else {
+                        continue;
+                    };
+                    if in_band(j) == 3 {
+                        match past_dropout(grid, j, du, dv, max_gap, in_band) {
+                            Some(q) => j = q,
+                            None => continue,
+                        }
                     }
-                } else if o as usize != k && absorbed_into[o as usize] == NONE {
-                    let t = o as usize;
-                    let ok = *verdict.entry(o).or_insert_with(|| coplanar(&surfaces[t]));
-                    if ok {
-                        absorbed_into[t] = k as u32;
-                        absorbed.push(t);
-                        for &c in &surfaces[t].cells {
-                            if seen[c as usize] != k as u32 {
-                                seen[c as usize] = k as u32;
-                                cells.push(c);
-                                stack.push(c as usize);
+                    if seen[j] == k as u32 || in_band(j) != 1 {
+                        continue;
+                    }
+                    let o = owner[j];
+                    if o == NONE {
+                        let support = grid
+                            .neighbours(j)
+                            .into_iter()
+                            .zip(DIRS)
+                            .filter(|&(nb, (eu, ev))| match nb {
+                                None => true,
+                                Some(q) => match in_band(q) {
+                                    1 | 2 => true,
+                                    3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
+                                        .is_some_and(|r| in_band(r) != 0),
+                                    _ => false,
+                                },
+                            })
+                            .count();
+                        if support >= 3 {
+                            seen[j] = k as u32;
+                            cells.push(j as u32);
+                            stack.push(j);
+                        }
+                    } else if o as usize != k && absorbed_into[o as usize] == NONE {
+                        let t = o as usize;
+                        let ok = *verdict.entry(o).or_insert_with(|| coplanar(&surfaces[t]));
+                        if ok {
+                            absorbed_into[t] = k as u32;
+                            absorbed.push(t);
+                            for &c in &surfaces[t].cells {
+                                if seen[c as usize] != k as u32 {
+                                    seen[c as usize] = k as u32;
+                                    cells.push(c);
+                                    stack.push(c as usize);
+                                }
                             }
                         }
                     }
                 }
             }
+            for &c in cells.iter() {
+                owner[c as usize] = k as u32;
+            }
+            if cells.len() > surfaces[k].cells.len() {
+                let split =
+                    !absorbed.is_empty() || cells.len() - surfaces[k].cells.len() >= min_points;
+                pending.push((k, cells.clone(), split));
+            }
         }
-        for &c in cells.iter() {
-            owner[c as usize] = k as u32;
+        for (k, cells, split) in pending.drain(..) {
+            release(k, cells, split);
         }
-        if cells.len() > surfaces[k].cells.len() {
-            grown[k] = cells.clone();
-            split_again[k] =
-                !absorbed.is_empty() || cells.len() - surfaces[k].cells.len() >= min_points;
-        }
+    };
+    if rayon::current_num_threads() == 1 {
+        grow_all(&mut |k, cells, split| finish(k, cells, split));
+    } else {
+        rayon::scope_fifo(|scope| {
+            grow_all(&mut |k, cells, split| scope.spawn_fifo(move |_| finish(k, cells, split)))
+        });
     }
-    // Each grown surface is fitted and split on its own: in parallel on
-    // more than one rayon thread, in surface order either way.
-    let pool = &b.scratch;
-    let finish = |scratch: &mut Pooled, (k, (s, cells)): (usize, (Surface, Vec<u32>))| {
-        if absorbed_into[k] != NONE {
-            return Vec::new();
-        }
-        if cells.is_empty() {
-            return vec![s];
-        }
-        let filled = s.filled.clone();
-        if !split_again[k] {
-            let (k, kind) = (s.plane_index, PlaneKind::Vertical);
-            return make_surface(grid, k, cells, filled, true, kind, up)
-                .map_or(vec![s], |g| vec![g]);
-        }
-        let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
-            return vec![s];
-        };
-        neck_split_with(
-            grid,
-            &pl,
-            up,
-            thr,
-            &cells,
-            &filled,
-            &mut scratch.get().split,
-        )
+    surfaces
         .into_iter()
-        .filter_map(|part| {
-            make_surface(
-                grid,
-                s.plane_index,
-                part,
-                filled.clone(),
-                true,
-                PlaneKind::Vertical,
-                up,
-            )
+        .zip(finished)
+        .enumerate()
+        .flat_map(|(k, (s, f))| {
+            match (
+                absorbed_into[k],
+                f.into_inner().unwrap_or_else(PoisonError::into_inner),
+            ) {
+                (NONE, Some(parts)) => parts,
+                (NONE, None) => vec![s],
+                _ => Vec::new(),
+            }
         })
         .collect()
-    };
-    in_order(
-        surfaces.into_iter().zip(grown).enumerate().collect(),
-        |(k, (s, cells))| match absorbed_into[*k] {
-            NONE => cells.len().max(s.cells.len()),
-            _ => 0,
-        },
-        || Pooled::take(pool),
-        finish,
+}
+
+/// Front `s` grown to `cells`: refitted and measured, or split again at
+/// necks and grooves (`split`); None where it stays as it was (no plane fits).
+fn refit_or_split(
+    grid: &Grid,
+    s: &Surface,
+    cells: Vec<u32>,
+    split: bool,
+    thr: &Threshold,
+    up: &Vec3,
+    bufs: &mut SplitBuffers,
+) -> Option<Vec<Surface>> {
+    let filled = s.filled.clone();
+    let (k, kind) = (s.plane_index, PlaneKind::Vertical);
+    if !split {
+        return make_surface(grid, k, cells, filled, true, kind, up).map(|g| vec![g]);
+    }
+    let pl = plane_of(grid, &cells, kind, up)?;
+    let parts = neck_split_with(grid, &pl, up, thr, &cells, &filled, bufs);
+    Some(
+        parts
+            .into_iter()
+            .filter_map(|part| make_surface(grid, k, part, filled.clone(), true, kind, up))
+            .collect(),
     )
 }
 
