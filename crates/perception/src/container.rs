@@ -271,26 +271,34 @@ struct Line {
 /// prior and a median is immune to a minority of stray samples, e.g. from a
 /// neighbour's sliver), then least squares with outlier trimming (dropouts
 /// and flying pixels give a few samples a pixel off).
-fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
+fn robust_line(samples: &[(f64, f64)], floor: f64, b: &mut LineScratch) -> Option<Line> {
     if samples.len() < 3 {
         return None;
     }
-    let mut ys: Vec<f64> = samples.iter().map(|p| p.1).collect();
-    ys.sort_by(f64::total_cmp);
-    let (mut m, mut c) = (0.0, ys[ys.len() / 2]);
+    // The k-th value in order, as sorting would give it (selection: the
+    // fit runs for every side of every front fitted).
+    let nth = |v: &mut [f64], k: usize| *v.select_nth_unstable_by(k, f64::total_cmp).1;
+    let LineScratch { values, res, kept } = b;
+    values.clear();
+    values.extend(samples.iter().map(|p| p.1));
+    let (mut m, mut c) = (0.0, nth(values, samples.len() / 2));
     let mut line = None;
     for _ in 0..4 {
-        let res: Vec<f64> = samples.iter().map(|p| p.1 - (m * p.0 + c)).collect();
-        let mut abs: Vec<f64> = res.iter().map(|r| r.abs()).collect();
-        abs.sort_by(f64::total_cmp);
-        let mad = abs[abs.len() / 2] * 1.4826;
+        res.clear();
+        res.extend(samples.iter().map(|p| p.1 - (m * p.0 + c)));
+        values.clear();
+        values.extend(res.iter().map(|r| r.abs()));
+        let mad = nth(values, res.len() / 2) * 1.4826;
         let keep = (3.0 * mad).min(4.0 * floor) + floor;
-        let use_: Vec<(f64, f64)> = samples
-            .iter()
-            .zip(&res)
-            .filter(|(_, r)| r.abs() <= keep)
-            .map(|(p, _)| *p)
-            .collect();
+        kept.clear();
+        kept.extend(
+            samples
+                .iter()
+                .zip(res.iter())
+                .filter(|(_, r)| r.abs() <= keep)
+                .map(|(p, _)| *p),
+        );
+        let use_ = &kept[..];
         if use_.len() < 3 {
             return line;
         }
@@ -318,6 +326,15 @@ fn robust_line(samples: &[(f64, f64)], floor: f64) -> Option<Line> {
     line
 }
 
+/// The working lists of [`robust_line`]: values to select a median from,
+/// the residuals and the samples kept.
+#[derive(Default)]
+struct LineScratch {
+    values: Vec<f64>,
+    res: Vec<f64>,
+    kept: Vec<(f64, f64)>,
+}
+
 /// Fits the container front's edges and the grasp pose.
 /// `owner` maps grid cells to surface indices (`u32::MAX` for none); `own` is this surface's index.
 pub fn fit_container(
@@ -332,13 +349,18 @@ pub fn fit_container(
 }
 
 /// The working lists of a fit: a cell mask, values to select a percentile
-/// from and the hull's sorted points and chain.
+/// from, the hull's sorted points and chain, and the edge lines' lists.
 #[derive(Default)]
 struct FitScratch {
     in_surface: Vec<bool>,
     values: Vec<f64>,
     sorted: Vec<[f64; 2]>,
     chain: Vec<[f64; 2]>,
+    side: Vec<(f64, f64)>,
+    line: LineScratch,
+    // Edge samples by slice, and the outermost per slice.
+    keyed: Vec<(i64, u32)>,
+    outer: Vec<[f64; 2]>,
 }
 
 thread_local! {
@@ -448,6 +470,7 @@ fn fit_with(
             walked += 1;
         }
     };
+    // The result's (its picture shows them).
     let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
     let mut occluded = [0usize; 4];
     let mut biased = [0usize; 4];
@@ -533,13 +556,9 @@ fn fit_with(
     let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
     for (side, sm) in samples.iter_mut().enumerate() {
         let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
-        let near: Vec<[f64; 2]> = sm
-            .iter()
-            .copied()
-            .filter(|p| sign * (p[k] - extent[side]) > -0.03)
-            .collect();
-        if near.len() >= 4 {
-            *sm = near;
+        let near = |p: &[f64; 2]| sign * (p[k] - extent[side]) > -0.03;
+        if sm.iter().filter(|p| near(p)).count() >= 4 {
+            sm.retain(near);
         }
     }
     // Keep only the outermost sample per slice along each edge: samples from
@@ -552,17 +571,31 @@ fn fit_with(
             2 => (0, 1, -1.0),
             _ => (1, 0, -1.0),
         };
-        let mut best: std::collections::HashMap<i64, [f64; 2]> = std::collections::HashMap::new();
-        for p in sm.iter() {
-            let key = (p[along] / slice).floor() as i64;
-            let e = best.entry(key).or_insert(*p);
-            if sign * p[across] > sign * e[across] {
-                *e = *p;
+        // The samples by slice, each slice's in their order; per slice the
+        // outermost, the first of equals.
+        let keyed = &mut b.keyed;
+        keyed.clear();
+        keyed.extend(
+            sm.iter()
+                .enumerate()
+                .map(|(i, p)| ((p[along] / slice).floor() as i64, i as u32)),
+        );
+        keyed.sort_unstable();
+        let outer = &mut b.outer;
+        outer.clear();
+        for slice in keyed.chunk_by(|x, y| x.0 == y.0) {
+            let mut e = sm[slice[0].1 as usize];
+            for &(_, i) in &slice[1..] {
+                let p = sm[i as usize];
+                if sign * p[across] > sign * e[across] {
+                    e = p;
+                }
             }
+            outer.push(e);
         }
-        let mut v: Vec<[f64; 2]> = best.into_values().collect();
-        v.sort_by(|a, b| a[along].total_cmp(&b[along]));
-        *sm = v;
+        outer.sort_by(|a, b| a[along].total_cmp(&b[along]));
+        sm.clear();
+        sm.extend_from_slice(outer);
     }
     let pitch = {
         let z = grid
@@ -582,22 +615,22 @@ fn fit_with(
     let hull = convex_hull_with(&points, &mut b.sorted, &mut b.chain);
     let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
     // Lines: top/bottom as b(a), left/right as a(b).
-    let fit_side = |side: usize| -> Option<Line> {
-        let sm: Vec<(f64, f64)> = samples[side]
-            .iter()
-            .map(|p| {
-                if side.is_multiple_of(2) {
-                    (p[0], p[1])
-                } else {
-                    (p[1], p[0])
-                }
-            })
-            .collect();
+    let (side_scratch, line_scratch) = (&mut b.side, &mut b.line);
+    let mut fit_side = |side: usize| -> Option<Line> {
+        let sm = &mut *side_scratch;
+        sm.clear();
+        sm.extend(samples[side].iter().map(|p| {
+            if side.is_multiple_of(2) {
+                (p[0], p[1])
+            } else {
+                (p[1], p[0])
+            }
+        }));
         let min_needed = 4;
         if sm.len() < min_needed {
             return None;
         }
-        robust_line(&sm, 0.75 * pitch)
+        robust_line(sm, 0.75 * pitch, line_scratch)
     };
     let top = fit_side(0).ok_or("container top edge not visible")?;
     let right = fit_side(1);
