@@ -596,6 +596,8 @@ struct Scratch {
     // Filled cells (holes, then occluder runs) and the opening's core.
     filled: Vec<u32>,
     eroded: Vec<u32>,
+    // A sample of the plane's depths, for their median.
+    zs: Vec<f32>,
 }
 
 impl Scratch {
@@ -634,6 +636,7 @@ fn plane_surfaces(
         comps,
         filled,
         eroded,
+        zs,
     } = scratch;
     let pl = fp.plane;
     let cos_up = pl.normal.dot(up).abs();
@@ -657,13 +660,15 @@ fn plane_surfaces(
     // Work inside the members' bounding box, widened by the longest fill
     // run: everything this plane can touch lies there.
     let z_med = {
-        let mut zs: Vec<f32> = members
-            .iter()
-            .step_by((members.len() / 200).max(1))
-            .map(|&i| grid.pts[i as usize][2])
-            .collect();
-        zs.sort_by(f32::total_cmp);
-        zs[zs.len() / 2] as f64
+        zs.clear();
+        zs.extend(
+            members
+                .iter()
+                .step_by((members.len() / 200).max(1))
+                .map(|&i| grid.pts[i as usize][2]),
+        );
+        let mid = zs.len() / 2;
+        *zs.select_nth_unstable_by(mid, f32::total_cmp).1 as f64
     };
     let max_run = ((cfg.max_fill * grid.k.fx / z_med).ceil() as usize).max(1);
     let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0usize, usize::MAX, 0usize);
@@ -1869,21 +1874,18 @@ pub(crate) fn grow_fronts_with(
             grow_all(&mut |k, cells, split| scope.spawn_fifo(move |_| finish(k, cells, split)))
         });
     }
-    surfaces
-        .into_iter()
-        .zip(finished)
-        .enumerate()
-        .flat_map(|(k, (s, f))| {
-            match (
-                absorbed_into[k],
-                f.into_inner().unwrap_or_else(PoisonError::into_inner),
-            ) {
-                (NONE, Some(parts)) => parts,
-                (NONE, None) => vec![s],
-                _ => Vec::new(),
-            }
-        })
-        .collect()
+    let mut out = Vec::with_capacity(n);
+    for (k, (s, f)) in surfaces.into_iter().zip(finished).enumerate() {
+        match (
+            absorbed_into[k],
+            f.into_inner().unwrap_or_else(PoisonError::into_inner),
+        ) {
+            (NONE, Some(parts)) => out.extend(parts),
+            (NONE, None) => out.push(s),
+            _ => {}
+        }
+    }
+    out
 }
 
 /// Front `s` grown to `cells`: refitted and measured, or split again at
