@@ -266,9 +266,7 @@ pub const DIRS: [(i32, i32); 4] = [(0, -1), (1, 0), (0, 1), (-1, 0)];
 /// Fits u = fx·x/z + cx and v = fy·y/z + cy to the points of an organized
 /// cloud, recovering the sensor's pinhole model (exact for pinhole data).
 fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> PinholeIntrinsics {
-    // A few thousand points pin two parameters per axis down (the data is
-    // a pinhole image): more were a third of laying out a ToF frame.
-    let stride = (valid.len() / 4000).max(1);
+    let stride = (valid.len() / 20000).max(1);
     let (mut sx, mut su, mut sxx, mut sxu) = (0.0, 0.0, 0.0, 0.0);
     let (mut sy, mut sv, mut syy, mut syv) = (0.0, 0.0, 0.0, 0.0);
     let mut n = 0.0;
