@@ -163,9 +163,27 @@ impl PersonDetector for DepthPersonDetector {
             })
             .map(|f| (f, f.yaw.cos(), f.yaw.sin()))
             .collect();
+        // The footprint that held the last static point is asked first: the
+        // frame's points come row by row, so the next one is most often on
+        // the same rack or wall (asking all of them first was two fifths of
+        // the detector). Any footprint holding the point gives the same answer.
+        let last = std::cell::Cell::new(0usize);
         let is_static = |x: f64, y: f64, margin: f64| {
-            near.iter()
-                .any(|&(f, c, s)| f.contains_turned(x, y, margin, c, s))
+            let holds = |k: usize| {
+                let (f, c, s) = near[k];
+                f.contains_turned(x, y, margin, c, s)
+            };
+            let l = last.get();
+            if l < near.len() && holds(l) {
+                return true;
+            }
+            match (0..near.len()).find(|&k| k != l && holds(k)) {
+                Some(k) => {
+                    last.set(k);
+                    true
+                }
+                None => false,
+            }
         };
         // Points above the floor, not explained by the map, binned on the floor plan.
         let mut cells: std::collections::HashMap<(i32, i32), FloorCell> = Default::default();
