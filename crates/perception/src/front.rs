@@ -131,11 +131,24 @@ pub fn fit_vertical_front(
         }
         let t = d.normalize();
         let nrm = Vector2::new(-t.y, t.x);
-        let count = window
-            .iter()
-            .filter(|q| (*q - a).dot(&nrm).abs() <= prior.tolerance)
-            .count();
-        if best.as_ref().is_none_or(|b| count > b.0) {
+        // Counted in blocks, given up once the points left cannot lift the
+        // count above the best one's (only a higher count wins): most
+        // draws are not the front, and the window holds tens of thousands
+        // of points from several frames.
+        let need = best.as_ref().map_or(0, |b| b.0 + 1);
+        let mut count = 0;
+        let mut left = window.len();
+        for block in window.chunks(1024) {
+            if count + left < need {
+                break;
+            }
+            count += block
+                .iter()
+                .filter(|q| (*q - a).dot(&nrm).abs() <= prior.tolerance)
+                .count();
+            left -= block.len();
+        }
+        if left == 0 && best.as_ref().is_none_or(|b| count > b.0) {
             best = Some((count, a, nrm));
         }
     }
@@ -178,7 +191,9 @@ pub fn fit_vertical_front(
     // up to MAX_GAP bridged; a few points trimmed at each end against
     // strays.
     let mut s: Vec<f64> = on.iter().map(|q| (q - c0).dot(&tangent)).collect();
-    s.sort_by(f64::total_cmp);
+    // Equal values under `total_cmp` are the same bits: an unstable sort
+    // gives the same list, faster.
+    s.sort_unstable_by(f64::total_cmp);
     let mut runs: Vec<(usize, usize)> = Vec::new();
     let mut start = 0;
     for i in 1..=s.len() {
