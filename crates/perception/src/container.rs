@@ -583,9 +583,9 @@ fn fit_with(
         keyed.sort_unstable();
         let outer = &mut b.outer;
         outer.clear();
-        for slice in keyed.chunk_by(|x, y| x.0 == y.0) {
-            let mut e = sm[slice[0].1 as usize];
-            for &(_, i) in &slice[1..] {
+        for group in keyed.chunk_by(|x, y| x.0 == y.0) {
+            let mut e = sm[group[0].1 as usize];
+            for &(_, i) in &group[1..] {
                 let p = sm[i as usize];
                 if sign * p[across] > sign * e[across] {
                     e = p;

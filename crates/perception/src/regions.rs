@@ -1463,6 +1463,7 @@ fn tail_spread(v: &mut [f64], lo: &mut Vec<f64>, hi: &mut Vec<f64>) -> f64 {
     if n < 2048 {
         return select_spread(v, k, n - 1 - k);
     }
+    // `lo` holds the sample first, then the lower tail.
     lo.clear();
     lo.extend(v.iter().step_by(32));
     let m = lo.len();
@@ -1742,12 +1743,7 @@ pub(crate) fn grow_fronts_with(
             // Only a front at least as large may absorb a front that grew: once
             // the fronts left are smaller, those that grew are final.
             let len = surfaces[k].cells.len();
-            let larger = pending.partition_point(|&(p, _, _)| surfaces[p].cells.len() > len);
-            for (p, cells, split) in pending.drain(..larger) {
-                if absorbed_into[p] == NONE {
-                    release(p, cells, split);
-                }
-            }
+            release_larger(&mut pending, len, &surfaces, &absorbed_into, release);
             if absorbed_into[k] != NONE {
                 continue;
             }
@@ -1863,9 +1859,8 @@ pub(crate) fn grow_fronts_with(
                 pending.push((k, cells.clone(), split));
             }
         }
-        for (k, cells, split) in pending.drain(..) {
-            release(k, cells, split);
-        }
+        // The rest are final now (every front holds at least 100 cells).
+        release_larger(&mut pending, 0, &surfaces, &absorbed_into, release);
     };
     if rayon::current_num_threads() == 1 {
         grow_all(&mut |k, cells, split| finish(k, cells, split));
@@ -1886,6 +1881,23 @@ pub(crate) fn grow_fronts_with(
         }
     }
     out
+}
+
+/// Releases the fronts of `pending` (largest first) with more than `len`
+/// cells, those not absorbed meanwhile by a front as large.
+fn release_larger(
+    pending: &mut Vec<(usize, Vec<u32>, bool)>,
+    len: usize,
+    surfaces: &[Surface],
+    absorbed_into: &[u32],
+    release: &mut dyn FnMut(usize, Vec<u32>, bool),
+) {
+    let larger = pending.partition_point(|&(p, _, _)| surfaces[p].cells.len() > len);
+    for (p, cells, split) in pending.drain(..larger) {
+        if absorbed_into[p] == NONE {
+            release(p, cells, split);
+        }
+    }
 }
 
 /// Front `s` grown to `cells`: refitted and measured, or split again at
@@ -2084,7 +2096,7 @@ mod tests {
             for x in v.iter_mut().take(len * skew / 20) {
                 *x = -0.0;
             }
-            // Values far out, which crowd the rest into one bin of a histogram.
+            // Values far out, at the ends of the tails the sample bounds.
             for (i, x) in v.iter_mut().rev().take(far).enumerate() {
                 *x = if i % 2 == 0 { 1e3 } else { -1e3 } * (i + 1) as f64;
             }

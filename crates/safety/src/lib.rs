@@ -165,8 +165,9 @@ impl PersonDetector for DepthPersonDetector {
             .collect();
         // The footprint that held the last static point is asked first: the
         // frame's points come row by row, so the next one is most often on
-        // the same rack or wall (asking all of them first was two fifths of
-        // the detector). Any footprint holding the point gives the same answer.
+        // the same rack or wall (asking them all in the map's order was a
+        // third of the detector). Any footprint holding the point gives the
+        // same answer.
         let last = std::cell::Cell::new(0usize);
         let is_static = |x: f64, y: f64, margin: f64| {
             let holds = |k: usize| {
