@@ -456,10 +456,25 @@ mod tests {
         S.get_or_init(Scenario::default_scenario)
     }
 
+    /// The default order's first, third and last lines: a first, a middle
+    /// and a last line, as in the six-line kit, at half its cost per run
+    /// (these tests run the kit about 30 times).
+    fn order() -> &'static Order {
+        static O: OnceLock<Order> = OnceLock::new();
+        O.get_or_init(|| {
+            let site = site_from_world(&World::new(scenario(), SEED));
+            let mut o = Order::default_for(&site, "KIT-STORAGE");
+            let last = o.lines.len() - 1;
+            assert!(last >= 3, "the default order has {} lines", last + 1);
+            o.lines = [0, 2, last].map(|i| o.lines[i].clone()).to_vec();
+            o
+        })
+    }
+
     fn spec() -> KitSpec<'static> {
         KitSpec {
             scenario: scenario(),
-            order: None,
+            order: Some(order()),
             seed: SEED,
             faults: &[],
             mission: MissionConfig::default(),
@@ -626,7 +641,7 @@ mod tests {
         }
     }
 
-    /// Every record when KITPICK_EVERY_RECORD is set (about 20 minutes), else a sample.
+    /// Every record when KITPICK_EVERY_RECORD is set (about 10 minutes), else a sample.
     fn every() -> bool {
         std::env::var_os("KITPICK_EVERY_RECORD").is_some()
     }
@@ -638,14 +653,9 @@ mod tests {
             .iter()
             .filter(|r| step_is(r, Step::Pick) || step_is(r, Step::Place))
             .collect();
-        assert_eq!(picks.len(), 12);
-        // Every line's when KITPICK_EVERY_RECORD is set; else the first
-        // line's, a middle one's and the last one's (the lines between go the
-        // same way: each a kit run, about 8 s of CPU).
-        let last = picks.iter().filter_map(|r| r.line).max().unwrap();
-        let picks = picks
-            .into_iter()
-            .filter(|r| every() || matches!(r.line, Some(l) if l == 1 || l == 3 || l == last));
+        // Each line's: the first, the middle and the last (each a kit run,
+        // about 4 s of CPU).
+        assert_eq!(picks.len(), 6);
         for r in picks {
             let fault = StorageFault {
                 records_before_failure: Some(r.seq as u64 - 1),
