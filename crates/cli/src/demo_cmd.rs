@@ -641,7 +641,8 @@ mod tests {
         }
     }
 
-    /// Every record when KITPICK_EVERY_RECORD is set (about 10 minutes), else a sample.
+    /// Every record when KITPICK_EVERY_RECORD is set (80 kit runs: 53 records, 27
+    /// evidence files), else a sample.
     fn every() -> bool {
         std::env::var_os("KITPICK_EVERY_RECORD").is_some()
     }
