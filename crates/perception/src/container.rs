@@ -361,6 +361,10 @@ struct FitScratch {
     // Edge samples by slice, and the outermost per slice.
     keyed: Vec<(i64, u32)>,
     outer: Vec<[f64; 2]>,
+    /// Edge samples per side while they are found and thinned; the result
+    /// gets a copy of each side's of its final length (one allocation a
+    /// side, not one per doubling).
+    edges: [Vec<[f64; 2]>; 4],
 }
 
 thread_local! {
@@ -470,8 +474,9 @@ fn fit_with(
             walked += 1;
         }
     };
-    // The result's (its picture shows them).
-    let mut samples: [Vec<[f64; 2]>; 4] = Default::default();
+    // The result's (its picture shows them), copied into it at the end.
+    let mut samples = std::mem::take(&mut b.edges);
+    samples.iter_mut().for_each(Vec::clear);
     let mut occluded = [0usize; 4];
     let mut biased = [0usize; 4];
     for &c in &s.cells {
@@ -754,6 +759,8 @@ fn fit_with(
         0.6
     };
     let confidence = (c_support * c_flat * c_top * c_edge * c_fill * c_sides).clamp(0.0, 1.0);
+    let edge_samples = samples.each_ref().map(|v| v.to_vec());
+    b.edges = samples;
     Ok(ContainerEstimate {
         t_camera_grasp,
         corners,
@@ -769,7 +776,7 @@ fn fit_with(
             bbox: [[a0, b0], [a1, b1]],
             hull_corners,
             corners: corners2,
-            edge_samples: samples,
+            edge_samples,
             grasp: grasp2,
         },
     })
