@@ -475,7 +475,7 @@ fn fit_with(
         }
     };
     // The result's (its picture shows them), copied into it at the end.
-    let mut samples = std::mem::take(&mut b.edges);
+    let samples = &mut b.edges;
     samples.iter_mut().for_each(Vec::clear);
     let mut occluded = [0usize; 4];
     let mut biased = [0usize; 4];
@@ -760,7 +760,6 @@ fn fit_with(
     };
     let confidence = (c_support * c_flat * c_top * c_edge * c_fill * c_sides).clamp(0.0, 1.0);
     let edge_samples = samples.each_ref().map(|v| v.to_vec());
-    b.edges = samples;
     Ok(ContainerEstimate {
         t_camera_grasp,
         corners,
