@@ -199,12 +199,12 @@ fn run(
     let grid = &*grid;
     let thr = &cfg.ransac.threshold;
     let (b, ransac) = (&mut work.regions, &mut work.ransac);
-    b.ahead.clear();
+    b.ahead.clear(&b.kept.cells);
     let planes = if rayon::current_num_threads() > 1 {
         // A plane with more sample inliers than all before it is labelled on
         // the other thread while RANSAC looks for the rest: it would come
         // first in the labelling order unless a later one beats it.
-        let (ahead, max_fill) = (&b.ahead, cfg.surfaces.max_fill);
+        let (ahead, max_fill, lists) = (&b.ahead, cfg.surfaces.max_fill, &b.kept.cells);
         let mut most = 0;
         rayon::scope(|s| {
             ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
@@ -212,7 +212,7 @@ fn run(
                     most = plane.sample_inliers;
                     ahead.want(k);
                     let plane = plane.clone();
-                    s.spawn(move |_| ahead.label(grid, k, &plane, thr, max_fill));
+                    s.spawn(move |_| ahead.label(grid, k, &plane, thr, max_fill, lists));
                 }
             })
         })
@@ -262,6 +262,9 @@ fn run(
         width: s.width,
         height: s.height,
     }));
+    // Their lists are kept for the next cloud.
+    b.kept.give_surfaces(surfaces);
+    ransac.keep(planes);
     finish(out, &mut work.grid, container, reason, timing);
     Ok(())
 }

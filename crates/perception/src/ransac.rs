@@ -129,6 +129,19 @@ pub(crate) struct Buffers {
     piece: Vec<usize>,
     stack: Vec<usize>,
     visited: Vec<usize>,
+    /// The list of planes and the planes' seed lists of the last call
+    /// (given back by [`Buffers::keep`]), for the next.
+    planes: Vec<FoundPlane>,
+    seeds: Vec<Vec<u32>>,
+}
+
+impl Buffers {
+    /// Keeps the lists of `planes` (a [`find_planes_with`] result) for the next call.
+    pub(crate) fn keep(&mut self, mut planes: Vec<FoundPlane>) {
+        // Last first: the next call takes them from the end, the first plane's first.
+        self.seeds.extend(planes.drain(..).rev().map(|p| p.seeds));
+        self.planes = planes;
+    }
 }
 
 /// Finds up to `max_planes` planes in the grid.
@@ -161,6 +174,8 @@ pub(crate) fn find_planes_with(
         piece,
         stack,
         visited,
+        planes: kept_planes,
+        seeds: kept_seeds,
     } = b;
     let Sub { cells, full, .. } = sub;
     cells.clear();
@@ -194,7 +209,8 @@ pub(crate) fn find_planes_with(
         is_alive[i] = true;
     }
     let radius = (w.max(h) / 5).max(2) as i64;
-    let mut planes = Vec::new();
+    let mut planes = std::mem::take(kept_planes);
+    planes.clear();
     scratch.clear();
     scratch.resize(sub.cells.len(), u32::MAX);
     for _ in 0..2 * cfg.max_planes {
@@ -321,7 +337,9 @@ pub(crate) fn find_planes_with(
             is_alive[i] = false;
         }
         alive.retain(|&i| is_alive[i]);
-        let seeds = piece.iter().map(|&i| sub.full[i]).collect();
+        let mut seeds = kept_seeds.pop().unwrap_or_default();
+        seeds.clear();
+        seeds.extend(piece.iter().map(|&i| sub.full[i]));
         planes.push(FoundPlane {
             plane: pl.facing_origin(),
             kind,

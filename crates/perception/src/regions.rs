@@ -105,6 +105,7 @@ pub fn label_cells(
         max_fill,
         &mut LabelBuffers::default(),
         None,
+        &Lists::default(),
         done,
     )
 }
@@ -139,11 +140,15 @@ pub(crate) struct Ahead {
 }
 
 impl Ahead {
-    /// Forgets the labellings of the last cloud (their buffers kept).
-    pub(crate) fn clear(&mut self) {
+    /// Forgets the labellings of the last cloud (their buffers and cell
+    /// lists kept).
+    pub(crate) fn clear(&mut self, lists: &Lists) {
         let made = self.made.get_mut().unwrap_or_else(PoisonError::into_inner);
         let pool = self.pool.get_mut().unwrap_or_else(PoisonError::into_inner);
-        pool.extend(made.drain(..).map(|(_, l, _)| l));
+        for (_, l, members) in made.drain(..) {
+            pool.push(l);
+            lists.give(members);
+        }
     }
 
     /// Marks plane `k` as the one wanted, before [`Ahead::label`] is spawned for it.
@@ -160,6 +165,7 @@ impl Ahead {
         plane: &FoundPlane,
         thr: &Threshold,
         max_fill: f64,
+        lists: &Lists,
     ) {
         let superseded = || self.latest.load(Ordering::Acquire) != k;
         if superseded() {
@@ -169,21 +175,25 @@ impl Ahead {
         l.reset(grid.pts.len());
         // Stopped half way when a later plane is wanted: this thread is
         // then free to label that one.
-        let labelled = grow_plane(grid, plane, k, thr, max_fill, &mut l, superseded);
+        let labelled = grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, superseded);
         match labelled {
             Some(members) => lock(&self.made).push((k, l, members)),
             None => self.give_back(l),
         }
     }
 
-    /// The labelling made for plane `k`, if one was; the others go back to the pool.
-    fn take(&self, k: usize) -> Option<(LabelBuffers, Vec<u32>)> {
+    /// The labelling made for plane `k`, if one was; the others go back to
+    /// the pools.
+    fn take(&self, k: usize, lists: &Lists) -> Option<(LabelBuffers, Vec<u32>)> {
         let mut made = lock(&self.made);
         let found = made
             .iter()
             .position(|m| m.0 == k)
             .map(|i| made.swap_remove(i));
-        lock(&self.pool).extend(made.drain(..).map(|(_, l, _)| l));
+        for (_, l, members) in made.drain(..) {
+            lock(&self.pool).push(l);
+            lists.give(members);
+        }
         found.map(|(_, l, m)| (l, m))
     }
 
@@ -204,6 +214,7 @@ impl LabelBuffers {
 
 /// [`label_cells`] with the buffers of `b`, taking the first plane's
 /// labelling from `ahead` when one was made for it.
+#[allow(clippy::too_many_arguments)]
 fn label_cells_with(
     grid: &Grid,
     planes: &[FoundPlane],
@@ -211,6 +222,7 @@ fn label_cells_with(
     max_fill: f64,
     b: &mut LabelBuffers,
     ahead: Option<&Ahead>,
+    lists: &Lists,
     mut done: impl FnMut(usize, Vec<u32>),
 ) {
     let mut order = std::mem::take(&mut b.order);
@@ -221,7 +233,7 @@ fn label_cells_with(
     let made = order
         .first()
         .zip(ahead)
-        .and_then(|(&k, a)| Some((k, a, a.take(k)?)));
+        .and_then(|(&k, a)| Some((k, a, a.take(k, lists)?)));
     match made {
         Some((k, a, (mut l, members))) => {
             // Its labels and band states become this labelling's.
@@ -233,7 +245,7 @@ fn label_cells_with(
         None => b.reset(grid.pts.len()),
     }
     for &k in todo {
-        let members = grow_plane(grid, &planes[k], k, thr, max_fill, b, || false);
+        let members = grow_plane(grid, &planes[k], k, thr, max_fill, b, lists, || false);
         // Never stopped (`stop` is always false).
         done(k, members.unwrap_or_default());
     }
@@ -243,6 +255,7 @@ fn label_cells_with(
 /// Grows plane `k` (`plane`) from its seeds over the cells no plane has
 /// taken yet, labelling them `k`; its cells in ascending order. None when
 /// `stop()` says so (asked every 64 cells), with the labels half made.
+#[allow(clippy::too_many_arguments)]
 fn grow_plane(
     grid: &Grid,
     plane: &FoundPlane,
@@ -250,6 +263,7 @@ fn grow_plane(
     thr: &Threshold,
     max_fill: f64,
     b: &mut LabelBuffers,
+    lists: &Lists,
     stop: impl Fn() -> bool,
 ) -> Option<Vec<u32>> {
     let (labels, memo, stack) = (&mut b.labels, &b.memo, &mut b.stack);
@@ -368,8 +382,8 @@ fn grow_plane(
         }
     }
     // In ascending order: the range the plane grew over, scanned
-    // (sorting the cells took longer), into a list of the exact size.
-    let mut members: Vec<u32> = Vec::with_capacity(taken);
+    // (sorting the cells took longer), into a list of at least its size.
+    let mut members = lists.take(taken);
     if lo <= hi {
         members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
     }
@@ -459,6 +473,36 @@ pub(crate) struct Buffers {
     seen: Vec<u32>,
     stack: Vec<usize>,
     cells: Vec<u32>,
+    /// The lists the surfaces are made of, kept between calls.
+    pub(crate) kept: Kept,
+    // Each plane's labelled cells (in sequence, on one thread).
+    by_plane: Vec<Vec<u32>>,
+    merge: MergeBuffers,
+    grow: GrowBuffers,
+}
+
+/// The working lists of [`merge_coplanar_with`].
+#[derive(Default)]
+struct MergeBuffers {
+    /// Per pair of touching surfaces, the cells where they touch.
+    touch: std::collections::HashMap<(u32, u32), usize>,
+    pairs: Vec<((u32, u32), usize)>,
+    parent: Vec<usize>,
+    /// (group's root, member), sorted: each group's members in order.
+    groups: Vec<(usize, usize)>,
+    slots: Vec<Option<Surface>>,
+    parts: Vec<Vec<u32>>,
+}
+
+/// The working lists of [`grow_fronts_with`].
+#[derive(Default)]
+struct GrowBuffers {
+    order: Vec<usize>,
+    absorbed_into: Vec<u32>,
+    finished: Vec<Mutex<Option<Vec<Surface>>>>,
+    pending: Vec<(usize, Vec<u32>, bool)>,
+    verdict: std::collections::HashMap<u32, bool>,
+    absorbed: Vec<usize>,
 }
 
 /// Labels the cells ([`label_cells`]) and splits each plane into surfaces
@@ -495,19 +539,41 @@ pub(crate) fn extract_surfaces_with(
         s.get().fit(n_cells);
         s
     };
-    let labels = &mut b.labels;
+    let (labels, kept) = (&mut b.labels, &b.kept);
     let mut label = |done: &mut dyn FnMut(usize, Vec<u32>)| {
-        label_cells_with(grid, planes, thr, cfg.max_fill, labels, ahead, done)
+        label_cells_with(
+            grid,
+            planes,
+            thr,
+            cfg.max_fill,
+            labels,
+            ahead,
+            &kept.cells,
+            done,
+        )
     };
     if rayon::current_num_threads() == 1 {
-        let mut by_plane: Vec<Vec<u32>> = vec![Vec::new(); planes.len()];
+        let by_plane = &mut b.by_plane;
+        by_plane.clear();
+        by_plane.resize_with(planes.len(), Vec::new);
         label(&mut |k, m| by_plane[k] = m);
         let mut scratch = take();
-        return by_plane
-            .into_iter()
-            .enumerate()
-            .flat_map(|(k, m)| plane_surfaces(grid, k, &planes[k], m, thr, up, cfg, scratch.get()))
-            .collect();
+        let mut out = kept.surfaces.take(planes.len());
+        for (k, m) in by_plane.drain(..).enumerate() {
+            plane_surfaces(
+                grid,
+                k,
+                &planes[k],
+                m,
+                thr,
+                up,
+                cfg,
+                scratch.get(),
+                kept,
+                &mut out,
+            );
+        }
+        return out;
     }
     let results = Slots::new(planes.len());
     // First in, first out: a thread that is free takes the oldest split
@@ -518,14 +584,24 @@ pub(crate) fn extract_surfaces_with(
             let (results, take) = (&results, &take);
             scope.spawn_fifo(move |_| {
                 let mut scratch = take();
-                results.put(
+                let mut out = kept.surfaces.take(0);
+                plane_surfaces(
+                    grid,
                     k,
-                    plane_surfaces(grid, k, &planes[k], members, thr, up, cfg, scratch.get()),
+                    &planes[k],
+                    members,
+                    thr,
+                    up,
+                    cfg,
+                    scratch.get(),
+                    kept,
+                    &mut out,
                 );
+                results.put(k, out);
             });
         });
     });
-    results.concat()
+    results.concat(kept)
 }
 
 /// The results of tasks that end in any order, kept in the tasks' order.
@@ -539,13 +615,22 @@ impl<R> Slots<R> {
     fn put(&self, i: usize, r: Vec<R>) {
         *lock(&self.0[i]) = r;
     }
+}
 
-    /// Every task's results, in the tasks' order.
-    fn concat(self) -> Vec<R> {
-        self.0
-            .into_iter()
-            .flat_map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
-            .collect()
+impl Slots<Surface> {
+    /// Every task's surfaces, in the tasks' order (the tasks' lists kept).
+    fn concat(self, kept: &Kept) -> Vec<Surface> {
+        let mut all = Vec::new();
+        for m in self.0 {
+            let mut v = m.into_inner().unwrap_or_else(PoisonError::into_inner);
+            if all.is_empty() {
+                std::mem::swap(&mut all, &mut v);
+            } else {
+                all.append(&mut v);
+            }
+            kept.surfaces.give(v);
+        }
+        all
     }
 }
 
@@ -579,6 +664,129 @@ fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+/// Lists kept for reuse between the calls of a [`crate::Locator`]: cell
+/// lists (a plane's members, a split's parts, a surface's cells and filled
+/// cells) and lists of surfaces. Each stage takes a list of the size it
+/// needs and gives back what it no longer holds, and the call gives back
+/// its surfaces at the end, so a call on a cloud like the last allocates
+/// none. (Written here: an arena crate would change the lists' type, and
+/// `Surface`'s lists are public `Vec`s.) Behind a lock: the stages take and
+/// give from rayon's threads.
+pub(crate) struct Pool<T>(Mutex<Vec<Vec<T>>>);
+
+impl<T> Default for Pool<T> {
+    fn default() -> Self {
+        Self(Mutex::new(Vec::new()))
+    }
+}
+
+impl<T> Pool<T> {
+    /// An empty list with room for `n` items: the smallest kept one that
+    /// has it, else the largest kept one grown (a list only ever grows, so
+    /// the lists come to fit the calls' needs), else a new one.
+    pub(crate) fn take(&self, n: usize) -> Vec<T> {
+        let mut kept = lock(&self.0);
+        let mut fit: Option<(usize, usize)> = None;
+        let mut largest: Option<(usize, usize)> = None;
+        for (i, v) in kept.iter().enumerate() {
+            let c = v.capacity();
+            if c >= n && fit.is_none_or(|(_, f)| c < f) {
+                fit = Some((i, c));
+            }
+            if largest.is_none_or(|(_, l)| c > l) {
+                largest = Some((i, c));
+            }
+        }
+        match fit.or(largest) {
+            Some((i, _)) => {
+                let mut v = kept.swap_remove(i);
+                drop(kept);
+                v.reserve(n);
+                v
+            }
+            None => Vec::with_capacity(n),
+        }
+    }
+
+    /// Keeps `v` (emptied) for a later [`Pool::take`]; one that never
+    /// allocated is dropped.
+    pub(crate) fn give(&self, mut v: Vec<T>) {
+        if v.capacity() > 0 {
+            v.clear();
+            lock(&self.0).push(v);
+        }
+    }
+}
+
+impl<T: Copy> Pool<T> {
+    /// A kept list holding a copy of `items`.
+    pub(crate) fn copy(&self, items: &[T]) -> Vec<T> {
+        let mut v = self.take(items.len());
+        v.extend_from_slice(items);
+        v
+    }
+}
+
+/// The cell lists of a call ([`Pool`]).
+pub(crate) type Lists = Pool<u32>;
+
+impl Lists {
+    /// Keeps a surface's two lists.
+    pub(crate) fn give_surface(&self, s: Surface) {
+        self.give(s.cells);
+        self.give(s.filled);
+    }
+
+    /// A surface of `cells` and `filled` ([`make_surface`]), or None with the
+    /// two lists kept.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn surface(
+        &self,
+        grid: &Grid,
+        plane_index: usize,
+        cells: Vec<u32>,
+        filled: Vec<u32>,
+        vertical: bool,
+        kind: PlaneKind,
+        up: &Vec3,
+    ) -> Option<Surface> {
+        let (mut cells, mut filled) = (cells, filled);
+        let s = make_surface_from(
+            grid,
+            plane_index,
+            &mut cells,
+            &mut filled,
+            vertical,
+            kind,
+            up,
+        );
+        if s.is_none() {
+            self.give(cells);
+            self.give(filled);
+        }
+        s
+    }
+}
+
+/// The cell lists and the surface lists of a call.
+#[derive(Default)]
+pub(crate) struct Kept {
+    /// Cell lists.
+    pub(crate) cells: Lists,
+    /// Lists of surfaces.
+    pub(crate) surfaces: Pool<Surface>,
+}
+
+impl Kept {
+    /// Keeps the surfaces' lists and the list that held them.
+    pub(crate) fn give_surfaces(&self, mut surfaces: Vec<Surface>) {
+        for s in surfaces.drain(..) {
+            self.cells.give_surface(s);
+        }
+        self.surfaces.give(surfaces);
+    }
+}
+
 /// Per-cell scratch state of [`plane_surfaces`], all clear between planes.
 #[derive(Default)]
 struct Scratch {
@@ -598,6 +806,8 @@ struct Scratch {
     eroded: Vec<u32>,
     // A sample of the plane's depths, for their median.
     zs: Vec<f32>,
+    // A component's parts after the splits.
+    parts: Vec<Vec<u32>>,
 }
 
 impl Scratch {
@@ -621,8 +831,10 @@ fn plane_surfaces(
     up: &Vec3,
     cfg: &SurfaceConfig,
     scratch: &mut Scratch,
-) -> Vec<Surface> {
-    let mut out = Vec::new();
+    kept: &Kept,
+    out: &mut Vec<Surface>,
+) {
+    let lists = &kept.cells;
     let (w, h) = (grid.width, grid.height);
     let Scratch {
         state,
@@ -637,17 +849,19 @@ fn plane_surfaces(
         filled,
         eroded,
         zs,
+        parts,
     } = scratch;
     let pl = fp.plane;
     let cos_up = pl.normal.dot(up).abs();
     let horizontal = fp.kind == PlaneKind::Horizontal || cos_up > cfg.axis_tolerance.cos();
     let vertical = fp.kind == PlaneKind::Vertical || cos_up < cfg.axis_tolerance.sin();
     if members.len() < cfg.min_points {
-        return out;
+        lists.give(members);
+        return;
     }
     if !vertical {
         // Horizontal and oblique planes are not split: their role does not depend on it.
-        if let Some(mut s) = make_surface(grid, k, members, Vec::new(), false, fp.kind, up) {
+        if let Some(mut s) = lists.surface(grid, k, members, Vec::new(), false, fp.kind, up) {
             s.role = if horizontal {
                 Role::Horizontal
             } else {
@@ -655,7 +869,7 @@ fn plane_surfaces(
             };
             out.push(s);
         }
-        return out;
+        return;
     }
     // Work inside the members' bounding box, widened by the longest fill
     // run: everything this plane can touch lies there.
@@ -857,14 +1071,18 @@ fn plane_surfaces(
         if cells.len() < cfg.min_points {
             continue;
         }
-        for part in neck_split_with(grid, &pl, up, thr, cells, fill, split) {
-            if part.len() >= cfg.min_points {
-                if let Some(s) = make_surface(grid, k, part, fill.to_vec(), true, fp.kind, up) {
-                    out.push(s);
-                }
+        neck_split_with(grid, &pl, up, thr, cells, fill, split, lists, parts);
+        for part in parts.drain(..) {
+            if part.len() < cfg.min_points {
+                lists.give(part);
+            } else if let Some(s) =
+                lists.surface(grid, k, part, lists.copy(fill), true, fp.kind, up)
+            {
+                out.push(s);
             }
         }
     }
+    lists.give(members);
     // Reset the scratch buffers touched by this plane.
     for r in rows() {
         mask[r.clone()].fill(false);
@@ -872,7 +1090,6 @@ fn plane_surfaces(
         comp[r.clone()].fill(NONE);
         state[r].fill(0);
     }
-    out
 }
 
 /// A surface point with its in-plane coordinates (a right, b up; from its
@@ -897,6 +1114,7 @@ pub(crate) fn neck_split(
     cells: &[u32],
     filled: &[u32],
 ) -> Vec<Vec<u32>> {
+    let mut parts = Vec::new();
     neck_split_with(
         grid,
         pl,
@@ -905,7 +1123,10 @@ pub(crate) fn neck_split(
         cells,
         filled,
         &mut SplitBuffers::default(),
-    )
+        &Lists::default(),
+        &mut parts,
+    );
+    parts
 }
 
 /// The buffers of the splits. Every split reorders its cells within their
@@ -928,19 +1149,35 @@ pub(crate) struct SplitBuffers {
     cuts: Vec<f64>,
     part: Vec<u32>,
     moved: Vec<Pt>,
+    // Where each part starts, per depth of the splits (a split looks at
+    // its parts' starts while the parts are split further), and the next
+    // free place of each part while they are moved.
+    starts: Vec<Vec<usize>>,
+    next: Vec<usize>,
+    // The starts of a kink split's two parts.
+    cut_start: Vec<usize>,
 }
 
-/// Reorders `cells` stably by `part[i]` (below `parts`) and returns where
-/// each part starts (and, last, where the last one ends).
-fn stable_split(cells: &mut [Pt], part: &[u32], parts: usize, moved: &mut Vec<Pt>) -> Vec<usize> {
-    let mut start = vec![0usize; parts + 1];
+/// Reorders `cells` stably by `part[i]` (below `parts`) and puts in
+/// `start` where each part starts (and, last, where the last one ends).
+fn stable_split(
+    cells: &mut [Pt],
+    part: &[u32],
+    parts: usize,
+    moved: &mut Vec<Pt>,
+    next: &mut Vec<usize>,
+    start: &mut Vec<usize>,
+) {
+    start.clear();
+    start.resize(parts + 1, 0);
     for &k in part {
         start[k as usize + 1] += 1;
     }
     for k in 0..parts {
         start[k + 1] += start[k];
     }
-    let mut next = start.clone();
+    next.clear();
+    next.extend_from_slice(start);
     moved.clear();
     moved.resize(cells.len(), Pt::default());
     for (q, &k) in cells.iter().zip(part) {
@@ -948,10 +1185,11 @@ fn stable_split(cells: &mut [Pt], part: &[u32], parts: usize, moved: &mut Vec<Pt
         next[k as usize] += 1;
     }
     cells.copy_from_slice(moved);
-    start
 }
 
-/// [`neck_split`] with the buffers of `b`.
+/// [`neck_split`] with the buffers of `b`, the parts (lists from `lists`)
+/// added to `out`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn neck_split_with(
     grid: &Grid,
     pl: &Plane,
@@ -960,7 +1198,9 @@ pub(crate) fn neck_split_with(
     cells: &[u32],
     filled: &[u32],
     b: &mut SplitBuffers,
-) -> Vec<Vec<u32>> {
+    lists: &Lists,
+    out: &mut Vec<Vec<u32>>,
+) {
     let (hx, vx) = plane_axes(&pl.normal, up);
     let ab = |i: u32| -> Option<[f64; 2]> {
         let r = grid.ray(i as usize);
@@ -982,7 +1222,6 @@ pub(crate) fn neck_split_with(
     let bin = slice_width(grid, pl, cells);
     let mut levels = std::mem::take(&mut b.levels);
     let [l1, l2, l3, l4] = &mut levels;
-    let mut out = Vec::new();
     l1.clear();
     neck_split_axis(pl, 0, bin, Some(thr), &mut pts, 0, &filled_ab, 2, b, l1);
     for r1 in l1.iter() {
@@ -997,15 +1236,15 @@ pub(crate) fn neck_split_with(
                 // joins it from below, as a second plane.
                 l4.clear();
                 kink_split(grid, pl, &hx, 1, &mut pts[r3.clone()], r3.start, 2, b, l4);
-                out.extend(
-                    l4.iter()
-                        .map(|r| pts[r.clone()].iter().map(|p| p.c).collect::<Vec<u32>>()),
-                );
+                out.extend(l4.iter().map(|r| {
+                    let mut part = lists.take(r.len());
+                    part.extend(pts[r.clone()].iter().map(|p| p.c));
+                    part
+                }));
             }
         }
     }
     (b.pts, b.filled_ab, b.levels) = (pts, filled_ab, levels);
-    out
 }
 
 /// Slices as wide as the widest pixel footprint on the surface (its far,
@@ -1157,10 +1396,18 @@ fn kink_split(
             // Left of the cut first (a point with no position goes right).
             b.part
                 .extend(b.tuw.iter().map(|p| if p.0 < cut { 0 } else { 1 }));
-            let start = stable_split(cells, &b.part, 2, &mut b.moved);
-            let (l, r) = cells.split_at_mut(start[1]);
+            stable_split(
+                cells,
+                &b.part,
+                2,
+                &mut b.moved,
+                &mut b.next,
+                &mut b.cut_start,
+            );
+            let at = b.cut_start[1];
+            let (l, r) = cells.split_at_mut(at);
             kink_split(grid, pl, hx, along, l, base, depth - 1, b, out);
-            kink_split(grid, pl, hx, along, r, base + start[1], depth - 1, b, out);
+            kink_split(grid, pl, hx, along, r, base + at, depth - 1, b, out);
         }
         _ => out.push(whole),
     }
@@ -1300,9 +1547,22 @@ fn neck_split_axis(
         let v = q.ab[axis];
         bufs.cuts.iter().filter(|&&x| v > x).count() as u32
     }));
-    let start = stable_split(cells, &bufs.part, bufs.cuts.len() + 1, &mut bufs.moved);
+    if bufs.starts.len() <= depth {
+        bufs.starts.resize_with(depth + 1, Vec::new);
+    }
+    let mut start = std::mem::take(&mut bufs.starts[depth]);
+    let parts = bufs.cuts.len() + 1;
+    stable_split(
+        cells,
+        &bufs.part,
+        parts,
+        &mut bufs.moved,
+        &mut bufs.next,
+        &mut start,
+    );
     if depth == 0 {
         out.extend(start.windows(2).map(|w| base + w[0]..base + w[1]));
+        bufs.starts[depth] = start;
         return;
     }
     // The pieces may hold further necks or steps of their own.
@@ -1321,6 +1581,7 @@ fn neck_split_axis(
             out,
         );
     }
+    bufs.starts[depth] = start;
 }
 
 pub(crate) fn make_surface(
@@ -1332,9 +1593,32 @@ pub(crate) fn make_surface(
     kind: PlaneKind,
     up: &Vec3,
 ) -> Option<Surface> {
+    let (mut cells, mut filled) = (cells, filled);
+    make_surface_from(
+        grid,
+        plane_index,
+        &mut cells,
+        &mut filled,
+        vertical,
+        kind,
+        up,
+    )
+}
+
+/// [`make_surface`], taking the two lists only when it makes the surface
+/// (so the caller can keep them otherwise).
+fn make_surface_from(
+    grid: &Grid,
+    plane_index: usize,
+    cells: &mut Vec<u32>,
+    filled: &mut Vec<u32>,
+    vertical: bool,
+    kind: PlaneKind,
+    up: &Vec3,
+) -> Option<Surface> {
     let pts = cells.iter().filter_map(|&i| grid.point(i as usize));
     let (plane, rms) = fit_kind(pts, kind, Some(up))?;
-    surface_on_plane(
+    surface_on_plane_from(
         grid,
         plane_index,
         plane.facing_origin(),
@@ -1367,6 +1651,31 @@ pub(crate) fn surface_on_plane(
     rms: f64,
     cells: Vec<u32>,
     filled: Vec<u32>,
+    vertical: bool,
+    up: &Vec3,
+) -> Option<Surface> {
+    let (mut cells, mut filled) = (cells, filled);
+    surface_on_plane_from(
+        grid,
+        plane_index,
+        plane,
+        rms,
+        &mut cells,
+        &mut filled,
+        vertical,
+        up,
+    )
+}
+
+/// [`surface_on_plane`], taking the two lists only when it makes the surface.
+#[allow(clippy::too_many_arguments)]
+fn surface_on_plane_from(
+    grid: &Grid,
+    plane_index: usize,
+    plane: Plane,
+    rms: f64,
+    cells: &mut Vec<u32>,
+    filled: &mut Vec<u32>,
     vertical: bool,
     up: &Vec3,
 ) -> Option<Surface> {
@@ -1408,8 +1717,8 @@ fn measure(
     plane_index: usize,
     plane: Plane,
     rms: f64,
-    cells: Vec<u32>,
-    filled: Vec<u32>,
+    cells: &mut Vec<u32>,
+    filled: &mut Vec<u32>,
     vertical: bool,
     (hx, vx): (Vec3, Vec3),
     [av, bv, lo, hi]: &mut [Vec<f64>; 4],
@@ -1420,7 +1729,7 @@ fn measure(
     let mut area = 0.0;
     let inv_f = 1.0 / (grid.k.fx * grid.k.fy);
     let mut sum = Vec3::zeros();
-    for &i in &cells {
+    for &i in cells.iter() {
         let p = grid.point(i as usize)?;
         sum += p;
         av.push(p.dot(&hx));
@@ -1433,8 +1742,8 @@ fn measure(
     Some(Surface {
         plane_index,
         plane,
-        cells,
-        filled,
+        cells: std::mem::take(cells),
+        filled: std::mem::take(filled),
         vertical,
         role: Role::Other,
         centroid: mean,
@@ -1529,7 +1838,7 @@ pub fn merge_coplanar(
 /// [`merge_coplanar`] with the buffers of `b`.
 pub(crate) fn merge_coplanar_with(
     grid: &Grid,
-    surfaces: Vec<Surface>,
+    mut surfaces: Vec<Surface>,
     thr: &Threshold,
     up: &Vec3,
     b: &mut Buffers,
@@ -1540,7 +1849,15 @@ pub(crate) fn merge_coplanar_with(
     }
     cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
     let owner = &b.owner;
-    let mut touch: std::collections::HashMap<(u32, u32), usize> = std::collections::HashMap::new();
+    let MergeBuffers {
+        touch,
+        pairs,
+        parent,
+        groups,
+        slots,
+        parts: split_parts,
+    } = &mut b.merge;
+    touch.clear();
     for (k, s) in surfaces.iter().enumerate() {
         if !s.vertical {
             continue;
@@ -1571,7 +1888,8 @@ pub(crate) fn merge_coplanar_with(
             s / m as f64
         }
     };
-    let mut parent: Vec<usize> = (0..n).collect();
+    parent.clear();
+    parent.extend(0..n);
     fn find(p: &mut [usize], i: usize) -> usize {
         let mut r = i;
         while p[r] != r {
@@ -1585,10 +1903,12 @@ pub(crate) fn merge_coplanar_with(
         }
         r
     }
-    let mut pairs: Vec<((u32, u32), usize)> = touch.into_iter().filter(|(_, c)| *c >= 8).collect();
+    // Sorted: the map's order is not the same from run to run.
+    pairs.clear();
+    pairs.extend(touch.drain().filter(|(_, c)| *c >= 8));
     pairs.sort();
     let mut merged_any = false;
-    for ((a, b), _) in pairs {
+    for &((a, b), _) in pairs.iter() {
         let (sa, sb) = (&surfaces[a as usize], &surfaces[b as usize]);
         // A narrow strip's own normal is mostly noise: then only its points'
         // distance to the wide surface's plane decides.
@@ -1601,7 +1921,7 @@ pub(crate) fn merge_coplanar_with(
         };
         let close = mean_dist(thin, wide) < 0.35 && (narrow || mean_dist(wide, thin) < 0.35);
         if parallel && close {
-            let (ra, rb) = (find(&mut parent, a as usize), find(&mut parent, b as usize));
+            let (ra, rb) = (find(parent, a as usize), find(parent, b as usize));
             if ra != rb {
                 parent[rb] = ra;
                 merged_any = true;
@@ -1611,55 +1931,68 @@ pub(crate) fn merge_coplanar_with(
     if !merged_any {
         return surfaces;
     }
-    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> =
-        std::collections::BTreeMap::new();
+    // The groups by root, in the order of their roots, each one's members in order.
+    groups.clear();
     for k in 0..n {
-        let r = find(&mut parent, k);
-        groups.entry(r).or_default().push(k);
+        groups.push((find(parent, k), k));
     }
-    let mut slots: Vec<Option<Surface>> = surfaces.into_iter().map(Some).collect();
-    let mut out = Vec::new();
-    for (_, members) in groups {
-        if members.len() == 1 {
-            out.push(slots[members[0]].take().unwrap());
+    groups.sort_unstable();
+    slots.clear();
+    slots.extend(surfaces.drain(..).map(Some));
+    b.kept.surfaces.give(surfaces);
+    let (kept, lists) = (&b.kept, &b.kept.cells);
+    let mut out = kept.surfaces.take(n);
+    for group in groups.chunk_by(|x, y| x.0 == y.0) {
+        if let [(_, k)] = group {
+            out.push(slots[*k].take().expect("each surface in one group"));
             continue;
         }
-        let parts: Vec<Surface> = members.iter().map(|&k| slots[k].take().unwrap()).collect();
-        let plane_index = parts
-            .iter()
-            .max_by_key(|s| s.cells.len())
-            .map(|s| s.plane_index)
-            .unwrap_or(0);
-        let cells: Vec<u32> = parts.iter().flat_map(|s| s.cells.iter().copied()).collect();
-        let filled: Vec<u32> = parts
-            .iter()
-            .flat_map(|s| s.filled.iter().copied())
-            .collect();
-        let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) else {
-            continue;
+        let members = || {
+            group
+                .iter()
+                .map(|&(_, k)| slots[k].as_ref().expect("not taken yet"))
         };
-        let mut scratch = Pooled::take(&b.scratch);
-        for part in neck_split_with(
-            grid,
-            &pl,
-            up,
-            thr,
-            &cells,
-            &filled,
-            &mut scratch.get().split,
-        ) {
-            if let Some(s) = make_surface(
-                grid,
-                plane_index,
-                part,
-                filled.clone(),
-                true,
-                PlaneKind::Vertical,
-                up,
-            ) {
-                out.push(s);
+        // The largest part's plane (the last of equal ones).
+        let mut plane_index = 0;
+        let mut largest = 0;
+        for s in members() {
+            if s.cells.len() >= largest {
+                (largest, plane_index) = (s.cells.len(), s.plane_index);
             }
         }
+        let mut cells = lists.take(members().map(|s| s.cells.len()).sum());
+        let mut filled = lists.take(members().map(|s| s.filled.len()).sum());
+        for &(_, k) in group {
+            let s = slots[k].take().expect("not taken yet");
+            cells.extend_from_slice(&s.cells);
+            filled.extend_from_slice(&s.filled);
+            lists.give_surface(s);
+        }
+        if let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) {
+            let mut scratch = Pooled::take(&b.scratch);
+            let split = &mut scratch.get().split;
+            neck_split_with(
+                grid,
+                &pl,
+                up,
+                thr,
+                &cells,
+                &filled,
+                split,
+                lists,
+                split_parts,
+            );
+            for part in split_parts.drain(..) {
+                let kind = PlaneKind::Vertical;
+                if let Some(s) =
+                    lists.surface(grid, plane_index, part, lists.copy(&filled), true, kind, up)
+                {
+                    out.push(s);
+                }
+            }
+        }
+        lists.give(cells);
+        lists.give(filled);
     }
     out
 }
@@ -1694,7 +2027,7 @@ pub fn grow_fronts(
 /// [`grow_fronts`] with the buffers of `b`.
 pub(crate) fn grow_fronts_with(
     grid: &Grid,
-    surfaces: Vec<Surface>,
+    mut surfaces: Vec<Surface>,
     thr: &Threshold,
     up: &Vec3,
     min_points: usize,
@@ -1703,6 +2036,15 @@ pub(crate) fn grow_fronts_with(
     let n = surfaces.len();
     cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
     let (owner, seen, stack, cells) = (&mut b.owner, &mut b.seen, &mut b.stack, &mut b.cells);
+    let GrowBuffers {
+        order,
+        absorbed_into,
+        finished,
+        pending,
+        verdict,
+        absorbed,
+    } = &mut b.grow;
+    let kept = &b.kept;
     // Front-facing vertical surfaces no larger than a container front grow
     // (walls and back panels need not: they are never the container).
     let front = |s: &Surface| {
@@ -1712,38 +2054,33 @@ pub(crate) fn grow_fronts_with(
             && s.width <= MAX_FRONT_SIDE
             && s.height <= MAX_FRONT_SIDE
     };
-    let mut order: Vec<usize> = (0..n).filter(|&k| front(&surfaces[k])).collect();
+    order.clear();
+    order.extend((0..n).filter(|&k| front(&surfaces[k])));
     order.sort_by_key(|&k| std::cmp::Reverse(surfaces[k].cells.len()));
-    let mut absorbed_into = vec![NONE; n];
+    absorbed_into.clear();
+    absorbed_into.resize(n, NONE);
     seen.clear();
     seen.resize(grid.pts.len(), NONE);
     stack.clear();
     // What each front that grew becomes (None: it stays as it was). A
     // front is refitted or split as soon as it is final, on the other
     // thread while the next fronts grow when there is one.
-    let finished: Vec<Mutex<Option<Vec<Surface>>>> = (0..n).map(|_| Mutex::new(None)).collect();
-    let (pool, all, done) = (&b.scratch, &surfaces, &finished);
+    finished.clear();
+    finished.resize_with(n, || Mutex::new(None));
+    let (pool, all, done) = (&b.scratch, &surfaces, &*finished);
     let finish = move |k: usize, cells: Vec<u32>, split: bool| {
         let mut scratch = Pooled::take(pool);
-        let r = refit_or_split(
-            grid,
-            &all[k],
-            cells,
-            split,
-            thr,
-            up,
-            &mut scratch.get().split,
-        );
+        let r = refit_or_split(grid, &all[k], cells, split, thr, up, scratch.get(), kept);
         *lock(&done[k]) = r;
     };
     let mut grow_all = |release: &mut dyn FnMut(usize, Vec<u32>, bool)| {
         // Fronts that grew, largest first, not yet final.
-        let mut pending: Vec<(usize, Vec<u32>, bool)> = Vec::new();
-        for &k in &order {
+        pending.clear();
+        for &k in order.iter() {
             // Only a front at least as large may absorb a front that grew: once
             // the fronts left are smaller, those that grew are final.
             let len = surfaces[k].cells.len();
-            release_larger(&mut pending, len, &surfaces, &absorbed_into, release);
+            release_larger(pending, len, &surfaces, absorbed_into, &kept.cells, release);
             if absorbed_into[k] != NONE {
                 continue;
             }
@@ -1782,8 +2119,7 @@ pub(crate) fn grow_fronts_with(
                         m > 0 && s / (m as f64) < 0.4
                     }
             };
-            let mut verdict: std::collections::HashMap<u32, bool> =
-                std::collections::HashMap::new();
+            verdict.clear();
             // A list kept from front to front; a front that grew gets a copy.
             let cells = &mut *cells;
             cells.clear();
@@ -1797,7 +2133,7 @@ pub(crate) fn grow_fronts_with(
                     .into_iter()
                     .any(|j| j.is_some_and(|j| owner[j] != k as u32))
             }));
-            let mut absorbed: Vec<usize> = Vec::new();
+            absorbed.clear();
             while let Some(i) = stack.pop() {
                 for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
                     let Some(mut j) = nb else {
@@ -1856,11 +2192,11 @@ pub(crate) fn grow_fronts_with(
             if cells.len() > surfaces[k].cells.len() {
                 let split =
                     !absorbed.is_empty() || cells.len() - surfaces[k].cells.len() >= min_points;
-                pending.push((k, cells.clone(), split));
+                pending.push((k, kept.cells.copy(cells), split));
             }
         }
         // The rest are final now (every front holds at least 100 cells).
-        release_larger(&mut pending, 0, &surfaces, &absorbed_into, release);
+        release_larger(pending, 0, &surfaces, absorbed_into, &kept.cells, release);
     };
     if rayon::current_num_threads() == 1 {
         grow_all(&mut |k, cells, split| finish(k, cells, split));
@@ -1869,39 +2205,52 @@ pub(crate) fn grow_fronts_with(
             grow_all(&mut |k, cells, split| scope.spawn_fifo(move |_| finish(k, cells, split)))
         });
     }
-    let mut out = Vec::with_capacity(n);
-    for (k, (s, f)) in surfaces.into_iter().zip(finished).enumerate() {
-        match (
-            absorbed_into[k],
-            f.into_inner().unwrap_or_else(PoisonError::into_inner),
-        ) {
-            (NONE, Some(parts)) => out.extend(parts),
+    let mut out = kept.surfaces.take(n);
+    for (k, (s, f)) in surfaces.drain(..).zip(finished.iter_mut()).enumerate() {
+        let f = f.get_mut().unwrap_or_else(PoisonError::into_inner).take();
+        match (absorbed_into[k], f) {
+            (NONE, Some(mut parts)) => {
+                out.append(&mut parts);
+                kept.surfaces.give(parts);
+                kept.cells.give_surface(s);
+            }
             (NONE, None) => out.push(s),
-            _ => {}
+            (_, parts) => {
+                kept.cells.give_surface(s);
+                if let Some(parts) = parts {
+                    kept.give_surfaces(parts);
+                }
+            }
         }
     }
+    kept.surfaces.give(surfaces);
     out
 }
 
 /// Releases the fronts of `pending` (largest first) with more than `len`
-/// cells, those not absorbed meanwhile by a front as large.
+/// cells, those not absorbed meanwhile by a front as large (their cells
+/// kept in `lists`).
 fn release_larger(
     pending: &mut Vec<(usize, Vec<u32>, bool)>,
     len: usize,
     surfaces: &[Surface],
     absorbed_into: &[u32],
+    lists: &Lists,
     release: &mut dyn FnMut(usize, Vec<u32>, bool),
 ) {
     let larger = pending.partition_point(|&(p, _, _)| surfaces[p].cells.len() > len);
     for (p, cells, split) in pending.drain(..larger) {
         if absorbed_into[p] == NONE {
             release(p, cells, split);
+        } else {
+            lists.give(cells);
         }
     }
 }
 
 /// Front `s` grown to `cells`: refitted and measured, or split again at
 /// necks and grooves (`split`); None where it stays as it was (no plane fits).
+#[allow(clippy::too_many_arguments)]
 fn refit_or_split(
     grid: &Grid,
     s: &Surface,
@@ -1909,21 +2258,31 @@ fn refit_or_split(
     split: bool,
     thr: &Threshold,
     up: &Vec3,
-    bufs: &mut SplitBuffers,
+    scratch: &mut Scratch,
+    kept: &Kept,
 ) -> Option<Vec<Surface>> {
-    let filled = s.filled.clone();
+    let lists = &kept.cells;
     let (k, kind) = (s.plane_index, PlaneKind::Vertical);
     if !split {
-        return make_surface(grid, k, cells, filled, true, kind, up).map(|g| vec![g]);
+        let g = lists.surface(grid, k, cells, lists.copy(&s.filled), true, kind, up)?;
+        let mut one = kept.surfaces.take(1);
+        one.push(g);
+        return Some(one);
     }
-    let pl = plane_of(grid, &cells, kind, up)?;
-    let parts = neck_split_with(grid, &pl, up, thr, &cells, &filled, bufs);
-    Some(
-        parts
-            .into_iter()
-            .filter_map(|part| make_surface(grid, k, part, filled.clone(), true, kind, up))
-            .collect(),
-    )
+    let Some(pl) = plane_of(grid, &cells, kind, up) else {
+        lists.give(cells);
+        return None;
+    };
+    let (bufs, parts) = (&mut scratch.split, &mut scratch.parts);
+    neck_split_with(grid, &pl, up, thr, &cells, &s.filled, bufs, lists, parts);
+    let mut out = kept.surfaces.take(parts.len());
+    for part in parts.drain(..) {
+        if let Some(g) = lists.surface(grid, k, part, lists.copy(&s.filled), true, kind, up) {
+            out.push(g);
+        }
+    }
+    lists.give(cells);
+    Some(out)
 }
 
 #[cfg(test)]
@@ -2009,10 +2368,11 @@ mod tests {
             // cloud through the same buffers.
             let mut b = Buffers::default();
             for made in [&[0][..], &[1], &[0, 1], &[1, 0], &[]] {
-                b.ahead.clear();
+                b.ahead.clear(&b.kept.cells);
                 for &k in made {
                     b.ahead.want(k);
-                    b.ahead.label(&grid, k, &planes[k], &thr, cfg.max_fill);
+                    b.ahead
+                        .label(&grid, k, &planes[k], &thr, cfg.max_fill, &b.kept.cells);
                 }
                 let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
                 assert_eq!(
@@ -2044,6 +2404,7 @@ mod tests {
                 &Threshold::Fixed(0.01),
                 0.045,
                 &mut l,
+                &Lists::default(),
                 stop,
             );
             (out, asked.get())
@@ -2060,12 +2421,14 @@ mod tests {
     #[test]
     fn a_superseded_labelling_is_not_made() {
         let (grid, planes) = wall_with_two_planes([20, 30]);
-        let ahead = Ahead::default();
+        let (ahead, lists) = (Ahead::default(), Lists::default());
         ahead.want(1);
-        ahead.label(&grid, 0, &planes[0], &Threshold::Fixed(0.01), 0.045);
-        assert!(ahead.take(0).is_none());
-        ahead.label(&grid, 1, &planes[1], &Threshold::Fixed(0.01), 0.045);
-        assert!(ahead.take(1).is_some_and(|(_, cells)| !cells.is_empty()));
+        ahead.label(&grid, 0, &planes[0], &Threshold::Fixed(0.01), 0.045, &lists);
+        assert!(ahead.take(0, &lists).is_none());
+        ahead.label(&grid, 1, &planes[1], &Threshold::Fixed(0.01), 0.045, &lists);
+        assert!(ahead
+            .take(1, &lists)
+            .is_some_and(|(_, cells)| !cells.is_empty()));
     }
 
     /// The spread as its definition says: sort, take the 1 % points.
