@@ -15,7 +15,9 @@
 //! wide), the profile can, because it looks at whole columns. Rows are
 //! profiled the same way to complete a front's height.
 
-use crate::container::{fit_container, ContainerEstimate, FrontHint};
+use crate::container::{
+    fit_container, fit_container_reusing, ContainerEstimate, Front2d, FrontHint,
+};
 use crate::grid::Grid;
 use crate::ransac::{PlaneKind, Threshold};
 use crate::regions::{
@@ -525,7 +527,9 @@ const MISFIT: (f64, f64) = (0.025, 0.04);
 /// best is taken (the first choice unless another matches better). Cells
 /// the taken front gained leave the other surfaces. `owners` is the
 /// surfaces' [`cell_owners`], on return the updated list's. Returns the
-/// front's index in the updated list and its fit.
+/// front's index in the updated list and its fit. The first choice's fit
+/// makes its lists of `spare`'s ([`crate::container::fit_container_reusing`]):
+/// when it matches, nothing else is fitted.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn fit_to_hint(
     grid: &Grid,
@@ -536,6 +540,7 @@ pub(crate) fn fit_to_hint(
     thr: &Threshold,
     up: &Vec3,
     seed: u64,
+    spare: Option<Front2d>,
 ) -> Result<(usize, ContainerEstimate), String> {
     let fit = |ss: &[Surface], owners: &[u32], i: usize| {
         fit_container(grid, &ss[i], owners, i as u32, thr, up).map(|e| (i, e))
@@ -547,7 +552,9 @@ pub(crate) fn fit_to_hint(
     let misfits = |e: &ContainerEstimate| {
         (e.width - hint.size[0]).abs() > MISFIT.0 || (e.height - hint.size[1]).abs() > MISFIT.1
     };
-    let first = chosen.clone().and_then(|i| fit(surfaces, owners, i));
+    let first = chosen.clone().and_then(|i| {
+        fit_container_reusing(grid, &surfaces[i], owners, i as u32, thr, up, spare).map(|e| (i, e))
+    });
     if first.as_ref().is_ok_and(|(_, e)| !misfits(e)) {
         return first;
     }

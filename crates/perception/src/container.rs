@@ -345,7 +345,21 @@ pub fn fit_container(
     thr: &Threshold,
     up: &Vec3,
 ) -> Result<ContainerEstimate, String> {
-    FIT_SCRATCH.with_borrow_mut(|b| fit_with(grid, s, owner, own, thr, up, b))
+    fit_container_reusing(grid, s, owner, own, thr, up, None)
+}
+
+/// [`fit_container`] making the result's lists of `spare`'s (a former
+/// result's picture), when given: a [`crate::Locator`] hands in its last.
+pub(crate) fn fit_container_reusing(
+    grid: &Grid,
+    s: &Surface,
+    owner: &[u32],
+    own: u32,
+    thr: &Threshold,
+    up: &Vec3,
+    spare: Option<Front2d>,
+) -> Result<ContainerEstimate, String> {
+    FIT_SCRATCH.with_borrow_mut(|b| fit_with(grid, s, owner, own, thr, up, b, spare))
 }
 
 /// The working lists of a fit: a cell mask, values to select a percentile
@@ -374,7 +388,8 @@ thread_local! {
     static FIT_SCRATCH: std::cell::RefCell<FitScratch> = Default::default();
 }
 
-/// [`fit_container`] with the working lists of `b`.
+/// [`fit_container_reusing`] with the working lists of `b`.
+#[allow(clippy::too_many_arguments)]
 fn fit_with(
     grid: &Grid,
     s: &Surface,
@@ -383,7 +398,12 @@ fn fit_with(
     thr: &Threshold,
     up: &Vec3,
     b: &mut FitScratch,
+    spare: Option<Front2d>,
 ) -> Result<ContainerEstimate, String> {
+    let (mut points, mut hull, mut edge_samples) = match spare {
+        Some(f) => (f.points, f.hull, f.edge_samples),
+        None => Default::default(),
+    };
     // An exactly vertical front (snapped to gravity) stands upright.
     let vertical = s.plane.normal.dot(up).abs() < 1e-6;
     let pl = s.plane;
@@ -407,7 +427,8 @@ fn fit_with(
         in_surface[c as usize] = true;
     }
     // Sized up front (a filtered collect grows by doubling, copying).
-    let mut points: Vec<[f64; 2]> = Vec::with_capacity(s.cells.len());
+    points.clear();
+    points.reserve(s.cells.len());
     points.extend(s.cells.iter().filter_map(|&c| proj(c as usize)));
     if points.len() < 20 {
         return Err("container front has too few points".into());
@@ -617,7 +638,7 @@ fn fit_with(
         b0 = b0.min(p[1]);
         b1 = b1.max(p[1]);
     }
-    let hull = convex_hull_with(&points, &mut b.sorted, &mut b.chain);
+    convex_hull_with(&points, &mut b.sorted, &mut b.chain, &mut hull);
     let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
     // Lines: top/bottom as b(a), left/right as a(b).
     let (side_scratch, line_scratch) = (&mut b.side, &mut b.line);
@@ -759,7 +780,10 @@ fn fit_with(
         0.6
     };
     let confidence = (c_support * c_flat * c_top * c_edge * c_fill * c_sides).clamp(0.0, 1.0);
-    let edge_samples = samples.each_ref().map(|v| v.to_vec());
+    for (kept, found) in edge_samples.iter_mut().zip(samples.iter()) {
+        kept.clear();
+        kept.extend_from_slice(found);
+    }
     Ok(ContainerEstimate {
         t_camera_grasp,
         corners,

@@ -4,11 +4,13 @@
 
 /// Convex hull, counter-clockwise, without collinear points.
 pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    convex_hull_with(points, &mut Vec::new(), &mut Vec::new())
+    let mut out = Vec::new();
+    convex_hull_with(points, &mut Vec::new(), &mut Vec::new(), &mut out);
+    out
 }
 
 /// [`convex_hull`] sorting the points in `p` and building the chain in
-/// `hull` (both reused), returning a list of the hull's own length.
+/// `hull` (both reused), the hull put in `out`.
 ///
 /// Points well inside the octagon of the extreme points (least and most
 /// x, y, x + y and x − y) cannot be hull vertices and are left out before
@@ -18,7 +20,8 @@ pub(crate) fn convex_hull_with(
     points: &[[f64; 2]],
     p: &mut Vec<[f64; 2]>,
     hull: &mut Vec<[f64; 2]>,
-) -> Vec<[f64; 2]> {
+    out: &mut Vec<[f64; 2]>,
+) {
     let finite = points
         .iter()
         .filter(|q| q[0].is_finite() && q[1].is_finite());
@@ -27,17 +30,20 @@ pub(crate) fn convex_hull_with(
         Some(oct) => p.extend(finite.filter(|q| !oct.holds(q))),
         None => p.extend(finite),
     }
-    monotone_chain(p, hull)
+    monotone_chain(p, hull, out)
 }
 
-/// Andrew's monotone chain over `p` (sorted and deduplicated here).
-fn monotone_chain(p: &mut Vec<[f64; 2]>, hull: &mut Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+/// Andrew's monotone chain over `p` (sorted and deduplicated here), built
+/// in `hull` and put in `out`.
+fn monotone_chain(p: &mut Vec<[f64; 2]>, hull: &mut Vec<[f64; 2]>, out: &mut Vec<[f64; 2]>) {
     // Keys equal in both coordinates (total order) are equal points, so an
     // unstable sort gives the same sequence, faster.
     p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     p.dedup();
+    out.clear();
     if p.len() < 3 {
-        return p.clone();
+        out.extend_from_slice(p);
+        return;
     }
     hull.clear();
     for q in p.iter() {
@@ -55,7 +61,7 @@ fn monotone_chain(p: &mut Vec<[f64; 2]>, hull: &mut Vec<[f64; 2]>) -> Vec<[f64; 
         hull.push(*q);
     }
     hull.pop();
-    hull.to_vec()
+    out.extend_from_slice(hull);
 }
 
 /// Twice the signed area of the triangle (o, a, b): positive for a left turn.
@@ -67,8 +73,9 @@ fn cross(o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]) -> f64 {
 /// as the lines of its edges.
 struct Octagon {
     /// Per edge (a → b, counter-clockwise): `(n, c)` with `n·q + c` =
-    /// cross(a, b, q), positive inside.
-    edges: Vec<([f64; 2], f64)>,
+    /// cross(a, b, q), positive inside; the first `len` of them.
+    edges: [([f64; 2], f64); 8],
+    len: usize,
     /// How far inside every edge a point must lie to be left out (in units
     /// of `cross`): far beyond rounding, so a point on or near the hull is
     /// always kept.
@@ -102,25 +109,31 @@ fn octagon<'a>(points: impl Iterator<Item = &'a [f64; 2]>) -> Option<Octagon> {
     if best[0].1 == f64::NEG_INFINITY {
         return None;
     }
-    let mut corners: Vec<[f64; 2]> = best.iter().map(|&(q, _)| q).collect();
-    corners.dedup();
-    while corners.len() > 1 && corners.first() == corners.last() {
-        corners.pop();
+    // The corners, runs of equal ones as one, and the last not equal to the first.
+    let mut corners = [[0.0; 2]; 8];
+    let mut n = 0;
+    for &(q, _) in &best {
+        if n == 0 || corners[n - 1] != q {
+            corners[n] = q;
+            n += 1;
+        }
     }
-    if corners.len() < 3 {
+    while n > 1 && corners[0] == corners[n - 1] {
+        n -= 1;
+    }
+    if n < 3 {
         return None;
     }
     let span = (best[2].1 + best[6].1).max(best[0].1 + best[4].1);
-    let edges = corners
-        .iter()
-        .zip(corners.iter().cycle().skip(1))
-        .map(|(a, b)| {
-            let n = [a[1] - b[1], b[0] - a[0]];
-            (n, -(n[0] * a[0] + n[1] * a[1]))
-        })
-        .collect();
+    let mut edges = [([0.0; 2], 0.0); 8];
+    for (k, e) in edges.iter_mut().enumerate().take(n) {
+        let (a, b) = (corners[k], corners[(k + 1) % n]);
+        let nrm = [a[1] - b[1], b[0] - a[0]];
+        *e = (nrm, -(nrm[0] * a[0] + nrm[1] * a[1]));
+    }
     Some(Octagon {
         edges,
+        len: n,
         margin: 1e-9 * span * span,
     })
 }
@@ -129,7 +142,7 @@ impl Octagon {
     /// Whether `q` lies well inside every edge.
     #[inline]
     fn holds(&self, q: &[f64; 2]) -> bool {
-        self.edges
+        self.edges[..self.len]
             .iter()
             .all(|(n, c)| n[0] * q[0] + n[1] * q[1] + c > self.margin)
     }
@@ -177,7 +190,9 @@ mod tests {
             .copied()
             .filter(|q| q[0].is_finite() && q[1].is_finite())
             .collect();
-        monotone_chain(&mut p, &mut Vec::new())
+        let mut out = Vec::new();
+        monotone_chain(&mut p, &mut Vec::new(), &mut out);
+        out
     }
 
     /// A front-like point set: a turned rectangle of `cols` × `rows` points

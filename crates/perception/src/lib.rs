@@ -110,9 +110,13 @@ pub fn locate(
 }
 
 /// [`locate`] for a stream of clouds: the grid, the per-cell buffers of
-/// every stage and the result's arrays are kept and reused, so a call on a
-/// cloud the size of the last one allocates only what depends on the scene
-/// (its surfaces), not a buffer per cell (like `MarkerDetector` for images).
+/// every stage, the surfaces' cell lists and the result's arrays are kept
+/// and reused (like `MarkerDetector` for images). A call on a cloud like the
+/// last (the same size, a scene alike) allocates nothing on one rayon
+/// thread; on more, rayon's jobs for the stages run beside each other (about
+/// twenty a call). A cloud that needs more than the last grows the kept lists once.
+/// The registered size's alternatives (tried only when the first choice
+/// misfits it) are made anew each time.
 #[derive(Default)]
 pub struct Locator {
     work: Workspace,
@@ -232,6 +236,8 @@ fn run(
     // are split, a front no surface holds is looked for above its marker.
     let cell_surface = &mut out.cell_surface;
     regions::cell_owners_into(cell_surface, grid.pts.len(), &surfaces);
+    // The last result's lists become this one's.
+    let spare = out.container.take().map(|c| c.front2d);
     let fitted = match &cfg.container.expect {
         Some(hint) => complete::fit_to_hint(
             grid,
@@ -242,9 +248,11 @@ fn run(
             thr,
             &up,
             cfg.ransac.seed,
+            spare,
         ),
         None => chosen.and_then(|i| {
-            container::fit_container(grid, &surfaces[i], cell_surface, i as u32, thr, &up)
+            let s = &surfaces[i];
+            container::fit_container_reusing(grid, s, cell_surface, i as u32, thr, &up, spare)
                 .map(|c| (i, c))
         }),
     };
