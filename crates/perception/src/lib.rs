@@ -215,8 +215,15 @@ fn run(
                 if k == 0 || plane.sample_inliers > most {
                     most = plane.sample_inliers;
                     ahead.want(k);
-                    let plane = plane.clone();
-                    s.spawn(move |_| ahead.label(grid, k, &plane, thr, max_fill, lists));
+                    // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
+                    let plane = ransac::FoundPlane {
+                        seeds: lists.copy(&plane.seeds),
+                        ..*plane
+                    };
+                    s.spawn(move |_| {
+                        ahead.label(grid, k, &plane, thr, max_fill, lists);
+                        lists.give(plane.seeds);
+                    });
                 }
             })
         })

@@ -475,8 +475,10 @@ pub(crate) struct Buffers {
     cells: Vec<u32>,
     /// The lists the surfaces are made of, kept between calls.
     pub(crate) kept: Kept,
-    // Each plane's labelled cells (in sequence, on one thread).
+    // Each plane's labelled cells (in sequence, on one thread), or its
+    // surfaces (on more).
     by_plane: Vec<Vec<u32>>,
+    slots: Slots,
     merge: MergeBuffers,
     grow: GrowBuffers,
 }
@@ -575,13 +577,15 @@ pub(crate) fn extract_surfaces_with(
         }
         return out;
     }
-    let results = Slots::new(planes.len());
+    let results = &mut b.slots;
+    results.reset(planes.len());
+    let results = &*results;
     // First in, first out: a thread that is free takes the oldest split
     // waiting, which is the largest plane's (labelled first); last in, first
     // out left the largest for last and the other thread idle meanwhile.
     rayon::scope_fifo(|scope| {
         label(&mut |k, members| {
-            let (results, take) = (&results, &take);
+            let take = &take;
             scope.spawn_fifo(move |_| {
                 let mut scratch = take();
                 let mut out = kept.surfaces.take(0);
@@ -601,33 +605,35 @@ pub(crate) fn extract_surfaces_with(
             });
         });
     });
-    results.concat(kept)
+    b.slots.concat(kept)
 }
 
-/// The results of tasks that end in any order, kept in the tasks' order.
-struct Slots<R>(Vec<Mutex<Vec<R>>>);
+/// The surfaces of tasks that end in any order, kept in the tasks' order
+/// (the slots kept between calls).
+#[derive(Default)]
+struct Slots(Vec<Mutex<Vec<Surface>>>);
 
-impl<R> Slots<R> {
-    fn new(n: usize) -> Self {
-        Self((0..n).map(|_| Mutex::new(Vec::new())).collect())
+impl Slots {
+    /// `n` empty slots.
+    fn reset(&mut self, n: usize) {
+        self.0.clear();
+        self.0.resize_with(n, Default::default);
     }
 
-    fn put(&self, i: usize, r: Vec<R>) {
+    fn put(&self, i: usize, r: Vec<Surface>) {
         *lock(&self.0[i]) = r;
     }
-}
 
-impl Slots<Surface> {
     /// Every task's surfaces, in the tasks' order (the tasks' lists kept).
-    fn concat(self, kept: &Kept) -> Vec<Surface> {
-        let mut all = Vec::new();
-        for m in self.0 {
-            let mut v = m.into_inner().unwrap_or_else(PoisonError::into_inner);
-            if all.is_empty() {
-                std::mem::swap(&mut all, &mut v);
-            } else {
-                all.append(&mut v);
-            }
+    fn concat(&mut self, kept: &Kept) -> Vec<Surface> {
+        let slot = |m: &mut Mutex<Vec<Surface>>| {
+            std::mem::take(m.get_mut().unwrap_or_else(PoisonError::into_inner))
+        };
+        let total = self.0.iter().map(|m| lock(m).len()).sum();
+        let mut all = kept.surfaces.take(total);
+        for m in &mut self.0 {
+            let mut v = slot(m);
+            all.append(&mut v);
             kept.surfaces.give(v);
         }
         all
