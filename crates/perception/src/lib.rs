@@ -279,6 +279,7 @@ fn run(
     }));
     // Their lists are kept for the next cloud.
     b.kept.give_surfaces(surfaces);
+    b.kept.trim();
     ransac.keep(planes);
     finish(out, &mut work.grid, container, reason, timing);
     Ok(())

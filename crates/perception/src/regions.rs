@@ -678,11 +678,32 @@ fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 /// none. (Written here: an arena crate would change the lists' type, and
 /// `Surface`'s lists are public `Vec`s.) Behind a lock: the stages take and
 /// give from rayon's threads.
-pub(crate) struct Pool<T>(Mutex<Vec<Vec<T>>>);
+pub(crate) struct Pool<T>(Mutex<Shelf<T>>);
+
+/// What a [`Pool`] holds.
+struct Shelf<T> {
+    lists: Vec<Vec<T>>,
+    /// Lists out of the pool now (those made elsewhere and given count
+    /// too), and at most during this call.
+    out: isize,
+    peak: isize,
+    /// The peaks of the last calls ([`Pool::trim`]).
+    peaks: [isize; PEAKS],
+    call: usize,
+}
+
+/// Calls whose largest need a [`Pool`] keeps lists for.
+const PEAKS: usize = 8;
 
 impl<T> Default for Pool<T> {
     fn default() -> Self {
-        Self(Mutex::new(Vec::new()))
+        Self(Mutex::new(Shelf {
+            lists: Vec::new(),
+            out: 0,
+            peak: 0,
+            peaks: [0; PEAKS],
+            call: 0,
+        }))
     }
 }
 
@@ -691,7 +712,10 @@ impl<T> Pool<T> {
     /// has it, else the largest kept one grown (a list only ever grows, so
     /// the lists come to fit the calls' needs), else a new one.
     pub(crate) fn take(&self, n: usize) -> Vec<T> {
-        let mut kept = lock(&self.0);
+        let mut shelf = lock(&self.0);
+        shelf.out += 1;
+        shelf.peak = shelf.peak.max(shelf.out);
+        let kept = &mut shelf.lists;
         let mut fit: Option<(usize, usize)> = None;
         let mut largest: Option<(usize, usize)> = None;
         for (i, v) in kept.iter().enumerate() {
@@ -706,7 +730,7 @@ impl<T> Pool<T> {
         match fit.or(largest) {
             Some((i, _)) => {
                 let mut v = kept.swap_remove(i);
-                drop(kept);
+                drop(shelf);
                 v.reserve(n);
                 v
             }
@@ -719,8 +743,35 @@ impl<T> Pool<T> {
     pub(crate) fn give(&self, mut v: Vec<T>) {
         if v.capacity() > 0 {
             v.clear();
-            lock(&self.0).push(v);
+            let mut shelf = lock(&self.0);
+            shelf.out -= 1;
+            shelf.lists.push(v);
         }
+    }
+
+    /// Ends a call: keeps as many lists as the last calls had out at once
+    /// (the largest), dropping the smallest of the rest. Lists made
+    /// elsewhere and given (a surface copied where a registered size asks
+    /// for alternatives) would otherwise pile up call after call.
+    pub(crate) fn trim(&mut self) {
+        let shelf = self.0.get_mut().unwrap_or_else(PoisonError::into_inner);
+        let at = shelf.call % PEAKS;
+        shelf.peaks[at] = shelf.peak;
+        shelf.call += 1;
+        let keep = shelf.peaks.iter().copied().max().unwrap_or(0).max(0) as usize;
+        if shelf.lists.len() > keep {
+            shelf
+                .lists
+                .sort_unstable_by_key(|v| std::cmp::Reverse(v.capacity()));
+            shelf.lists.truncate(keep);
+        }
+        (shelf.out, shelf.peak) = (0, 0);
+    }
+
+    /// Lists kept now.
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        lock(&self.0).lists.len()
     }
 }
 
@@ -784,6 +835,12 @@ pub(crate) struct Kept {
 }
 
 impl Kept {
+    /// Ends a call ([`Pool::trim`]).
+    pub(crate) fn trim(&mut self) {
+        self.cells.trim();
+        self.surfaces.trim();
+    }
+
     /// Keeps the surfaces' lists and the list that held them.
     pub(crate) fn give_surfaces(&self, mut surfaces: Vec<Surface>) {
         for s in surfaces.drain(..) {
@@ -2421,6 +2478,26 @@ mod tests {
         let (stopped, _) = grow(3);
         assert_eq!(stopped, None);
         assert!(l.stack.is_empty());
+    }
+
+    /// A pool keeps the lists its calls need at most, not those made
+    /// elsewhere and given to it call after call; and it hands out the
+    /// smallest list that holds what is asked for.
+    #[test]
+    fn a_pool_keeps_what_its_calls_need() {
+        let mut pool = Lists::default();
+        for call in 0..20 {
+            let a = pool.take(10);
+            let b = pool.take(20);
+            assert!(a.capacity() >= 10 && b.capacity() >= 20);
+            pool.give(b);
+            pool.give(a);
+            pool.give(vec![1, 2, 3]);
+            pool.trim();
+            assert_eq!(pool.len(), 2, "call {call}");
+        }
+        let small = pool.take(5);
+        assert!(small.capacity() < 20, "{}", small.capacity());
     }
 
     /// A labelling asked for is skipped once a later plane is wanted.
