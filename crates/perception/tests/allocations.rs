@@ -62,7 +62,14 @@ fn unorganized(cloud: &PointCloud) -> PointCloud {
     PointCloud::unorganized(points)
 }
 
+// One test: the counters are the whole process's, and a second test (or
+// the harness reporting it) would count into them.
 #[test]
+fn what_a_locator_allocates_and_holds() {
+    a_locator_does_not_allocate_in_the_steady_state();
+    a_locator_holds_no_more_after_many_calls();
+}
+
 fn a_locator_does_not_allocate_in_the_steady_state() {
     // One thread: rayon's own job allocations stay out of the count, and
     // the count is the same on every run.
@@ -124,7 +131,6 @@ fn a_locator_does_not_allocate_in_the_steady_state() {
     }
 }
 
-#[test]
 fn a_locator_holds_no_more_after_many_calls() {
     // A dark, glossy front seen level with its top, with its registered
     // size and its marker: no surface holds the front, and every call
