@@ -508,7 +508,7 @@ struct GrowBuffers {
 }
 
 /// Labels the cells ([`label_cells`]) and splits each plane into surfaces
-/// ([`plane_surfaces`]); the surfaces in plane order.
+/// (`plane_surfaces`); the surfaces in plane order.
 ///
 /// A plane's split needs only its own cells, so on more than one rayon
 /// thread each plane is split while the next ones grow, each split with
