@@ -143,8 +143,7 @@ impl Ahead {
     /// Forgets the labellings of the last cloud (their buffers and cell
     /// lists kept).
     pub(crate) fn clear(&mut self, lists: &Lists) {
-        let made = self.made.get_mut().unwrap_or_else(PoisonError::into_inner);
-        let pool = self.pool.get_mut().unwrap_or_else(PoisonError::into_inner);
+        let (made, pool) = (lock_mut(&mut self.made), lock_mut(&mut self.pool));
         for (_, l, members) in made.drain(..) {
             pool.push(l);
             lists.give(members);
@@ -190,8 +189,9 @@ impl Ahead {
             .iter()
             .position(|m| m.0 == k)
             .map(|i| made.swap_remove(i));
+        let mut pool = lock(&self.pool);
         for (_, l, members) in made.drain(..) {
-            lock(&self.pool).push(l);
+            pool.push(l);
             lists.give(members);
         }
         found.map(|(_, l, m)| (l, m))
@@ -493,7 +493,6 @@ struct MergeBuffers {
     /// (group's root, member), sorted: each group's members in order.
     groups: Vec<(usize, usize)>,
     slots: Vec<Option<Surface>>,
-    parts: Vec<Vec<u32>>,
 }
 
 /// The working lists of [`grow_fronts_with`].
@@ -626,13 +625,10 @@ impl Slots {
 
     /// Every task's surfaces, in the tasks' order (the tasks' lists kept).
     fn concat(&mut self, kept: &Kept) -> Vec<Surface> {
-        let slot = |m: &mut Mutex<Vec<Surface>>| {
-            std::mem::take(m.get_mut().unwrap_or_else(PoisonError::into_inner))
-        };
-        let total = self.0.iter().map(|m| lock(m).len()).sum();
+        let total = self.0.iter_mut().map(|m| lock_mut(m).len()).sum();
         let mut all = kept.surfaces.take(total);
         for m in &mut self.0 {
-            let mut v = slot(m);
+            let mut v = std::mem::take(lock_mut(m));
             all.append(&mut v);
             kept.surfaces.give(v);
         }
@@ -668,6 +664,11 @@ impl Drop for Pooled<'_> {
 /// so a poisoned lock still holds whole values).
 fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The value behind `m` where the caller holds it alone (`&mut`: no locking).
+fn lock_mut<T>(m: &mut std::sync::Mutex<T>) -> &mut T {
+    m.get_mut().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// Lists kept for reuse between the calls of a [`crate::Locator`]: cell
@@ -754,7 +755,7 @@ impl<T> Pool<T> {
     /// elsewhere and given (a surface copied where a registered size asks
     /// for alternatives) would otherwise pile up call after call.
     pub(crate) fn trim(&mut self) {
-        let shelf = self.0.get_mut().unwrap_or_else(PoisonError::into_inner);
+        let shelf = lock_mut(&mut self.0);
         let at = shelf.call % PEAKS;
         shelf.peaks[at] = shelf.peak;
         shelf.call += 1;
@@ -822,6 +823,30 @@ impl Lists {
             self.give(filled);
         }
         s
+    }
+
+    /// Adds to `out` a vertical surface of plane `k` (`kind`) for each of a
+    /// split's `parts` with at least `min_len` cells, each with a copy of
+    /// `filled` (the occluders filled in the whole that was split); the
+    /// other parts' lists are kept.
+    #[allow(clippy::too_many_arguments)]
+    fn surfaces_of(
+        &self,
+        grid: &Grid,
+        parts: &mut Vec<Vec<u32>>,
+        (k, kind): (usize, PlaneKind),
+        filled: &[u32],
+        min_len: usize,
+        up: &Vec3,
+        out: &mut Vec<Surface>,
+    ) {
+        for part in parts.drain(..) {
+            if part.len() < min_len {
+                self.give(part);
+            } else if let Some(s) = self.surface(grid, k, part, self.copy(filled), true, kind, up) {
+                out.push(s);
+            }
+        }
     }
 }
 
@@ -1135,15 +1160,7 @@ fn plane_surfaces(
             continue;
         }
         neck_split_with(grid, &pl, up, thr, cells, fill, split, lists, parts);
-        for part in parts.drain(..) {
-            if part.len() < cfg.min_points {
-                lists.give(part);
-            } else if let Some(s) =
-                lists.surface(grid, k, part, lists.copy(fill), true, fp.kind, up)
-            {
-                out.push(s);
-            }
-        }
+        lists.surfaces_of(grid, parts, (k, fp.kind), fill, cfg.min_points, up, out);
     }
     lists.give(members);
     // Reset the scratch buffers touched by this plane.
@@ -1918,7 +1935,6 @@ pub(crate) fn merge_coplanar_with(
         parent,
         groups,
         slots,
-        parts: split_parts,
     } = &mut b.merge;
     touch.clear();
     for (k, s) in surfaces.iter().enumerate() {
@@ -2033,26 +2049,10 @@ pub(crate) fn merge_coplanar_with(
         }
         if let Some(pl) = plane_of(grid, &cells, PlaneKind::Vertical, up) {
             let mut scratch = Pooled::take(&b.scratch);
-            let split = &mut scratch.get().split;
-            neck_split_with(
-                grid,
-                &pl,
-                up,
-                thr,
-                &cells,
-                &filled,
-                split,
-                lists,
-                split_parts,
-            );
-            for part in split_parts.drain(..) {
-                let kind = PlaneKind::Vertical;
-                if let Some(s) =
-                    lists.surface(grid, plane_index, part, lists.copy(&filled), true, kind, up)
-                {
-                    out.push(s);
-                }
-            }
+            let Scratch { split, parts, .. } = scratch.get();
+            neck_split_with(grid, &pl, up, thr, &cells, &filled, split, lists, parts);
+            let plane = (plane_index, PlaneKind::Vertical);
+            lists.surfaces_of(grid, parts, plane, &filled, 0, up, &mut out);
         }
         lists.give(cells);
         lists.give(filled);
@@ -2270,7 +2270,7 @@ pub(crate) fn grow_fronts_with(
     }
     let mut out = kept.surfaces.take(n);
     for (k, (s, f)) in surfaces.drain(..).zip(finished.iter_mut()).enumerate() {
-        let f = f.get_mut().unwrap_or_else(PoisonError::into_inner).take();
+        let f = lock_mut(f).take();
         match (absorbed_into[k], f) {
             (NONE, Some(mut parts)) => {
                 out.append(&mut parts);
@@ -2339,11 +2339,7 @@ fn refit_or_split(
     let (bufs, parts) = (&mut scratch.split, &mut scratch.parts);
     neck_split_with(grid, &pl, up, thr, &cells, &s.filled, bufs, lists, parts);
     let mut out = kept.surfaces.take(parts.len());
-    for part in parts.drain(..) {
-        if let Some(g) = lists.surface(grid, k, part, lists.copy(&s.filled), true, kind, up) {
-            out.push(g);
-        }
-    }
+    lists.surfaces_of(grid, parts, (k, kind), &s.filled, 0, up, &mut out);
     lists.give(cells);
     Some(out)
 }
