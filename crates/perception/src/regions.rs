@@ -252,6 +252,51 @@ fn label_cells_with(
     b.order = order;
 }
 
+/// The band state of each cell for one plane, computed once per cell: 1 in
+/// the band, 2 in front of it, 0 behind it, 3 no point.
+struct Bands<'a> {
+    grid: &'a Grid,
+    plane: Plane,
+    thr: &'a Threshold,
+    // `LabelBuffers::memo`; `tag` is this plane's (plane + 1) << 2.
+    memo: &'a [std::cell::Cell<u16>],
+    tag: u16,
+}
+
+impl Bands<'_> {
+    /// The state of cell `i`. Asked up to five times per cell: the look-up
+    /// is inlined into each asker, the first computation is not.
+    #[inline(always)]
+    fn get(&self, i: usize) -> i8 {
+        let m = self.memo[i].get();
+        if m & !3 == self.tag {
+            (m & 3) as i8
+        } else {
+            self.compute(i)
+        }
+    }
+
+    #[inline(never)]
+    fn compute(&self, i: usize) -> i8 {
+        let b = match self.grid.point(i) {
+            Some(p) => {
+                let sd = self.plane.signed_distance(&p);
+                let t = self.thr.at(p.z);
+                if sd.abs() < t {
+                    1
+                } else if sd > 0.0 {
+                    2
+                } else {
+                    0
+                }
+            }
+            None => 3,
+        };
+        self.memo[i].set(self.tag | b as u16);
+        b
+    }
+}
+
 /// Grows plane `k` (`plane`) from its seeds over the cells no plane has
 /// taken yet, labelling them `k`; its cells in ascending order. None when
 /// `stop()` says so (asked every 64 cells), with the labels half made.
@@ -281,34 +326,14 @@ fn grow_plane(
     // counts as support). A one-pixel bridge of flying pixels across a gap
     // has only 2 such neighbours, so growth does not leak into the
     // coplanar neighbour; a strap in front does not stop it.
-    let band_raw = |i: usize| -> i8 {
-        match grid.point(i) {
-            Some(p) => {
-                let sd = pl.signed_distance(&p);
-                let t = thr.at(p.z);
-                if sd.abs() < t {
-                    1
-                } else if sd > 0.0 {
-                    2
-                } else {
-                    0
-                }
-            }
-            None => 3,
-        }
+    let bands = Bands {
+        grid,
+        plane: pl,
+        thr,
+        memo,
+        tag: (k as u16 + 1) << 2,
     };
-    // Each cell's band state is needed up to five times: compute it once per plane.
-    let tag = (k as u16 + 1) << 2;
-    let band = |i: usize| -> i8 {
-        let m = memo[i].get();
-        if m & !3 == tag {
-            (m & 3) as i8
-        } else {
-            let b = band_raw(i);
-            memo[i].set(tag | b as u16);
-            b
-        }
-    };
+    let band = |i: usize| bands.get(i);
     // A missing neighbour supports a cell when the surface (or an
     // occluder) goes on just beyond it: dark or glossy fronts drop
     // pixels at random, a gap between two fronts drops a whole run.
@@ -322,21 +347,33 @@ fn grow_plane(
             },
         }
     };
-    let within = |i: usize| {
-        band(i) == 1
-            && grid
-                .neighbours(i)
-                .into_iter()
-                .zip(DIRS)
-                .filter(|&(nb, dir)| supports(nb, dir))
-                .count()
-                >= 3
+    // With `bi` = band(i); decided as soon as 3 neighbours support it or 2
+    // do not.
+    let within = |i: usize, bi: i8| {
+        if bi != 1 {
+            return false;
+        }
+        let (mut yes, mut no) = (0, 0);
+        for (nb, dir) in grid.neighbours(i).into_iter().zip(DIRS) {
+            if supports(nb, dir) {
+                yes += 1;
+                if yes == 3 {
+                    return true;
+                }
+            } else {
+                no += 1;
+                if no == 2 {
+                    return false;
+                }
+            }
+        }
+        false
     };
     // The range of cells the plane takes, for listing them afterwards.
     let (mut lo, mut hi, mut taken) = (usize::MAX, 0usize, 0usize);
     for &s in &plane.seeds {
         let s = s as usize;
-        if labels[s] == u8::MAX && within(s) {
+        if labels[s] == u8::MAX && within(s, band(s)) {
             labels[s] = k as u8;
             (lo, hi, taken) = (lo.min(s), hi.max(s), taken + 1);
             stack.push(s);
@@ -353,28 +390,30 @@ fn grow_plane(
             let Some(mut j) = nb else {
                 continue;
             };
+            // The band state of `j`, kept as `j` moves on.
+            let mut bj = band(j);
             // Jump over a short run of occluders (a strap or cable in
             // front): the surface goes on behind it.
-            if band(j) == 2 {
+            if bj == 2 {
                 let z = grid.pts[i][2] as f64;
                 let max_run = (max_fill * grid.k.fx / z.max(0.05)).ceil() as usize;
                 let mut steps = 1;
-                while steps <= max_run && band(j) == 2 {
+                while steps <= max_run && bj == 2 {
                     match grid.step(j, du, dv) {
-                        Some(n) => j = n,
+                        Some(n) => (j, bj) = (n, band(n)),
                         None => break,
                     }
                     steps += 1;
                 }
             }
             // Jump over a few missing pixels (dropout), not over a gap.
-            if band(j) == 3 {
+            if bj == 3 {
                 match past_dropout(grid, j, du, dv, max_gap, band) {
-                    Some(n) => j = n,
+                    Some(n) => (j, bj) = (n, band(n)),
                     None => continue,
                 }
             }
-            if labels[j] == u8::MAX && within(j) {
+            if labels[j] == u8::MAX && within(j, bj) {
                 labels[j] = k as u8;
                 (lo, hi, taken) = (lo.min(j), hi.max(j), taken + 1);
                 stack.push(j);
