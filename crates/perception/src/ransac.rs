@@ -117,6 +117,16 @@ struct Sub {
     full: Vec<u32>,
 }
 
+/// The alive points in f32, one array per coordinate and one of 1/threshold
+/// (the scoring loop then works on 4 points per instruction).
+#[derive(Default)]
+struct Packed {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    inv_t: Vec<f32>,
+}
+
 /// The buffers of [`find_planes`], kept between calls by a [`crate::Locator`].
 #[derive(Default)]
 pub(crate) struct Buffers {
@@ -124,7 +134,7 @@ pub(crate) struct Buffers {
     alive: Vec<usize>,
     is_alive: Vec<bool>,
     comp: Vec<u32>,
-    packed: Vec<[f32; 4]>,
+    packed: Packed,
     band: Vec<usize>,
     piece: Vec<usize>,
     stack: Vec<usize>,
@@ -230,11 +240,17 @@ pub(crate) fn find_planes_with(
         };
         // A stride coprime with m visits every point exactly once.
         let stride = (7..).find(|&s| gcd(s, m.max(1)) == 1).unwrap_or(1);
-        packed.clear();
-        packed.extend((0..m).map(|k| {
+        let Packed { x, y, z, inv_t } = packed;
+        for a in [&mut *x, &mut *y, &mut *z, &mut *inv_t] {
+            a.clear();
+        }
+        for k in 0..m {
             let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
-            [p.x as f32, p.y as f32, p.z as f32, (1.0 / t) as f32]
-        }));
+            x.push(p.x as f32);
+            y.push(p.y as f32);
+            z.push(p.z as f32);
+            inv_t.push((1.0 / t) as f32);
+        }
         let prefix = (m / 4).max(1);
         let mut it = 0;
         while it < iters {
@@ -257,22 +273,27 @@ pub(crate) fn find_planes_with(
             // Eight partial sums (summed in a fixed order, so the result is
             // still the same on every run): with one running sum each point
             // waits for the last, with eight the loop is vectorised.
-            let eval = |pts: &[[f32; 4]], count: &mut usize, score: &mut f32| {
+            let eval = |r: std::ops::Range<usize>, count: &mut usize, score: &mut f32| {
+                let (x, y, z, it) = (&x[r.clone()], &y[r.clone()], &z[r.clone()], &inv_t[r]);
                 let mut n = [0u32; LANES];
                 let mut acc = [0.0f32; LANES];
-                let chunks = pts.chunks_exact(LANES);
-                let rest = chunks.remainder();
-                for c in chunks {
+                let full = x.len() / LANES * LANES;
+                let chunks = x[..full]
+                    .chunks_exact(LANES)
+                    .zip(y[..full].chunks_exact(LANES))
+                    .zip(z[..full].chunks_exact(LANES))
+                    .zip(it[..full].chunks_exact(LANES));
+                for (((cx, cy), cz), ci) in chunks {
                     for l in 0..LANES {
-                        let q = c[l];
-                        let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
+                        let r = (nx * cx[l] + ny * cy[l] + nz * cz[l] + d) * ci[l];
                         let inside = r.abs() < 1.0;
                         n[l] += inside as u32;
                         acc[l] += if inside { 1.0 - r * r } else { 0.0 };
                     }
                 }
-                for (l, q) in rest.iter().enumerate() {
-                    let r = (nx * q[0] + ny * q[1] + nz * q[2] + d) * q[3];
+                for l in 0..x.len() - full {
+                    let q = full + l;
+                    let r = (nx * x[q] + ny * y[q] + nz * z[q] + d) * it[q];
                     if r.abs() < 1.0 {
                         n[l] += 1;
                         acc[l] += 1.0 - r * r;
@@ -281,14 +302,14 @@ pub(crate) fn find_planes_with(
                 *count += n.iter().sum::<u32>() as usize;
                 *score += acc.iter().sum::<f32>();
             };
-            eval(&packed[..prefix], &mut count, &mut score);
+            eval(0..prefix, &mut count, &mut score);
             // Preemption: a hypothesis far behind the best on a quarter of
             // the points will not win on all of them.
             let best_so_far = best.map(|b| b.2).unwrap_or(0.0) as f32;
             if score * (m as f32 / prefix as f32) < 0.5 * best_so_far {
                 continue;
             }
-            eval(&packed[prefix..], &mut count, &mut score);
+            eval(prefix..m, &mut count, &mut score);
             let score = score as f64;
             if best.is_none_or(|b| score > b.2) {
                 best = Some((pl, count, score, kind));
