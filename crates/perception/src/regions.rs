@@ -1220,6 +1220,9 @@ struct Pt {
     c: u32,
     ab: [f64; 2],
     res: f64,
+    /// The point's top-view coordinates (along the plane's horizontal
+    /// axis, along its normal), for the kink splits along either axis.
+    uw: [f64; 2],
 }
 
 /// Splits a component first across its columns (slices along the
@@ -1258,7 +1261,6 @@ pub(crate) struct SplitBuffers {
     // Ranges found at each of the four split levels.
     levels: [Vec<Range<usize>>; 4],
     // A split's own per-cell and per-slice working arrays.
-    tuw: Vec<(f64, f64, f64)>,
     moments: Vec<[f64; 6]>,
     count: Vec<usize>,
     res_sum: Vec<f64>,
@@ -1329,10 +1331,12 @@ pub(crate) fn neck_split_with(
     let mut pts = std::mem::take(&mut b.pts);
     pts.clear();
     pts.extend(cells.iter().filter_map(|&c| {
+        let p = grid.point(c as usize)?;
         Some(Pt {
             c,
             ab: ab(c)?,
-            res: pl.signed_distance(&grid.point(c as usize)?),
+            res: pl.signed_distance(&p),
+            uw: [p.dot(&hx), p.dot(&pl.normal)],
         })
     }));
     let mut filled_ab = std::mem::take(&mut b.filled_ab);
@@ -1345,7 +1349,7 @@ pub(crate) fn neck_split_with(
     neck_split_axis(pl, 0, bin, Some(thr), &mut pts, 0, &filled_ab, 2, b, l1);
     for r1 in l1.iter() {
         l2.clear();
-        kink_split(grid, pl, &hx, 0, &mut pts[r1.clone()], r1.start, 3, b, l2);
+        kink_split(0, &mut pts[r1.clone()], r1.start, 3, b, l2);
         for r2 in l2.iter() {
             l3.clear();
             let p2 = &mut pts[r2.clone()];
@@ -1354,7 +1358,7 @@ pub(crate) fn neck_split_with(
                 // Rows too: a shelf front crossing a turned container's band
                 // joins it from below, as a second plane.
                 l4.clear();
-                kink_split(grid, pl, &hx, 1, &mut pts[r3.clone()], r3.start, 2, b, l4);
+                kink_split(1, &mut pts[r3.clone()], r3.start, 2, b, l4);
                 out.extend(l4.iter().map(|r| {
                     let mut part = lists.take(r.len());
                     part.extend(pts[r.clone()].iter().map(|p| p.c));
@@ -1386,11 +1390,7 @@ fn slice_width(grid: &Grid, pl: &Plane, cells: &[u32]) -> f64 {
 /// position O(1) to test.
 ///
 /// The parts go to `out` as ranges (`cells` is `base..` of the list).
-#[allow(clippy::too_many_arguments)]
 fn kink_split(
-    grid: &Grid,
-    pl: &Plane,
-    hx: &Vec3,
     along: usize,
     cells: &mut [Pt],
     base: usize,
@@ -1407,33 +1407,15 @@ fn kink_split(
         out.push(whole);
         return;
     }
-    let n_h = pl.normal;
-    // (position along the split axis, top-view u, top-view w)
-    let pts = &mut b.tuw;
-    pts.clear();
-    pts.extend(cells.iter().map(|q| {
-        grid.point(q.c as usize)
-            .map(|p| (q.ab[along], p.dot(hx), p.dot(&n_h)))
-            .unwrap_or((f64::NAN, f64::NAN, f64::NAN))
-    }));
-    let (lo, hi) = pts
-        .iter()
-        .filter(|p| p.0.is_finite())
-        .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p.0), h.max(p.0)));
-    if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
-        out.push(whole);
-        return;
-    }
     let bin = 0.005;
     let nb = (((hi - lo) / bin) as usize + 1).min(2048);
     // Per-slice moments: n, Σu, Σw, Σuu, Σuw, Σww.
     let m = &mut b.moments;
     m.clear();
     m.resize(nb, [0.0f64; 6]);
-    for &(t, u, w) in pts.iter() {
-        if !t.is_finite() {
-            continue;
-        }
+    // (position along the split axis, top-view u, top-view w)
+    for q in cells.iter() {
+        let (t, [u, w]) = (q.ab[along], q.uw);
         let b = (((t - lo) / bin) as usize).min(nb - 1);
         let e = &mut m[b];
         e[0] += 1.0;
@@ -1514,7 +1496,7 @@ fn kink_split(
             b.part.clear();
             // Left of the cut first (a point with no position goes right).
             b.part
-                .extend(b.tuw.iter().map(|p| if p.0 < cut { 0 } else { 1 }));
+                .extend(cells.iter().map(|q| if q.ab[along] < cut { 0 } else { 1 }));
             stable_split(
                 cells,
                 &b.part,
@@ -1525,8 +1507,8 @@ fn kink_split(
             );
             let at = b.cut_start[1];
             let (l, r) = cells.split_at_mut(at);
-            kink_split(grid, pl, hx, along, l, base, depth - 1, b, out);
-            kink_split(grid, pl, hx, along, r, base + at, depth - 1, b, out);
+            kink_split(along, l, base, depth - 1, b, out);
+            kink_split(along, r, base + at, depth - 1, b, out);
         }
         _ => out.push(whole),
     }
@@ -2241,32 +2223,45 @@ pub(crate) fn grow_fronts_with(
                     let Some(mut j) = nb else {
                         continue;
                     };
-                    if in_band(j) == 3 {
+                    // A cell of this front has a point (its band state is
+                    // not 3): skipped before its state is computed.
+                    if seen[j] == k as u32 {
+                        continue;
+                    }
+                    let mut bj = in_band(j);
+                    if bj == 3 {
                         match past_dropout(grid, j, du, dv, max_gap, in_band) {
-                            Some(q) => j = q,
+                            Some(q) => (j, bj) = (q, in_band(q)),
                             None => continue,
                         }
                     }
-                    if seen[j] == k as u32 || in_band(j) != 1 {
+                    if bj != 1 || seen[j] == k as u32 {
                         continue;
                     }
                     let o = owner[j];
                     if o == NONE {
-                        let support = grid
-                            .neighbours(j)
-                            .into_iter()
-                            .zip(DIRS)
-                            .filter(|&(nb, (eu, ev))| match nb {
-                                None => true,
-                                Some(q) => match in_band(q) {
-                                    1 | 2 => true,
-                                    3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
-                                        .is_some_and(|r| in_band(r) != 0),
-                                    _ => false,
-                                },
-                            })
-                            .count();
-                        if support >= 3 {
+                        let supports = |(nb, (eu, ev)): (Option<usize>, (i32, i32))| match nb {
+                            None => true,
+                            Some(q) => match in_band(q) {
+                                1 | 2 => true,
+                                3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
+                                    .is_some_and(|r| in_band(r) != 0),
+                                _ => false,
+                            },
+                        };
+                        // Decided as soon as 3 neighbours support it or 2 do not.
+                        let (mut yes, mut no) = (0, 0);
+                        for nb in grid.neighbours(j).into_iter().zip(DIRS) {
+                            if supports(nb) {
+                                yes += 1;
+                            } else {
+                                no += 1;
+                            }
+                            if yes == 3 || no == 2 {
+                                break;
+                            }
+                        }
+                        if yes >= 3 {
                             seen[j] = k as u32;
                             cells.push(j as u32);
                             stack.push(j);
