@@ -244,12 +244,19 @@ pub(crate) fn find_planes_with(
         for a in [&mut *x, &mut *y, &mut *z, &mut *inv_t] {
             a.clear();
         }
-        for k in 0..m {
-            let (p, t) = sub.cells[alive[(k * stride) % m]].unwrap();
+        // Point `k` is alive point `(k · stride) mod m`, stepped to
+        // without a division per point.
+        let (step, mut at) = (stride % m.max(1), 0);
+        for _ in 0..m {
+            let (p, t) = sub.cells[alive[at]].unwrap();
             x.push(p.x as f32);
             y.push(p.y as f32);
             z.push(p.z as f32);
             inv_t.push((1.0 / t) as f32);
+            at += step;
+            if at >= m {
+                at -= m;
+            }
         }
         let prefix = (m / 4).max(1);
         let mut it = 0;
