@@ -20,6 +20,7 @@ pub mod debug;
 pub mod front;
 pub mod grid;
 pub mod hull;
+mod pool;
 pub mod ransac;
 pub mod regions;
 
