@@ -279,22 +279,28 @@ impl Bands<'_> {
 
     #[inline(never)]
     fn compute(&self, i: usize) -> i8 {
-        let b = match self.grid.point(i) {
-            Some(p) => {
-                let sd = self.plane.signed_distance(&p);
-                let t = self.thr.at(p.z);
-                if sd.abs() < t {
-                    1
-                } else if sd > 0.0 {
-                    2
-                } else {
-                    0
-                }
-            }
-            None => 3,
-        };
+        let b = band_state(self.grid, &self.plane, self.thr, i);
         self.memo[i].set(self.tag | b as u16);
         b
+    }
+}
+
+/// Where cell `i` lies for plane `pl`: 1 in its band (`thr`), 2 in front of
+/// it, 0 behind it, 3 no point.
+#[inline]
+fn band_state(grid: &Grid, pl: &Plane, thr: &Threshold, i: usize) -> i8 {
+    match grid.point(i) {
+        Some(p) => {
+            let sd = pl.signed_distance(&p);
+            if sd.abs() < thr.at(p.z) {
+                1
+            } else if sd > 0.0 {
+                2
+            } else {
+                0
+            }
+        }
+        None => 3,
     }
 }
 
@@ -335,41 +341,8 @@ fn grow_plane(
         tag: (k as u16 + 1) << 2,
     };
     let band = |i: usize| bands.get(i);
-    // A missing neighbour supports a cell when the surface (or an
-    // occluder) goes on just beyond it: dark or glossy fronts drop
-    // pixels at random, a gap between two fronts drops a whole run.
-    let supports = |nb: Option<usize>, (du, dv): (i32, i32)| -> bool {
-        match nb {
-            None => true,
-            Some(j) => match band(j) {
-                1 | 2 => true,
-                3 => past_dropout(grid, j, du, dv, max_gap, band).is_some_and(|q| band(q) != 0),
-                _ => false,
-            },
-        }
-    };
-    // With `bi` = band(i); decided as soon as 3 neighbours support it or 2
-    // do not.
-    let within = |i: usize, bi: i8| {
-        if bi != 1 {
-            return false;
-        }
-        let (mut yes, mut no) = (0, 0);
-        for (nb, dir) in grid.neighbours(i).into_iter().zip(DIRS) {
-            if supports(nb, dir) {
-                yes += 1;
-                if yes == 3 {
-                    return true;
-                }
-            } else {
-                no += 1;
-                if no == 2 {
-                    return false;
-                }
-            }
-        }
-        false
-    };
+    // With `bi` = band(i).
+    let within = |i: usize, bi: i8| bi == 1 && supported(grid, i, max_gap, band);
     // The range of cells the plane takes, for listing them afterwards.
     let (mut lo, mut hi, mut taken) = (usize::MAX, 0usize, 0usize);
     for &s in &plane.seeds {
@@ -428,6 +401,40 @@ fn grow_plane(
         members.extend((lo as u32..=hi as u32).filter(|&i| labels[i as usize] == k as u8));
     }
     Some(members)
+}
+
+/// Whether at least 3 of cell `i`'s 4 neighbours support it, by their band
+/// states (`band`): in the band or in front of it, outside the image, or
+/// missing with a cell in front of or in the band within `max_gap` beyond
+/// (a missing neighbour supports a cell when the surface, or an occluder,
+/// goes on just beyond it: dark or glossy fronts drop pixels at random, a
+/// gap between two fronts drops a whole run). Decided as soon as 3
+/// neighbours support it or 2 do not.
+#[inline]
+fn supported(grid: &Grid, i: usize, max_gap: usize, band: impl Fn(usize) -> i8 + Copy) -> bool {
+    let (mut yes, mut no) = (0, 0);
+    for (nb, (du, dv)) in grid.neighbours(i).into_iter().zip(DIRS) {
+        let s = match nb {
+            None => true,
+            Some(j) => match band(j) {
+                1 | 2 => true,
+                3 => past_dropout(grid, j, du, dv, max_gap, band).is_some_and(|q| band(q) != 0),
+                _ => false,
+            },
+        };
+        if s {
+            yes += 1;
+            if yes == 3 {
+                return true;
+            }
+        } else {
+            no += 1;
+            if no == 2 {
+                return false;
+            }
+        }
+    }
+    false
 }
 
 /// Longest run of missing pixels treated as dropout (not a gap), for a
@@ -1370,7 +1377,7 @@ fn kink_split(
         Some((g, at)) if g > 3.0 => {
             let cut = lo + (at + 1) as f64 * bin;
             b.part.clear();
-            // Left of the cut first (a point with no position goes right).
+            // Left of the cut first.
             b.part
                 .extend(cells.iter().map(|q| if q.ab[along] < cut { 0 } else { 1 }));
             stable_split(
@@ -2047,21 +2054,7 @@ pub(crate) fn grow_fronts_with(
             let pl = surfaces[k].plane;
             let z = surfaces[k].centroid.z;
             let max_gap = dropout_run(grid, z);
-            let in_band = |i: usize| -> i8 {
-                match grid.point(i) {
-                    Some(p) => {
-                        let sd = pl.signed_distance(&p);
-                        if sd.abs() < thr.at(p.z) {
-                            1
-                        } else if sd > 0.0 {
-                            2
-                        } else {
-                            0
-                        }
-                    }
-                    None => 3,
-                }
-            };
+            let in_band = |i: usize| band_state(grid, &pl, thr, i);
             // Whether surface `t` lies in this one's plane (and may be absorbed).
             let coplanar = |t: &Surface| {
                 t.vertical
@@ -2116,28 +2109,7 @@ pub(crate) fn grow_fronts_with(
                     }
                     let o = owner[j];
                     if o == NONE {
-                        let supports = |(nb, (eu, ev)): (Option<usize>, (i32, i32))| match nb {
-                            None => true,
-                            Some(q) => match in_band(q) {
-                                1 | 2 => true,
-                                3 => past_dropout(grid, q, eu, ev, max_gap, in_band)
-                                    .is_some_and(|r| in_band(r) != 0),
-                                _ => false,
-                            },
-                        };
-                        // Decided as soon as 3 neighbours support it or 2 do not.
-                        let (mut yes, mut no) = (0, 0);
-                        for nb in grid.neighbours(j).into_iter().zip(DIRS) {
-                            if supports(nb) {
-                                yes += 1;
-                            } else {
-                                no += 1;
-                            }
-                            if yes == 3 || no == 2 {
-                                break;
-                            }
-                        }
-                        if yes >= 3 {
+                        if supported(grid, j, max_gap, in_band) {
                             seen[j] = k as u32;
                             cells.push(j as u32);
                             stack.push(j);
