@@ -66,6 +66,142 @@ pub struct CastKey {
     objects: Vec<(usize, Pose, Shape, bool)>,
 }
 
+/// The state of every object of a scene that a cast depends on (pose, shape,
+/// plain texture), taken when a [`CastKey`] was: with it, a later frame from
+/// the same camera pose can be shown to have the same key without preparing
+/// its caster ([`CastKey::holds`]). That preparation was a tenth of an
+/// evaluated kit, most of it spent on frames whose cast was then reused.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SceneStates(Vec<(Pose, Shape, bool)>);
+
+/// What of object `o` a cast depends on.
+fn state(o: &crate::scene::Object) -> (Pose, Shape, bool) {
+    (
+        o.t_world_object,
+        o.shape,
+        matches!(o.texture, crate::scene::Texture::Plain),
+    )
+}
+
+impl SceneStates {
+    /// The states of `scene`'s objects now.
+    pub fn of(scene: &Scene) -> Self {
+        Self(scene.objects.iter().map(state).collect())
+    }
+
+    /// Takes the states of `scene`'s objects now, keeping the allocation.
+    pub fn refresh(&mut self, scene: &Scene) {
+        self.0.clear();
+        self.0.extend(scene.objects.iter().map(state));
+    }
+}
+
+impl CastKey {
+    /// Whether a frame of camera `k` at `t_world_camera` in `scene` has this
+    /// key, where `then` is the scene this key was taken in: told without
+    /// the frame's caster when it is so, and `false` (prepare the caster and
+    /// compare keys) when it cannot be told cheaply.
+    ///
+    /// It is so when the camera is the same and every object either is as
+    /// it was or lies outside this key now and then: not listed in it, and
+    /// its box meets no tile's frustum (so no tile lists it now). Only the
+    /// objects a tile lists are tested by its rays or its occlusion cull
+    /// (see [`FrameCaster::key`]), so the lists, and the key, stay as they were.
+    pub fn holds(
+        &self,
+        then: &SceneStates,
+        scene: &Scene,
+        k: &PinholeIntrinsics,
+        t_world_camera: &Pose,
+    ) -> bool {
+        let r = *t_world_camera.rotation.to_rotation_matrix().matrix();
+        if self.intrinsics != *k
+            || self.origin != t_world_camera.translation.vector
+            || self.r_world_camera != r
+            || then.0.len() != scene.objects.len()
+        {
+            return false;
+        }
+        // The tiles' frusta, made only when some object moved.
+        let mut cones: Vec<[Vec3; 5]> = Vec::new();
+        scene
+            .objects
+            .iter()
+            .zip(&then.0)
+            .enumerate()
+            .all(|(i, (o, was))| {
+                if state(o) == *was {
+                    return true;
+                }
+                if self.objects.binary_search_by_key(&i, |e| e.0).is_ok() {
+                    return false;
+                }
+                if cones.is_empty() {
+                    let tile = tile_size(k);
+                    let (tx, ty) = (
+                        (k.width as usize).div_ceil(tile),
+                        (k.height as usize).div_ceil(tile),
+                    );
+                    cones.extend(
+                        (0..ty)
+                            .flat_map(|y| (0..tx).map(move |x| (x, y)))
+                            .map(|(x, y)| tile_cone(k, &r, tile, x, y).1),
+                    );
+                }
+                let b = o.aabb();
+                !cones
+                    .iter()
+                    .any(|planes| box_meets_cone(&b, &self.origin, planes))
+            })
+    }
+}
+
+/// The side of a frame's square tiles, pixels. Tiles of similar angular size
+/// whatever the resolution: low-resolution cameras (ToF, stereo) get 8-pixel
+/// tiles. A tiny frame (the safety layer's decimated depth, 106 × 60) gets
+/// 16: there the tiles' set-up outweighs the longer candidate lists (6 %
+/// fewer instructions).
+fn tile_size(k: &PinholeIntrinsics) -> usize {
+    let (w, h) = (k.width as usize, k.height as usize);
+    if w >= 480 || w * h < 10_000 {
+        16
+    } else {
+        8
+    }
+}
+
+/// Tile `(tx, ty)`'s frustum (camera rotation `r`): the world directions
+/// through its four corners, widened by a pixel so sub-pixel samples near
+/// the tile edge stay inside it, and the inward normals of its four side
+/// planes (corners run clockwise in the image, which is counter-clockwise
+/// seen from behind) and of the camera plane.
+fn tile_cone(
+    k: &PinholeIntrinsics,
+    r: &Matrix3<f64>,
+    tile: usize,
+    tx: usize,
+    ty: usize,
+) -> ([Vec3; 4], [Vec3; 5]) {
+    let u0 = (tx * tile) as f64 - 1.0;
+    let u1 = ((tx + 1) * tile) as f64;
+    let v0 = (ty * tile) as f64 - 1.0;
+    let v1 = ((ty + 1) * tile) as f64;
+    let corners = [
+        r * k.ray(u0, v0),
+        r * k.ray(u1, v0),
+        r * k.ray(u1, v1),
+        r * k.ray(u0, v1),
+    ];
+    let planes = [
+        corners[0].cross(&corners[1]),
+        corners[1].cross(&corners[2]),
+        corners[2].cross(&corners[3]),
+        corners[3].cross(&corners[0]),
+        r.column(2).into_owned(),
+    ];
+    (corners, planes)
+}
+
 /// Lower bound of the depth (along `fwd`, the optical axis) of anything in
 /// box `b` seen from `origin`: the depth of its nearest corner, at least 0.
 fn nearest_depth(b: &Aabb, origin: &Vec3, fwd: &Vec3) -> f64 {
@@ -93,11 +229,7 @@ impl<'a> FrameCaster<'a> {
         let mut prep = vec![Prepared::default(); n];
         let mut aabbs = vec![Aabb::empty(); n];
         let (w, h) = (k.width as usize, k.height as usize);
-        // Tiles of similar angular size whatever the resolution: low-resolution
-        // cameras (ToF, stereo) get 8-pixel tiles. A tiny frame (the safety
-        // layer's decimated depth, 106 × 60) gets 16: there the tiles' set-up
-        // outweighs the longer candidate lists (6 % fewer instructions).
-        let tile = if w >= 480 || w * h < 10_000 { 16 } else { 8 };
+        let tile = tile_size(k);
         let tiles_x = w.div_ceil(tile);
         let tiles_y = h.div_ceil(tile);
         let mut candidates = Vec::with_capacity(tiles_x * tiles_y);
@@ -108,28 +240,7 @@ impl<'a> FrameCaster<'a> {
         let dynamic = scene.dynamic_boxes();
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
-                // Frustum through the tile's corners, widened by a pixel so
-                // sub-pixel samples near the tile edge stay inside it.
-                let u0 = (tx * tile) as f64 - 1.0;
-                let u1 = ((tx + 1) * tile) as f64;
-                let v0 = (ty * tile) as f64 - 1.0;
-                let v1 = ((ty + 1) * tile) as f64;
-                let corners = [
-                    r * k.ray(u0, v0),
-                    r * k.ray(u1, v0),
-                    r * k.ray(u1, v1),
-                    r * k.ray(u0, v1),
-                ];
-                // Inward normals of the four side planes (corners run clockwise
-                // in the image, which is counter-clockwise seen from behind),
-                // and of the camera plane.
-                let planes: [Vec3; 5] = [
-                    corners[0].cross(&corners[1]),
-                    corners[1].cross(&corners[2]),
-                    corners[2].cross(&corners[3]),
-                    corners[3].cross(&corners[0]),
-                    fwd,
-                ];
+                let (corners, planes) = tile_cone(k, &r, tile, tx, ty);
                 scene.candidates_in_frustum(&origin, &planes[..4], &dynamic, &mut buf);
                 // The BVH hands over a leaf's objects together: each one's own
                 // box is tested here, also against the camera plane (a box
@@ -631,5 +742,48 @@ mod tests {
             Pose::translation(0.1, -1.6, 0.2) * s.objects[behind].t_world_object,
         );
         assert_eq!(FrameCaster::new(&s, &k, &pose).key(), key);
+    }
+
+    #[test]
+    fn a_key_said_to_hold_is_the_key_a_new_caster_gives() {
+        use rand::{Rng, SeedableRng};
+        let mut s = cluttered();
+        let k = PinholeIntrinsics::from_fov(106, 60, 1.5, 0.9);
+        let pose = looking_along_y(Vec3::new(0.0, -1.0, 0.0));
+        let mut key = FrameCaster::new(&s, &k, &pose).key();
+        let mut then = SceneStates::of(&s);
+        assert!(key.holds(&then, &s, &k, &pose), "nothing moved");
+        let other = Pose::translation(0.0, 0.0, 0.01) * pose;
+        assert!(!key.holds(&then, &s, &k, &other), "the camera moved");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut held, mut moved_unseen, mut refused) = (0, 0, 0);
+        for _ in 0..400 {
+            // A random object jumps: mostly far out of view (behind the
+            // camera, or beside the scene), else a little in place or into
+            // the view.
+            let i = rng.gen_range(0..s.objects.len());
+            let t = &mut s.objects[i].t_world_object;
+            t.translation.vector = match rng.gen_range(0..6) {
+                0 | 1 => Vec3::new(rng.gen_range(-5.0..5.0), rng.gen_range(-9.0..-2.0), 0.0),
+                2 | 3 => Vec3::new(rng.gen_range(8.0..12.0), rng.gen_range(-5.0..5.0), 0.0),
+                4 => t.translation.vector + Vec3::new(0.0, 0.0, rng.gen_range(-0.05..0.05)),
+                _ => Vec3::new(rng.gen_range(-0.5..0.5), rng.gen_range(0.0..1.0), 0.0),
+            };
+            let now = FrameCaster::new(&s, &k, &pose).key();
+            if key.holds(&then, &s, &k, &pose) {
+                assert_eq!(now, key, "said to hold, but the key changed");
+                held += 1;
+                moved_unseen += usize::from(SceneStates::of(&s) != then);
+            } else {
+                refused += 1;
+                key = now;
+                then = SceneStates::of(&s);
+            }
+        }
+        // The shortcut is taken across moves out of view, and refused too.
+        assert!(
+            held > 50 && moved_unseen > 50 && refused > 20,
+            "{held} {moved_unseen} {refused}"
+        );
     }
 }

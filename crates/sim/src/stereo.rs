@@ -4,7 +4,7 @@
 //! in the occlusion shadow beside near objects, and on grazing surfaces.
 
 use crate::camera::DepthFrame;
-use crate::caster::{CastKey, FrameCaster};
+use crate::caster::{CastKey, FrameCaster, SceneStates};
 use crate::scene::{smooth_noise, Scene, Texture};
 use kitpick_geometry::{PinholeIntrinsics, Pose, Vec3};
 use rand::SeedableRng;
@@ -59,11 +59,14 @@ pub struct StereoCamera {
 /// A stereo frame's ray cast before its noise: kept by the caller and
 /// handed back to [`StereoCamera::render_reusing`], which skips the cast
 /// when nothing the frame can see has moved ([`CastKey`]) and the noise
-/// model is the same. The noise is drawn anew for each frame, so a reused
+/// model is the same (and, from a camera that has not moved, most often
+/// knows so from the scene's states alone, [`CastKey::holds`]). The noise is drawn anew for each frame, so a reused
 /// cast gives the same frame, bit for bit, as casting again.
 #[derive(Debug, Clone)]
 pub struct StereoCast {
     key: CastKey,
+    /// The scene's states when `key` was last found to hold.
+    states: SceneStates,
     noise: StereoNoise,
     labels: Vec<u16>,
     /// Per pixel: the true disparity `f·b / z` where the matcher can find the
@@ -98,13 +101,18 @@ impl StereoCamera {
     ) -> DepthFrame {
         let k = &self.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
-        let fc = FrameCaster::new(scene, k, &self.t_world_camera);
-        let key = fc.key();
-        if last
-            .as_ref()
-            .is_none_or(|c| c.key != key || c.noise != self.noise)
-        {
-            *last = Some(self.cast(&fc, scene, key));
+        // Most reused casts are told apart from the scene's states alone,
+        // without preparing the frame's caster for its key.
+        let known = last.as_ref().is_some_and(|c| {
+            c.noise == self.noise && c.key.holds(&c.states, scene, k, &self.t_world_camera)
+        });
+        if !known {
+            let fc = FrameCaster::new(scene, k, &self.t_world_camera);
+            let key = fc.key();
+            match last {
+                Some(c) if c.key == key && c.noise == self.noise => c.states.refresh(scene),
+                _ => *last = Some(self.cast(&fc, scene, key)),
+            }
         }
         let cast = last.as_ref().expect("cast just made");
         let nz = self.noise;
@@ -200,6 +208,7 @@ impl StereoCamera {
             .collect();
         StereoCast {
             key,
+            states: SceneStates::of(scene),
             noise: nz,
             labels,
             disparity,
