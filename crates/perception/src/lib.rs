@@ -209,25 +209,35 @@ fn run(
     let planes = if rayon::current_num_threads() > 1 {
         // A plane with more sample inliers than all before it is labelled on
         // the other thread while RANSAC looks for the rest: it would come
-        // first in the labelling order unless a later one beats it.
+        // first in the labelling order unless a later one beats it. The
+        // others are labelled on speculation while that thread has time
+        // (see `regions::Ahead`).
         let (ahead, max_fill, lists) = (&b.ahead, cfg.surfaces.max_fill, &b.kept.cells);
         let mut most = 0;
         rayon::scope(|s| {
-            ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
-                if k == 0 || plane.sample_inliers > most {
-                    most = plane.sample_inliers;
-                    ahead.want(k);
+            let planes =
+                ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
+                    let first = k == 0 || plane.sample_inliers > most;
+                    if first {
+                        most = plane.sample_inliers;
+                        ahead.want(k);
+                    }
                     // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
                     let plane = ransac::FoundPlane {
                         seeds: lists.copy(&plane.seeds),
                         ..*plane
                     };
                     s.spawn(move |_| {
-                        ahead.label(grid, k, &plane, thr, max_fill, lists);
+                        if first {
+                            ahead.label(grid, k, &plane, thr, max_fill, lists);
+                        } else {
+                            ahead.speculate(grid, k, &plane, thr, max_fill, lists);
+                        }
                         lists.give(plane.seeds);
                     });
-                }
-            })
+                });
+            ahead.finish();
+            planes
         })
     } else {
         ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |_, _| {})

@@ -129,6 +129,13 @@ struct LabelBuffers {
 /// other one labels it meanwhile (it had nothing to do); the labelling
 /// takes the one made for the plane that does come first, if any, and the
 /// result is the same.
+///
+/// The other planes found meanwhile are labelled on speculation when the
+/// thread has time (until RANSAC ends or a new first plane is wanted), as
+/// if no cell were taken: a plane's growth sees the cells of the planes
+/// before it only as cells it cannot enter, so such a labelling is the
+/// plane's own wherever none of its cells has been taken before it in the
+/// order, and is grown anew where one has.
 #[derive(Default)]
 pub(crate) struct Ahead {
     /// Spare label buffers, one per labelling made ahead at once.
@@ -136,6 +143,8 @@ pub(crate) struct Ahead {
     /// The plane last asked for; a labelling asked for earlier is skipped,
     /// or stopped when it has started.
     latest: AtomicUsize,
+    /// Whether RANSAC has ended: labellings on speculation stop.
+    over: std::sync::atomic::AtomicBool,
     /// (plane, its buffers, its cells) of each labelling made.
     made: Mutex<Vec<(usize, LabelBuffers, Vec<u32>)>>,
 }
@@ -149,11 +158,18 @@ impl Ahead {
             pool.push(l);
             lists.give(members);
         }
+        *self.over.get_mut() = false;
     }
 
     /// Marks plane `k` as the one wanted, before [`Ahead::label`] is spawned for it.
     pub(crate) fn want(&self, k: usize) {
         self.latest.store(k, Ordering::Release);
+    }
+
+    /// RANSAC has ended: labellings on speculation not done yet are not
+    /// waited for.
+    pub(crate) fn finish(&self) {
+        self.over.store(true, Ordering::Release);
     }
 
     /// Labels plane `k` (`plane`) as the first of the order would be, unless
@@ -167,35 +183,58 @@ impl Ahead {
         max_fill: f64,
         lists: &Lists,
     ) {
-        let superseded = || self.latest.load(Ordering::Acquire) != k;
-        if superseded() {
+        self.make(grid, k, plane, thr, max_fill, lists, || {
+            self.latest.load(Ordering::Acquire) != k
+        });
+    }
+
+    /// Labels plane `k`, found after the plane wanted first, on
+    /// speculation: unless RANSAC ends or a plane found after `k` is
+    /// wanted first (its labelling waits for this thread) before it is done.
+    pub(crate) fn speculate(
+        &self,
+        grid: &Grid,
+        k: usize,
+        plane: &FoundPlane,
+        thr: &Threshold,
+        max_fill: f64,
+        lists: &Lists,
+    ) {
+        self.make(grid, k, plane, thr, max_fill, lists, || {
+            self.over.load(Ordering::Acquire) || self.latest.load(Ordering::Acquire) > k
+        });
+    }
+
+    /// Labels plane `k` with no cell taken, unless `stop` says so first.
+    #[allow(clippy::too_many_arguments)]
+    fn make(
+        &self,
+        grid: &Grid,
+        k: usize,
+        plane: &FoundPlane,
+        thr: &Threshold,
+        max_fill: f64,
+        lists: &Lists,
+        stop: impl Fn() -> bool,
+    ) {
+        if stop() {
             return;
         }
         let mut l = lock(&self.pool).pop().unwrap_or_default();
         l.reset(grid.pts.len());
-        // Stopped half way when a later plane is wanted: this thread is
-        // then free to label that one.
-        let labelled = grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, superseded);
-        match labelled {
+        // Stopped half way when told: this thread is then free for what
+        // is wanted more.
+        match grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, stop) {
             Some(members) => lock(&self.made).push((k, l, members)),
             None => self.give_back(l),
         }
     }
 
-    /// The labelling made for plane `k`, if one was; the others go back to
-    /// the pools.
-    fn take(&self, k: usize, lists: &Lists) -> Option<(LabelBuffers, Vec<u32>)> {
-        let mut made = lock(&self.made);
-        let found = made
-            .iter()
-            .position(|m| m.0 == k)
-            .map(|i| made.swap_remove(i));
-        let mut pool = lock(&self.pool);
-        for (_, l, members) in made.drain(..) {
-            pool.push(l);
-            lists.give(members);
-        }
-        found.map(|(_, l, m)| (l, m))
+    /// Every labelling made, by plane (the buffers to be given back).
+    fn take_made(&self) -> Vec<(usize, LabelBuffers, Vec<u32>)> {
+        let mut made = std::mem::take(&mut *lock(&self.made));
+        made.sort_unstable_by_key(|m| m.0);
+        made
     }
 
     fn give_back(&self, l: LabelBuffers) {
@@ -231,24 +270,45 @@ fn label_cells_with(
     order.extend(0..planes.len().min(250));
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut todo = &order[..];
-    let made = order
-        .first()
-        .zip(ahead)
-        .and_then(|(&k, a)| Some((k, a, a.take(k, lists)?)));
-    match made {
-        Some((k, a, (mut l, members))) => {
+    let mut made = ahead.map(Ahead::take_made).unwrap_or_default();
+    let made_for = |made: &[(usize, LabelBuffers, Vec<u32>)], k: usize| {
+        made.binary_search_by_key(&k, |m| m.0).ok()
+    };
+    match (order.first(), ahead) {
+        (Some(&k), Some(a)) if made_for(&made, k).is_some() => {
             // Its labels and band states become this labelling's.
+            let (_, mut l, members) = made.remove(made_for(&made, k).expect("found"));
             std::mem::swap(b, &mut l);
             a.give_back(l);
             done(k, members);
             todo = &order[1..];
         }
-        None => b.reset(grid.pts.len()),
+        _ => b.reset(grid.pts.len()),
     }
     for &k in todo {
+        if let (Some(i), Some(a)) = (made_for(&made, k), ahead) {
+            let (_, l, members) = made.remove(i);
+            a.give_back(l);
+            if members.iter().all(|&c| b.labels[c as usize] == u8::MAX) {
+                // None of its cells taken before it: its own (see [`Ahead`]).
+                for &c in &members {
+                    b.labels[c as usize] = k as u8;
+                }
+                done(k, members);
+                continue;
+            }
+            lists.give(members);
+        }
         let members = grow_plane(grid, &planes[k], k, thr, max_fill, b, lists, || false);
         // Never stopped (`stop` is always false).
         done(k, members.unwrap_or_default());
+    }
+    if let Some(a) = ahead {
+        // Made for planes the order does not hold (beyond its 250).
+        for (_, l, members) in made {
+            a.give_back(l);
+            lists.give(members);
+        }
     }
     b.order = order;
 }
@@ -2283,11 +2343,12 @@ mod tests {
     }
 
     /// A labelling made ahead is taken for the plane that comes first in
-    /// the order and thrown away for any other: the same surfaces as
-    /// without one. (With plane 1 first, plane 0's labelling ahead, taken
-    /// in its place, would give plane 0 the strip as well.)
+    /// the order, and for a later one only where none of its cells was
+    /// taken before it: the same surfaces as without one. (With plane 1
+    /// first, plane 0's labelling ahead, taken in its place, would give
+    /// plane 0 the strip as well.)
     #[test]
-    fn a_labelling_made_ahead_is_used_only_for_the_plane_that_comes_first() {
+    fn a_labelling_made_ahead_gives_the_surfaces_of_one_made_in_order() {
         let (thr, up, cfg) = (
             Threshold::Fixed(0.01),
             Vec3::new(0.0, -1.0, 0.0),
@@ -2365,11 +2426,34 @@ mod tests {
         let (ahead, lists) = (Ahead::default(), Lists::default());
         ahead.want(1);
         ahead.label(&grid, 0, &planes[0], &Threshold::Fixed(0.01), 0.045, &lists);
-        assert!(ahead.take(0, &lists).is_none());
+        assert!(ahead.take_made().is_empty());
         ahead.label(&grid, 1, &planes[1], &Threshold::Fixed(0.01), 0.045, &lists);
-        assert!(ahead
-            .take(1, &lists)
-            .is_some_and(|(_, cells)| !cells.is_empty()));
+        let made = ahead.take_made();
+        assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
+    }
+
+    /// A labelling on speculation is made until RANSAC ends or a plane
+    /// found after it is wanted first, and not after.
+    #[test]
+    fn a_speculation_stops_when_ransac_ends_or_a_later_plane_is_first() {
+        let (grid, planes) = wall_with_two_planes([30, 20]);
+        let (thr, lists) = (Threshold::Fixed(0.01), Lists::default());
+        let mut ahead = Ahead::default();
+        ahead.want(0);
+        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        let made = ahead.take_made();
+        assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
+        ahead.want(2);
+        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        assert!(ahead.take_made().is_empty(), "plane 2 is wanted first");
+        ahead.clear(&lists);
+        ahead.want(0);
+        ahead.finish();
+        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        assert!(ahead.take_made().is_empty(), "RANSAC has ended");
+        ahead.clear(&lists);
+        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        assert_eq!(ahead.take_made().len(), 1, "a new cloud");
     }
 
     /// The spread as its definition says: sort, take the 1 % points.
