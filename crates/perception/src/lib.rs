@@ -106,7 +106,7 @@ pub fn locate(
     cfg: &LocateConfig,
 ) -> Result<Localization, LocateError> {
     let mut out = Localization::default();
-    run(&mut Workspace::default(), &mut out, cloud, up, cfg)?;
+    run_on_pool(&mut Workspace::default(), &mut out, cloud, up, cfg)?;
     Ok(out)
 }
 
@@ -138,8 +138,31 @@ impl Locator {
         up: Vec3,
         cfg: &LocateConfig,
     ) -> Result<&Localization, LocateError> {
-        run(&mut self.work, &mut self.last, cloud, up, cfg)?;
+        run_on_pool(&mut self.work, &mut self.last, cloud, up, cfg)?;
         Ok(&self.last)
+    }
+}
+
+/// [`run`] on a thread of rayon's pool when called from outside it with
+/// more than one thread. Called from outside, every stage that runs in
+/// parallel hands its work to the pool and waits to be woken, and the
+/// pool's threads fall asleep while this thread works alone between the
+/// stages: on a 2-core VM every third call took 2–3 ms longer, waiting for
+/// a thread to wake. On a thread of the pool only the stages' second
+/// halves are handed over, and one thread is awake throughout. The time
+/// reported includes the hand-over.
+fn run_on_pool(
+    work: &mut Workspace,
+    out: &mut Localization,
+    cloud: &PointCloud,
+    up: Vec3,
+    cfg: &LocateConfig,
+) -> Result<(), LocateError> {
+    let t0 = Instant::now();
+    if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
+        rayon::scope(|_| run(work, out, cloud, up, cfg, t0))
+    } else {
+        run(work, out, cloud, up, cfg, t0)
     }
 }
 
@@ -151,15 +174,15 @@ struct Workspace {
     regions: regions::Buffers,
 }
 
-/// The pipeline, into `out` (its arrays reused).
+/// The pipeline, into `out` (its arrays reused), timed from `t0`.
 fn run(
     work: &mut Workspace,
     out: &mut Localization,
     cloud: &PointCloud,
     up: Vec3,
     cfg: &LocateConfig,
+    t0: Instant,
 ) -> Result<(), LocateError> {
-    let t0 = Instant::now();
     let up = up
         .try_normalize(1e-9)
         .filter(|u| u.iter().all(|v| v.is_finite()))
