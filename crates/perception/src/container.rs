@@ -359,7 +359,13 @@ pub(crate) fn fit_container_reusing(
     up: &Vec3,
     spare: Option<Front2d>,
 ) -> Result<ContainerEstimate, String> {
-    FIT_SCRATCH.with_borrow_mut(|b| fit_with(grid, s, owner, own, thr, up, b, spare))
+    // Taken out for the fit and put back after, not borrowed: the fit waits
+    // on rayon (`join`), and a thread that waits on rayon may run another
+    // fit meanwhile (parallel callers), which then starts from empty lists.
+    let mut b = FIT_SCRATCH.take();
+    let fitted = fit_with(grid, s, owner, own, thr, up, &mut b, spare);
+    FIT_SCRATCH.set(b);
+    fitted
 }
 
 /// The working lists of a fit: a cell mask, values to select a percentile
@@ -420,7 +426,17 @@ fn fit_with(
     let proj_ray = |i: usize| -> Option<[f64; 2]> {
         pl.intersect_ray_from_origin(&grid.ray(i)).map(|q| to2d(&q))
     };
-    let in_surface = &mut b.in_surface;
+    let FitScratch {
+        in_surface,
+        values,
+        sorted,
+        chain,
+        side: side_scratch,
+        line: line_scratch,
+        keyed,
+        outer,
+        edges,
+    } = b;
     in_surface.clear();
     in_surface.resize(grid.pts.len(), false);
     for &c in &s.cells {
@@ -433,196 +449,211 @@ fn fit_with(
     if points.len() < 20 {
         return Err("container front has too few points".into());
     }
-    // Which grid step points "up" / "right" on the plane.
-    let c3 =
-        origin + hx * mean(points.iter().map(|p| p[0])) + vx * mean(points.iter().map(|p| p[1]));
-    let img_dir = |d: &Vec3| -> (i32, i32) {
-        let (u0, v0) = grid.k.project(&c3).unwrap_or((0.0, 0.0));
-        let (u1, v1) = grid.k.project(&(c3 + d * 0.01)).unwrap_or((0.0, 0.0));
-        let (du, dv) = (u1 - u0, v1 - v0);
-        if du.abs() > dv.abs() {
-            (du.signum() as i32, 0)
-        } else {
-            (0, dv.signum() as i32)
-        }
-    };
-    let up_step = img_dir(&vx);
-    let right_step = img_dir(&hx);
-    let steps = [
-        up_step,
-        right_step,
-        (-up_step.0, -up_step.1),
-        (-right_step.0, -right_step.1),
-    ];
-    // Edge samples: a boundary point and its outward neighbour's ray bracket
-    // the true edge; their midpoint is an unbiased estimate of it. Skip
-    // neighbours that are missing, outside the image, or in front of the
-    // plane (the edge is hidden there, e.g. by a strap or the shelf front).
-    let max_gap = crate::regions::dropout_run(grid, c3.z);
-    let max_band = (0.07 / (c3.z / grid.k.fx)).ceil() as usize;
-    // Walks from `j` (behind the plane by -`sd0`) outward over points a little
-    // behind the plane, each close in depth to the last (dropout skipped),
-    // and returns the edge at the depth jump that ends the band. None when
-    // the band is short (a flying pixel), long, meets the front or something
-    // in its plane again, or recedes without a jump (a side face seen
-    // obliquely): then the edge is where the plane's points end.
-    let biased_band_edge = |j: usize, du: i32, dv: i32, sd0: f64| -> Option<[f64; 2]> {
-        let (mut k, mut sd_k, mut walked) = (j, sd0, 1usize);
-        let mut deepest = sd0;
-        let missing = |q: usize| if grid.pts[q][2].is_finite() { 0 } else { 3 };
-        loop {
-            let next = grid.step(k, du, dv)?;
-            let next = crate::regions::past_dropout(grid, next, du, dv, max_gap, missing)?;
-            let q = grid.point(next)?;
-            let sd = pl.signed_distance(&q);
-            if in_surface[next] || sd > thr.at(q.z) {
-                return None;
-            }
-            if sd_k - sd > MULTIPATH_JUMP {
-                // The jump: the edge lies between the band's last pixel and the next.
-                if walked < 3 || deepest > -thr.at(c3.z) {
-                    return None;
+    // The hull (a third of the fit) does not depend on the edges: on two
+    // threads it is made beside them.
+    let (occluded, biased, extent, slice) = {
+        let (samples, values, keyed, outer) = (&mut *edges, &mut *values, &mut *keyed, &mut *outer);
+        let (in_surface, points) = (&*in_surface, &points);
+        let find_edges = move || {
+            // Which grid step points "up" / "right" on the plane.
+            let c3 = origin
+                + hx * mean(points.iter().map(|p| p[0]))
+                + vx * mean(points.iter().map(|p| p[1]));
+            let img_dir = |d: &Vec3| -> (i32, i32) {
+                let (u0, v0) = grid.k.project(&c3).unwrap_or((0.0, 0.0));
+                let (u1, v1) = grid.k.project(&(c3 + d * 0.01)).unwrap_or((0.0, 0.0));
+                let (du, dv) = (u1 - u0, v1 - v0);
+                if du.abs() > dv.abs() {
+                    (du.signum() as i32, 0)
+                } else {
+                    (0, dv.signum() as i32)
                 }
-                let (a, b) = (proj_ray(k)?, proj_ray(next)?);
-                return Some([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
-            }
-            if sd < -MULTIPATH_MAX || walked >= max_band {
-                return None;
-            }
-            k = next;
-            sd_k = sd;
-            deepest = deepest.min(sd);
-            walked += 1;
-        }
-    };
-    // The result's (its picture shows them), copied into it at the end.
-    let samples = &mut b.edges;
-    samples.iter_mut().for_each(Vec::clear);
-    let mut occluded = [0usize; 4];
-    let mut biased = [0usize; 4];
-    for &c in &s.cells {
-        let i = c as usize;
-        for (side, &(du, dv)) in steps.iter().enumerate() {
-            let Some(j) = grid.step(i, du, dv) else {
-                continue;
             };
-            if in_surface[j] {
-                continue;
-            }
-            let Some(q) = grid.point(j) else { continue };
-            let sd = pl.signed_distance(&q);
-            if sd > thr.at(q.z) {
-                // In front of the plane: the edge is hidden here (strap, shelf front).
-                occluded[side] += 1;
-                continue;
-            }
-            let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else {
-                continue;
-            };
-            let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-            // Glossy fronts read long near their side and bottom edges
-            // (multipath in the concave corner), by up to about 15 mm: a band
-            // of pixels in or a little behind the plane that ends in a depth
-            // jump is still the front, and its edge is at the jump.
-            if side != 0 && sd > -MULTIPATH_MAX {
-                if let Some(e) = biased_band_edge(j, du, dv, sd) {
-                    samples[side].push(e);
-                    biased[side] += 1;
-                    continue;
-                }
-            }
-            if sd > -thr.at(q.z) {
-                // A coplanar neighbour split off as a surface of its own
-                // borders the front: the edge is between the two pixels.
-                let other_surface = owner.get(j).is_some_and(|&o| o != u32::MAX && o != own);
-                if side != 0 && !other_surface {
-                    continue;
-                }
-                // In the band but not part of the front, above it: most often the crease
-                // where the top face (seen from above) meets the front, so the
-                // edge lies between the two pixels.
-                samples[side].push(inner);
-                continue;
-            }
-            // A mixed (flying) pixel lies between the front and what is
-            // behind it, in proportion to how much of its footprint the front
-            // covers: that fraction places the edge inside the pixel.
-            let mut edge = inner;
-            if let Some(j2) = grid.step(j, du, dv) {
-                if let (Some(q2), Some(c)) = (grid.point(j2), proj_ray(j2)) {
-                    let ray = grid.ray(j);
-                    let z_front = pl
-                        .intersect_ray_from_origin(&ray)
-                        .map(|p| p.z)
-                        .unwrap_or(f64::NAN);
-                    let (z_q, z_bg) = (q.z, q2.z);
-                    if z_bg - z_front > 3.0 * thr.at(z_bg) && z_q < z_bg - thr.at(z_bg) {
-                        let alpha = ((z_bg - z_q) / (z_bg - z_front)).clamp(0.0, 1.0);
-                        let outer = [(b[0] + c[0]) / 2.0, (b[1] + c[1]) / 2.0];
-                        edge = [
-                            inner[0] + alpha * (outer[0] - inner[0]),
-                            inner[1] + alpha * (outer[1] - inner[1]),
-                        ];
+            let up_step = img_dir(&vx);
+            let right_step = img_dir(&hx);
+            let steps = [
+                up_step,
+                right_step,
+                (-up_step.0, -up_step.1),
+                (-right_step.0, -right_step.1),
+            ];
+            // Edge samples: a boundary point and its outward neighbour's ray bracket
+            // the true edge; their midpoint is an unbiased estimate of it. Skip
+            // neighbours that are missing, outside the image, or in front of the
+            // plane (the edge is hidden there, e.g. by a strap or the shelf front).
+            let max_gap = crate::regions::dropout_run(grid, c3.z);
+            let max_band = (0.07 / (c3.z / grid.k.fx)).ceil() as usize;
+            // Walks from `j` (behind the plane by -`sd0`) outward over points a little
+            // behind the plane, each close in depth to the last (dropout skipped),
+            // and returns the edge at the depth jump that ends the band. None when
+            // the band is short (a flying pixel), long, meets the front or something
+            // in its plane again, or recedes without a jump (a side face seen
+            // obliquely): then the edge is where the plane's points end.
+            let biased_band_edge = |j: usize, du: i32, dv: i32, sd0: f64| -> Option<[f64; 2]> {
+                let (mut k, mut sd_k, mut walked) = (j, sd0, 1usize);
+                let mut deepest = sd0;
+                let missing = |q: usize| if grid.pts[q][2].is_finite() { 0 } else { 3 };
+                loop {
+                    let next = grid.step(k, du, dv)?;
+                    let next = crate::regions::past_dropout(grid, next, du, dv, max_gap, missing)?;
+                    let q = grid.point(next)?;
+                    let sd = pl.signed_distance(&q);
+                    if in_surface[next] || sd > thr.at(q.z) {
+                        return None;
                     }
+                    if sd_k - sd > MULTIPATH_JUMP {
+                        // The jump: the edge lies between the band's last pixel and the next.
+                        if walked < 3 || deepest > -thr.at(c3.z) {
+                            return None;
+                        }
+                        let (a, b) = (proj_ray(k)?, proj_ray(next)?);
+                        return Some([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]);
+                    }
+                    if sd < -MULTIPATH_MAX || walked >= max_band {
+                        return None;
+                    }
+                    k = next;
+                    sd_k = sd;
+                    deepest = deepest.min(sd);
+                    walked += 1;
+                }
+            };
+            // The result's (its picture shows them), copied into it at the end.
+            samples.iter_mut().for_each(Vec::clear);
+            let mut occluded = [0usize; 4];
+            let mut biased = [0usize; 4];
+            for &c in &s.cells {
+                let i = c as usize;
+                for (side, &(du, dv)) in steps.iter().enumerate() {
+                    let Some(j) = grid.step(i, du, dv) else {
+                        continue;
+                    };
+                    if in_surface[j] {
+                        continue;
+                    }
+                    let Some(q) = grid.point(j) else { continue };
+                    let sd = pl.signed_distance(&q);
+                    if sd > thr.at(q.z) {
+                        // In front of the plane: the edge is hidden here (strap, shelf front).
+                        occluded[side] += 1;
+                        continue;
+                    }
+                    let (Some(a), Some(b)) = (proj(i), proj_ray(j)) else {
+                        continue;
+                    };
+                    let inner = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+                    // Glossy fronts read long near their side and bottom edges
+                    // (multipath in the concave corner), by up to about 15 mm: a band
+                    // of pixels in or a little behind the plane that ends in a depth
+                    // jump is still the front, and its edge is at the jump.
+                    if side != 0 && sd > -MULTIPATH_MAX {
+                        if let Some(e) = biased_band_edge(j, du, dv, sd) {
+                            samples[side].push(e);
+                            biased[side] += 1;
+                            continue;
+                        }
+                    }
+                    if sd > -thr.at(q.z) {
+                        // A coplanar neighbour split off as a surface of its own
+                        // borders the front: the edge is between the two pixels.
+                        let other_surface =
+                            owner.get(j).is_some_and(|&o| o != u32::MAX && o != own);
+                        if side != 0 && !other_surface {
+                            continue;
+                        }
+                        // In the band but not part of the front, above it: most often the crease
+                        // where the top face (seen from above) meets the front, so the
+                        // edge lies between the two pixels.
+                        samples[side].push(inner);
+                        continue;
+                    }
+                    // A mixed (flying) pixel lies between the front and what is
+                    // behind it, in proportion to how much of its footprint the front
+                    // covers: that fraction places the edge inside the pixel.
+                    let mut edge = inner;
+                    if let Some(j2) = grid.step(j, du, dv) {
+                        if let (Some(q2), Some(c)) = (grid.point(j2), proj_ray(j2)) {
+                            let ray = grid.ray(j);
+                            let z_front = pl
+                                .intersect_ray_from_origin(&ray)
+                                .map(|p| p.z)
+                                .unwrap_or(f64::NAN);
+                            let (z_q, z_bg) = (q.z, q2.z);
+                            if z_bg - z_front > 3.0 * thr.at(z_bg) && z_q < z_bg - thr.at(z_bg) {
+                                let alpha = ((z_bg - z_q) / (z_bg - z_front)).clamp(0.0, 1.0);
+                                let outer = [(b[0] + c[0]) / 2.0, (b[1] + c[1]) / 2.0];
+                                edge = [
+                                    inner[0] + alpha * (outer[0] - inner[0]),
+                                    inner[1] + alpha * (outer[1] - inner[1]),
+                                ];
+                            }
+                        }
+                    }
+                    samples[side].push(edge);
                 }
             }
-            samples[side].push(edge);
-        }
-    }
-    // An edge sample must lie near the front's extent on its side (2nd/98th
-    // percentile, ±3 cm): a sliver of a neighbour on the left has "right
-    // edges" too, far from the front's right edge.
-    let v = &mut b.values;
-    let mut pct = |k: usize, q: f64| -> f64 {
-        v.clear();
-        v.extend(points.iter().map(|p| p[k]));
-        let i = ((v.len() - 1) as f64 * q) as usize;
-        *v.select_nth_unstable_by(i, f64::total_cmp).1
-    };
-    let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
-    for (side, sm) in samples.iter_mut().enumerate() {
-        let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
-        let near = |p: &[f64; 2]| sign * (p[k] - extent[side]) > -0.03;
-        if sm.iter().filter(|p| near(p)).count() >= 4 {
-            sm.retain(near);
-        }
-    }
-    // Keep only the outermost sample per slice along each edge: samples from
-    // holes inside the front or from a sliver beside it are not the edge.
-    let slice = 1.5 * grid.point(s.cells[0] as usize).map(|p| p.z).unwrap_or(0.5) / grid.k.fx;
-    for (side, sm) in samples.iter_mut().enumerate() {
-        let (along, across, sign) = match side {
-            0 => (0, 1, 1.0),
-            1 => (1, 0, 1.0),
-            2 => (0, 1, -1.0),
-            _ => (1, 0, -1.0),
+            // An edge sample must lie near the front's extent on its side (2nd/98th
+            // percentile, ±3 cm): a sliver of a neighbour on the left has "right
+            // edges" too, far from the front's right edge.
+            let v = values;
+            let mut pct = |k: usize, q: f64| -> f64 {
+                v.clear();
+                v.extend(points.iter().map(|p| p[k]));
+                let i = ((v.len() - 1) as f64 * q) as usize;
+                *v.select_nth_unstable_by(i, f64::total_cmp).1
+            };
+            let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
+            for (side, sm) in samples.iter_mut().enumerate() {
+                let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
+                let near = |p: &[f64; 2]| sign * (p[k] - extent[side]) > -0.03;
+                if sm.iter().filter(|p| near(p)).count() >= 4 {
+                    sm.retain(near);
+                }
+            }
+            // Keep only the outermost sample per slice along each edge: samples from
+            // holes inside the front or from a sliver beside it are not the edge.
+            let slice =
+                1.5 * grid.point(s.cells[0] as usize).map(|p| p.z).unwrap_or(0.5) / grid.k.fx;
+            for (side, sm) in samples.iter_mut().enumerate() {
+                let (along, across, sign) = match side {
+                    0 => (0, 1, 1.0),
+                    1 => (1, 0, 1.0),
+                    2 => (0, 1, -1.0),
+                    _ => (1, 0, -1.0),
+                };
+                // The samples by slice, each slice's in their order; per slice the
+                // outermost, the first of equals.
+                let keyed = &mut *keyed;
+                keyed.clear();
+                keyed.extend(
+                    sm.iter()
+                        .enumerate()
+                        .map(|(i, p)| ((p[along] / slice).floor() as i64, i as u32)),
+                );
+                keyed.sort_unstable();
+                let outer = &mut *outer;
+                outer.clear();
+                for group in keyed.chunk_by(|x, y| x.0 == y.0) {
+                    let mut e = sm[group[0].1 as usize];
+                    for &(_, i) in &group[1..] {
+                        let p = sm[i as usize];
+                        if sign * p[across] > sign * e[across] {
+                            e = p;
+                        }
+                    }
+                    outer.push(e);
+                }
+                outer.sort_by(|a, b| a[along].total_cmp(&b[along]));
+                sm.clear();
+                sm.extend_from_slice(outer);
+            }
+            (occluded, biased, extent, slice)
         };
-        // The samples by slice, each slice's in their order; per slice the
-        // outermost, the first of equals.
-        let keyed = &mut b.keyed;
-        keyed.clear();
-        keyed.extend(
-            sm.iter()
-                .enumerate()
-                .map(|(i, p)| ((p[along] / slice).floor() as i64, i as u32)),
-        );
-        keyed.sort_unstable();
-        let outer = &mut b.outer;
-        outer.clear();
-        for group in keyed.chunk_by(|x, y| x.0 == y.0) {
-            let mut e = sm[group[0].1 as usize];
-            for &(_, i) in &group[1..] {
-                let p = sm[i as usize];
-                if sign * p[across] > sign * e[across] {
-                    e = p;
-                }
-            }
-            outer.push(e);
-        }
-        outer.sort_by(|a, b| a[along].total_cmp(&b[along]));
-        sm.clear();
-        sm.extend_from_slice(outer);
-    }
+        let hull = &mut hull;
+        let make_hull = || convex_hull_with(points, sorted, chain, hull);
+        rayon::join(find_edges, make_hull).0
+    };
+    let samples = &*edges;
     let pitch = {
         let z = grid
             .point(s.cells[s.cells.len() / 2] as usize)
@@ -638,10 +669,8 @@ fn fit_with(
         b0 = b0.min(p[1]);
         b1 = b1.max(p[1]);
     }
-    convex_hull_with(&points, &mut b.sorted, &mut b.chain, &mut hull);
     let hull_corners = nearest_hull_corners(&hull, [[a0, b1], [a1, b1], [a1, b0], [a0, b0]]);
     // Lines: top/bottom as b(a), left/right as a(b).
-    let (side_scratch, line_scratch) = (&mut b.side, &mut b.line);
     let mut fit_side = |side: usize| -> Option<Line> {
         let sm = &mut *side_scratch;
         sm.clear();
