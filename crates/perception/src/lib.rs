@@ -251,11 +251,7 @@ fn run(
                         ..*plane
                     };
                     s.spawn(move |_| {
-                        if first {
-                            ahead.label(grid, k, &plane, thr, max_fill, lists);
-                        } else {
-                            ahead.speculate(grid, k, &plane, thr, max_fill, lists);
-                        }
+                        ahead.label(grid, k, &plane, thr, max_fill, lists, first);
                         lists.give(plane.seeds);
                     });
                 });

@@ -172,8 +172,12 @@ impl Ahead {
         self.over.store(true, Ordering::Release);
     }
 
-    /// Labels plane `k` (`plane`) as the first of the order would be, unless
-    /// a later plane is wanted before it is done.
+    /// Labels plane `k` (`plane`) with no cell taken: as the first of the
+    /// order would be (`first`), unless a later plane is wanted before it is
+    /// done; or on speculation, unless RANSAC ends or a plane found after
+    /// `k` is wanted first (its labelling waits for this thread) before it
+    /// is done.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn label(
         &self,
         grid: &Grid,
@@ -182,41 +186,16 @@ impl Ahead {
         thr: &Threshold,
         max_fill: f64,
         lists: &Lists,
+        first: bool,
     ) {
-        self.make(grid, k, plane, thr, max_fill, lists, || {
-            self.latest.load(Ordering::Acquire) != k
-        });
-    }
-
-    /// Labels plane `k`, found after the plane wanted first, on
-    /// speculation: unless RANSAC ends or a plane found after `k` is
-    /// wanted first (its labelling waits for this thread) before it is done.
-    pub(crate) fn speculate(
-        &self,
-        grid: &Grid,
-        k: usize,
-        plane: &FoundPlane,
-        thr: &Threshold,
-        max_fill: f64,
-        lists: &Lists,
-    ) {
-        self.make(grid, k, plane, thr, max_fill, lists, || {
-            self.over.load(Ordering::Acquire) || self.latest.load(Ordering::Acquire) > k
-        });
-    }
-
-    /// Labels plane `k` with no cell taken, unless `stop` says so first.
-    #[allow(clippy::too_many_arguments)]
-    fn make(
-        &self,
-        grid: &Grid,
-        k: usize,
-        plane: &FoundPlane,
-        thr: &Threshold,
-        max_fill: f64,
-        lists: &Lists,
-        stop: impl Fn() -> bool,
-    ) {
+        let stop = || {
+            let latest = self.latest.load(Ordering::Acquire);
+            if first {
+                latest != k
+            } else {
+                latest > k || self.over.load(Ordering::Acquire)
+            }
+        };
         if stop() {
             return;
         }
@@ -2373,8 +2352,15 @@ mod tests {
                 b.ahead.clear(&b.kept.cells);
                 for &k in made {
                     b.ahead.want(k);
-                    b.ahead
-                        .label(&grid, k, &planes[k], &thr, cfg.max_fill, &b.kept.cells);
+                    b.ahead.label(
+                        &grid,
+                        k,
+                        &planes[k],
+                        &thr,
+                        cfg.max_fill,
+                        &b.kept.cells,
+                        true,
+                    );
                 }
                 let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
                 assert_eq!(
@@ -2425,9 +2411,25 @@ mod tests {
         let (grid, planes) = wall_with_two_planes([20, 30]);
         let (ahead, lists) = (Ahead::default(), Lists::default());
         ahead.want(1);
-        ahead.label(&grid, 0, &planes[0], &Threshold::Fixed(0.01), 0.045, &lists);
+        ahead.label(
+            &grid,
+            0,
+            &planes[0],
+            &Threshold::Fixed(0.01),
+            0.045,
+            &lists,
+            true,
+        );
         assert!(ahead.take_made().is_empty());
-        ahead.label(&grid, 1, &planes[1], &Threshold::Fixed(0.01), 0.045, &lists);
+        ahead.label(
+            &grid,
+            1,
+            &planes[1],
+            &Threshold::Fixed(0.01),
+            0.045,
+            &lists,
+            true,
+        );
         let made = ahead.take_made();
         assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
     }
@@ -2440,19 +2442,19 @@ mod tests {
         let (thr, lists) = (Threshold::Fixed(0.01), Lists::default());
         let mut ahead = Ahead::default();
         ahead.want(0);
-        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
         let made = ahead.take_made();
         assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
         ahead.want(2);
-        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
         assert!(ahead.take_made().is_empty(), "plane 2 is wanted first");
         ahead.clear(&lists);
         ahead.want(0);
         ahead.finish();
-        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
         assert!(ahead.take_made().is_empty(), "RANSAC has ended");
         ahead.clear(&lists);
-        ahead.speculate(&grid, 1, &planes[1], &thr, 0.045, &lists);
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
         assert_eq!(ahead.take_made().len(), 1, "a new cloud");
     }
 
