@@ -237,25 +237,40 @@ fn run(
         // (see `regions::Ahead`).
         let (ahead, max_fill, lists) = (&b.ahead, cfg.surfaces.max_fill, &b.kept.cells);
         let mut most = 0;
+        // The plane wanted first, and a copy of it.
+        let mut wanted: Option<(usize, ransac::FoundPlane)> = None;
         rayon::scope(|s| {
+            // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
+            let copy = |plane: &ransac::FoundPlane| ransac::FoundPlane {
+                seeds: lists.copy(&plane.seeds),
+                ..*plane
+            };
+            let spawn = |k: usize, plane: ransac::FoundPlane, first: usize| {
+                s.spawn(move |_| {
+                    ahead.label(grid, k, &plane, thr, max_fill, lists, first);
+                    lists.give(plane.seeds);
+                })
+            };
             let planes =
                 ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
-                    let first = k == 0 || plane.sample_inliers > most;
-                    if first {
+                    if k == 0 || plane.sample_inliers > most {
                         most = plane.sample_inliers;
                         ahead.want(k);
+                        spawn(k, copy(plane), k);
+                        // The one it supersedes stops (the largest before
+                        // it: most likely next in the order); labelled again,
+                        // on speculation.
+                        if let Some((p, was)) = wanted.replace((k, copy(plane))) {
+                            spawn(p, was, k);
+                        }
+                    } else if let Some(&(first, _)) = wanted.as_ref() {
+                        spawn(k, copy(plane), first);
                     }
-                    // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
-                    let plane = ransac::FoundPlane {
-                        seeds: lists.copy(&plane.seeds),
-                        ..*plane
-                    };
-                    s.spawn(move |_| {
-                        ahead.label(grid, k, &plane, thr, max_fill, lists, first);
-                        lists.give(plane.seeds);
-                    });
                 });
             ahead.finish();
+            if let Some((_, was)) = wanted.take() {
+                lists.give(was.seeds);
+            }
             planes
         })
     } else {

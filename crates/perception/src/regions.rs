@@ -172,11 +172,12 @@ impl Ahead {
         self.over.store(true, Ordering::Release);
     }
 
-    /// Labels plane `k` (`plane`) with no cell taken: as the first of the
-    /// order would be (`first`), unless a later plane is wanted before it is
-    /// done; or on speculation, unless RANSAC ends or a plane found after
-    /// `k` is wanted first (its labelling waits for this thread) before it
-    /// is done.
+    /// Labels plane `k` (`plane`) with no cell taken, for `wanted`, the
+    /// plane wanted first when the labelling was asked for: as the first of
+    /// the order would be (`k` is `wanted`), unless a later plane is wanted
+    /// before it is done; or on speculation, unless RANSAC ends or another
+    /// plane is wanted first (its labelling waits for this thread) before
+    /// it is done.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn label(
         &self,
@@ -186,15 +187,11 @@ impl Ahead {
         thr: &Threshold,
         max_fill: f64,
         lists: &Lists,
-        first: bool,
+        wanted: usize,
     ) {
         let stop = || {
-            let latest = self.latest.load(Ordering::Acquire);
-            if first {
-                latest != k
-            } else {
-                latest > k || self.over.load(Ordering::Acquire)
-            }
+            self.latest.load(Ordering::Acquire) != wanted
+                || (k != wanted && self.over.load(Ordering::Acquire))
         };
         if stop() {
             return;
@@ -2348,19 +2345,24 @@ mod tests {
             // Made ahead for plane 0, for plane 1, for both; and a second
             // cloud through the same buffers.
             let mut b = Buffers::default();
-            for made in [&[0][..], &[1], &[0, 1], &[1, 0], &[]] {
+            // (plane, the plane wanted first then): as the first plane, or
+            // on speculation for the other.
+            let cases: [&[(usize, usize)]; 7] = [
+                &[(0, 0)],
+                &[(1, 1)],
+                &[(0, 0), (1, 1)],
+                &[(1, 1), (0, 0)],
+                &[(0, 0), (1, 0)],
+                &[(1, 1), (0, 1)],
+                &[],
+            ];
+            for made in cases {
                 b.ahead.clear(&b.kept.cells);
-                for &k in made {
-                    b.ahead.want(k);
-                    b.ahead.label(
-                        &grid,
-                        k,
-                        &planes[k],
-                        &thr,
-                        cfg.max_fill,
-                        &b.kept.cells,
-                        true,
-                    );
+                for &(k, first) in made {
+                    b.ahead.want(first);
+                    let lists = &b.kept.cells;
+                    b.ahead
+                        .label(&grid, k, &planes[k], &thr, cfg.max_fill, lists, first);
                 }
                 let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
                 assert_eq!(
@@ -2410,52 +2412,43 @@ mod tests {
     fn a_superseded_labelling_is_not_made() {
         let (grid, planes) = wall_with_two_planes([20, 30]);
         let (ahead, lists) = (Ahead::default(), Lists::default());
+        let thr = Threshold::Fixed(0.01);
         ahead.want(1);
-        ahead.label(
-            &grid,
-            0,
-            &planes[0],
-            &Threshold::Fixed(0.01),
-            0.045,
-            &lists,
-            true,
-        );
+        ahead.label(&grid, 0, &planes[0], &thr, 0.045, &lists, 0);
         assert!(ahead.take_made().is_empty());
-        ahead.label(
-            &grid,
-            1,
-            &planes[1],
-            &Threshold::Fixed(0.01),
-            0.045,
-            &lists,
-            true,
-        );
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, 1);
         let made = ahead.take_made();
         assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
     }
 
-    /// A labelling on speculation is made until RANSAC ends or a plane
-    /// found after it is wanted first, and not after.
+    /// A labelling on speculation is made until RANSAC ends or another
+    /// plane is wanted first, and not after; a plane no longer wanted first
+    /// may be labelled so for the one that is.
     #[test]
-    fn a_speculation_stops_when_ransac_ends_or_a_later_plane_is_first() {
+    fn a_speculation_stops_when_ransac_ends_or_another_plane_is_first() {
         let (grid, planes) = wall_with_two_planes([30, 20]);
         let (thr, lists) = (Threshold::Fixed(0.01), Lists::default());
         let mut ahead = Ahead::default();
+        let made_for =
+            |ahead: &Ahead| -> Vec<usize> { ahead.take_made().into_iter().map(|m| m.0).collect() };
         ahead.want(0);
-        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
-        let made = ahead.take_made();
-        assert!(made.len() == 1 && made[0].0 == 1 && !made[0].2.is_empty());
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, 0);
+        assert_eq!(made_for(&ahead), [1]);
         ahead.want(2);
-        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
-        assert!(ahead.take_made().is_empty(), "plane 2 is wanted first");
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, 0);
+        assert!(made_for(&ahead).is_empty(), "plane 2 is wanted first");
+        ahead.want(1);
+        ahead.label(&grid, 0, &planes[0], &thr, 0.045, &lists, 1);
+        assert_eq!(made_for(&ahead), [0], "for plane 1");
         ahead.clear(&lists);
-        ahead.want(0);
         ahead.finish();
-        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
-        assert!(ahead.take_made().is_empty(), "RANSAC has ended");
+        ahead.label(&grid, 0, &planes[0], &thr, 0.045, &lists, 1);
+        assert!(made_for(&ahead).is_empty(), "RANSAC has ended");
+        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, 1);
+        assert_eq!(made_for(&ahead), [1], "the plane wanted first goes on");
         ahead.clear(&lists);
-        ahead.label(&grid, 1, &planes[1], &thr, 0.045, &lists, false);
-        assert_eq!(ahead.take_made().len(), 1, "a new cloud");
+        ahead.label(&grid, 0, &planes[0], &thr, 0.045, &lists, 1);
+        assert_eq!(made_for(&ahead), [0], "a new cloud");
     }
 
     /// The spread as its definition says: sort, take the 1 % points.
