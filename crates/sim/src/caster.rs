@@ -137,11 +137,7 @@ impl CastKey {
                     return false;
                 }
                 if cones.is_empty() {
-                    let tile = tile_size(k);
-                    let (tx, ty) = (
-                        (k.width as usize).div_ceil(tile),
-                        (k.height as usize).div_ceil(tile),
-                    );
+                    let (tile, tx, ty) = tiling(k);
                     cones.extend(
                         (0..ty)
                             .flat_map(|y| (0..tx).map(move |x| (x, y)))
@@ -156,18 +152,16 @@ impl CastKey {
     }
 }
 
-/// The side of a frame's square tiles, pixels. Tiles of similar angular size
-/// whatever the resolution: low-resolution cameras (ToF, stereo) get 8-pixel
-/// tiles. A tiny frame (the safety layer's decimated depth, 106 × 60) gets
-/// 16: there the tiles' set-up outweighs the longer candidate lists (6 %
-/// fewer instructions).
-fn tile_size(k: &PinholeIntrinsics) -> usize {
+/// A frame's square tiles: their side in pixels, and how many there are
+/// across and down. Tiles of similar angular size whatever the resolution:
+/// low-resolution cameras (ToF, stereo) get 8-pixel tiles. A tiny frame
+/// (the safety layer's decimated depth, 106 × 60) gets 16: there the
+/// tiles' set-up outweighs the longer candidate lists (6 % fewer
+/// instructions).
+fn tiling(k: &PinholeIntrinsics) -> (usize, usize, usize) {
     let (w, h) = (k.width as usize, k.height as usize);
-    if w >= 480 || w * h < 10_000 {
-        16
-    } else {
-        8
-    }
+    let tile = if w >= 480 || w * h < 10_000 { 16 } else { 8 };
+    (tile, w.div_ceil(tile), h.div_ceil(tile))
 }
 
 /// Tile `(tx, ty)`'s frustum (camera rotation `r`): the world directions
@@ -228,10 +222,7 @@ impl<'a> FrameCaster<'a> {
         let n = scene.objects.len();
         let mut prep = vec![Prepared::default(); n];
         let mut aabbs = vec![Aabb::empty(); n];
-        let (w, h) = (k.width as usize, k.height as usize);
-        let tile = tile_size(k);
-        let tiles_x = w.div_ceil(tile);
-        let tiles_y = h.div_ceil(tile);
+        let (tile, tiles_x, tiles_y) = tiling(k);
         let mut candidates = Vec::with_capacity(tiles_x * tiles_y);
         let mut faces = vec![None; tiles_x * tiles_y];
         let mut buf = Vec::new();
@@ -505,13 +496,8 @@ impl<'a> FrameCaster<'a> {
             .listed_objects()
             .into_iter()
             .map(|i| {
-                let o = &self.scene.objects[i];
-                (
-                    i,
-                    o.t_world_object,
-                    o.shape,
-                    matches!(o.texture, crate::scene::Texture::Plain),
-                )
+                let (pose, shape, plain) = state(&self.scene.objects[i]);
+                (i, pose, shape, plain)
             })
             .collect();
         CastKey {

@@ -59,9 +59,10 @@ pub struct StereoCamera {
 /// A stereo frame's ray cast before its noise: kept by the caller and
 /// handed back to [`StereoCamera::render_reusing`], which skips the cast
 /// when nothing the frame can see has moved ([`CastKey`]) and the noise
-/// model is the same (and, from a camera that has not moved, most often
-/// knows so from the scene's states alone, [`CastKey::holds`]). The noise is drawn anew for each frame, so a reused
-/// cast gives the same frame, bit for bit, as casting again.
+/// model is the same (from a camera that has not moved, most often known
+/// from the scene's states alone: [`CastKey::holds`]). The noise is drawn
+/// anew for each frame, so a reused cast gives the same frame, bit for
+/// bit, as casting again.
 #[derive(Debug, Clone)]
 pub struct StereoCast {
     key: CastKey,
