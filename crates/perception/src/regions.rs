@@ -250,16 +250,17 @@ fn label_cells_with(
     let made_for = |made: &[(usize, LabelBuffers, Vec<u32>)], k: usize| {
         made.binary_search_by_key(&k, |m| m.0).ok()
     };
-    match (order.first(), ahead) {
-        (Some(&k), Some(a)) if made_for(&made, k).is_some() => {
+    let first = order.first().zip(ahead);
+    match first.and_then(|(&k, a)| Some((k, a, made_for(&made, k)?))) {
+        Some((k, a, i)) => {
             // Its labels and band states become this labelling's.
-            let (_, mut l, members) = made.remove(made_for(&made, k).expect("found"));
+            let (_, mut l, members) = made.remove(i);
             std::mem::swap(b, &mut l);
             a.give_back(l);
             done(k, members);
             todo = &order[1..];
         }
-        _ => b.reset(grid.pts.len()),
+        None => b.reset(grid.pts.len()),
     }
     for &k in todo {
         if let (Some(i), Some(a)) = (made_for(&made, k), ahead) {
@@ -280,7 +281,8 @@ fn label_cells_with(
         done(k, members.unwrap_or_default());
     }
     if let Some(a) = ahead {
-        // Made for planes the order does not hold (beyond its 250).
+        // Made twice (a first plane stopped too late), or for planes the
+        // order does not hold (beyond its 250).
         for (_, l, members) in made {
             a.give_back(l);
             lists.give(members);
