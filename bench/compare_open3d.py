@@ -9,10 +9,20 @@ Without arguments it writes two simulated shelf clouds with kitpick itself
 (224x171 hand ToF, 640x480) and also uses the real PCL scans from
 ../shared/data/pointclouds/pcl when present. Open3D runs `segment_plane`
 iteratively (6 planes, distance 1 cm, 3 points, 100 iterations each,
-removing inliers), single-threaded; kitpick's figure is its own
-`timing_ms.total` (file already parsed), the median over 5 processes of the
-fastest of 5 in-process runs (`--repeat 5`); Open3D's is the median of 5 runs in
-one process.
+removing inliers), single-threaded.
+
+Both sides are timed warm: each runs its own work untimed for WARMUP_S
+seconds first, in the process that is timed. A host's clock can need tens of
+milliseconds of sustained load to rise; Open3D's import alone gives it that,
+while kitpick's five calls in a fresh process take about 25 ms and ran cold
+(on the 2-core VM its calls 3-5 took 7.5-8 ms cold against 4.6-5.0 ms after
+0.3 s of load). Figures, per side the median over 3 processes:
+- open3d: the fastest of 5 timed runs (and their median);
+- kitpick: the fastest of 5 timed calls (`kitpick bench locate --warmup`,
+  all cores, `timing_ms.total`, file already parsed);
+- kitpick cold: the fastest of the first 5 calls of a fresh process
+  (`kitpick locate --repeat 5`), as a robot's first cloud after idling sees it.
+The ratio is Open3D's fastest over kitpick's fastest, both warm.
 
 Open3D's wheel needs libusb and libgomp: on Debian `apt-get install libusb-1.0-0 libgomp1`.
 """
@@ -27,6 +37,8 @@ import venv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV = os.path.join(ROOT, "target", "bench-venv")
+WARMUP_S = 1.0
+PROCESSES = 3
 
 
 def ensure_open3d():
@@ -48,8 +60,7 @@ os.environ["OMP_NUM_THREADS"] = "1"
 import open3d as o3d
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 pcd = o3d.io.read_point_cloud(sys.argv[1], remove_nan_points=True, remove_infinite_points=True)
-times = []
-for _ in range(5):
+def run():
     p = pcd
     t = time.perf_counter()
     for _ in range(6):
@@ -57,16 +68,30 @@ for _ in range(5):
             break
         _, idx = p.segment_plane(distance_threshold=0.01, ransac_n=3, num_iterations=100)
         p = p.select_by_index(idx, invert=True)
-    times.append((time.perf_counter() - t) * 1e3)
-times.sort()
-print(json.dumps({"points": len(pcd.points), "ms": times[len(times) // 2]}))
+    return (time.perf_counter() - t) * 1e3
+start = time.perf_counter()
+while time.perf_counter() - start < float(sys.argv[2]):
+    run()
+times = sorted(run() for _ in range(5))
+print(json.dumps({"points": len(pcd.points), "fastest": times[0], "median": times[2]}))
 """
 
 
-def kitpick_ms(binary, path):
+def kitpick_warm_ms(binary, path):
     runs = []
-    for _ in range(5):
-        # The fastest of 5 in-process runs, like Open3D's loop below.
+    threads = str(os.cpu_count() or 1)
+    for _ in range(PROCESSES):
+        cmd = [binary, "bench", "locate", "--source", path, "--threads", threads, "--repeat", "5", "--warmup", str(WARMUP_S), "--json"]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            raise SystemExit(f"kitpick failed on {path}: {out.stderr.strip()}")
+        runs.append(json.loads(out.stdout)["groups"][0]["total"]["fastest_ms"])
+    return statistics.median(runs)
+
+
+def kitpick_cold_ms(binary, path):
+    runs = []
+    for _ in range(PROCESSES):
         out = subprocess.run([binary, "locate", "--cloud", path, "--json", "--repeat", "5"], capture_output=True, text=True)
         if out.returncode not in (0, 3):
             raise SystemExit(f"kitpick failed on {path}: {out.stderr.strip()}")
@@ -90,11 +115,17 @@ def main():
             if os.path.exists(p):
                 files.append(p)
     py = ensure_open3d()
-    print(f"{'cloud':40s} {'points':>8s} {'open3d ms':>10s} {'kitpick ms':>11s} {'ratio':>7s}")
+    print(f"{'cloud':40s} {'points':>8s} {'open3d ms':>10s} {'(median)':>9s} {'kitpick ms':>11s} {'ratio':>7s} {'kitpick cold':>13s}")
     for f in files:
-        o = json.loads(subprocess.run([py, "-c", O3D, f], capture_output=True, text=True, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout)
-        k = kitpick_ms(binary, f)
-        print(f"{os.path.basename(f):40s} {o['points']:8d} {o['ms']:10.1f} {k:11.2f} {o['ms'] / k:6.1f}x")
+        o3d = []
+        for _ in range(PROCESSES):
+            out = subprocess.run([py, "-c", O3D, f, str(WARMUP_S)], capture_output=True, text=True, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+            o3d.append(json.loads(out.stdout))
+        fastest = statistics.median(o["fastest"] for o in o3d)
+        median = statistics.median(o["median"] for o in o3d)
+        k = kitpick_warm_ms(binary, f)
+        cold = kitpick_cold_ms(binary, f)
+        print(f"{os.path.basename(f):40s} {o3d[0]['points']:8d} {fastest:10.1f} {median:9.1f} {k:11.2f} {fastest / k:6.1f}x {cold:11.2f}ms")
 
 
 if __name__ == "__main__":

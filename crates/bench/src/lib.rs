@@ -11,6 +11,7 @@ pub mod locate;
 pub mod markers;
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Where the benchmark's clouds or images come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,6 +86,20 @@ pub struct Timing {
     pub repeat: usize,
     /// Rayon threads (1 = single-threaded).
     pub threads: usize,
+    /// Untimed runs of the first item for at least this long before any
+    /// is timed (zero: none beyond each item's one). A host's clock can
+    /// take tens of milliseconds of sustained load to rise: on this VM a
+    /// fresh process's first five `locate` calls took 1.5–1.7× the steady
+    /// time, and after 0.3 s of load they did not.
+    pub warmup: std::time::Duration,
+}
+
+/// Calls `f` until `warmup` has passed (not at all for zero).
+pub(crate) fn warm_up(warmup: std::time::Duration, mut f: impl FnMut()) {
+    let t = Instant::now();
+    while t.elapsed() < warmup {
+        f();
+    }
 }
 
 /// Runs `f` in a rayon pool of `threads` threads.

@@ -244,6 +244,12 @@ pub fn run(cases: &[Case], timing: &Timing) -> Result<Vec<GroupReport>, BenchErr
     let groups = crate::groups_of(cases.iter().map(|c| c.group.as_str()));
     let results = in_pool(timing.threads, || {
         let mut locator = Locator::new();
+        if let Some(c) = cases.first() {
+            let cfg = LocateConfig::default();
+            crate::warm_up(timing.warmup, || {
+                let _ = locator.locate(&c.cloud, c.up, &cfg);
+            });
+        }
         cases
             .iter()
             .map(|c| run_case(c, timing.repeat, &mut locator))
@@ -366,6 +372,7 @@ mod tests {
             &Timing {
                 repeat: 1,
                 threads: 1,
+                warmup: std::time::Duration::ZERO,
             },
         )
         .unwrap();

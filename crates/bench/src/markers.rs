@@ -256,6 +256,11 @@ pub fn run(cases: &[Case], timing: &Timing) -> Result<Vec<GroupReport>, BenchErr
     let results: Vec<(f64, Vec<(u32, Corners)>)> = in_pool(timing.threads, || {
         // One detector for all, as a camera stream would use it (warm buffers).
         let mut det = MarkerDetector::default();
+        if let Some(c) = cases.first() {
+            crate::warm_up(timing.warmup, || {
+                det.detect(&c.image, &c.dictionary, &cfg);
+            });
+        }
         cases
             .iter()
             .map(|c| {
@@ -362,6 +367,7 @@ mod tests {
             &Timing {
                 repeat: 1,
                 threads: 1,
+                warmup: std::time::Duration::ZERO,
             },
         )
         .unwrap();

@@ -33,6 +33,11 @@ struct Common {
     /// Timed runs per cloud or image after a warm-up; the fastest counts.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=1000))]
     repeat: u32,
+    /// Seconds of untimed runs of the first item before any is timed: a
+    /// host's clock may need sustained load to rise (criterion warms up
+    /// too). Zero: only each item's one untimed run.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0, value_parser = warmup_seconds)]
+    warmup: f64,
     /// Simulated items per group (locate: scenes per camera; markers: images per dictionary and size).
     #[arg(long, value_name = "N", default_value_t = 6, value_parser = clap::value_parser!(u64).range(1..=1000))]
     count: u64,
@@ -48,6 +53,15 @@ struct MarkersArgs {
     /// Dictionary searched for in image files (the simulated and shared images bring their own).
     #[arg(long, value_name = "NAME", default_value = "aruco_6x6_250")]
     dictionary: String,
+}
+
+/// A warm-up of 0–60 s.
+fn warmup_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=60.0).contains(&v) => Ok(v),
+        Ok(_) => Err("must be 0 to 60 seconds".into()),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 fn bad(e: impl std::fmt::Display) -> CliError {
@@ -84,6 +98,7 @@ fn locate(c: Common) -> Result<ExitCode, CliError> {
         let timing = Timing {
             repeat: c.repeat as usize,
             threads,
+            warmup: std::time::Duration::from_secs_f64(c.warmup),
         };
         reports.extend(lb::run(&cases, &timing).map_err(bad)?);
     }
@@ -139,6 +154,7 @@ fn markers(m: MarkersArgs) -> Result<ExitCode, CliError> {
         let timing = Timing {
             repeat: c.repeat as usize,
             threads,
+            warmup: std::time::Duration::from_secs_f64(c.warmup),
         };
         reports.extend(mb::run(&cases, &timing).map_err(bad)?);
     }
