@@ -94,24 +94,61 @@ impl Grid {
                 ((finite() as f64 / MAX_ORGANIZED as f64).sqrt().ceil() as usize).max(1)
             };
             let (w, h) = (cloud.width.div_ceil(s), cloud.height.div_ceil(s));
-            pts.reserve(w * h);
+            // The kept rows of the cloud, in order.
+            let rows = || {
+                (0..cloud.height)
+                    .step_by(s)
+                    .map(|v| &cloud.points[v * cloud.width..(v + 1) * cloud.width])
+            };
             let valid = &mut self.valid;
-            valid.clear();
-            for v in (0..cloud.height).step_by(s) {
-                let row = &cloud.points[v * cloud.width..(v + 1) * cloud.width];
-                for p in row.iter().step_by(s) {
-                    if usable(p) {
-                        valid.push(pts.len() as u32);
-                        pts.push(*p);
-                    } else {
-                        pts.push([f32::NAN; 3]);
+            let mut copy = || {
+                pts.reserve(w * h);
+                valid.clear();
+                for row in rows() {
+                    for p in row.iter().step_by(s) {
+                        if usable(p) {
+                            valid.push(pts.len() as u32);
+                            pts.push(*p);
+                        } else {
+                            pts.push([f32::NAN; 3]);
+                        }
                     }
                 }
-            }
-            if valid.is_empty() && finite() == 0 {
+            };
+            // On two threads the intrinsics are fitted to the cloud's usable
+            // points beside the copy (the same points in the same order, so
+            // the same sums): the fit is about half of this stage.
+            let k = if rayon::current_num_threads() > 1 {
+                let fit = || {
+                    let n: usize = rows()
+                        .map(|row| row.iter().step_by(s).filter(|p| usable(p)).count())
+                        .sum();
+                    let mut sums = IntrinsicSums::new(n);
+                    for (v, row) in rows().enumerate() {
+                        for (u, p) in row.iter().step_by(s).enumerate() {
+                            if usable(p) {
+                                sums.add(u, v, p);
+                            }
+                        }
+                    }
+                    sums.fit(w, h)
+                };
+                rayon::join(copy, fit).1
+            } else {
+                copy();
+                let mut sums = IntrinsicSums::new(self.valid.len());
+                for (v, row) in self.pts.chunks_exact(w).enumerate() {
+                    for (u, p) in row.iter().enumerate() {
+                        if p[2].is_finite() {
+                            sums.add(u, v, p);
+                        }
+                    }
+                }
+                sums.fit(w, h)
+            };
+            if self.valid.is_empty() && finite() == 0 {
                 return Err(no_finite());
             }
-            let k = fit_intrinsics(&self.pts, w, h, &self.valid);
             self.assemble(w, h, k);
             return Ok(());
         }
@@ -263,52 +300,103 @@ impl Grid {
 /// The steps (du, dv) to the 4-neighbours: up, right, down, left.
 pub const DIRS: [(i32, i32); 4] = [(0, -1), (1, 0), (0, 1), (-1, 0)];
 
-/// Fits u = fx·x/z + cx and v = fy·y/z + cy to the points of an organized
-/// cloud, recovering the sensor's pinhole model (exact for pinhole data).
-fn fit_intrinsics(pts: &[[f32; 3]], w: usize, h: usize, valid: &[u32]) -> PinholeIntrinsics {
-    let stride = (valid.len() / 20000).max(1);
-    let (mut sx, mut su, mut sxx, mut sxu) = (0.0, 0.0, 0.0, 0.0);
-    let (mut sy, mut sv, mut syy, mut syv) = (0.0, 0.0, 0.0, 0.0);
-    let mut n = 0.0;
-    for &i in valid.iter().step_by(stride) {
-        let i = i as usize;
-        let p = pts[i];
-        let (x, y) = (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64);
-        let (u, v) = ((i % w) as f64, (i / w) as f64);
-        sx += x;
-        su += u;
-        sxx += x * x;
-        sxu += x * u;
-        sy += y;
-        sv += v;
-        syy += y * y;
-        syv += y * v;
-        n += 1.0;
-    }
-    let fit = |s_a: f64, s_b: f64, s_aa: f64, s_ab: f64, size: usize| {
-        let var = s_aa - s_a * s_a / n;
-        if n < 3.0 || var <= 1e-12 {
-            // Degenerate (a single column, a handful of points): a nominal 60° camera.
-            let f = size as f64 / (2.0 * 30f64.to_radians().tan());
-            return (f, (size as f64 - 1.0) / 2.0);
+/// The sums of a least-squares fit of u = fx·x/z + cx and v = fy·y/z + cy
+/// to the points of an organized cloud, which recovers the sensor's pinhole
+/// model (exact for pinhole data). Every `stride`-th usable cell counts, in
+/// grid order.
+struct IntrinsicSums {
+    stride: usize,
+    skip: usize,
+    // x, u, x², x·u; y, v, y², y·v; and the count.
+    sx: f64,
+    su: f64,
+    sxx: f64,
+    sxu: f64,
+    sy: f64,
+    sv: f64,
+    syy: f64,
+    syv: f64,
+    n: f64,
+}
+
+impl IntrinsicSums {
+    /// Sums over `count` usable cells (about 20,000 of them are taken).
+    fn new(count: usize) -> Self {
+        IntrinsicSums {
+            stride: (count / 20000).max(1),
+            skip: 0,
+            sx: 0.0,
+            su: 0.0,
+            sxx: 0.0,
+            sxu: 0.0,
+            sy: 0.0,
+            sv: 0.0,
+            syy: 0.0,
+            syv: 0.0,
+            n: 0.0,
         }
-        let f = (s_ab - s_a * s_b / n) / var;
-        let c = (s_b - f * s_a) / n;
-        (f, c)
-    };
-    let (fx, cx) = fit(sx, su, sxx, sxu, w);
-    let (fy, cy) = fit(sy, sv, syy, syv, h);
-    let (fx, fy) = if fx.is_finite() && fx > 0.0 && fy.is_finite() && fy > 0.0 {
-        (fx, fy)
-    } else {
-        (w as f64, w as f64)
-    };
-    PinholeIntrinsics {
-        fx,
-        fy,
-        cx,
-        cy,
-        width: w as u32,
-        height: h as u32,
+    }
+
+    /// The next usable cell, column `u` and row `v`, holding `p`.
+    #[inline]
+    fn add(&mut self, u: usize, v: usize, p: &[f32; 3]) {
+        if self.skip > 0 {
+            self.skip -= 1;
+            return;
+        }
+        self.skip = self.stride - 1;
+        let (x, y) = (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64);
+        let (u, v) = (u as f64, v as f64);
+        self.sx += x;
+        self.su += u;
+        self.sxx += x * x;
+        self.sxu += x * u;
+        self.sy += y;
+        self.sv += v;
+        self.syy += y * y;
+        self.syv += y * v;
+        self.n += 1.0;
+    }
+
+    /// The fitted model of a `w` × `h` grid.
+    fn fit(self, w: usize, h: usize) -> PinholeIntrinsics {
+        let IntrinsicSums {
+            sx,
+            su,
+            sxx,
+            sxu,
+            sy,
+            sv,
+            syy,
+            syv,
+            n,
+            ..
+        } = self;
+        let fit = |s_a: f64, s_b: f64, s_aa: f64, s_ab: f64, size: usize| {
+            let var = s_aa - s_a * s_a / n;
+            if n < 3.0 || var <= 1e-12 {
+                // Degenerate (a single column, a handful of points): a nominal 60° camera.
+                let f = size as f64 / (2.0 * 30f64.to_radians().tan());
+                return (f, (size as f64 - 1.0) / 2.0);
+            }
+            let f = (s_ab - s_a * s_b / n) / var;
+            let c = (s_b - f * s_a) / n;
+            (f, c)
+        };
+        let (fx, cx) = fit(sx, su, sxx, sxu, w);
+        let (fy, cy) = fit(sy, sv, syy, syv, h);
+        let (fx, fy) = if fx.is_finite() && fx > 0.0 && fy.is_finite() && fy > 0.0 {
+            (fx, fy)
+        } else {
+            (w as f64, w as f64)
+        };
+        PinholeIntrinsics {
+            fx,
+            fy,
+            cx,
+            cy,
+            width: w as u32,
+            height: h as u32,
+        }
     }
 }
