@@ -175,6 +175,16 @@ mod tests {
     use super::*;
 
     #[test]
+    fn warm_up_runs_until_its_time_has_passed() {
+        let mut calls = 0;
+        warm_up(std::time::Duration::ZERO, || calls += 1);
+        assert_eq!(calls, 0);
+        let t = Instant::now();
+        warm_up(std::time::Duration::from_millis(30), || calls += 1);
+        assert!(calls >= 1 && t.elapsed().as_millis() >= 30);
+    }
+
+    #[test]
     fn spread_of_odd_and_even_sets() {
         let s = Spread::of(&[3.0, 1.0, 2.0]).unwrap();
         assert_eq!((s.median_ms, s.fastest_ms, s.slowest_ms), (2.0, 1.0, 3.0));

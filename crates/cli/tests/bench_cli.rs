@@ -116,4 +116,32 @@ fn bench_bad_input() {
     assert_bad_input(&o, &["nope"]);
     let o = kitpick(&["bench", "locate", "--threads", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    for w in ["61", "-1", "soon"] {
+        let o = kitpick(&["bench", "locate", &format!("--warmup={w}")]);
+        assert_eq!(o.status.code(), Some(2), "--warmup {w}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--warmup"));
+    }
+}
+
+#[test]
+fn bench_warms_up_for_as_long_as_asked() {
+    // One cloud, timed once: well under a second without the warm-up.
+    let cloud = tmp("warmup.pcd");
+    let o = kitpick(&["locate", "--demo", "--save-cloud", cloud.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0));
+    let cloud = cloud.to_str().unwrap();
+    let args = [
+        "bench",
+        "locate",
+        "--source",
+        cloud,
+        "--repeat",
+        "1",
+        "--threads",
+        "1",
+    ];
+    let t = std::time::Instant::now();
+    let v = json_of(&[&args[..], &["--warmup", "3", "--json"]].concat());
+    assert!(t.elapsed().as_secs_f64() >= 3.0, "{:?}", t.elapsed());
+    assert_eq!(v["groups"][0]["found"], 1);
 }
