@@ -851,7 +851,7 @@ struct Returns {
 fn rectangle_returns(
     grid: &Grid,
     pl: &kitpick_geometry::Plane,
-    to2d: &dyn Fn(&Vec3) -> [f64; 2],
+    to2d: &(impl Fn(&Vec3) -> [f64; 2] + Sync),
     corners: &[[f64; 2]; 4],
     in_surface: &[bool],
     cells: &[u32],
@@ -868,6 +868,54 @@ fn rectangle_returns(
     }
     let (u0, v0) = (u0.saturating_sub(3), v0.saturating_sub(3));
     let (u1, v1) = ((u1 + 3).min(grid.width - 1), (v1 + 3).min(grid.height - 1));
+    // The rows in two halves, one per thread: counts add up to the same.
+    // (`to2d` is generic, not `dyn`: called from a function of its own,
+    // a `dyn` call per pixel took twice the time.)
+    let mid = (v0 + v1).div_ceil(2);
+    let count = |rows| {
+        returns_in_rows(
+            grid,
+            pl,
+            to2d,
+            corners,
+            in_surface,
+            thr,
+            pitch,
+            u0..u1 + 1,
+            rows,
+        )
+    };
+    let ((m0, f0, o0), (m1, f1, o1)) = rayon::join(|| count(v0..mid), || count(mid..v1 + 1));
+    let (missing, front, other) = (m0 + m1, f0 + f1, o0 + o1);
+    let seen = front + other;
+    Returns {
+        valid_share: if seen + missing == 0 {
+            1.0
+        } else {
+            (seen as f64 / (seen + missing) as f64).max(0.05)
+        },
+        front_share: if seen == 0 {
+            0.0
+        } else {
+            front as f64 / seen as f64
+        },
+    }
+}
+
+/// [`rectangle_returns`]'s counts in columns `cols` of rows `rows`:
+/// (missing, the front's own, others on or behind the plane).
+#[allow(clippy::too_many_arguments)]
+fn returns_in_rows(
+    grid: &Grid,
+    pl: &kitpick_geometry::Plane,
+    to2d: &impl Fn(&Vec3) -> [f64; 2],
+    corners: &[[f64; 2]; 4],
+    in_surface: &[bool],
+    thr: &Threshold,
+    pitch: f64,
+    cols: std::ops::Range<usize>,
+    rows: std::ops::Range<usize>,
+) -> (usize, usize, usize) {
     // Inside the quadrilateral TL, TR, BR, BL (counter-clockwise in a right,
     // b up is TL → BL → BR → TR), at least `pitch` from every side.
     let ccw = [corners[0], corners[3], corners[2], corners[1]];
@@ -880,8 +928,8 @@ fn rectangle_returns(
         })
     };
     let (mut missing, mut front, mut other) = (0usize, 0usize, 0usize);
-    for v in v0..=v1 {
-        for u in u0..=u1 {
+    for v in rows {
+        for u in cols.clone() {
             let i = v * grid.width + u;
             let Some(q) = pl.intersect_ray_from_origin(&grid.ray(i)) else {
                 continue;
@@ -897,19 +945,7 @@ fn rectangle_returns(
             }
         }
     }
-    let seen = front + other;
-    Returns {
-        valid_share: if seen + missing == 0 {
-            1.0
-        } else {
-            (seen as f64 / (seen + missing) as f64).max(0.05)
-        },
-        front_share: if seen == 0 {
-            0.0
-        } else {
-            front as f64 / seen as f64
-        },
-    }
+    (missing, front, other)
 }
 
 fn mean(it: impl Iterator<Item = f64>) -> f64 {
