@@ -385,6 +385,9 @@ struct FitScratch {
     /// gets a copy of each side's of its final length (one allocation a
     /// side, not one per doubling).
     edges: [Vec<[f64; 2]>; 4],
+    /// The front's points of its second half of cells, projected on the
+    /// other thread.
+    half: Vec<[f64; 2]>,
 }
 
 thread_local! {
@@ -436,6 +439,7 @@ fn fit_with(
         keyed,
         outer,
         edges,
+        half,
     } = b;
     in_surface.clear();
     in_surface.resize(grid.pts.len(), false);
@@ -445,7 +449,18 @@ fn fit_with(
     // Sized up front (a filtered collect grows by doubling, copying).
     points.clear();
     points.reserve(s.cells.len());
-    points.extend(s.cells.iter().filter_map(|&c| proj(c as usize)));
+    let project = |cells: &[u32], to: &mut Vec<[f64; 2]>| {
+        to.extend(cells.iter().filter_map(|&c| proj(c as usize)));
+    };
+    if rayon::current_num_threads() > 1 {
+        // In two halves, one per thread (a fifth of the fit), kept in order.
+        let (first, second) = s.cells.split_at(s.cells.len() / 2);
+        half.clear();
+        rayon::join(|| project(first, &mut points), || project(second, half));
+        points.extend_from_slice(half);
+    } else {
+        project(&s.cells, &mut points);
+    }
     if points.len() < 20 {
         return Err("container front has too few points".into());
     }
