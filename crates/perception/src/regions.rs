@@ -555,6 +555,10 @@ pub(crate) struct Buffers {
     /// Labellings made while RANSAC runs.
     pub(crate) ahead: Ahead,
     owner: Vec<u32>,
+    /// Whether `owner` is the map of the surfaces [`merge_coplanar_with`]
+    /// just returned (it merged none): [`grow_fronts_with`] then takes it
+    /// as it is.
+    owner_holds: bool,
     seen: Vec<u32>,
     stack: Vec<usize>,
     cells: Vec<u32>,
@@ -1866,6 +1870,7 @@ pub(crate) fn merge_coplanar_with(
     b: &mut Buffers,
 ) -> Vec<Surface> {
     let n = surfaces.len();
+    b.owner_holds = false;
     if n < 2 {
         return surfaces;
     }
@@ -1950,6 +1955,7 @@ pub(crate) fn merge_coplanar_with(
         }
     }
     if !merged_any {
+        b.owner_holds = true;
         return surfaces;
     }
     // The groups by root, in the order of their roots, each one's members in order.
@@ -2039,7 +2045,9 @@ pub(crate) fn grow_fronts_with(
     b: &mut Buffers,
 ) -> Vec<Surface> {
     let n = surfaces.len();
-    cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
+    if !std::mem::take(&mut b.owner_holds) {
+        cell_owners_into(&mut b.owner, grid.pts.len(), &surfaces);
+    }
     let (owner, seen, stack, cells) = (&mut b.owner, &mut b.seen, &mut b.stack, &mut b.cells);
     let GrowBuffers {
         order,
