@@ -388,6 +388,8 @@ struct FitScratch {
     /// The front's points of its second half of cells, projected on the
     /// other thread.
     half: Vec<[f64; 2]>,
+    /// The tails a percentile is selected from.
+    tails: [Vec<f64>; 2],
 }
 
 thread_local! {
@@ -440,6 +442,7 @@ fn fit_with(
         outer,
         edges,
         half,
+        tails,
     } = b;
     in_surface.clear();
     in_surface.resize(grid.pts.len(), false);
@@ -468,6 +471,7 @@ fn fit_with(
     // threads it is made beside them.
     let (occluded, biased, extent, slice) = {
         let (samples, values, keyed, outer) = (&mut *edges, &mut *values, &mut *keyed, &mut *outer);
+        let [tail_lo, tail_hi] = tails;
         let (in_surface, points) = (&*in_surface, &points);
         let find_edges = move || {
             // Which grid step points "up" / "right" on the plane.
@@ -611,13 +615,18 @@ fn fit_with(
             // percentile, ±3 cm): a sliver of a neighbour on the left has "right
             // edges" too, far from the front's right edge.
             let v = values;
-            let mut pct = |k: usize, q: f64| -> f64 {
+            // The 2nd and 98th percentiles of coordinate `k`, selected in
+            // the tails (four selections over all the points were a third
+            // of finding the edges).
+            let mut pct = |k: usize| -> (f64, f64) {
                 v.clear();
                 v.extend(points.iter().map(|p| p[k]));
-                let i = ((v.len() - 1) as f64 * q) as usize;
-                *v.select_nth_unstable_by(i, f64::total_cmp).1
+                let last = (v.len() - 1) as f64;
+                let (r_lo, r_hi) = ((last * 0.02) as usize, (last * 0.98) as usize);
+                crate::regions::tail_ranks(v, r_lo, r_hi, tail_lo, tail_hi)
             };
-            let extent = [pct(1, 0.98), pct(0, 0.98), pct(1, 0.02), pct(0, 0.02)];
+            let ((a_lo, a_hi), (b_lo, b_hi)) = (pct(0), pct(1));
+            let extent = [b_hi, a_hi, b_lo, a_lo];
             for (side, sm) in samples.iter_mut().enumerate() {
                 let (k, sign) = [(1, 1.0), (0, 1.0), (1, -1.0), (0, -1.0)][side];
                 let near = |p: &[f64; 2]| sign * (p[k] - extent[side]) > -0.03;

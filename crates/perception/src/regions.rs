@@ -1784,29 +1784,47 @@ fn measure(
 /// length, so a few stray points do not count), exactly as sorting would
 /// give it (`f64::total_cmp`). Every surface is measured, so this runs on
 /// tens of thousands of values per cloud, and two selections over all of
-/// `v` were 5 % of `locate`: the 3rd and 97th percentiles of every 32nd
-/// value bound the two tails, one pass collects the values beyond them
-/// into `lo` and `hi` (about 3 % each), and the ranks are selected there.
-/// When a tail holds too few values (or a value is NaN) all of `v` is
-/// selected among, as for short lists.
+/// `v` were 5 % of `locate`: see [`tail_ranks`].
 fn tail_spread(v: &mut [f64], lo: &mut Vec<f64>, hi: &mut Vec<f64>) -> f64 {
     let n = v.len();
     if n == 0 {
         return 0.0;
     }
     let k = n / 100;
+    let (low, high) = tail_ranks(v, k, n - 1 - k, lo, hi);
+    high - low
+}
+
+/// The values of ranks `r_lo` and `r_hi` in `v` (`r_lo <= r_hi < v.len()`),
+/// exactly as sorting would give them (`f64::total_cmp`), for ranks in the
+/// tails (within a few per cent of the ends; others are right too, only
+/// slower). Selecting among all of `v` twice is what this saves: sample
+/// ranks 2 % of the sample beyond the ranks sought, among every 32nd value,
+/// bound the two tails; one pass collects the values beyond those bounds
+/// into `lo` and `hi`, and the ranks are selected there. When a tail holds
+/// too few values (or a value is NaN) all of `v` is selected among, as for
+/// short lists.
+pub(crate) fn tail_ranks(
+    v: &mut [f64],
+    r_lo: usize,
+    r_hi: usize,
+    lo: &mut Vec<f64>,
+    hi: &mut Vec<f64>,
+) -> (f64, f64) {
+    let n = v.len();
     if n < 2048 {
-        return select_spread(v, k, n - 1 - k);
+        return select_ranks(v, r_lo, r_hi);
     }
+    // Ranks counted from the top for the upper tail.
+    let from_top = n - 1 - r_hi;
     // `lo` holds the sample first, then the lower tail.
     lo.clear();
     lo.extend(v.iter().step_by(32));
     let m = lo.len();
-    let q = m * 3 / 100;
-    let (t_lo, t_hi) = (
-        *lo.select_nth_unstable_by(q, f64::total_cmp).1,
-        *lo.select_nth_unstable_by(m - 1 - q, f64::total_cmp).1,
-    );
+    let q_lo = ((r_lo + n / 50) * m / n).min(m - 1);
+    let q_hi = ((from_top + n / 50) * m / n).min(m - 1);
+    let t_lo = *lo.select_nth_unstable_by(q_lo, f64::total_cmp).1;
+    let t_hi = *lo.select_nth_unstable_by(m - 1 - q_hi, f64::total_cmp).1;
     lo.clear();
     hi.clear();
     let mut nan = false;
@@ -1822,20 +1840,22 @@ fn tail_spread(v: &mut [f64], lo: &mut Vec<f64>, hi: &mut Vec<f64>) -> f64 {
             nan = true;
         }
     }
-    // A tail with more than `k` values holds the rank sought: every value
-    // on its side of the bound is in it.
-    if nan || lo.len() <= k || hi.len() <= k {
-        return select_spread(v, k, n - 1 - k);
+    // A tail with more values than the rank holds it: every value on its
+    // side of the bound is in it.
+    if nan || lo.len() <= r_lo || hi.len() <= from_top {
+        return select_ranks(v, r_lo, r_hi);
     }
     let h = hi.len();
-    let low = *lo.select_nth_unstable_by(k, f64::total_cmp).1;
-    let high = *hi.select_nth_unstable_by(h - 1 - k, f64::total_cmp).1;
-    high - low
+    let low = *lo.select_nth_unstable_by(r_lo, f64::total_cmp).1;
+    let high = *hi
+        .select_nth_unstable_by(h - 1 - from_top, f64::total_cmp)
+        .1;
+    (low, high)
 }
 
-/// The value of rank `r_hi` minus that of rank `r_lo` in `v` (`r_lo <= r_hi`):
-/// the upper one selected among the values above the lower one.
-fn select_spread(v: &mut [f64], r_lo: usize, r_hi: usize) -> f64 {
+/// The values of ranks `r_lo` and `r_hi` in `v` (`r_lo <= r_hi`): the upper
+/// one selected among the values above the lower one.
+fn select_ranks(v: &mut [f64], r_lo: usize, r_hi: usize) -> (f64, f64) {
     let (_, &mut lo, above) = v.select_nth_unstable_by(r_lo, f64::total_cmp);
     let hi = if r_hi > r_lo {
         *above
@@ -1844,7 +1864,7 @@ fn select_spread(v: &mut [f64], r_lo: usize, r_hi: usize) -> f64 {
     } else {
         lo
     };
-    hi - lo
+    (lo, hi)
 }
 
 /// Merges touching vertical surfaces that lie in one plane. Two RANSAC
@@ -2495,7 +2515,24 @@ mod tests {
             }
             let want = spread_by_sorting(&v);
             let (mut lo, mut hi) = (Vec::new(), Vec::new());
-            prop_assert_eq!(tail_spread(&mut v, &mut lo, &mut hi).to_bits(), want.to_bits());
+            let mut w = v.clone();
+            prop_assert_eq!(tail_spread(&mut w, &mut lo, &mut hi).to_bits(), want.to_bits());
+            // Other ranks: the container fit's 2 % and 98 %, and any pair.
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let n = len - 1;
+            let pick = (seed % len as u64) as usize;
+            let pairs = [
+                ((n as f64 * 0.02) as usize, (n as f64 * 0.98) as usize),
+                (n / 20, n - n / 20),
+                (pick.min(n - pick), pick.max(n - pick)),
+            ];
+            for (r_lo, r_hi) in pairs {
+                let mut w = v.clone();
+                let (a, b) = tail_ranks(&mut w, r_lo, r_hi, &mut lo, &mut hi);
+                prop_assert_eq!(a.to_bits(), sorted[r_lo].to_bits(), "rank {}", r_lo);
+                prop_assert_eq!(b.to_bits(), sorted[r_hi].to_bits(), "rank {}", r_hi);
+            }
         }
     }
 }
