@@ -15,7 +15,7 @@ Both sides are timed warm: each runs its own work untimed for WARMUP_S
 seconds first, in the process that is timed. A host's clock can need tens of
 milliseconds of sustained load to rise; Open3D's import alone gives it that,
 while kitpick's five calls in a fresh process take about 25 ms and ran cold
-(on the 2-core VM its calls 3-5 took 7.5-8 ms cold against 4.6-5.0 ms after
+(on the 2-core VM its calls 3-5 took 6.5-8.2 ms cold against 4.5-5.5 ms after
 0.3 s of load). Figures, per side the median over 3 processes:
 - open3d: the fastest of 5 timed runs (and their median);
 - kitpick: the fastest of 5 timed calls (`kitpick bench locate --warmup`,

@@ -88,9 +88,9 @@ pub struct Timing {
     pub threads: usize,
     /// Untimed runs of the first item for at least this long before any
     /// is timed (zero: none beyond each item's one). A host's clock can
-    /// take tens of milliseconds of sustained load to rise: on this VM a
-    /// fresh process's first five `locate` calls took 1.5–1.7× the steady
-    /// time, and after 0.3 s of load they did not.
+    /// take tens of milliseconds of sustained load to rise: on the 2-core
+    /// VM a fresh process's third to fifth `locate` calls took about 1.5×
+    /// the steady time, and after 0.3 s of load they did not.
     pub warmup: std::time::Duration,
 }
 
