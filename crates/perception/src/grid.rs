@@ -137,7 +137,8 @@ impl Grid {
             } else {
                 copy();
                 let mut sums = IntrinsicSums::new(self.valid.len());
-                for (v, row) in self.pts.chunks_exact(w).enumerate() {
+                // (A cloud 0 columns wide has no rows here.)
+                for (v, row) in self.pts.chunks_exact(w.max(1)).enumerate() {
                     for (u, p) in row.iter().enumerate() {
                         if p[2].is_finite() {
                             sums.add(u, v, p);
@@ -397,6 +398,37 @@ impl IntrinsicSums {
             cy,
             width: w as u32,
             height: h as u32,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Grid;
+    use crate::LocateError;
+    use kitpick_cloud::PointCloud;
+
+    #[test]
+    fn an_organized_cloud_without_points_is_refused_on_one_thread_and_on_two() {
+        let nan = [f32::NAN; 3];
+        let clouds = [
+            PointCloud::organized(vec![], 0, 2).unwrap(),
+            PointCloud::organized(vec![nan; 6], 3, 2).unwrap(),
+        ];
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for cloud in &clouds {
+                let r = pool.install(|| Grid::from_cloud(cloud, 1000));
+                assert!(
+                    matches!(r, Err(LocateError::NoFinitePoints { .. })),
+                    "{threads} threads, {}×{}",
+                    cloud.width,
+                    cloud.height
+                );
+            }
         }
     }
 }
