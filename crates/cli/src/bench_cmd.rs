@@ -68,6 +68,15 @@ fn bad(e: impl std::fmt::Display) -> CliError {
     CliError::BadInput(e.to_string())
 }
 
+/// The timing loop's settings at `threads` threads.
+fn timing(c: &Common, threads: usize) -> Timing {
+    Timing {
+        repeat: c.repeat as usize,
+        threads,
+        warmup: std::time::Duration::from_secs_f64(c.warmup),
+    }
+}
+
 fn thread_counts(c: &Common) -> Vec<usize> {
     match c.threads {
         Some(n) => vec![n as usize],
@@ -95,11 +104,7 @@ fn locate(c: Common) -> Result<ExitCode, CliError> {
     }
     let mut reports = Vec::new();
     for threads in thread_counts(&c) {
-        let timing = Timing {
-            repeat: c.repeat as usize,
-            threads,
-            warmup: std::time::Duration::from_secs_f64(c.warmup),
-        };
+        let timing = timing(&c, threads);
         reports.extend(lb::run(&cases, &timing).map_err(bad)?);
     }
     if c.json {
@@ -151,11 +156,7 @@ fn markers(m: MarkersArgs) -> Result<ExitCode, CliError> {
     }
     let mut reports = Vec::new();
     for threads in thread_counts(c) {
-        let timing = Timing {
-            repeat: c.repeat as usize,
-            threads,
-            warmup: std::time::Duration::from_secs_f64(c.warmup),
-        };
+        let timing = timing(c, threads);
         reports.extend(mb::run(&cases, &timing).map_err(bad)?);
     }
     if c.json {
