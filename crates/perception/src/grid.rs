@@ -115,32 +115,40 @@ impl Grid {
                     }
                 }
             };
-            // The intrinsics fitted to the usable points of the kept rows,
-            // `n` of them, in grid order.
-            let fit = |n: usize| {
-                let mut sums = IntrinsicSums::new(n);
-                for (v, row) in rows().enumerate() {
-                    for (u, p) in row.iter().step_by(s).enumerate() {
-                        if usable(p) {
+            // On two threads the intrinsics are fitted to the cloud's usable
+            // points beside the copy (the same points in the same order, so
+            // the same sums): the fit is about half of this stage.
+            let k = if rayon::current_num_threads() > 1 {
+                let fit = || {
+                    let n: usize = rows()
+                        .map(|row| row.iter().step_by(s).filter(|p| usable(p)).count())
+                        .sum();
+                    let mut sums = IntrinsicSums::new(n);
+                    for (v, row) in rows().enumerate() {
+                        for (u, p) in row.iter().step_by(s).enumerate() {
+                            if usable(p) {
+                                sums.add(u, v, p);
+                            }
+                        }
+                    }
+                    sums.fit(w, h)
+                };
+                rayon::join(copy, fit).1
+            } else {
+                copy();
+                // Summed over the grid just written, with its cheaper test of
+                // a kept point: the two-thread loop over the cloud's rows
+                // took 0.75 M more instructions a call here (callgrind,
+                // scene01). (A cloud 0 columns wide has no rows here.)
+                let mut sums = IntrinsicSums::new(self.valid.len());
+                for (v, row) in self.pts.chunks_exact(w.max(1)).enumerate() {
+                    for (u, p) in row.iter().enumerate() {
+                        if p[2].is_finite() {
                             sums.add(u, v, p);
                         }
                     }
                 }
                 sums.fit(w, h)
-            };
-            // On two threads the fit runs beside the copy (the same points
-            // in the same order, so the same sums), counting the points
-            // itself: it is about half of this stage.
-            let k = if rayon::current_num_threads() > 1 {
-                let count = || {
-                    rows()
-                        .map(|row| row.iter().step_by(s).filter(|p| usable(p)).count())
-                        .sum()
-                };
-                rayon::join(copy, || fit(count())).1
-            } else {
-                copy();
-                fit(self.valid.len())
             };
             if self.valid.is_empty() && finite() == 0 {
                 return Err(no_finite());
