@@ -269,6 +269,7 @@ fn run(
                     }
                 });
             ahead.finish();
+            ahead.label_second(grid, &planes, thr, max_fill, lists);
             if let Some((_, was)) = wanted.take() {
                 lists.give(was.seeds);
             }

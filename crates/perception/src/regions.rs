@@ -145,6 +145,9 @@ pub(crate) struct Ahead {
     latest: AtomicUsize,
     /// Whether RANSAC has ended: labellings on speculation stop.
     over: std::sync::atomic::AtomicBool,
+    /// The plane whose labelling as the first of the order has begun, + 1
+    /// (0: none).
+    started: AtomicUsize,
     /// (plane, its buffers, its cells) of each labelling made.
     made: Mutex<Vec<(usize, LabelBuffers, Vec<u32>)>>,
 }
@@ -159,6 +162,7 @@ impl Ahead {
             lists.give(members);
         }
         *self.over.get_mut() = false;
+        *self.started.get_mut() = 0;
     }
 
     /// Marks plane `k` as the one wanted, before [`Ahead::label`] is spawned for it.
@@ -196,11 +200,55 @@ impl Ahead {
         if stop() {
             return;
         }
+        if k == wanted {
+            self.started.store(k + 1, Ordering::Release);
+        }
         let mut l = lock(&self.pool).pop().unwrap_or_default();
         l.reset(grid.pts.len());
         // Stopped half way when told: this thread is then free for what
         // is wanted more.
         match grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, stop) {
+            Some(members) => lock(&self.made).push((k, l, members)),
+            None => self.give_back(l),
+        }
+    }
+
+    /// For RANSAC's thread when RANSAC has ended (`planes`) and the first
+    /// plane of the labelling order is still being labelled on the other
+    /// thread: the labelling in order cannot begin before it is done, so
+    /// this thread labels the second plane of the order meanwhile, as if no
+    /// cell were taken (unless a labelling of it was made already). The
+    /// labelling in order takes it where the first plane took none of its
+    /// cells, as it takes any made on speculation. It is not stopped when
+    /// the first is done: it is the next labelling in order anyway.
+    pub(crate) fn label_second(
+        &self,
+        grid: &Grid,
+        planes: &[FoundPlane],
+        thr: &Threshold,
+        max_fill: f64,
+        lists: &Lists,
+    ) {
+        let first = self.latest.load(Ordering::Acquire);
+        let made = |k: usize| lock(&self.made).iter().any(|m| m.0 == k);
+        if self.started.load(Ordering::Acquire) != first + 1 || made(first) {
+            return;
+        }
+        // The order's second: the most sample inliers after the first, the
+        // lower index on a tie (the order's sort is stable).
+        let ranked = planes.iter().enumerate().take(250);
+        let Some((k, plane)) = ranked
+            .filter(|&(k, _)| k != first)
+            .min_by_key(|&(k, p)| (std::cmp::Reverse(p.sample_inliers), k))
+        else {
+            return;
+        };
+        if made(k) {
+            return;
+        }
+        let mut l = lock(&self.pool).pop().unwrap_or_default();
+        l.reset(grid.pts.len());
+        match grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, || false) {
             Some(members) => lock(&self.made).push((k, l, members)),
             None => self.give_back(l),
         }
@@ -2401,6 +2449,57 @@ mod tests {
                     "{inliers:?}, made for {made:?}"
                 );
             }
+        }
+    }
+
+    /// While the first plane of the order is being labelled, the second is
+    /// labelled beside it (and not when the first is done or not begun);
+    /// the surfaces are those of a labelling in order.
+    #[test]
+    fn the_second_plane_is_labelled_while_the_first_is_being_labelled() {
+        let (thr, up, cfg) = (
+            Threshold::Fixed(0.01),
+            Vec3::new(0.0, -1.0, 0.0),
+            SurfaceConfig::default(),
+        );
+        for (inliers, first, second) in [([30, 20], 0, 1), ([20, 30], 1, 0)] {
+            let (grid, planes) = wall_with_two_planes(inliers);
+            let plain = extract_surfaces(&grid, &planes, &thr, &up, &cfg);
+            let mut b = Buffers::default();
+            let made =
+                |b: &Buffers| -> Vec<usize> { lock(&b.ahead.made).iter().map(|m| m.0).collect() };
+            let second_of = |b: &mut Buffers| {
+                b.ahead
+                    .label_second(&grid, &planes, &thr, cfg.max_fill, &b.kept.cells)
+            };
+            // Not begun (its job still queued): nothing.
+            b.ahead.clear(&b.kept.cells);
+            b.ahead.want(first);
+            second_of(&mut b);
+            assert!(made(&b).is_empty(), "{inliers:?}");
+            // Begun on the other thread, not done.
+            b.ahead.started.store(first + 1, Ordering::Release);
+            second_of(&mut b);
+            assert_eq!(made(&b), [second], "{inliers:?}");
+            let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
+            assert_eq!(owners(&got), owners(&plain), "{inliers:?}");
+            // Done: the labelling in order can begin, nothing more is made.
+            b.ahead.clear(&b.kept.cells);
+            b.ahead.want(first);
+            let lists = &b.kept.cells;
+            b.ahead.label(
+                &grid,
+                first,
+                &planes[first],
+                &thr,
+                cfg.max_fill,
+                lists,
+                first,
+            );
+            second_of(&mut b);
+            assert_eq!(made(&b), [first], "{inliers:?}");
+            let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
+            assert_eq!(owners(&got), owners(&plain), "{inliers:?}");
         }
     }
 
