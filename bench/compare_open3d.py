@@ -16,13 +16,21 @@ seconds first, in the process that is timed. A host's clock can need tens of
 milliseconds of sustained load to rise; Open3D's import alone gives it that,
 while kitpick's five calls in a fresh process take about 25 ms and ran cold
 (on the 2-core VM its calls 3-5 took 6.5-8.2 ms cold against 4.5-5.5 ms after
-0.3 s of load). Figures, per side the median over 3 processes:
+0.3 s of load).
+
+The two sides take turns: each of 3 rounds runs one Open3D process, then one
+kitpick process, so both see the host in the same minute (its speed swings by
+up to 1.8x within minutes, and a slow spell that fell on one side only would
+move the ratio). Figures, the median over the rounds:
 - open3d: the fastest of 5 timed runs (and their median);
 - kitpick: the fastest of 5 timed calls (`kitpick bench locate --warmup`,
   all cores, `timing_ms.total`, file already parsed);
+- ratio: each round's Open3D fastest over its kitpick fastest, with the
+  lowest and highest round beside it;
+- steal: the share of the run's CPU time the hypervisor gave to others
+  (/proc/stat), where the host reports it;
 - kitpick cold: the fastest of the first 5 calls of a fresh process
   (`kitpick locate --repeat 5`), as a robot's first cloud after idling sees it.
-The ratio is Open3D's fastest over kitpick's fastest, both warm.
 
 Open3D's wheel needs libusb and libgomp: on Debian `apt-get install libusb-1.0-0 libgomp1`.
 """
@@ -77,16 +85,35 @@ print(json.dumps({"points": len(pcd.points), "fastest": times[0], "median": time
 """
 
 
+def open3d_run(py, path):
+    out = subprocess.run([py, "-c", O3D, path, str(WARMUP_S)], capture_output=True, text=True, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return json.loads(out.stdout)
+
+
 def kitpick_warm_ms(binary, path):
-    runs = []
     threads = str(os.cpu_count() or 1)
-    for _ in range(PROCESSES):
-        cmd = [binary, "bench", "locate", "--source", path, "--threads", threads, "--repeat", "5", "--warmup", str(WARMUP_S), "--json"]
-        out = subprocess.run(cmd, capture_output=True, text=True)
-        if out.returncode != 0:
-            raise SystemExit(f"kitpick failed on {path}: {out.stderr.strip()}")
-        runs.append(json.loads(out.stdout)["groups"][0]["total"]["fastest_ms"])
-    return statistics.median(runs)
+    cmd = [binary, "bench", "locate", "--source", path, "--threads", threads, "--repeat", "5", "--warmup", str(WARMUP_S), "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"kitpick failed on {path}: {out.stderr.strip()}")
+    return json.loads(out.stdout)["groups"][0]["total"]["fastest_ms"]
+
+
+def cpu_jiffies():
+    """(steal, all) jiffies of all CPUs so far, or None without /proc/stat."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    # user nice system idle iowait irq softirq steal (guest time is inside user).
+    return (fields[7], sum(fields[:8])) if len(fields) >= 8 else None
+
+
+def steal_share(before, after):
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
 
 
 def kitpick_cold_ms(binary, path):
@@ -115,17 +142,23 @@ def main():
             if os.path.exists(p):
                 files.append(p)
     py = ensure_open3d()
-    print(f"{'cloud':40s} {'points':>8s} {'open3d ms':>10s} {'(median)':>9s} {'kitpick ms':>11s} {'ratio':>7s} {'kitpick cold':>13s}")
+    print(f"{'cloud':32s} {'points':>7s} {'open3d ms':>10s} {'(median)':>9s} {'kitpick ms':>11s} {'ratio':>7s} {'(rounds)':>13s} {'steal':>6s} {'kitpick cold':>13s}")
     for f in files:
-        o3d = []
+        o3d, kp, ratios = [], [], []
+        before = cpu_jiffies()
         for _ in range(PROCESSES):
-            out = subprocess.run([py, "-c", O3D, f, str(WARMUP_S)], capture_output=True, text=True, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-            o3d.append(json.loads(out.stdout))
+            o = open3d_run(py, f)
+            k = kitpick_warm_ms(binary, f)
+            o3d.append(o)
+            kp.append(k)
+            ratios.append(o["fastest"] / k)
+        steal = steal_share(before, cpu_jiffies())
         fastest = statistics.median(o["fastest"] for o in o3d)
         median = statistics.median(o["median"] for o in o3d)
-        k = kitpick_warm_ms(binary, f)
         cold = kitpick_cold_ms(binary, f)
-        print(f"{os.path.basename(f):40s} {o3d[0]['points']:8d} {fastest:10.1f} {median:9.1f} {k:11.2f} {fastest / k:6.1f}x {cold:11.2f}ms")
+        rounds = f"{min(ratios):.1f}-{max(ratios):.1f}x"
+        steal = "n/a" if steal is None else f"{100 * steal:.1f}%"
+        print(f"{os.path.basename(f):32s} {o3d[0]['points']:7d} {fastest:10.1f} {median:9.1f} {statistics.median(kp):11.2f} {statistics.median(ratios):6.1f}x {rounds:>13s} {steal:>6s} {cold:11.2f}ms")
 
 
 if __name__ == "__main__":
