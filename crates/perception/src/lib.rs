@@ -229,57 +229,23 @@ fn run(
     let grid = &*grid;
     let thr = &cfg.ransac.threshold;
     let (b, ransac) = (&mut work.regions, &mut work.ransac);
-    b.ahead.clear(&b.kept.cells);
-    let planes = if rayon::current_num_threads() > 1 {
-        // A plane with more sample inliers than all before it is labelled on
-        // the other thread while RANSAC looks for the rest: it would come
-        // first in the labelling order unless a later one beats it. The
-        // others are labelled on speculation while that thread has time
-        // (see `regions::Ahead`).
-        let (ahead, max_fill, lists) = (&b.ahead, cfg.surfaces.max_fill, &b.kept.cells);
-        let mut most = 0;
-        // The plane wanted first, and a copy of it.
-        let mut wanted: Option<(usize, ransac::FoundPlane)> = None;
-        rayon::scope(|s| {
-            // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
-            let copy = |plane: &ransac::FoundPlane| ransac::FoundPlane {
-                seeds: lists.copy(&plane.seeds),
-                ..*plane
-            };
-            let spawn = |k: usize, plane: ransac::FoundPlane, first: usize| {
-                s.spawn(move |_| {
-                    ahead.label(grid, k, &plane, thr, max_fill, lists, first);
-                    lists.give(plane.seeds);
-                })
-            };
-            let planes =
-                ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |k, plane| {
-                    if k == 0 || plane.sample_inliers > most {
-                        most = plane.sample_inliers;
-                        ahead.want(k);
-                        spawn(k, copy(plane), k);
-                        // The one it supersedes stops (the largest before
-                        // it: most likely next in the order); labelled again,
-                        // on speculation.
-                        if let Some((p, was)) = wanted.replace((k, copy(plane))) {
-                            spawn(p, was, k);
-                        }
-                    } else if let Some(&(first, _)) = wanted.as_ref() {
-                        spawn(k, copy(plane), first);
-                    }
-                });
-            ahead.finish();
-            ahead.label_second(grid, &planes, thr, max_fill, lists);
-            if let Some((_, was)) = wanted.take() {
-                lists.give(was.seeds);
-            }
-            planes
-        })
+    let (planes, surfaces) = if rayon::current_num_threads() > 1 {
+        // RANSAC, labelling and splits overlap (see `regions::Ahead`).
+        regions::find_and_extract(
+            grid,
+            thr,
+            &up,
+            &cfg.surfaces,
+            b,
+            |found| ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, found),
+            || lap("ransac", &mut timing),
+        )
     } else {
-        ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |_, _| {})
+        let planes = ransac::find_planes_with(grid, &cfg.ransac, Some(up), ransac, |_, _| {});
+        lap("ransac", &mut timing);
+        let surfaces = regions::extract_surfaces_with(grid, &planes, thr, &up, &cfg.surfaces, b);
+        (planes, surfaces)
     };
-    lap("ransac", &mut timing);
-    let surfaces = regions::extract_surfaces_with(grid, &planes, thr, &up, &cfg.surfaces, b);
     let surfaces = regions::merge_coplanar_with(grid, surfaces, thr, &up, b);
     lap("surfaces", &mut timing);
     let min_points = cfg.surfaces.min_points;

@@ -136,6 +136,12 @@ struct LabelBuffers {
 /// before it only as cells it cannot enter, so such a labelling is the
 /// plane's own wherever none of its cells has been taken before it in the
 /// order, and is grown anew where one has.
+///
+/// All of this runs in one scope with the labelling in order and the
+/// splits ([`find_and_extract`]): the labelling in order waits for the first
+/// plane's labelling if it has not ended (RANSAC's thread labels the second
+/// meanwhile), and a first plane labelled after RANSAC ended is split at
+/// once by the thread that labelled it.
 #[derive(Default)]
 pub(crate) struct Ahead {
     /// Spare label buffers, one per labelling made ahead at once.
@@ -148,6 +154,12 @@ pub(crate) struct Ahead {
     /// The plane whose labelling as the first of the order has begun, + 1
     /// (0: none).
     started: AtomicUsize,
+    /// The plane whose labelling as the first of the order was spawned and
+    /// has not ended, + 1 (0: none): the labelling in order waits for it.
+    outstanding: AtomicUsize,
+    /// The plane that its labelling ahead also split, + 1 (0: none): it
+    /// ended after RANSAC, as the first of the order.
+    split_ahead: AtomicUsize,
     /// (plane, its buffers, its cells) of each labelling made.
     made: Mutex<Vec<(usize, LabelBuffers, Vec<u32>)>>,
 }
@@ -163,11 +175,35 @@ impl Ahead {
         }
         *self.over.get_mut() = false;
         *self.started.get_mut() = 0;
+        *self.outstanding.get_mut() = 0;
+        *self.split_ahead.get_mut() = 0;
     }
 
     /// Marks plane `k` as the one wanted, before [`Ahead::label`] is spawned for it.
     pub(crate) fn want(&self, k: usize) {
         self.latest.store(k, Ordering::Release);
+    }
+
+    /// Marks plane `k`'s labelling as the first of the order as spawned:
+    /// [`label_cells_with`] waits for it to end.
+    fn spawned_first(&self, k: usize) {
+        self.outstanding.store(k + 1, Ordering::Release);
+    }
+
+    /// Waits until no labelling of plane `f` as the first of the order is
+    /// spawned and not ended, running queued jobs meanwhile (the labelling
+    /// itself, if no thread has begun it).
+    fn wait_for_first(&self, f: usize) {
+        while self.outstanding.load(Ordering::Acquire) == f + 1 {
+            if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                std::hint::spin_loop();
+            }
+        }
+    }
+
+    /// Whether plane `k`'s labelling ahead also split it.
+    fn split_ahead(&self, k: usize) -> bool {
+        self.split_ahead.load(Ordering::Acquire) == k + 1
     }
 
     /// RANSAC has ended: labellings on speculation not done yet are not
@@ -182,6 +218,10 @@ impl Ahead {
     /// before it is done; or on speculation, unless RANSAC ends or another
     /// plane is wanted first (its labelling waits for this thread) before
     /// it is done.
+    ///
+    /// A copy of its cells when RANSAC had ended and `k` is the first of
+    /// the order: its split needs nothing else, so the caller splits it
+    /// at once (and the labelling in order does not).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn label(
         &self,
@@ -192,25 +232,39 @@ impl Ahead {
         max_fill: f64,
         lists: &Lists,
         wanted: usize,
-    ) {
+    ) -> Option<Vec<u32>> {
         let stop = || {
             self.latest.load(Ordering::Acquire) != wanted
                 || (k != wanted && self.over.load(Ordering::Acquire))
         };
-        if stop() {
-            return;
+        let mut split = None;
+        if !stop() {
+            if k == wanted {
+                self.started.store(k + 1, Ordering::Release);
+            }
+            let mut l = lock(&self.pool).pop().unwrap_or_default();
+            l.reset(grid.pts.len());
+            // Stopped half way when told: this thread is then free for what
+            // is wanted more.
+            match grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, stop) {
+                Some(members) => {
+                    // `latest` is final once RANSAC has ended.
+                    if k == wanted && self.over.load(Ordering::Acquire) && !stop() {
+                        split = Some(lists.copy(&members));
+                        self.split_ahead.store(k + 1, Ordering::Release);
+                    }
+                    lock(&self.made).push((k, l, members));
+                }
+                None => self.give_back(l),
+            }
         }
         if k == wanted {
-            self.started.store(k + 1, Ordering::Release);
+            // Ended (made, stopped or skipped): the labelling in order may go on.
+            let _ =
+                self.outstanding
+                    .compare_exchange(k + 1, 0, Ordering::AcqRel, Ordering::Relaxed);
         }
-        let mut l = lock(&self.pool).pop().unwrap_or_default();
-        l.reset(grid.pts.len());
-        // Stopped half way when told: this thread is then free for what
-        // is wanted more.
-        match grow_plane(grid, plane, k, thr, max_fill, &mut l, lists, stop) {
-            Some(members) => lock(&self.made).push((k, l, members)),
-            None => self.give_back(l),
-        }
+        split
     }
 
     /// For RANSAC's thread when RANSAC has ended (`planes`) and the first
@@ -294,6 +348,9 @@ fn label_cells_with(
     order.extend(0..planes.len().min(250));
     order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
     let mut todo = &order[..];
+    if let (Some(a), Some(&f)) = (ahead, order.first()) {
+        a.wait_for_first(f);
+    }
     let mut made = ahead.map(Ahead::take_made).unwrap_or_default();
     let made_for = |made: &[(usize, LabelBuffers, Vec<u32>)], k: usize| {
         made.binary_search_by_key(&k, |m| m.0).ok()
@@ -669,33 +726,17 @@ pub(crate) fn extract_surfaces_with(
     cfg: &SurfaceConfig,
     b: &mut Buffers,
 ) -> Vec<Surface> {
-    let ahead = Some(&b.ahead);
-    let n_cells = grid.width * grid.height;
-    let spare = &b.scratch;
-    let take = || {
-        let mut s = Pooled::take(spare);
-        s.get().fit(n_cells);
-        s
-    };
-    let (labels, kept) = (&mut b.labels, &b.kept);
-    let mut label = |done: &mut dyn FnMut(usize, Vec<u32>)| {
-        label_cells_with(
-            grid,
-            planes,
-            thr,
-            cfg.max_fill,
-            labels,
-            ahead,
-            &kept.cells,
-            done,
-        )
-    };
     if rayon::current_num_threads() == 1 {
-        let by_plane = &mut b.by_plane;
+        let (by_plane, kept) = (&mut b.by_plane, &b.kept);
         by_plane.clear();
         by_plane.resize_with(planes.len(), Vec::new);
-        label(&mut |k, m| by_plane[k] = m);
-        let mut scratch = take();
+        #[rustfmt::skip]
+        label_cells_with(
+            grid, planes, thr, cfg.max_fill, &mut b.labels, Some(&b.ahead), &kept.cells,
+            |k, m| by_plane[k] = m,
+        );
+        let mut scratch = Pooled::take(&b.scratch);
+        scratch.get().fit(grid.width * grid.height);
         let mut out = kept.surfaces.take(planes.len());
         for (k, m) in by_plane.drain(..).enumerate() {
             plane_surfaces(
@@ -713,59 +754,188 @@ pub(crate) fn extract_surfaces_with(
         }
         return out;
     }
-    let results = &mut b.slots;
-    results.reset(planes.len());
-    let results = &*results;
-    // First in, first out: a thread that is free takes the oldest split
-    // waiting, which is the largest plane's (labelled first); last in, first
-    // out left the largest for last and the other thread idle meanwhile.
-    rayon::scope_fifo(|scope| {
-        label(&mut |k, members| {
-            let take = &take;
-            scope.spawn_fifo(move |_| {
-                let mut scratch = take();
-                let mut out = kept.surfaces.take(0);
-                plane_surfaces(
-                    grid,
-                    k,
-                    &planes[k],
-                    members,
-                    thr,
-                    up,
-                    cfg,
-                    scratch.get(),
-                    kept,
-                    &mut out,
-                );
-                results.put(k, out);
-            });
-        });
-    });
-    b.slots.concat(kept)
+    let Buffers {
+        labels,
+        scratch,
+        ahead,
+        kept,
+        slots,
+        ..
+    } = b;
+    let split = Splitter {
+        grid,
+        thr,
+        up,
+        cfg,
+        scratch,
+        kept,
+        slots,
+    };
+    rayon::scope_fifo(|scope| label_and_split(scope, split, planes, labels, ahead));
+    slots.concat(kept)
 }
 
-/// The surfaces of tasks that end in any order, kept in the tasks' order
-/// (the slots kept between calls).
+/// On more than one thread: RANSAC (`find`, which reports each plane as it
+/// finds it), the labelling ([`Ahead`], then in order) and the splits, in
+/// one scope, so that no stage waits for the end of all jobs of the one
+/// before: a thread that is free takes whatever is ready. `found_all` is
+/// called when RANSAC has ended. The planes and their surfaces, as
+/// [`extract_surfaces_with`] gives them.
+pub(crate) fn find_and_extract(
+    grid: &Grid,
+    thr: &Threshold,
+    up: &Vec3,
+    cfg: &SurfaceConfig,
+    b: &mut Buffers,
+    find: impl FnOnce(&mut dyn FnMut(usize, &FoundPlane)) -> Vec<FoundPlane> + Send,
+    found_all: impl FnOnce() + Send,
+) -> (Vec<FoundPlane>, Vec<Surface>) {
+    let Buffers {
+        labels,
+        scratch,
+        ahead,
+        kept,
+        slots,
+        ..
+    } = b;
+    ahead.clear(&kept.cells);
+    let (ahead, lists, max_fill) = (&*ahead, &kept.cells, cfg.max_fill);
+    let split = Splitter {
+        grid,
+        thr,
+        up,
+        cfg,
+        scratch,
+        kept,
+        slots,
+    };
+    let found = std::sync::OnceLock::new();
+    rayon::scope_fifo(|s| {
+        // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
+        let copy = |plane: &FoundPlane| FoundPlane {
+            seeds: lists.copy(&plane.seeds),
+            ..*plane
+        };
+        let spawn = |k: usize, plane: FoundPlane, first: usize| {
+            if k == first {
+                ahead.spawned_first(k);
+            }
+            s.spawn_fifo(move |_| {
+                if let Some(members) = ahead.label(grid, k, &plane, thr, max_fill, lists, first) {
+                    split.split(k, &plane, members);
+                }
+                lists.give(plane.seeds);
+            })
+        };
+        // A plane with more sample inliers than all before it is labelled
+        // on the other thread while RANSAC looks for the rest: it would come
+        // first in the labelling order unless a later one beats it. The
+        // others are labelled on speculation while that thread has time.
+        let mut most = 0;
+        // The plane wanted first, and a copy of it.
+        let mut wanted: Option<(usize, FoundPlane)> = None;
+        let planes = found.get_or_init(|| {
+            find(&mut |k, plane| {
+                if k == 0 || plane.sample_inliers > most {
+                    most = plane.sample_inliers;
+                    ahead.want(k);
+                    spawn(k, copy(plane), k);
+                    // The one it supersedes stops (the largest before it:
+                    // most likely next in the order); labelled again, on
+                    // speculation.
+                    if let Some((p, was)) = wanted.replace((k, copy(plane))) {
+                        spawn(p, was, k);
+                    }
+                } else if let Some(&(first, _)) = wanted.as_ref() {
+                    spawn(k, copy(plane), first);
+                }
+            })
+        });
+        ahead.finish();
+        found_all();
+        ahead.label_second(grid, planes, thr, max_fill, lists);
+        if let Some((_, was)) = wanted.take() {
+            lists.give(was.seeds);
+        }
+        label_and_split(s, split, planes, labels, ahead);
+    });
+    let planes = found.into_inner().unwrap_or_default();
+    (planes, slots.concat(kept))
+}
+
+/// What a plane's split needs besides the plane and its cells, shared by
+/// the splits running at once.
+#[derive(Clone, Copy)]
+struct Splitter<'a> {
+    grid: &'a Grid,
+    thr: &'a Threshold,
+    up: &'a Vec3,
+    cfg: &'a SurfaceConfig,
+    scratch: &'a Mutex<Vec<Scratch>>,
+    kept: &'a Kept,
+    slots: &'a Slots,
+}
+
+impl Splitter<'_> {
+    /// Splits plane `k` (`plane`, its cells `members`) into its slot.
+    fn split(&self, k: usize, plane: &FoundPlane, members: Vec<u32>) {
+        let mut scratch = Pooled::take(self.scratch);
+        scratch.get().fit(self.grid.width * self.grid.height);
+        let mut out = self.kept.surfaces.take(0);
+        #[rustfmt::skip]
+        plane_surfaces(
+            self.grid, k, plane, members, self.thr, self.up, self.cfg, scratch.get(), self.kept,
+            &mut out,
+        );
+        self.slots.put(k, out);
+    }
+}
+
+/// Labels the cells in order ([`label_cells_with`]), each plane split in
+/// `scope` as soon as it is labelled (unless its labelling ahead split it).
+/// First in, first out: a thread that is free takes the oldest split
+/// waiting, which is the largest plane's (labelled first); last in, first
+/// out left the largest for last and the other thread idle meanwhile.
+fn label_and_split<'s>(
+    scope: &rayon::ScopeFifo<'s>,
+    split: Splitter<'s>,
+    planes: &'s [FoundPlane],
+    labels: &mut LabelBuffers,
+    ahead: &'s Ahead,
+) {
+    let lists = &split.kept.cells;
+    #[rustfmt::skip]
+    label_cells_with(
+        split.grid, planes, split.thr, split.cfg.max_fill, labels, Some(ahead), lists,
+        |k, members| {
+            if ahead.split_ahead(k) {
+                lists.give(members);
+            } else {
+                scope.spawn_fifo(move |_| split.split(k, &planes[k], members));
+            }
+        },
+    );
+}
+
+/// The surfaces of tasks that end in any order, by task (the list kept
+/// between calls).
 #[derive(Default)]
-struct Slots(Vec<Mutex<Vec<Surface>>>);
+struct Slots(Mutex<Vec<(usize, Vec<Surface>)>>);
 
 impl Slots {
-    /// `n` empty slots.
-    fn reset(&mut self, n: usize) {
-        self.0.clear();
-        self.0.resize_with(n, Default::default);
-    }
-
+    /// Task `i`'s surfaces.
     fn put(&self, i: usize, r: Vec<Surface>) {
-        *lock(&self.0[i]) = r;
+        lock(&self.0).push((i, r));
     }
 
-    /// Every task's surfaces, in the tasks' order (the tasks' lists kept).
+    /// Every task's surfaces, in the tasks' order (the tasks' lists kept),
+    /// leaving none.
     fn concat(&mut self, kept: &Kept) -> Vec<Surface> {
-        let total = self.0.iter_mut().map(|m| lock_mut(m).len()).sum();
+        let done = lock_mut(&mut self.0);
+        done.sort_unstable_by_key(|d| d.0);
+        let total = done.iter().map(|d| d.1.len()).sum();
         let mut all = kept.surfaces.take(total);
-        for m in &mut self.0 {
-            let mut v = std::mem::take(lock_mut(m));
+        for (_, mut v) in done.drain(..) {
             all.append(&mut v);
             kept.surfaces.give(v);
         }
@@ -2352,7 +2522,17 @@ mod tests {
     /// crosses the wall at x = −0.1 m, so only a strip 0.2 m wide lies in its
     /// band. `inliers` are their sample inlier counts (the labelling order).
     fn wall_with_two_planes(inliers: [usize; 2]) -> (Grid, Vec<FoundPlane>) {
-        let (w, h, f) = (64usize, 48usize, 60.0f32);
+        wall_of_size_with_two_planes(inliers, 64, 48)
+    }
+
+    /// [`wall_with_two_planes`] seen in a view `w` × `h` pixels (the same
+    /// focal length, the view centred at the same place).
+    fn wall_of_size_with_two_planes(
+        inliers: [usize; 2],
+        w: usize,
+        h: usize,
+    ) -> (Grid, Vec<FoundPlane>) {
+        let f = 60.0f32;
         let points = (0..w * h)
             .map(|i| {
                 let (u, v) = ((i % w) as f32 - 31.5, (i / w) as f32 - 23.5);
@@ -2500,6 +2680,47 @@ mod tests {
             assert_eq!(made(&b), [first], "{inliers:?}");
             let got = extract_surfaces_with(&grid, &planes, &thr, &up, &cfg, &mut b);
             assert_eq!(owners(&got), owners(&plain), "{inliers:?}");
+        }
+    }
+
+    /// RANSAC, the labelling and the splits in one scope on two threads
+    /// give the surfaces of one thread, whether the first plane's
+    /// labelling ends while RANSAC runs (RANSAC slow) or after it (then it
+    /// is split by the thread that labelled it, while the other labels the
+    /// second and waits for it).
+    #[test]
+    fn ransac_labelling_and_splits_overlapping_give_the_surfaces_of_one_thread() {
+        let (thr, up, cfg) = (
+            Threshold::Fixed(0.01),
+            Vec3::new(0.0, -1.0, 0.0),
+            SurfaceConfig::default(),
+        );
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("thread pool");
+        // Large enough that labelling the wall takes a few milliseconds.
+        for inliers in [[30, 20], [20, 30]] {
+            let (grid, planes) = wall_of_size_with_two_planes(inliers, 640, 480);
+            let plain = extract_surfaces(&grid, &planes, &thr, &up, &cfg);
+            let mut b = Buffers::default();
+            for ransac_takes in [0, 50] {
+                let find = |found: &mut dyn FnMut(usize, &FoundPlane)| {
+                    for (k, p) in planes.iter().enumerate() {
+                        found(k, p);
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(ransac_takes));
+                    planes.clone()
+                };
+                let (got_planes, got) =
+                    pool.install(|| find_and_extract(&grid, &thr, &up, &cfg, &mut b, find, || {}));
+                assert_eq!(got_planes.len(), 2);
+                assert_eq!(
+                    owners(&got),
+                    owners(&plain),
+                    "{inliers:?}, {ransac_takes} ms"
+                );
+            }
         }
     }
 
