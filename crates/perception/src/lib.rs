@@ -115,7 +115,7 @@ pub fn locate(
 /// and reused (like `MarkerDetector` for images). A call on a cloud like the
 /// last (the same size, a scene alike) allocates nothing on one rayon
 /// thread; on more, only rayon's records of the jobs that run beside each
-/// other (about 30–40 a call, depending on which thread takes which job).
+/// other (about 25–35 a call, depending on which thread takes which job).
 /// A cloud that needs more than the last grows the kept lists once; the
 /// Locator keeps as many lists as the last eight calls had in use at once.
 /// The registered size's alternatives (tried only when the first choice
