@@ -9,7 +9,8 @@ Without arguments it writes two simulated shelf clouds with kitpick itself
 (224x171 hand ToF, 640x480) and also uses the real PCL scans from
 ../shared/data/pointclouds/pcl when present. Open3D runs `segment_plane`
 iteratively (6 planes, distance 1 cm, 3 points, 100 iterations each,
-removing inliers), single-threaded.
+removing inliers), single-threaded: with OMP_NUM_THREADS=2 it was no faster
+on the 2-core VM (scene01: fastest 57.4-58.1 ms against 58.0-58.2 ms).
 
 Both sides are timed warm: each runs its own work untimed for WARMUP_S
 seconds first, in the process that is timed. A host's clock can need tens of
