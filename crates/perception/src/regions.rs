@@ -1418,8 +1418,6 @@ pub(crate) struct SplitBuffers {
     // free place of each part while they are moved.
     starts: Vec<Vec<usize>>,
     next: Vec<usize>,
-    // The starts of a kink split's two parts.
-    cut_start: Vec<usize>,
 }
 
 /// Reorders `cells` stably by `part[i]` (below `parts`) and puts in
@@ -1442,13 +1440,17 @@ fn stable_split(
     }
     next.clear();
     next.extend_from_slice(start);
-    moved.clear();
-    moved.resize(cells.len(), Pt::default());
+    // Every place of `moved[..n]` is written below (a permutation), so it
+    // is only sized, not cleared (a pass over points of 48 bytes each).
+    let n = cells.len();
+    if moved.len() < n {
+        moved.resize(n, Pt::default());
+    }
     for (q, &k) in cells.iter().zip(part) {
         moved[next[k as usize]] = *q;
         next[k as usize] += 1;
     }
-    cells.copy_from_slice(moved);
+    cells.copy_from_slice(&moved[..n]);
 }
 
 /// [`neck_split`] with the buffers of `b`, the parts (lists from `lists`)
@@ -1541,11 +1543,32 @@ fn kink_split(
     b: &mut SplitBuffers,
     out: &mut Vec<Range<usize>>,
 ) {
+    let range = cells.iter().fold(EMPTY_RANGE, |r, q| widen(r, q.ab[along]));
+    kink_split_in(along, cells, range, base, depth, b, out);
+}
+
+/// The range of no value, which [`widen`] widens.
+const EMPTY_RANGE: (f64, f64) = (f64::MAX, f64::MIN);
+
+/// `(lo, hi)` widened to hold `t`.
+#[inline]
+fn widen((lo, hi): (f64, f64), t: f64) -> (f64, f64) {
+    (lo.min(t), hi.max(t))
+}
+
+/// [`kink_split`] of cells whose positions along the axis span `(lo, hi)`
+/// (found while the part before was split).
+fn kink_split_in(
+    along: usize,
+    cells: &mut [Pt],
+    (lo, hi): (f64, f64),
+    base: usize,
+    depth: usize,
+    b: &mut SplitBuffers,
+    out: &mut Vec<Range<usize>>,
+) {
     let whole = base..base + cells.len();
     // Cheap exit first (most components are narrow or small).
-    let (lo, hi) = cells.iter().fold((f64::MAX, f64::MIN), |(l, h), q| {
-        (l.min(q.ab[along]), h.max(q.ab[along]))
-    });
     if depth == 0 || hi - lo <= 0.08 || hi < lo || cells.len() < 100 {
         out.push(whole);
         return;
@@ -1636,22 +1659,30 @@ fn kink_split(
     match best {
         Some((g, at)) if g > 3.0 => {
             let cut = lo + (at + 1) as f64 * bin;
-            b.part.clear();
-            // Left of the cut first.
-            b.part
-                .extend(cells.iter().map(|q| if q.ab[along] < cut { 0 } else { 1 }));
-            stable_split(
-                cells,
-                &b.part,
-                2,
-                &mut b.moved,
-                &mut b.next,
-                &mut b.cut_start,
-            );
-            let at = b.cut_start[1];
+            // Left of the cut first, each side in its order: the left side
+            // moved forward in place, the right one by way of `moved`; and
+            // each side's span along the axis found on the way (the points
+            // are 48 bytes each: the passes over them were most of a split).
+            let moved = &mut b.moved;
+            moved.clear();
+            let (mut left, mut right) = (EMPTY_RANGE, EMPTY_RANGE);
+            let mut at = 0;
+            for i in 0..cells.len() {
+                let q = cells[i];
+                let t = q.ab[along];
+                if t < cut {
+                    cells[at] = q;
+                    at += 1;
+                    left = widen(left, t);
+                } else {
+                    moved.push(q);
+                    right = widen(right, t);
+                }
+            }
+            cells[at..].copy_from_slice(moved);
             let (l, r) = cells.split_at_mut(at);
-            kink_split(along, l, base, depth - 1, b, out);
-            kink_split(along, r, base + at, depth - 1, b, out);
+            kink_split_in(along, l, left, base, depth - 1, b, out);
+            kink_split_in(along, r, right, base + at, depth - 1, b, out);
         }
         _ => out.push(whole),
     }
@@ -2722,6 +2753,66 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A kink split puts the points on either side of the kink in two
+    /// ranges, left first, each in the points' order; a straight line is
+    /// not split.
+    #[test]
+    fn a_kink_split_keeps_each_sides_points_in_order() {
+        // A top view 0.4 m long, bent 27° halfway, its points in a
+        // scrambled order along it (c = the place in that order).
+        let n = 400usize;
+        let points = |bent: bool| -> Vec<Pt> {
+            (0..n)
+                .map(|i| {
+                    let t = ((i * 151) % n) as f64 * 0.001;
+                    let w = if bent && t >= 0.2 {
+                        (t - 0.2) * 0.5
+                    } else {
+                        0.0
+                    };
+                    Pt {
+                        c: i as u32,
+                        ab: [t, 0.0],
+                        res: 0.0,
+                        uw: [t, w],
+                    }
+                })
+                .collect()
+        };
+        let mut b = SplitBuffers::default();
+        let mut pts = points(true);
+        let mut out = Vec::new();
+        kink_split(0, &mut pts, 10, 2, &mut b, &mut out);
+        assert_eq!(out.first().map(|r| r.start), Some(10));
+        assert_eq!(out.last().map(|r| r.end), Some(10 + n));
+        assert!(out.len() >= 2, "{out:?}");
+        for w in out.windows(2) {
+            assert_eq!(w[0].end, w[1].start);
+            let (l, r) = (
+                &pts[w[0].start - 10..w[0].end - 10],
+                &pts[w[1].start - 10..w[1].end - 10],
+            );
+            let left_max = l.iter().map(|q| q.ab[0]).fold(f64::MIN, f64::max);
+            assert!(r.iter().all(|q| q.ab[0] > left_max), "{out:?}");
+        }
+        for r in &out {
+            let part = &pts[r.start - 10..r.end - 10];
+            assert!(
+                part.windows(2).all(|w| w[0].c < w[1].c),
+                "{r:?} out of order"
+            );
+        }
+        // Every point once.
+        let mut seen: Vec<u32> = pts.iter().map(|q| q.c).collect();
+        seen.sort_unstable();
+        assert!(seen.iter().copied().eq(0..n as u32));
+        let mut straight = points(false);
+        out.clear();
+        kink_split(0, &mut straight, 0, 2, &mut b, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0], 0..n);
     }
 
     /// A labelling told to stop half way gives nothing, and one not told
