@@ -754,25 +754,9 @@ pub(crate) fn extract_surfaces_with(
         }
         return out;
     }
-    let Buffers {
-        labels,
-        scratch,
-        ahead,
-        kept,
-        slots,
-        ..
-    } = b;
-    let split = Splitter {
-        grid,
-        thr,
-        up,
-        cfg,
-        scratch,
-        kept,
-        slots,
-    };
+    let (labels, ahead, split) = b.for_splits(grid, thr, up, cfg);
     rayon::scope_fifo(|scope| label_and_split(scope, split, planes, labels, ahead));
-    slots.concat(kept)
+    b.slots.concat(&b.kept)
 }
 
 /// On more than one thread: RANSAC (`find`, which reports each plane as it
@@ -790,25 +774,10 @@ pub(crate) fn find_and_extract(
     find: impl FnOnce(&mut dyn FnMut(usize, &FoundPlane)) -> Vec<FoundPlane> + Send,
     found_all: impl FnOnce() + Send,
 ) -> (Vec<FoundPlane>, Vec<Surface>) {
-    let Buffers {
-        labels,
-        scratch,
-        ahead,
-        kept,
-        slots,
-        ..
-    } = b;
-    ahead.clear(&kept.cells);
-    let (ahead, lists, max_fill) = (&*ahead, &kept.cells, cfg.max_fill);
-    let split = Splitter {
-        grid,
-        thr,
-        up,
-        cfg,
-        scratch,
-        kept,
-        slots,
-    };
+    b.ahead.clear(&b.kept.cells);
+    let (labels, ahead, split) = b.for_splits(grid, thr, up, cfg);
+    let (lists, max_fill) = (&split.kept.cells, cfg.max_fill);
+    // Outside the scope: the splits spawned in it borrow the planes.
     let found = std::sync::OnceLock::new();
     rayon::scope_fifo(|s| {
         // Its own copy (RANSAC's list grows meanwhile), seeds in a kept list.
@@ -860,7 +829,7 @@ pub(crate) fn find_and_extract(
         label_and_split(s, split, planes, labels, ahead);
     });
     let planes = found.into_inner().unwrap_or_default();
-    (planes, slots.concat(kept))
+    (planes, b.slots.concat(&b.kept))
 }
 
 /// What a plane's split needs besides the plane and its cells, shared by
@@ -874,6 +843,29 @@ struct Splitter<'a> {
     scratch: &'a Mutex<Vec<Scratch>>,
     kept: &'a Kept,
     slots: &'a Slots,
+}
+
+impl Buffers {
+    /// The labelling's buffers, the labellings made ahead, and what the
+    /// splits of `grid`'s planes share.
+    fn for_splits<'a>(
+        &'a mut self,
+        grid: &'a Grid,
+        thr: &'a Threshold,
+        up: &'a Vec3,
+        cfg: &'a SurfaceConfig,
+    ) -> (&'a mut LabelBuffers, &'a Ahead, Splitter<'a>) {
+        let split = Splitter {
+            grid,
+            thr,
+            up,
+            cfg,
+            scratch: &self.scratch,
+            kept: &self.kept,
+            slots: &self.slots,
+        };
+        (&mut self.labels, &self.ahead, split)
+    }
 }
 
 impl Splitter<'_> {
@@ -2600,6 +2592,15 @@ mod tests {
         (grid, planes)
     }
 
+    /// The band, the up direction and the settings the wall is labelled with.
+    fn wall_settings() -> (Threshold, Vec3, SurfaceConfig) {
+        (
+            Threshold::Fixed(0.01),
+            Vec3::new(0.0, -1.0, 0.0),
+            SurfaceConfig::default(),
+        )
+    }
+
     fn owners(surfaces: &[Surface]) -> Vec<(usize, Vec<u32>)> {
         surfaces
             .iter()
@@ -2614,11 +2615,7 @@ mod tests {
     /// plane 0 the strip as well.)
     #[test]
     fn a_labelling_made_ahead_gives_the_surfaces_of_one_made_in_order() {
-        let (thr, up, cfg) = (
-            Threshold::Fixed(0.01),
-            Vec3::new(0.0, -1.0, 0.0),
-            SurfaceConfig::default(),
-        );
+        let (thr, up, cfg) = wall_settings();
         for inliers in [[30, 20], [20, 30], [30, 30]] {
             let (grid, planes) = wall_with_two_planes(inliers);
             let plain = extract_surfaces(&grid, &planes, &thr, &up, &cfg);
@@ -2668,11 +2665,7 @@ mod tests {
     /// the surfaces are those of a labelling in order.
     #[test]
     fn the_second_plane_is_labelled_while_the_first_is_being_labelled() {
-        let (thr, up, cfg) = (
-            Threshold::Fixed(0.01),
-            Vec3::new(0.0, -1.0, 0.0),
-            SurfaceConfig::default(),
-        );
+        let (thr, up, cfg) = wall_settings();
         for (inliers, first, second) in [([30, 20], 0, 1), ([20, 30], 1, 0)] {
             let (grid, planes) = wall_with_two_planes(inliers);
             let plain = extract_surfaces(&grid, &planes, &thr, &up, &cfg);
@@ -2721,11 +2714,7 @@ mod tests {
     /// second and waits for it).
     #[test]
     fn ransac_labelling_and_splits_overlapping_give_the_surfaces_of_one_thread() {
-        let (thr, up, cfg) = (
-            Threshold::Fixed(0.01),
-            Vec3::new(0.0, -1.0, 0.0),
-            SurfaceConfig::default(),
-        );
+        let (thr, up, cfg) = wall_settings();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
