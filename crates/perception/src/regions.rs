@@ -116,7 +116,7 @@ pub fn label_cells(
 struct LabelBuffers {
     labels: Vec<u8>,
     // Per cell: (plane + 1) << 2 | its band state for that plane, 0 = none
-    // yet (one load per look-up; planes are fewer than 250).
+    // yet (one load per look-up; planes are at most `MAX_LABELLED`).
     memo: Vec<std::cell::Cell<u16>>,
     order: Vec<usize>,
     stack: Vec<usize>,
@@ -288,15 +288,14 @@ impl Ahead {
         if self.started.load(Ordering::Acquire) != first + 1 || made(first) {
             return;
         }
-        // The order's second: the most sample inliers after the first, the
-        // lower index on a tie (the order's sort is stable).
-        let ranked = planes.iter().enumerate().take(250);
-        let Some((k, plane)) = ranked
-            .filter(|&(k, _)| k != first)
-            .min_by_key(|&(k, p)| (std::cmp::Reverse(p.sample_inliers), k))
+        // The order's second.
+        let Some(k) = (0..planes.len().min(MAX_LABELLED))
+            .filter(|&k| k != first)
+            .min_by_key(|&k| order_key(planes, k))
         else {
             return;
         };
+        let plane = &planes[k];
         if made(k) {
             return;
         }
@@ -330,6 +329,15 @@ impl LabelBuffers {
     }
 }
 
+/// Most planes the labelling takes (labels are bytes, `u8::MAX` for none).
+const MAX_LABELLED: usize = 250;
+
+/// Where plane `k` comes in the labelling order: the most sample inliers
+/// first, the lower index first among equals.
+fn order_key(planes: &[FoundPlane], k: usize) -> (std::cmp::Reverse<usize>, usize) {
+    (std::cmp::Reverse(planes[k].sample_inliers), k)
+}
+
 /// [`label_cells`] with the buffers of `b`, taking the first plane's
 /// labelling from `ahead` when one was made for it.
 #[allow(clippy::too_many_arguments)]
@@ -345,8 +353,8 @@ fn label_cells_with(
 ) {
     let mut order = std::mem::take(&mut b.order);
     order.clear();
-    order.extend(0..planes.len().min(250));
-    order.sort_by(|&a, &b| planes[b].sample_inliers.cmp(&planes[a].sample_inliers));
+    order.extend(0..planes.len().min(MAX_LABELLED));
+    order.sort_unstable_by_key(|&k| order_key(planes, k));
     let mut todo = &order[..];
     if let (Some(a), Some(&f)) = (ahead, order.first()) {
         a.wait_for_first(f);
@@ -387,7 +395,7 @@ fn label_cells_with(
     }
     if let Some(a) = ahead {
         // Made twice (a first plane stopped too late), or for planes the
-        // order does not hold (beyond its 250).
+        // order does not hold (beyond its `MAX_LABELLED`).
         for (_, l, members) in made {
             a.give_back(l);
             lists.give(members);
@@ -669,9 +677,7 @@ pub(crate) struct Buffers {
     cells: Vec<u32>,
     /// The lists the surfaces are made of, kept between calls.
     pub(crate) kept: Kept,
-    // Each plane's labelled cells (in sequence, on one thread), or its
-    // surfaces (on more).
-    by_plane: Vec<Vec<u32>>,
+    // Each plane's surfaces, as its split ends.
     slots: Slots,
     merge: MergeBuffers,
     grow: GrowBuffers,
@@ -726,36 +732,18 @@ pub(crate) fn extract_surfaces_with(
     cfg: &SurfaceConfig,
     b: &mut Buffers,
 ) -> Vec<Surface> {
+    let (labels, ahead, split) = b.for_splits(grid, thr, up, cfg);
     if rayon::current_num_threads() == 1 {
-        let (by_plane, kept) = (&mut b.by_plane, &b.kept);
-        by_plane.clear();
-        by_plane.resize_with(planes.len(), Vec::new);
+        // Each plane split as soon as it is labelled, as on more threads.
+        let lists = &split.kept.cells;
         #[rustfmt::skip]
         label_cells_with(
-            grid, planes, thr, cfg.max_fill, &mut b.labels, Some(&b.ahead), &kept.cells,
-            |k, m| by_plane[k] = m,
+            grid, planes, thr, cfg.max_fill, labels, Some(ahead), lists,
+            |k, members| split.split(k, &planes[k], members),
         );
-        let mut scratch = Pooled::take(&b.scratch);
-        scratch.get().fit(grid.width * grid.height);
-        let mut out = kept.surfaces.take(planes.len());
-        for (k, m) in by_plane.drain(..).enumerate() {
-            plane_surfaces(
-                grid,
-                k,
-                &planes[k],
-                m,
-                thr,
-                up,
-                cfg,
-                scratch.get(),
-                kept,
-                &mut out,
-            );
-        }
-        return out;
+    } else {
+        rayon::scope_fifo(|scope| label_and_split(scope, split, planes, labels, ahead));
     }
-    let (labels, ahead, split) = b.for_splits(grid, thr, up, cfg);
-    rayon::scope_fifo(|scope| label_and_split(scope, split, planes, labels, ahead));
     b.slots.concat(&b.kept)
 }
 
